@@ -1,0 +1,62 @@
+/* net.h - the client side of the binary protocol (proto/PROTOCOL.md).
+ *
+ * A bt_conn is one blocking TCP connection to a btserver.  Every call sends
+ * one request and waits for its reply, up to the connection's timeout.  On a
+ * server ERROR reply the call returns -1 and err reads
+ *     "server error <code> (<NAME>): <message>"
+ * so btclient can print it as it is.  The rendering call returns the same
+ * bt_frame the in-process path fills (worker/render.h).
+ */
+#ifndef BT_CLIENT_NET_H
+#define BT_CLIENT_NET_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include "worker/render.h"
+
+typedef struct bt_conn bt_conn;
+
+/* What a RENDER asks the server for, beyond the RGB8 plane. */
+#define BT_WANT_DEPTH 0x1u /* the float32 depth plane */
+#define BT_WANT_STATS 0x2u /* per-frame statistics */
+
+/* The server's per-frame statistics (FRAME message). */
+typedef struct bt_remote_stats {
+    double dispatch_ms, render_ms, merge_ms, shade_ms, total_ms; /* server side */
+    uint64_t samples, covered;
+    uint32_t tiles, workers;
+    uint32_t generation; /* scene generation the frame was rendered from */
+} bt_remote_stats;
+
+/* host_port: "HOST", "HOST:PORT" or "[V6]:PORT"; the default port is the
+ * protocol's (PROTOCOL.md).  timeout_ms bounds connect and every reply
+ * (0: no bound).  Performs the version handshake if the protocol has one. */
+bt_conn *bt_conn_open(const char *host_port, int timeout_ms, char err[BT_ERR_LEN]);
+void bt_conn_close(bt_conn *c);
+
+int bt_conn_ping(bt_conn *c, char err[BT_ERR_LEN]);
+
+/* Renders s on the server.  out is filled like bt_render_frame's (depth only
+ * with BT_WANT_DEPTH, else NULL); rs (may be NULL) with BT_WANT_STATS. */
+int bt_conn_render(bt_conn *c, const bt_scene *s, unsigned want, bt_frame *out,
+                   bt_remote_stats *rs, char err[BT_ERR_LEN]);
+/* Renders the server's current scene (RENDER_CURRENT). */
+int bt_conn_render_current(bt_conn *c, unsigned want, bt_frame *out, bt_remote_stats *rs,
+                           char err[BT_ERR_LEN]);
+
+/* The server's current scene and its generation. */
+int bt_conn_get_scene(bt_conn *c, bt_scene *s, uint32_t *generation, char err[BT_ERR_LEN]);
+/* Replaces the current scene (validated by the server); *generation gets the new one. */
+int bt_conn_set_scene(bt_conn *c, const bt_scene *s, uint32_t *generation, char err[BT_ERR_LEN]);
+
+/* Blocks until the server's scene generation differs from `known` or
+ * timeout_ms passes (the server holds the request; no polling).  Returns 1
+ * and sets *generation on a change, 0 on timeout, -1 on error. */
+int bt_conn_wait_scene(bt_conn *c, uint32_t known, int timeout_ms, uint32_t *generation,
+                       char err[BT_ERR_LEN]);
+
+/* Server counters as text, one "name value" pair per line, NUL-terminated
+ * (truncated to cap).  Includes the protocol version. */
+int bt_conn_stats(bt_conn *c, char *text, size_t cap, char err[BT_ERR_LEN]);
+
+#endif

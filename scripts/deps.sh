@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# deps.sh - install the Debian packages backtrace needs to build, test and
+# benchmark.  As root it runs apt-get; otherwise it prints the command to run.
+set -eu
+PKGS="build-essential pkg-config libopenimageio-dev openimageio-tools libmodbus-dev
+libcriterion-dev povray mbpoll python3 python3-pymodbus haproxy gnuplot-nox
+clang libclang-rt-14-dev valgrind procps"
+missing=""
+for p in $PKGS; do
+    dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
+done
+if [ -z "$missing" ]; then
+    echo "deps: all packages present"
+    exit 0
+fi
+if [ "$(id -u)" -eq 0 ]; then
+    export DEBIAN_FRONTEND=noninteractive
+    apt-get update
+    apt-get install -y --no-install-recommends $missing
+else
+    echo "deps: missing packages:$missing" >&2
+    echo "run:  sudo apt-get update && sudo apt-get install -y$missing" >&2
+    exit 1
+fi

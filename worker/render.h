@@ -1,0 +1,87 @@
+/* render.h - the four methods behind one interface, and shading.
+ *
+ * A frame is rendered in two stages that may run in different processes:
+ *   1. sampling: each method fills a bt_zbuf (see zbuf.h) for one tile of its
+ *      work domain; tiles may go to different workers, each with its own buffer;
+ *   2. shading: the buffers are merged (unsigned min) and bt_shade turns the
+ *      merged buffer into RGB8 and float32 depth.
+ *
+ * Work domain.  Every method exposes a grid of nu x nv work units and renders
+ * any half-open sub-rectangle of it (a tile):
+ *   - backtrace, paper: the base grid of cells in (theta, phi); a unit is one
+ *     base cell.  The samples a cell produces depend only on the scene and the
+ *     cell, so the merged image is bit-identical however the domain is tiled;
+ *   - analytic, march: pixels; a unit is one pixel column (u) / row (v).
+ * Exception: paper with policy center or first is order-dependent by nature
+ * (paper 3.1); it is only deterministic when rendered as one tile.
+ */
+#ifndef BT_RENDER_H
+#define BT_RENDER_H
+
+#include <stdint.h>
+#include "scene.h"
+#include "view.h"
+#include "zbuf.h"
+
+typedef struct bt_tile {
+    uint32_t u0, u1; /* [u0, u1) */
+    uint32_t v0, v1; /* [v0, v1) */
+} bt_tile;
+
+/* Counters one tile (or a whole frame, summed) produced.  All are additive
+ * except bbox, which is a union. */
+typedef struct bt_stats {
+    uint64_t samples;      /* surface points evaluated (backtracing) or rays cast (per pixel) */
+    uint64_t written;      /* samples that reached the buffer (passed culling and clipping) */
+    uint64_t cells;        /* parametric cells diced (backtrace) or queue pops (paper) */
+    uint64_t covered;      /* pixels with a sample, set by bt_shade */
+    double sample_ms;      /* wall time in the sampling stage */
+    double shade_ms;       /* wall time in bt_shade */
+    bt_rect bbox;          /* every pixel written lies inside */
+} bt_stats;
+
+void bt_stats_init(bt_stats *st);
+/* acc += add (bbox: union). */
+void bt_stats_add(bt_stats *acc, const bt_stats *add);
+
+/* Size of the method's work domain for this view. */
+void bt_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
+
+/* Renders one tile of v->s.method into zb (which must be v->width x
+ * v->height and hold BT_Z_EMPTY or earlier samples of the same frame).
+ * Adds to *st.  Returns 0, or -1 with err set (bad tile, out of memory). */
+int bt_render_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
+                   char err[BT_ERR_LEN]);
+
+/* Shades the rows [y0, y1) of a merged buffer: Lambert, colour * max(0,
+ * cos incidence) rounded, background black.  rgb has 3 * width bytes per row;
+ * depth (may be NULL) one float per pixel, +inf where nothing was hit.
+ * Returns the number of covered pixels in those rows. */
+uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1, uint8_t *rgb,
+                  float *depth);
+
+/* A whole frame in this process: the in-process path of btclient. */
+typedef struct bt_frame {
+    uint32_t width, height;
+    uint8_t *rgb;    /* 3 * width * height, owned */
+    float *depth;    /* width * height, owned; +inf for background */
+    bt_stats stats;
+} bt_frame;
+
+/* Validates s, renders its whole domain as one tile and shades it.  On
+ * success the caller frees with bt_frame_free. */
+int bt_render_frame(const bt_scene *s, const bt_limits *lim, bt_frame *out, char err[BT_ERR_LEN]);
+void bt_frame_free(bt_frame *f);
+
+/* Milliseconds on the monotonic clock. */
+double bt_now_ms(void);
+
+/* Per-method entry points, dispatched by bt_domain / bt_render_tile. */
+void bt_backtrace_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
+int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
+void bt_paper_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
+int bt_paper_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
+int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
+int bt_march_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
+
+#endif

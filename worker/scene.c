@@ -1,0 +1,155 @@
+/* scene.c - defaults, validation and naming for the shared scene type. */
+#include "scene.h"
+
+#include <stdarg.h>
+#include <stdio.h>
+#include <string.h>
+
+static const char *const method_names[BT_METHOD_COUNT] = {"backtrace", "paper", "analytic", "march"};
+static const char *const policy_names[BT_POLICY_COUNT] = {"depth", "center", "first"};
+
+void bt_scene_default(bt_scene *s)
+{
+    memset(s, 0, sizeof *s);
+    s->cam.eye = v3(0, -8, 6);
+    s->cam.target = v3(0, 0, 0);
+    s->cam.up = v3(0, 0, 1);
+    s->cam.fov_deg = 50.0;
+    s->cam.width = 1280;
+    s->cam.height = 720;
+    s->torus.center = v3(0, 0, 0);
+    s->torus.axis = v3(0, 0, 1);
+    s->torus.R = 3.0;
+    s->torus.r = 0.5;
+    s->torus.color[0] = 246;
+    s->torus.color[1] = 217;
+    s->torus.color[2] = 150;
+    s->light = v3(0, 0, 10);
+    s->method = BT_METHOD_BACKTRACE;
+    s->policy = BT_POLICY_DEPTH;
+}
+
+void bt_limits_default(bt_limits *l)
+{
+    l->max_width = BT_DEFAULT_MAX_DIM;
+    l->max_height = BT_DEFAULT_MAX_DIM;
+    l->max_pixels = BT_DEFAULT_MAX_PIXELS;
+}
+
+static int fail(char *err, const char *fmt, ...)
+{
+    if (err) {
+        va_list ap;
+        va_start(ap, fmt);
+        vsnprintf(err, BT_ERR_LEN, fmt, ap);
+        va_end(ap);
+    }
+    return -1;
+}
+
+/* Finite and not the zero vector. */
+static int check_vec(const char *name, bt_vec3 v, int nonzero, char *err)
+{
+    if (!v3_finite(v))
+        return fail(err, "%s: every component must be a finite number", name);
+    if (nonzero && v3_len(v) < 1e-12)
+        return fail(err, "%s: must not be the zero vector", name);
+    return 0;
+}
+
+int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_LEN])
+{
+    bt_limits dl;
+    if (!lim) {
+        bt_limits_default(&dl);
+        lim = &dl;
+    }
+    const bt_camera *c = &s->cam;
+    const bt_torus *t = &s->torus;
+
+    if (check_vec("eye", c->eye, 0, err) || check_vec("target", c->target, 0, err) ||
+        check_vec("up", c->up, 1, err) || check_vec("center", t->center, 0, err) ||
+        check_vec("axis", t->axis, 1, err) || check_vec("light", s->light, 0, err))
+        return -1;
+
+    bt_vec3 view = v3_sub(c->target, c->eye);
+    double vlen = v3_len(view);
+    if (vlen < 1e-12)
+        return fail(err, "target: must differ from eye");
+    /* sin of the angle between up and the view direction */
+    double s_ang = v3_len(v3_cross(view, c->up)) / (vlen * v3_len(c->up));
+    if (s_ang < 1e-6)
+        return fail(err, "up: must not be parallel to the view direction (target - eye)");
+
+    if (!isfinite(c->fov_deg) || !(c->fov_deg > 0.0) || !(c->fov_deg < 180.0))
+        return fail(err, "fov: must be a number of degrees in (0, 180), got %g", c->fov_deg);
+    if (!isfinite(t->R) || !(t->R > 0.0))
+        return fail(err, "R: the major radius must be a finite number > 0, got %g", t->R);
+    if (!isfinite(t->r) || !(t->r > 0.0))
+        return fail(err, "r: the minor radius must be a finite number > 0, got %g", t->r);
+    if (t->R > 1e6 || t->r > 1e6)
+        return fail(err, "R, r: radii above 1e6 are not supported");
+
+    if (c->width == 0 || c->width > lim->max_width)
+        return fail(err, "width: must be in 1..%u, got %u", lim->max_width, c->width);
+    if (c->height == 0 || c->height > lim->max_height)
+        return fail(err, "height: must be in 1..%u, got %u", lim->max_height, c->height);
+    if ((uint64_t)c->width * c->height > lim->max_pixels)
+        return fail(err, "size: %ux%u exceeds the cap of %llu pixels", c->width, c->height,
+                    (unsigned long long)lim->max_pixels);
+
+    if ((unsigned)s->method >= BT_METHOD_COUNT)
+        return fail(err, "method: unknown method %d", (int)s->method);
+    if ((unsigned)s->policy >= BT_POLICY_COUNT)
+        return fail(err, "policy: unknown policy %d", (int)s->policy);
+    return 0;
+}
+
+void bt_torus_basis(const bt_torus *t, bt_vec3 *b1, bt_vec3 *b2, bt_vec3 *b3)
+{
+    bt_vec3 a = v3_norm(t->axis);
+    /* Start b1 from the world axis least aligned with b3, so the cross
+     * product is well conditioned; the choice is a pure function of axis. */
+    bt_vec3 w;
+    double ax = fabs(a.x), ay = fabs(a.y), az = fabs(a.z);
+    if (ax <= ay && ax <= az)
+        w = v3(1, 0, 0);
+    else if (ay <= az)
+        w = v3(0, 1, 0);
+    else
+        w = v3(0, 0, 1);
+    bt_vec3 u = v3_norm(v3_sub(w, v3_scale(a, v3_dot(w, a))));
+    *b3 = a;
+    *b1 = u;
+    *b2 = v3_cross(a, u);
+}
+
+const char *bt_method_name(bt_method m)
+{
+    return (unsigned)m < BT_METHOD_COUNT ? method_names[m] : "unknown";
+}
+
+const char *bt_policy_name(bt_policy p)
+{
+    return (unsigned)p < BT_POLICY_COUNT ? policy_names[p] : "unknown";
+}
+
+int bt_method_parse(const char *name, bt_method *out)
+{
+    for (int i = 0; i < BT_METHOD_COUNT; i++)
+        if (strcmp(name, method_names[i]) == 0) {
+            *out = (bt_method)i;
+            return 0;
+        }
+    return -1;
+}
+
+int bt_policy_parse(const char *name, bt_policy *out)
+{
+    for (int i = 0; i < BT_POLICY_COUNT; i++)
+        if (strcmp(name, policy_names[i]) == 0) {
+            *out = (bt_policy)i;
+            return 0;
+        }
+    return -1;
+}

@@ -1,0 +1,95 @@
+/* scene.h - what to render: camera, torus, light, and which method renders it.
+ *
+ * This is the one type every room shares: the client fills it from flags,
+ * proto/ carries it on the wire, the server keeps a current one (the Modbus
+ * registers show it), and worker/ renders it.  Nothing here allocates.
+ *
+ * Status convention of the whole project: functions return 0 on success and
+ * -1 on failure, and write a one-line message into a caller-supplied
+ * char err[BT_ERR_LEN] (err may be NULL when the caller does not care).
+ */
+#ifndef BT_SCENE_H
+#define BT_SCENE_H
+
+#include <stdint.h>
+#include "vec.h"
+
+#define BT_ERR_LEN 256
+
+/* Rendering methods.  The numeric values are part of the wire protocol and
+ * of the Modbus map (holding register 47): never renumber them. */
+typedef enum bt_method {
+    BT_METHOD_BACKTRACE = 0, /* diced forward projection, the default */
+    BT_METHOD_PAPER = 1,     /* recursive sampling, literally as the paper has it (2.5) */
+    BT_METHOD_ANALYTIC = 2,  /* per-pixel ray-torus quartic: the GSDF reference */
+    BT_METHOD_MARCH = 3,     /* per-pixel sphere tracing of the torus SDF */
+    BT_METHOD_COUNT
+} bt_method;
+
+/* Collision policy of the `paper` method's per-pixel table (paper 3.1).
+ * The other methods always keep the nearest sample. Wire values, too. */
+typedef enum bt_policy {
+    BT_POLICY_DEPTH = 0,  /* nearest sample in depth wins (a z-test), the default */
+    BT_POLICY_CENTER = 1, /* the sample nearest the pixel centre wins */
+    BT_POLICY_FIRST = 2,  /* the first sample to land wins */
+    BT_POLICY_COUNT
+} bt_policy;
+
+/* Pinhole camera.  Pixel (i, j) has its centre at (i + 0.5, j + 0.5) in
+ * screen coordinates; row 0 is the top row. */
+typedef struct bt_camera {
+    bt_vec3 eye;     /* the focus */
+    bt_vec3 target;  /* a point the camera looks at */
+    bt_vec3 up;      /* any vector not parallel to target - eye */
+    double fov_deg;  /* vertical field of view, degrees, in (0, 180) */
+    uint32_t width;  /* pixels */
+    uint32_t height; /* pixels */
+} bt_camera;
+
+/* Torus (paper 2.1): centre c, axis b3, major radius R, minor radius r.
+ * b1 and b2 are derived (see bt_torus_basis).  r >= R is allowed. */
+typedef struct bt_torus {
+    bt_vec3 center;
+    bt_vec3 axis;
+    double R;
+    double r;
+    uint8_t color[3]; /* RGB8 */
+} bt_torus;
+
+typedef struct bt_scene {
+    bt_camera cam;
+    bt_torus torus;
+    bt_vec3 light;    /* point light position; Lambert shading, no ambient */
+    bt_method method;
+    bt_policy policy;
+} bt_scene;
+
+/* Caps on image size; a server sets its own from --max-pixels. */
+typedef struct bt_limits {
+    uint32_t max_width;
+    uint32_t max_height;
+    uint64_t max_pixels;
+} bt_limits;
+
+#define BT_DEFAULT_MAX_DIM 16384u
+#define BT_DEFAULT_MAX_PIXELS (7680ull * 4320ull)
+
+/* The paper's figure 4.3 at 1280x720. */
+void bt_scene_default(bt_scene *s);
+void bt_limits_default(bt_limits *l);
+
+/* Checks every field; on failure names the field in err and returns -1.
+ * lim may be NULL for the defaults. */
+int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_LEN]);
+
+/* Orthonormal b1, b2, b3 for the torus (b3 = normalised axis).  Deterministic:
+ * the same axis always gives the same basis. */
+void bt_torus_basis(const bt_torus *t, bt_vec3 *b1, bt_vec3 *b2, bt_vec3 *b3);
+
+const char *bt_method_name(bt_method m);
+const char *bt_policy_name(bt_policy p);
+/* Parse a name; returns 0 and sets *out, or -1. */
+int bt_method_parse(const char *name, bt_method *out);
+int bt_policy_parse(const char *name, bt_policy *out);
+
+#endif
