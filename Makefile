@@ -27,6 +27,10 @@ WARN     = -Wall -Wextra -Wshadow -Wstrict-prototypes -Wno-missing-field-initial
 CFLAGS  += -std=gnu11 $(OPT) -g $(ARCH) $(WARN) -MMD -MP -I. $(SAN)
 CXXFLAGS+= -std=c++17 $(OPT) -g $(ARCH) -Wall -Wextra -MMD -MP -I. $(SAN)
 LDFLAGS += $(SAN)
+# The renderers' inner loops are written to vectorise: let gcc's -O2 do it
+# (its default "very cheap" model refuses loops of unknown trip count), and
+# keep sqrt free of errno so it can.
+WORKER_FLAGS = -fno-math-errno -fvect-cost-model=dynamic
 LDLIBS  += -lm
 
 OIIO_LIBS   := $(shell pkg-config --libs OpenImageIO 2>/dev/null || echo -lOpenImageIO -lOpenImageIO_Util)
@@ -66,7 +70,7 @@ all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.c
 	@mkdir -p $(dir $@)
-	$(CC) $(CFLAGS) $(if $(findstring server/,$<),$(MODBUS_CFLAGS)) -c $< -o $@
+	$(CC) $(CFLAGS) $(if $(filter server/%,$<),$(MODBUS_CFLAGS)) $(if $(filter worker/%,$<),$(WORKER_FLAGS)) -c $< -o $@
 
 $(BUILD)/%.o: %.cc
 	@mkdir -p $(dir $@)

@@ -79,12 +79,38 @@ int bt_render_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st
     return rc;
 }
 
+/* cos and sin at every quantised angle (zbuf.h), filled on first use.  The
+ * project has no threads; each worker process fills its own copy. */
+static float cos_tab[BT_PARAM_STEPS], sin_tab[BT_PARAM_STEPS];
+static int tabs_ready;
+
+static void fill_tables(void)
+{
+    if (tabs_ready)
+        return;
+    for (uint32_t i = 0; i < BT_PARAM_STEPS; i++) {
+        double a = (double)i / BT_PARAM_SCALE;
+        cos_tab[i] = (float)cos(a);
+        sin_tab[i] = (float)sin(a);
+    }
+    tabs_ready = 1;
+}
+
 uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1, uint8_t *rgb,
                   float *depth)
 {
+    fill_tables();
     const float inf = INFINITY;
     const float cr = v->s.torus.color[0], cg = v->s.torus.color[1], cb = v->s.torus.color[2];
-    const bt_vec3 L = v->s.light, E = v->eye;
+    const float R = (float)v->R, r = (float)v->r;
+    /* everything relative to the torus centre */
+    const float b1x = (float)v->b1.x, b1y = (float)v->b1.y, b1z = (float)v->b1.z;
+    const float b2x = (float)v->b2.x, b2y = (float)v->b2.y, b2z = (float)v->b2.z;
+    const float b3x = (float)v->b3.x, b3y = (float)v->b3.y, b3z = (float)v->b3.z;
+    const float ex = (float)(v->eye.x - v->c.x), ey = (float)(v->eye.y - v->c.y),
+                ez = (float)(v->eye.z - v->c.z);
+    const float lx = (float)(v->s.light.x - v->c.x), ly = (float)(v->s.light.y - v->c.y),
+                lz = (float)(v->s.light.z - v->c.z);
     uint64_t covered = 0;
     if (y1 > v->height)
         y1 = v->height;
@@ -92,34 +118,41 @@ uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1,
         const uint64_t *row = zb->px + (size_t)j * v->width;
         uint8_t *out = rgb + (size_t)j * v->width * 3;
         float *drow = depth ? depth + (size_t)j * v->width : NULL;
-        /* unnormalised centre ray of pixel (0, j); steps by `right` per pixel */
-        bt_vec3 d0 = v3_add(v3_scale(v->fwd, v->focal),
-                            v3_lin(v->right, 0.5 - v->cx, v->up, -((double)j + 0.5 - v->cy)));
-        for (uint32_t i = 0; i < v->width; i++) {
-            uint64_t z = row[i];
-            if (z == BT_Z_EMPTY) {
-                out[3 * i] = out[3 * i + 1] = out[3 * i + 2] = 0;
+        uint32_t i = 0;
+        while (i < v->width) {
+            /* background runs are most of a frame: clear them in bulk */
+            uint32_t e = i;
+            while (e < v->width && row[e] == BT_Z_EMPTY)
+                e++;
+            if (e > i) {
+                memset(out + 3 * (size_t)i, 0, 3 * (size_t)(e - i));
                 if (drow)
-                    drow[i] = inf;
+                    for (uint32_t x = i; x < e; x++)
+                        drow[x] = inf;
+                i = e;
                 continue;
             }
+            uint64_t z = row[i];
             covered++;
-            float dist = bt_z_depth(z);
             if (drow)
-                drow[i] = dist;
-            bt_vec3 d = v3_add(d0, v3_scale(v->right, (double)i));
-            d = v3_scale(d, 1.0 / v3_len(d));
-            bt_vec3 n = bt_oct_decode((uint32_t)z);
-            if (v3_dot(n, d) > 0.0) /* shade the side that faces the eye */
-                n = v3_neg(n);
-            bt_vec3 p = v3_add(E, v3_scale(d, dist));
-            bt_vec3 l = v3_sub(L, p);
-            double k = v3_dot(n, l) / v3_len(l);
-            if (k < 0.0)
-                k = 0.0;
-            out[3 * i] = (uint8_t)(cr * k + 0.5);
-            out[3 * i + 1] = (uint8_t)(cg * k + 0.5);
-            out[3 * i + 2] = (uint8_t)(cb * k + 0.5);
+                drow[i] = bt_z_depth(z);
+            /* paper 2.1: n = u cos phi + b3 sin phi, x = u (R + r cos phi) + b3 r sin phi */
+            uint32_t tq = (uint32_t)(z >> 16) & 0xffffu, pq = (uint32_t)z & 0xffffu;
+            float ct = cos_tab[tq], st = sin_tab[tq], cp = cos_tab[pq], sp = sin_tab[pq];
+            float ux = b1x * ct + b2x * st, uy = b1y * ct + b2y * st, uz = b1z * ct + b2z * st;
+            float nx = ux * cp + b3x * sp, ny = uy * cp + b3y * sp, nz = uz * cp + b3z * sp;
+            float rc = R + r * cp, rs = r * sp;
+            float px = ux * rc + b3x * rs, py = uy * rc + b3y * rs, pz = uz * rc + b3z * rs;
+            float Lx = lx - px, Ly = ly - py, Lz = lz - pz;
+            float k = (nx * Lx + ny * Ly + nz * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
+            /* shade the side that faces the eye */
+            float away = nx * (px - ex) + ny * (py - ey) + nz * (pz - ez);
+            k = away > 0.0f ? -k : k;
+            k = k > 0.0f ? k : 0.0f;
+            out[3 * i] = (uint8_t)(cr * k + 0.5f);
+            out[3 * i + 1] = (uint8_t)(cg * k + 0.5f);
+            out[3 * i + 2] = (uint8_t)(cb * k + 0.5f);
+            i++;
         }
     }
     return covered;

@@ -34,3 +34,12 @@ double bt_torus_sdf(const bt_view *v, bt_vec3 p)
     double a = rad - v->R;
     return sqrt(a * a + h * h) - v->r;
 }
+
+uint32_t bt_point_bits(const bt_view *v, bt_vec3 p)
+{
+    bt_vec3 q = v3_sub(p, v->c);
+    double x = v3_dot(q, v->b1), y = v3_dot(q, v->b2), h = v3_dot(q, v->b3);
+    double theta = atan2(y, x);
+    double phi = atan2(h, sqrt(x * x + y * y) - v->R);
+    return bt_param_bits(theta, phi);
+}

@@ -12,6 +12,7 @@
 #define BT_VIEW_H
 
 #include "scene.h"
+#include "zbuf.h"
 
 typedef struct bt_view {
     bt_scene s;                /* the scene, copied */
@@ -37,6 +38,11 @@ static inline bt_vec3 bt_view_ray(const bt_view *v, uint32_t i, uint32_t j)
     bt_vec3 d = v3_add(v3_scale(v->fwd, v->focal), v3_lin(v->right, px, v->up, -py));
     return v3_norm(d);
 }
+
+/* The (theta, phi) parameter bits (zbuf.h) of a point on the torus surface:
+ * theta from its direction around the axis, phi around the tube (paper 2.1),
+ * so that shading recovers the outward normal of the nearest tube circle. */
+uint32_t bt_point_bits(const bt_view *v, bt_vec3 p);
 
 /* Signed distance from p to the torus surface (negative inside the solid). */
 double bt_torus_sdf(const bt_view *v, bt_vec3 p);

@@ -1,46 +1,7 @@
-/* zbuf.c - normal encoding, clearing and merging of depth buffers. */
+/* zbuf.c - clearing and merging depth buffers. */
 #include "zbuf.h"
 
 #include <math.h>
-
-static inline double sign1(double a) { return a < 0.0 ? -1.0 : 1.0; }
-
-static inline uint32_t quant16(double a) /* a in [-1, 1] */
-{
-    double q = floor((a * 0.5 + 0.5) * 65535.0 + 0.5);
-    if (q < 0.0) q = 0.0;
-    if (q > 65535.0) q = 65535.0;
-    return (uint32_t)q;
-}
-
-uint32_t bt_oct_encode(bt_vec3 n)
-{
-    double l1 = fabs(n.x) + fabs(n.y) + fabs(n.z);
-    if (!(l1 > 0.0))
-        return 0;
-    double u = n.x / l1, w = n.y / l1;
-    if (n.z < 0.0) {
-        double fu = (1.0 - fabs(w)) * sign1(u);
-        double fw = (1.0 - fabs(u)) * sign1(w);
-        u = fu;
-        w = fw;
-    }
-    return (quant16(u) << 16) | quant16(w);
-}
-
-bt_vec3 bt_oct_decode(uint32_t bits)
-{
-    double u = (double)(bits >> 16) / 65535.0 * 2.0 - 1.0;
-    double w = (double)(bits & 0xffffu) / 65535.0 * 2.0 - 1.0;
-    double z = 1.0 - fabs(u) - fabs(w);
-    if (z < 0.0) {
-        double fu = (1.0 - fabs(w)) * sign1(u);
-        double fw = (1.0 - fabs(u)) * sign1(w);
-        u = fu;
-        w = fw;
-    }
-    return v3_norm(v3(u, w, z));
-}
 
 static bt_rect clip(const bt_zbuf *zb, bt_rect r)
 {

@@ -1,13 +1,19 @@
 /* zbuf.h - the per-pixel depth buffer every method renders into.
  *
  * One uint64_t per pixel, row-major, row 0 on top:
- *     high 32 bits: the float32 depth (distance from the eye to the sample,
- *                   paper 3.1), stored as its IEEE bit pattern.  Depths are
- *                   positive, so the bit patterns order like the floats;
- *     low 32 bits:  the sample's unit normal, octahedral-encoded (16+16 bits).
+ *     high 32 bits: the float32 square of the depth (the distance from the
+ *                   eye to the sample, paper 3.1) as its IEEE bit pattern.
+ *                   Squares are positive, so the bit patterns order like the
+ *                   depths, and the hot loop needs no square root;
+ *     low 32 bits:  where on the torus the sample is: its parameters
+ *                   (theta, phi) quantised to 16 bits each (bt_param_bits),
+ *                   theta in the high half.  Shading derives the point and
+ *                   the normal from them (paper 2.1) with two table look-ups.
  * "Keep the nearest" is then a single unsigned min, and equal depths are
- * broken by the normal bits: the result is the same whatever order samples,
- * tiles or workers arrive in.  BT_Z_EMPTY marks a pixel no sample reached.
+ * broken by the parameter bits: the result is the same whatever order
+ * samples, tiles or workers arrive in.  BT_Z_EMPTY marks a pixel no sample
+ * reached.  Per-pixel methods derive the bits from their hit point with
+ * bt_point_bits (view.h).
  *
  * The buffer does not own its memory: the server points it at shared memory,
  * the in-process path at the heap.
@@ -15,6 +21,7 @@
 #ifndef BT_ZBUF_H
 #define BT_ZBUF_H
 
+#include <math.h>
 #include <stdint.h>
 #include <string.h>
 #include "vec.h"
@@ -43,19 +50,22 @@ static inline bt_rect bt_rect_union(bt_rect a, bt_rect b)
     return r;
 }
 
-static inline uint64_t bt_z_pack(float depth, uint32_t normal_bits)
+/* depth: distance from the eye (> 0); param_bits: bt_param_bits(theta, phi) */
+static inline uint64_t bt_z_pack(float depth, uint32_t param_bits)
 {
+    float sq = depth * depth;
     uint32_t d;
-    memcpy(&d, &depth, sizeof d);
-    return ((uint64_t)d << 32) | normal_bits;
+    memcpy(&d, &sq, sizeof d);
+    return ((uint64_t)d << 32) | param_bits;
 }
 
+/* The depth (distance from the eye) of a non-empty entry. */
 static inline float bt_z_depth(uint64_t z)
 {
     uint32_t d = (uint32_t)(z >> 32);
-    float f;
-    memcpy(&f, &d, sizeof f);
-    return f;
+    float sq;
+    memcpy(&sq, &d, sizeof sq);
+    return sqrtf(sq);
 }
 
 /* Keep the nearer of what is there and z. */
@@ -65,9 +75,18 @@ static inline void bt_z_put(uint64_t *slot, uint64_t z)
         *slot = z;
 }
 
-/* Octahedral encoding of a unit vector into 16+16 bits (error ~1e-4 rad). */
-uint32_t bt_oct_encode(bt_vec3 n);
-bt_vec3 bt_oct_decode(uint32_t bits);
+/* Quantised angles: 2*pi maps to 65536 steps (about 1e-4 rad each). */
+#define BT_PARAM_STEPS 65536u
+#define BT_PARAM_SCALE (65536.0 / (2.0 * M_PI))
+static inline uint32_t bt_param_q(double angle)
+{
+    /* floor of the rounded step, wrapped; angles may be negative or >= 2 pi */
+    return (uint32_t)(int64_t)floor(angle * BT_PARAM_SCALE + 0.5) & 0xffffu;
+}
+static inline uint32_t bt_param_bits(double theta, double phi)
+{
+    return (bt_param_q(theta) << 16) | bt_param_q(phi);
+}
 
 /* Sets every pixel of the rectangle (clipped to the buffer) to BT_Z_EMPTY. */
 void bt_zbuf_clear(bt_zbuf *zb, bt_rect r);
