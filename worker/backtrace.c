@@ -64,14 +64,17 @@ static int iclamp(int a, int lo, int hi) { return a < lo ? lo : a > hi ? hi : a;
 void bt_backtrace_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
 {
     /* Cells of about CELL_PX on screen at the torus's distance, so that the
-     * per-cell bounds are tight and corner sharing overhead stays small. */
+     * per-cell bounds are tight and corner sharing overhead stays small; and
+     * at least 96 x 32, because the bounds loosen with a cell's angular size
+     * (measured: 7.1 samples per covered pixel at 640x480 with 46 x 18 cells,
+     * 5.7 with 96 x 32; unchanged at 1080p and above). */
     double dist = v3_len(v3_sub(v->c, v->eye));
     double near = fmax(dist - (v->R + v->r), 1e-3 * (v->R + v->r));
     double px_per_unit = v->focal / fmax(near, 0.5 * dist);
     double nt = 2.0 * M_PI * (v->R + v->r) * px_per_unit / CELL_PX;
     double np = 2.0 * M_PI * v->r * px_per_unit / CELL_PX;
-    *nu = (uint32_t)iclamp((int)ceil(fmin(nt, 1e6)), 8, BT_MAX_BASE_T);
-    *nv = (uint32_t)iclamp((int)ceil(fmin(np, 1e6)), 4, BT_MAX_BASE_P);
+    *nu = (uint32_t)iclamp((int)ceil(fmin(nt, 1e6)), 96, BT_MAX_BASE_T);
+    *nv = (uint32_t)iclamp((int)ceil(fmin(np, 1e6)), 32, BT_MAX_BASE_P);
 }
 
 /* Interval [lo, hi] helpers for the derivative bounds. */

@@ -96,8 +96,8 @@ static void fill_tables(void)
     tabs_ready = 1;
 }
 
-uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1, uint8_t *rgb,
-                  float *depth)
+uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
+                         uint8_t *rgb, float *depth)
 {
     fill_tables();
     const float inf = INFINITY;
@@ -112,22 +112,39 @@ uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1,
     const float lx = (float)(v->s.light.x - v->c.x), ly = (float)(v->s.light.y - v->c.y),
                 lz = (float)(v->s.light.z - v->c.z);
     uint64_t covered = 0;
-    if (y1 > v->height)
-        y1 = v->height;
-    for (uint32_t j = y0; j < y1; j++) {
+    bt_zbuf frame = {NULL, v->width, v->height};
+    region = bt_rect_clip(region, bt_zbuf_full(&frame));
+    live = bt_rect_clip(live, region);
+    for (int32_t j = region.y0; j < region.y1; j++) {
         const uint64_t *row = zb->px + (size_t)j * v->width;
         uint8_t *out = rgb + (size_t)j * v->width * 3;
         float *drow = depth ? depth + (size_t)j * v->width : NULL;
-        uint32_t i = 0;
-        while (i < v->width) {
-            /* background runs are most of a frame: clear them in bulk */
-            uint32_t e = i;
-            while (e < v->width && row[e] == BT_Z_EMPTY)
+        /* pixels outside `live` are background without a look at the buffer */
+        int32_t a = region.x0, b = region.x1;
+        if (j >= live.y0 && j < live.y1 && !bt_rect_is_empty(live)) {
+            a = live.x0;
+            b = live.x1;
+        } else {
+            a = b = region.x1;
+        }
+        memset(out + 3 * (size_t)region.x0, 0, 3 * (size_t)(a - region.x0));
+        memset(out + 3 * (size_t)b, 0, 3 * (size_t)(region.x1 - b));
+        if (drow) {
+            for (int32_t x = region.x0; x < a; x++)
+                drow[x] = inf;
+            for (int32_t x = b; x < region.x1; x++)
+                drow[x] = inf;
+        }
+        int32_t i = a;
+        while (i < b) {
+            /* background runs: clear them in bulk */
+            int32_t e = i;
+            while (e < b && row[e] == BT_Z_EMPTY)
                 e++;
             if (e > i) {
                 memset(out + 3 * (size_t)i, 0, 3 * (size_t)(e - i));
                 if (drow)
-                    for (uint32_t x = i; x < e; x++)
+                    for (int32_t x = i; x < e; x++)
                         drow[x] = inf;
                 i = e;
                 continue;
@@ -158,39 +175,81 @@ uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1,
     return covered;
 }
 
-int bt_render_frame(const bt_scene *s, const bt_limits *lim, bt_frame *out, char err[BT_ERR_LEN])
+uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1, uint8_t *rgb,
+                  float *depth)
+{
+    bt_rect rows = {0, (int32_t)y0, (int32_t)v->width, (int32_t)(y1 > v->height ? v->height : y1)};
+    return bt_shade_region(v, zb, rows, rows, rgb, depth);
+}
+
+void bt_renderer_init(bt_renderer *rd)
+{
+    memset(rd, 0, sizeof *rd);
+    rd->dirty = bt_rect_empty();
+    rd->shown = bt_rect_empty();
+}
+
+void bt_renderer_free(bt_renderer *rd)
+{
+    free(rd->zb.px);
+    bt_frame_free(&rd->frame);
+    bt_renderer_init(rd);
+}
+
+const bt_frame *bt_renderer_frame(bt_renderer *rd, const bt_scene *s, const bt_limits *lim,
+                                  char err[BT_ERR_LEN])
 {
     bt_view v;
-    memset(out, 0, sizeof *out);
     if (bt_view_init(&v, s, lim, err) != 0)
-        return -1;
+        return NULL;
     size_t n = (size_t)v.width * v.height;
-    bt_zbuf zb = {malloc(n * sizeof(uint64_t)), v.width, v.height};
-    out->rgb = malloc(n * 3);
-    out->depth = malloc(n * sizeof(float));
-    if (!zb.px || !out->rgb || !out->depth) {
-        free(zb.px);
-        bt_frame_free(out);
-        if (err)
-            snprintf(err, BT_ERR_LEN, "out of memory for a %ux%u frame", v.width, v.height);
-        return -1;
+    if (rd->zb.width != v.width || rd->zb.height != v.height) {
+        /* new size: fresh buffers, all background */
+        bt_renderer_free(rd);
+        rd->zb.px = malloc(n * sizeof(uint64_t));
+        rd->frame.rgb = malloc(n * 3);
+        rd->frame.depth = malloc(n * sizeof(float));
+        if (!rd->zb.px || !rd->frame.rgb || !rd->frame.depth) {
+            bt_renderer_free(rd);
+            if (err)
+                snprintf(err, BT_ERR_LEN, "out of memory for a %ux%u frame", v.width, v.height);
+            return NULL;
+        }
+        rd->zb.width = rd->frame.width = v.width;
+        rd->zb.height = rd->frame.height = v.height;
+        bt_zbuf_clear(&rd->zb, bt_zbuf_full(&rd->zb));
+        rd->shown = bt_zbuf_full(&rd->zb); /* every output pixel needs writing once */
+    } else {
+        bt_zbuf_clear(&rd->zb, rd->dirty); /* only what the last frame wrote */
     }
-    out->width = v.width;
-    out->height = v.height;
-    bt_stats_init(&out->stats);
-    bt_zbuf_clear(&zb, bt_zbuf_full(&zb));
-
+    bt_stats *st = &rd->frame.stats;
+    bt_stats_init(st);
     bt_tile t = {0, 0, 0, 0};
     bt_domain(&v, &t.u1, &t.v1);
-    if (bt_render_tile(&v, &t, &zb, &out->stats, err) != 0) {
-        free(zb.px);
-        bt_frame_free(out);
+    int rc = bt_render_tile(&v, &t, &rd->zb, st, err);
+    rd->dirty = st->bbox;
+    if (rc != 0)
+        return NULL;
+    /* Rewrite what the last frame showed and what this one covers. */
+    double t0 = bt_now_ms();
+    st->covered = bt_shade_region(&v, &rd->zb, bt_rect_union(rd->shown, st->bbox), st->bbox,
+                                  rd->frame.rgb, rd->frame.depth);
+    st->shade_ms = bt_now_ms() - t0;
+    rd->shown = st->bbox;
+    return &rd->frame;
+}
+
+int bt_render_frame(const bt_scene *s, const bt_limits *lim, bt_frame *out, char err[BT_ERR_LEN])
+{
+    bt_renderer rd;
+    bt_renderer_init(&rd);
+    memset(out, 0, sizeof *out);
+    if (!bt_renderer_frame(&rd, s, lim, err)) {
+        bt_renderer_free(&rd);
         return -1;
     }
-    double t0 = bt_now_ms();
-    out->stats.covered = bt_shade(&v, &zb, 0, v.height, out->rgb, out->depth);
-    out->stats.shade_ms = bt_now_ms() - t0;
-    free(zb.px);
+    *out = rd.frame; /* hand the buffers over */
+    free(rd.zb.px);
     return 0;
 }
 

@@ -60,6 +60,13 @@ int bt_render_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st
 uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1, uint8_t *rgb,
                   float *depth);
 
+/* The same for the pixels of `region`, reading the buffer only inside `live`
+ * (a rectangle holding every written pixel, e.g. the union of the tiles'
+ * stats.bbox); the rest of region is written as background.  bt_shade is
+ * this over whole rows. */
+uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
+                         uint8_t *rgb, float *depth);
+
 /* A whole frame in this process: the in-process path of btclient. */
 typedef struct bt_frame {
     uint32_t width, height;
@@ -72,6 +79,22 @@ typedef struct bt_frame {
  * success the caller frees with bt_frame_free. */
 int bt_render_frame(const bt_scene *s, const bt_limits *lim, bt_frame *out, char err[BT_ERR_LEN]);
 void bt_frame_free(bt_frame *f);
+
+/* A renderer that keeps its buffers between frames of the same size, and
+ * clears and reshades only the rectangles the frames touched: what a
+ * real-time loop, `btclient --repeat` and the benchmark use. */
+typedef struct bt_renderer {
+    bt_zbuf zb;
+    bt_frame frame;  /* the last frame; valid until the next call */
+    bt_rect dirty;   /* pixels of zb the last frame wrote */
+    bt_rect shown;   /* pixels of frame the last frame painted non-background */
+} bt_renderer;
+
+void bt_renderer_init(bt_renderer *rd);
+void bt_renderer_free(bt_renderer *rd);
+/* Renders s; returns the renderer's frame, or NULL with err set. */
+const bt_frame *bt_renderer_frame(bt_renderer *rd, const bt_scene *s, const bt_limits *lim,
+                                  char err[BT_ERR_LEN]);
 
 /* Milliseconds on the monotonic clock. */
 double bt_now_ms(void);

@@ -3,18 +3,9 @@
 
 #include <math.h>
 
-static bt_rect clip(const bt_zbuf *zb, bt_rect r)
-{
-    if (r.x0 < 0) r.x0 = 0;
-    if (r.y0 < 0) r.y0 = 0;
-    if (r.x1 > (int32_t)zb->width) r.x1 = (int32_t)zb->width;
-    if (r.y1 > (int32_t)zb->height) r.y1 = (int32_t)zb->height;
-    return r;
-}
-
 void bt_zbuf_clear(bt_zbuf *zb, bt_rect r)
 {
-    r = clip(zb, r);
+    r = bt_rect_clip(r, bt_zbuf_full(zb));
     if (bt_rect_is_empty(r))
         return;
     for (int32_t y = r.y0; y < r.y1; y++) {
@@ -26,7 +17,7 @@ void bt_zbuf_clear(bt_zbuf *zb, bt_rect r)
 
 void bt_zbuf_merge(bt_zbuf *dst, const bt_zbuf *src, bt_rect r)
 {
-    r = clip(dst, r);
+    r = bt_rect_clip(r, bt_zbuf_full(dst));
     if (bt_rect_is_empty(r))
         return;
     for (int32_t y = r.y0; y < r.y1; y++) {

@@ -51,6 +51,18 @@ static inline bt_rect bt_rect_union(bt_rect a, bt_rect b)
 }
 
 /* depth: distance from the eye (> 0); param_bits: bt_param_bits(theta, phi) */
+/* r clipped to c. */
+static inline bt_rect bt_rect_clip(bt_rect r, bt_rect c)
+{
+    if (r.x0 < c.x0) r.x0 = c.x0;
+    if (r.y0 < c.y0) r.y0 = c.y0;
+    if (r.x1 > c.x1) r.x1 = c.x1;
+    if (r.y1 > c.y1) r.y1 = c.y1;
+    if (r.x1 < r.x0) r.x1 = r.x0;
+    if (r.y1 < r.y0) r.y1 = r.y0;
+    return r;
+}
+
 static inline uint64_t bt_z_pack(float depth, uint32_t param_bits)
 {
     float sq = depth * depth;
