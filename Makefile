@@ -120,6 +120,8 @@ test: all $(UNIT_BINS) $(INTEG_BINS)
 	@BT_BIN=$(abspath $(BIN)) scripts/run-tests.sh $(UNIT_BINS) $(INTEG_BINS)
 
 sanitize:
+	LSAN_OPTIONS=suppressions=$(abspath tests/lsan.supp) \
+	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	$(MAKE) BUILD=build/san BIN=build/san/bin OPT=-O1 \
 	    SAN="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" test
 

@@ -1,4 +1,396 @@
-/* PLACEHOLDER: replaced by the real command line. */
-#include "worker/render.h"
+/* btclient.c - render a torus in this process or on a btserver, and write it.
+ *
+ * main() parses (client/cli.c), opens a connection if --host was given, and
+ * then works with a frame source: render_one() is the only place that knows
+ * whether a frame comes from bt_render_frame or from a bt_conn, so timing,
+ * statistics and the image writer are the same on both paths.
+ */
+#include <errno.h>
+#include <limits.h>
+#include <signal.h>
 #include <stdio.h>
-int main(void) { bt_scene s; bt_frame f; char err[BT_ERR_LEN]; bt_scene_default(&s); if (bt_render_frame(&s, NULL, &f, err)) { fprintf(stderr, "%s\n", err); return 1; } bt_frame_free(&f); return 0; }
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "client/cli.h"
+#include "client/image.h"
+#include "client/net.h"
+#include "worker/render.h"
+
+static const char *prog = "btclient";
+
+static void say(const char *fmt, const char *msg)
+{
+    fprintf(stderr, "%s: ", prog);
+    fprintf(stderr, fmt, msg);
+    fputc('\n', stderr);
+}
+
+/* ---- the frame source ----------------------------------------------------- */
+
+/* Where frames come from.  conn == NULL: this process. */
+typedef struct source {
+    bt_conn *conn;
+    unsigned want; /* BT_WANT_* for remote renders */
+} source;
+
+/* What one render reports besides the frame. */
+typedef struct render_info {
+    double ms;            /* wall time of the call: render time, or round-trip latency */
+    bt_remote_stats rs;   /* remote only, with BT_WANT_STATS */
+} render_info;
+
+/* Renders scene s, or the server's current scene when s is NULL, into *f
+ * (caller frees with bt_frame_free).  Returns 0, or -1 with err set. */
+static int render_one(const source *src, const bt_scene *s, bt_frame *f, render_info *info,
+                      char err[BT_ERR_LEN])
+{
+    memset(&info->rs, 0, sizeof info->rs);
+    double t0 = bt_now_ms();
+    int rc;
+    if (!src->conn)
+        rc = bt_render_frame(s, NULL, f, err);
+    else if (s)
+        rc = bt_conn_render(src->conn, s, src->want, f, &info->rs, err);
+    else
+        rc = bt_conn_render_current(src->conn, src->want, f, &info->rs, err);
+    info->ms = bt_now_ms() - t0;
+    return rc;
+}
+
+/* ---- writing -------------------------------------------------------------- */
+
+/* Writes f to path through a temporary file in the same directory and
+ * rename(): a reader (a display following --watch) sees the old file or the
+ * new one, never half of one.  The temporary name keeps the extension, since
+ * the writer picks the format from it. */
+static int write_frame(const char *path, const bt_frame *f, char err[BT_ERR_LEN])
+{
+    const char *slash = strrchr(path, '/');
+    const char *base = slash ? slash + 1 : path;
+    const char *dot = strrchr(base, '.');
+    if (!dot || dot == base)
+        dot = base + strlen(base);
+    char tmp[PATH_MAX];
+    int n = snprintf(tmp, sizeof tmp, "%.*s.%.*s.tmp-%ld%s", (int)(base - path), path,
+                     (int)(dot - base), base, (long)getpid(), dot);
+    if (n < 0 || (size_t)n >= sizeof tmp) {
+        snprintf(err, BT_ERR_LEN, "%s: path too long", path);
+        return -1;
+    }
+    char msg[BT_ERR_LEN];
+    if (bt_image_write(tmp, f->width, f->height, f->rgb, f->depth, msg) != 0) {
+        snprintf(err, BT_ERR_LEN, "cannot write %.100s: %.140s", path, msg);
+        unlink(tmp);
+        return -1;
+    }
+    if (rename(tmp, path) != 0) {
+        /* the temporary name adds nothing a user can act on */
+        snprintf(err, BT_ERR_LEN, "rename onto %.200s: %s", path, strerror(errno));
+        unlink(tmp);
+        return -1;
+    }
+    return 0;
+}
+
+/* ---- reporting ------------------------------------------------------------ */
+
+static void print_stats(const source *src, const bt_frame *f, const render_info *info)
+{
+    if (!src->conn) {
+        const bt_stats *st = &f->stats;
+        printf("samples          %llu\n", (unsigned long long)st->samples);
+        printf("written          %llu\n", (unsigned long long)st->written);
+        printf("cells            %llu\n", (unsigned long long)st->cells);
+        printf("covered          %llu\n", (unsigned long long)st->covered);
+        printf("samples/covered  %.3f\n", st->covered ? (double)st->samples / st->covered : 0.0);
+        printf("sample_ms        %.3f\n", st->sample_ms);
+        printf("shade_ms         %.3f\n", st->shade_ms);
+        printf("frame_ms         %.3f\n", info->ms);
+    } else {
+        const bt_remote_stats *rs = &info->rs;
+        printf("samples          %llu\n", (unsigned long long)rs->samples);
+        printf("covered          %llu\n", (unsigned long long)rs->covered);
+        printf("samples/covered  %.3f\n", rs->covered ? (double)rs->samples / rs->covered : 0.0);
+        printf("tiles            %u\n", rs->tiles);
+        printf("workers          %u\n", rs->workers);
+        printf("generation       %u\n", rs->generation);
+        printf("dispatch_ms      %.3f\n", rs->dispatch_ms);
+        printf("render_ms        %.3f\n", rs->render_ms);
+        printf("merge_ms         %.3f\n", rs->merge_ms);
+        printf("shade_ms         %.3f\n", rs->shade_ms);
+        printf("server_total_ms  %.3f\n", rs->total_ms);
+        printf("latency_ms       %.3f\n", info->ms);
+    }
+}
+
+static int cmp_double(const void *a, const void *b)
+{
+    double x = *(const double *)a, y = *(const double *)b;
+    return (x > y) - (x < y);
+}
+
+/* Nearest-rank percentile of sorted t[0..n). */
+static double percentile(const double *t, unsigned n, double p)
+{
+    double rank = p / 100.0 * n;
+    unsigned k = (unsigned)rank;
+    if ((double)k < rank)
+        k++;
+    return t[k ? k - 1 : 0];
+}
+
+static void print_repeat(const source *src, double *t, unsigned n, double wall_ms)
+{
+    qsort(t, n, sizeof *t, cmp_double);
+    double median = n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
+    printf("%s x %u: min %.3f ms, median %.3f ms, max %.3f ms\n",
+           src->conn ? "remote render" : "render", n, t[0], median, t[n - 1]);
+    if (src->conn)
+        printf("latency p50 %.3f ms, p99 %.3f ms, %.1f frames/s\n", percentile(t, n, 50),
+               percentile(t, n, 99), wall_ms > 0 ? n * 1e3 / wall_ms : 0.0);
+}
+
+/* ---- commands ------------------------------------------------------------- */
+
+/* Validation is bt_scene_validate's: its message names the field, and we add
+ * the flag that sets it. */
+static int check_scene(const bt_scene *s, int remote)
+{
+    char err[BT_ERR_LEN];
+    /* A server sets its own size caps (--max-pixels): leave those to it. */
+    bt_limits open = {UINT32_MAX, UINT32_MAX, UINT64_MAX};
+    if (bt_scene_validate(s, remote ? &open : NULL, err) == 0)
+        return 0;
+    const char *flag = bt_cli_flag_for(err);
+    fprintf(stderr, "%s: invalid scene%s%s%s: %s\n", prog, flag ? " (" : "", flag ? flag : "",
+            flag ? ")" : "", err);
+    return -1;
+}
+
+static int cmd_render(const bt_cli *cli, const source *src)
+{
+    char err[BT_ERR_LEN];
+    const bt_scene *s = cli->current ? NULL : &cli->scene;
+    if (s && check_scene(s, src->conn != NULL) != 0)
+        return BT_EXIT_USAGE;
+
+    double *times = malloc(sizeof *times * cli->repeat);
+    if (!times) {
+        say("%s", "out of memory");
+        return BT_EXIT_RUNTIME;
+    }
+    int progress = cli->repeat > 1 && isatty(STDERR_FILENO);
+    double last_progress = 0.0;
+    bt_frame f = {0};
+    render_info info;
+    double t0 = bt_now_ms();
+    for (unsigned i = 0; i < cli->repeat; i++) {
+        bt_frame_free(&f);
+        if (render_one(src, s, &f, &info, err) != 0) {
+            if (progress)
+                fputc('\n', stderr);
+            say("render failed: %s", err);
+            free(times);
+            return BT_EXIT_RUNTIME;
+        }
+        times[i] = info.ms;
+        double now = bt_now_ms();
+        if (progress && (now - last_progress > 100.0 || i + 1 == cli->repeat)) {
+            fprintf(stderr, "\r%u/%u frames, last %.2f ms", i + 1, cli->repeat, info.ms);
+            last_progress = now;
+        }
+    }
+    double wall = bt_now_ms() - t0;
+    if (progress)
+        fputc('\n', stderr);
+
+    int rc = BT_EXIT_OK;
+    if (write_frame(cli->out, &f, err) != 0) {
+        say("%s", err);
+        rc = BT_EXIT_RUNTIME;
+    }
+    if (cli->stats)
+        print_stats(src, &f, &info);
+    if (cli->repeat > 1)
+        print_repeat(src, times, cli->repeat, wall);
+    bt_frame_free(&f);
+    free(times);
+    return rc;
+}
+
+static volatile sig_atomic_t stop_requested;
+
+static void on_stop(int sig)
+{
+    (void)sig;
+    stop_requested = 1;
+}
+
+/* --watch: one render per scene generation.  The wait is held by the server
+ * (no polling); it is bounded only so a signal that lands between two calls
+ * is noticed within a second. */
+static int cmd_watch(const bt_cli *cli, const source *src)
+{
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_stop;
+    sigemptyset(&sa.sa_mask);
+    sa.sa_flags = 0; /* no SA_RESTART; the network client retries on EINTR anyway, which
+                        is why the wait below is bounded */
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+
+    int chunk = 1000;
+    if (cli->timeout_ms > 0 && cli->timeout_ms < 2 * chunk)
+        chunk = cli->timeout_ms / 2 > 0 ? cli->timeout_ms / 2 : 1;
+
+    char err[BT_ERR_LEN];
+    uint32_t known = 0;
+    int have = 0;
+    while (!stop_requested) {
+        if (have) {
+            uint32_t gen;
+            int w = bt_conn_wait_scene(src->conn, known, chunk, &gen, err);
+            if (stop_requested)
+                break;
+            if (w < 0) {
+                say("watch: %s", err);
+                return BT_EXIT_RUNTIME;
+            }
+            if (w == 0)
+                continue;
+        }
+        bt_frame f = {0};
+        render_info info;
+        if (render_one(src, NULL, &f, &info, err) != 0) {
+            if (stop_requested)
+                break;
+            say("watch: render failed: %s", err);
+            return BT_EXIT_RUNTIME;
+        }
+        int wrc = write_frame(cli->out, &f, err);
+        bt_frame_free(&f);
+        if (wrc != 0) {
+            say("watch: %s", err);
+            return BT_EXIT_RUNTIME;
+        }
+        /* The frame's own generation, not the one the wait reported: a change
+         * that raced the render is then still waited for, not skipped. */
+        known = info.rs.generation;
+        have = 1;
+        printf("generation %u: wrote %s (%.1f ms)\n", known, cli->out, info.ms);
+        fflush(stdout);
+    }
+    fprintf(stderr, "%s: watch stopped\n", prog);
+    return BT_EXIT_OK;
+}
+
+static int cmd_scene_set(const bt_cli *cli, bt_conn *c)
+{
+    char err[BT_ERR_LEN];
+    bt_scene s;
+    uint32_t gen;
+    /* Only the given fields change: a panel may own the others. */
+    if (bt_conn_get_scene(c, &s, &gen, err) != 0) {
+        say("scene get: %s", err);
+        return BT_EXIT_RUNTIME;
+    }
+    bt_cli_apply(&s, &cli->scene, cli->scene_mask);
+    if (check_scene(&s, 1) != 0)
+        return BT_EXIT_USAGE;
+    if (bt_conn_set_scene(c, &s, &gen, err) != 0) {
+        say("scene set: %s", err);
+        return BT_EXIT_RUNTIME;
+    }
+    printf("scene set: generation %u\n", gen);
+    return BT_EXIT_OK;
+}
+
+static int cmd_server(const bt_cli *cli, bt_conn *c)
+{
+    char err[BT_ERR_LEN];
+    switch (cli->cmd) {
+    case BT_CMD_PING: {
+        double t0 = bt_now_ms();
+        if (bt_conn_ping(c, err) != 0) {
+            say("ping: %s", err);
+            return BT_EXIT_RUNTIME;
+        }
+        printf("pong from %s in %.3f ms\n", cli->host, bt_now_ms() - t0);
+        return BT_EXIT_OK;
+    }
+    case BT_CMD_STATS: {
+        char text[8192];
+        if (bt_conn_stats(c, text, sizeof text, err) != 0) {
+            say("stats: %s", err);
+            return BT_EXIT_RUNTIME;
+        }
+        size_t n = strlen(text);
+        fputs(text, stdout);
+        if (n && text[n - 1] != '\n')
+            fputc('\n', stdout);
+        return BT_EXIT_OK;
+    }
+    case BT_CMD_SCENE_GET: {
+        bt_scene s;
+        uint32_t gen;
+        if (bt_conn_get_scene(c, &s, &gen, err) != 0) {
+            say("scene get: %s", err);
+            return BT_EXIT_RUNTIME;
+        }
+        /* stdout carries only the flags, so it can be pasted or piped back */
+        fprintf(stderr, "# generation %u\n", gen);
+        bt_cli_print_scene(stdout, &s);
+        return BT_EXIT_OK;
+    }
+    case BT_CMD_SCENE_SET:
+        return cmd_scene_set(cli, c);
+    default:
+        return BT_EXIT_USAGE;
+    }
+}
+
+int main(int argc, char **argv)
+{
+    char err[BT_ERR_LEN];
+    bt_cli cli;
+    if (bt_cli_parse(argc, argv, &cli, err) != 0) {
+        fprintf(stderr, "%s: %s\n", prog, err);
+        fprintf(stderr, "%s: try '%s --help'\n", prog, prog);
+        return BT_EXIT_USAGE;
+    }
+    if (cli.help) {
+        bt_cli_help(stdout, prog);
+        return BT_EXIT_OK;
+    }
+    if (cli.version) {
+        printf("%s %s (OpenImageIO %s)\n", prog, BT_CLIENT_VERSION, bt_image_library_version());
+        return BT_EXIT_OK;
+    }
+
+    source src = {NULL, 0};
+    if (cli.host) {
+        src.conn = bt_conn_open(cli.host, cli.timeout_ms, err);
+        if (!src.conn) {
+            fprintf(stderr, "%s: %s: %s\n", prog, cli.host, err);
+            return BT_EXIT_RUNTIME;
+        }
+        if (cli.depth)
+            src.want |= BT_WANT_DEPTH;
+        if (cli.stats || cli.watch)
+            src.want |= BT_WANT_STATS;
+    }
+
+    int rc;
+    if (cli.cmd != BT_CMD_RENDER)
+        rc = cmd_server(&cli, src.conn);
+    else if (cli.watch)
+        rc = cmd_watch(&cli, &src);
+    else
+        rc = cmd_render(&cli, &src);
+    if (src.conn)
+        bt_conn_close(src.conn);
+    return rc;
+}

@@ -135,41 +135,51 @@ uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt
             for (int32_t x = b; x < region.x1; x++)
                 drow[x] = inf;
         }
-        int32_t i = a;
-        while (i < b) {
-            /* background runs: clear them in bulk */
-            int32_t e = i;
-            while (e < b && row[e] == BT_Z_EMPTY)
-                e++;
-            if (e > i) {
-                memset(out + 3 * (size_t)i, 0, 3 * (size_t)(e - i));
-                if (drow)
-                    for (int32_t x = i; x < e; x++)
-                        drow[x] = inf;
-                i = e;
-                continue;
+        /* The live span in chunks: gather the table values (scalar), then
+         * the arithmetic over plain arrays (the compiler vectorises it),
+         * then the bytes.  Empty pixels ride along and come out black. */
+        enum { CH = 64 };
+        for (int32_t c0 = a; c0 < b; c0 += CH) {
+            int n = b - c0 < CH ? b - c0 : CH;
+            float tct[CH], tst[CH], tcp[CH], tsp[CH], d2[CH], kk[CH];
+            int32_t hit[CH];
+            for (int q = 0; q < n; q++) {
+                uint64_t z = row[c0 + q];
+                int h = z != BT_Z_EMPTY;
+                uint32_t tq = (uint32_t)(z >> 16) & 0xffffu, pq = (uint32_t)z & 0xffffu;
+                uint32_t dbits = (uint32_t)(z >> 32);
+                hit[q] = h;
+                covered += (uint64_t)h;
+                tct[q] = cos_tab[tq];
+                tst[q] = sin_tab[tq];
+                tcp[q] = cos_tab[pq];
+                tsp[q] = sin_tab[pq];
+                memcpy(&d2[q], &dbits, sizeof dbits);
             }
-            uint64_t z = row[i];
-            covered++;
+            for (int q = 0; q < n; q++) {
+                /* paper 2.1: n = u cos phi + b3 sin phi, x = u (R + r cos phi) + b3 r sin phi */
+                float ct = tct[q], st = tst[q], cp = tcp[q], sp = tsp[q];
+                float ux = b1x * ct + b2x * st, uy = b1y * ct + b2y * st, uz = b1z * ct + b2z * st;
+                float nx = ux * cp + b3x * sp, ny = uy * cp + b3y * sp, nz = uz * cp + b3z * sp;
+                float rc = R + r * cp, rs = r * sp;
+                float px = ux * rc + b3x * rs, py = uy * rc + b3y * rs, pz = uz * rc + b3z * rs;
+                float Lx = lx - px, Ly = ly - py, Lz = lz - pz;
+                float k = (nx * Lx + ny * Ly + nz * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
+                /* shade the side that faces the eye */
+                float away = nx * (px - ex) + ny * (py - ey) + nz * (pz - ez);
+                k = away > 0.0f ? -k : k;
+                k = k > 0.0f ? k : 0.0f;
+                kk[q] = hit[q] ? k : 0.0f;
+                d2[q] = hit[q] ? sqrtf(d2[q]) : inf;
+            }
+            uint8_t *o = out + 3 * (size_t)c0;
+            for (int q = 0; q < n; q++) {
+                o[3 * q] = (uint8_t)(cr * kk[q] + 0.5f);
+                o[3 * q + 1] = (uint8_t)(cg * kk[q] + 0.5f);
+                o[3 * q + 2] = (uint8_t)(cb * kk[q] + 0.5f);
+            }
             if (drow)
-                drow[i] = bt_z_depth(z);
-            /* paper 2.1: n = u cos phi + b3 sin phi, x = u (R + r cos phi) + b3 r sin phi */
-            uint32_t tq = (uint32_t)(z >> 16) & 0xffffu, pq = (uint32_t)z & 0xffffu;
-            float ct = cos_tab[tq], st = sin_tab[tq], cp = cos_tab[pq], sp = sin_tab[pq];
-            float ux = b1x * ct + b2x * st, uy = b1y * ct + b2y * st, uz = b1z * ct + b2z * st;
-            float nx = ux * cp + b3x * sp, ny = uy * cp + b3y * sp, nz = uz * cp + b3z * sp;
-            float rc = R + r * cp, rs = r * sp;
-            float px = ux * rc + b3x * rs, py = uy * rc + b3y * rs, pz = uz * rc + b3z * rs;
-            float Lx = lx - px, Ly = ly - py, Lz = lz - pz;
-            float k = (nx * Lx + ny * Ly + nz * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
-            /* shade the side that faces the eye */
-            float away = nx * (px - ex) + ny * (py - ey) + nz * (pz - ez);
-            k = away > 0.0f ? -k : k;
-            k = k > 0.0f ? k : 0.0f;
-            out[3 * i] = (uint8_t)(cr * k + 0.5f);
-            out[3 * i + 1] = (uint8_t)(cg * k + 0.5f);
-            out[3 * i + 2] = (uint8_t)(cb * k + 0.5f);
-            i++;
+                memcpy(drow + c0, d2, (size_t)n * sizeof(float));
         }
     }
     return covered;

@@ -1,0 +1,551 @@
+/* cli.c - btclient's flags: one table parses them, checks where they may go,
+ * and writes the help text. */
+#include "client/cli.h"
+
+#include <ctype.h>
+#include <errno.h>
+#include <limits.h>
+#include <math.h>
+#include <stddef.h>
+#include <stdarg.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "client/image.h"
+
+static int fail(char *err, const char *fmt, ...)
+{
+    if (err) {
+        va_list ap;
+        va_start(ap, fmt);
+        vsnprintf(err, BT_ERR_LEN, fmt, ap);
+        va_end(ap);
+    }
+    return -1;
+}
+
+/* ---- strict number parsing ------------------------------------------------
+ * strtod and strtoul are lenient in ways a command line must not be: they skip
+ * leading blanks, accept "inf" and "nan", and strtoul silently wraps "-1".
+ * These wrappers take exactly one number starting at s and report where it
+ * ended; the caller decides what may follow. */
+
+static int take_double(const char *s, double *out, const char **end)
+{
+    if (!*s || isspace((unsigned char)*s))
+        return -1;
+    char *e;
+    errno = 0;
+    double d = strtod(s, &e);
+    if (e == s || errno == ERANGE || !isfinite(d))
+        return -1;
+    *out = d;
+    *end = e;
+    return 0;
+}
+
+static int take_uint(const char *s, unsigned long max, unsigned long *out, const char **end)
+{
+    if (!isdigit((unsigned char)*s)) /* no sign, no blank, no empty */
+        return -1;
+    char *e;
+    errno = 0;
+    unsigned long u = strtoul(s, &e, 10);
+    if (e == s || errno == ERANGE || u > max)
+        return -1;
+    *out = u;
+    *end = e;
+    return 0;
+}
+
+/* n numbers separated by commas, nothing else. */
+static int parse_doubles(const char *s, double *out, int n)
+{
+    for (int i = 0; i < n; i++) {
+        const char *e;
+        if (take_double(s, &out[i], &e) != 0)
+            return -1;
+        if (i + 1 < n) {
+            if (*e != ',')
+                return -1;
+            s = e + 1;
+        } else if (*e != '\0') {
+            return -1;
+        }
+    }
+    return 0;
+}
+
+static int parse_vec(const char *flag, const char *v, bt_vec3 *out, char *err)
+{
+    double d[3];
+    if (parse_doubles(v, d, 3) != 0)
+        return fail(err, "%s: expected X,Y,Z (three finite numbers separated by commas), got '%s'",
+                    flag, v);
+    *out = v3(d[0], d[1], d[2]);
+    return 0;
+}
+
+/* ---- one handler per flag ------------------------------------------------- */
+
+typedef int (*set_fn)(bt_cli *c, const char *flag, const char *v, char *err);
+
+static int set_size(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    unsigned long w, h;
+    const char *e;
+    if (take_uint(v, UINT32_MAX, &w, &e) != 0 || *e != 'x' ||
+        take_uint(e + 1, UINT32_MAX, &h, &e) != 0 || *e != '\0')
+        return fail(err, "%s: expected WIDTHxHEIGHT in pixels (e.g. 1280x720), got '%s'", flag, v);
+    c->scene.cam.width = (uint32_t)w;
+    c->scene.cam.height = (uint32_t)h;
+    return 0;
+}
+
+static int set_eye(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.cam.eye, err); }
+static int set_target(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.cam.target, err); }
+static int set_up(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.cam.up, err); }
+static int set_center(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.torus.center, err); }
+static int set_axis(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.torus.axis, err); }
+static int set_light(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.light, err); }
+
+static int set_fov(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    if (parse_doubles(v, &c->scene.cam.fov_deg, 1) != 0)
+        return fail(err, "%s: expected a number of degrees, got '%s'", flag, v);
+    return 0;
+}
+
+static int set_torus(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    double d[2];
+    if (parse_doubles(v, d, 2) != 0)
+        return fail(err, "%s: expected R,r (major and minor radius), got '%s'", flag, v);
+    c->scene.torus.R = d[0];
+    c->scene.torus.r = d[1];
+    return 0;
+}
+
+static int set_color(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    const char *s = v;
+    for (int i = 0; i < 3; i++) {
+        unsigned long u;
+        const char *e;
+        if (take_uint(s, 255, &u, &e) != 0 || *e != (i < 2 ? ',' : '\0'))
+            return fail(err, "%s: expected R,G,B (three integers 0..255), got '%s'", flag, v);
+        c->scene.torus.color[i] = (uint8_t)u;
+        s = e + 1;
+    }
+    return 0;
+}
+
+static int set_method(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    if (bt_method_parse(v, &c->scene.method) != 0)
+        return fail(err, "%s: unknown method '%s' (backtrace, paper, analytic, march)", flag, v);
+    return 0;
+}
+
+static int set_policy(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    if (bt_policy_parse(v, &c->scene.policy) != 0)
+        return fail(err, "%s: unknown policy '%s' (depth, center, first)", flag, v);
+    return 0;
+}
+
+static int set_out(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    char msg[BT_ERR_LEN];
+    if (bt_image_check_path(v, msg) != 0)
+        return fail(err, "%s: %s", flag, msg);
+    c->out = v;
+    return 0;
+}
+
+static int set_repeat(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    unsigned long u;
+    const char *e;
+    if (take_uint(v, BT_CLI_MAX_REPEAT, &u, &e) != 0 || *e || u == 0)
+        return fail(err, "%s: expected a count in 1..%u, got '%s'", flag, BT_CLI_MAX_REPEAT, v);
+    c->repeat = (unsigned)u;
+    return 0;
+}
+
+static int set_timeout(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    unsigned long u;
+    const char *e;
+    if (take_uint(v, INT_MAX, &u, &e) != 0 || *e)
+        return fail(err, "%s: expected milliseconds in 0..%d (0: no limit), got '%s'", flag,
+                    INT_MAX, v);
+    c->timeout_ms = (int)u;
+    return 0;
+}
+
+static int set_host(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    if (!*v)
+        return fail(err, "%s: expected HOST or HOST:PORT, got an empty string", flag);
+    c->host = v;
+    return 0;
+}
+
+/* ---- the table ------------------------------------------------------------ */
+
+/* Where a flag may appear. */
+#define WHERE_SCENE  0x1u /* renders from flags, and scene set */
+#define WHERE_RENDER 0x2u /* any render (flags, --current, --watch) */
+#define WHERE_HOST   0x4u /* needs --host */
+#define WHERE_ANY    0x8u
+
+typedef enum section { SEC_SCENE, SEC_OUTPUT, SEC_SERVER, SEC_OTHER, SEC_COUNT } section;
+static const char *const section_title[SEC_COUNT] = {
+    "Scene (defaults: the paper's figure 4.3)", "Output", "Server", "Other"};
+
+typedef struct opt {
+    const char *name;  /* long form */
+    const char *alias; /* short form or NULL */
+    const char *arg;   /* value's name in the help; NULL for a switch */
+    set_fn set;        /* NULL for a switch */
+    size_t sw;         /* switch: offsetof the int it sets in bt_cli */
+    unsigned mask;     /* BT_SF_* for scene flags */
+    unsigned where;
+    section sec;
+    const char *help;
+} opt;
+
+#define SW(field) NULL, offsetof(bt_cli, field)
+
+static const opt opts[] = {
+    {"--size", NULL, "WxH", set_size, 0, BT_SF_SIZE, WHERE_SCENE, SEC_SCENE, "image size in pixels"},
+    {"--eye", NULL, "X,Y,Z", set_eye, 0, BT_SF_EYE, WHERE_SCENE, SEC_SCENE, "camera position (the focus)"},
+    {"--target", NULL, "X,Y,Z", set_target, 0, BT_SF_TARGET, WHERE_SCENE, SEC_SCENE, "point the camera looks at"},
+    {"--up", NULL, "X,Y,Z", set_up, 0, BT_SF_UP, WHERE_SCENE, SEC_SCENE, "camera up vector, not parallel to the view"},
+    {"--fov", NULL, "DEG", set_fov, 0, BT_SF_FOV, WHERE_SCENE, SEC_SCENE, "vertical field of view in degrees, in (0, 180)"},
+    {"--torus", NULL, "R,r", set_torus, 0, BT_SF_TORUS, WHERE_SCENE, SEC_SCENE, "major and minor radius, both > 0"},
+    {"--center", NULL, "X,Y,Z", set_center, 0, BT_SF_CENTER, WHERE_SCENE, SEC_SCENE, "centre of the torus"},
+    {"--axis", NULL, "X,Y,Z", set_axis, 0, BT_SF_AXIS, WHERE_SCENE, SEC_SCENE, "axis of the torus (any length but zero)"},
+    {"--light", NULL, "X,Y,Z", set_light, 0, BT_SF_LIGHT, WHERE_SCENE, SEC_SCENE, "point light position (Lambert shading)"},
+    {"--color", NULL, "R,G,B", set_color, 0, BT_SF_COLOR, WHERE_SCENE, SEC_SCENE, "surface colour, integers 0..255"},
+    {"--method", NULL, "NAME", set_method, 0, BT_SF_METHOD, WHERE_SCENE, SEC_SCENE,
+     "backtrace (diced forward projection), paper (recursive\n"
+     "sampling as the paper has it), analytic (ray-torus\n"
+     "quartic per pixel) or march (sphere tracing)"},
+    {"--policy", NULL, "NAME", set_policy, 0, BT_SF_POLICY, WHERE_SCENE, SEC_SCENE,
+     "collision policy of the paper method: depth, center\n"
+     "or first"},
+    {"--out", "-o", "FILE", set_out, 0, 0, WHERE_RENDER, SEC_OUTPUT,
+     "output image (default " BT_CLI_DEFAULT_OUT "); the format follows\n"
+     "the extension: " BT_IMAGE_EXTENSIONS "; .exr holds\n"
+     "float RGB plus the depth as channel Z"},
+    {"--repeat", NULL, "N", set_repeat, 0, 0, WHERE_RENDER, SEC_OUTPUT,
+     "render N times, write the file once, print min/median/\n"
+     "max time (--host: also p50/p99 latency and frames/s)"},
+    {"--stats", NULL, NULL, SW(stats), 0, WHERE_RENDER, SEC_OUTPUT,
+     "print samples, covered pixels and stage times of the\n"
+     "(last) frame"},
+    {"--host", NULL, "HOST[:PORT]", set_host, 0, 0, WHERE_ANY, SEC_SERVER,
+     "render on a btserver instead of in this process"},
+    {"--timeout", NULL, "MS", set_timeout, 0, 0, WHERE_ANY, SEC_SERVER,
+     "bound on connecting and on each reply in milliseconds\n"
+     "(default 30000; 0: none)"},
+    {"--depth", NULL, NULL, SW(depth), 0, WHERE_RENDER, SEC_SERVER,
+     "also fetch the depth plane, so an .exr carries Z\n"
+     "(in-process the depth is always there)"},
+    {"--current", NULL, NULL, SW(current), 0, WHERE_RENDER | WHERE_HOST, SEC_SERVER,
+     "render the server's current scene, not one from flags"},
+    {"--watch", NULL, NULL, SW(watch), 0, WHERE_RENDER | WHERE_HOST, SEC_SERVER,
+     "keep FILE updated with the server's current scene\n"
+     "whenever it changes; stops on SIGINT or SIGTERM"},
+    {"--help", "-h", NULL, SW(help), 0, WHERE_ANY, SEC_OTHER, "this text"},
+    {"--version", NULL, NULL, SW(version), 0, WHERE_ANY, SEC_OTHER, "print the version and exit"},
+};
+#define NOPTS (sizeof opts / sizeof opts[0])
+
+static const opt *find_opt(const char *name, size_t len)
+{
+    for (size_t i = 0; i < NOPTS; i++) {
+        if (strlen(opts[i].name) == len && strncmp(opts[i].name, name, len) == 0)
+            return &opts[i];
+        if (opts[i].alias && strlen(opts[i].alias) == len && strncmp(opts[i].alias, name, len) == 0)
+            return &opts[i];
+    }
+    return NULL;
+}
+
+/* Commands are words, so they can be told from flag values by position. */
+static int take_command(bt_cli *c, int argc, char **argv, int *i, char *err)
+{
+    const char *w = argv[*i];
+    bt_cli_cmd cmd;
+    if (strcmp(w, "ping") == 0) {
+        cmd = BT_CMD_PING;
+    } else if (strcmp(w, "stats") == 0) {
+        cmd = BT_CMD_STATS;
+    } else if (strcmp(w, "scene") == 0) {
+        const char *sub = *i + 1 < argc ? argv[*i + 1] : "";
+        if (strcmp(sub, "get") == 0)
+            cmd = BT_CMD_SCENE_GET;
+        else if (strcmp(sub, "set") == 0)
+            cmd = BT_CMD_SCENE_SET;
+        else
+            return fail(err, "scene: expected 'scene get' or 'scene set', got 'scene %s'", sub);
+        (*i)++;
+    } else {
+        return fail(err, "unknown command or stray value '%s' (commands: ping, stats, scene get, "
+                         "scene set; see --help)", w);
+    }
+    if (c->cmd != BT_CMD_RENDER)
+        return fail(err, "%s: only one command at a time", w);
+    c->cmd = cmd;
+    return 0;
+}
+
+static const char *cmd_name(bt_cli_cmd cmd)
+{
+    switch (cmd) {
+    case BT_CMD_PING: return "ping";
+    case BT_CMD_STATS: return "stats";
+    case BT_CMD_SCENE_GET: return "scene get";
+    case BT_CMD_SCENE_SET: return "scene set";
+    default: return "render";
+    }
+}
+
+int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
+{
+    unsigned char given[NOPTS] = {0};
+    memset(c, 0, sizeof *c);
+    bt_scene_default(&c->scene);
+    c->out = BT_CLI_DEFAULT_OUT;
+    c->repeat = 1;
+    c->timeout_ms = BT_CLI_DEFAULT_TIMEOUT_MS;
+
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        if (a[0] != '-' || a[1] == '\0') {
+            if (take_command(c, argc, argv, &i, err) != 0)
+                return -1;
+            continue;
+        }
+        /* --flag=value or --flag value; the value is taken whatever it looks
+         * like, which is what lets "--eye -3,2,-1" through. */
+        const char *eq = strncmp(a, "--", 2) == 0 ? strchr(a, '=') : NULL;
+        size_t len = eq ? (size_t)(eq - a) : strlen(a);
+        const opt *o = find_opt(a, len);
+        if (!o)
+            return fail(err, "unknown flag '%.*s' (see --help)", (int)len, a);
+        given[o - opts] = 1;
+        if (!o->set) {
+            if (eq)
+                return fail(err, "%s: takes no value", o->name);
+            *(int *)((char *)c + o->sw) = 1;
+            continue;
+        }
+        const char *v;
+        if (eq) {
+            v = eq + 1;
+        } else if (i + 1 < argc) {
+            v = argv[++i];
+        } else {
+            return fail(err, "%s: needs a value %s", o->name, o->arg);
+        }
+        if (o->set(c, o->name, v, err) != 0)
+            return -1;
+        c->scene_mask |= o->mask;
+    }
+    if (c->help || c->version)
+        return 0;
+
+    /* Which flags go with which request: refused rather than ignored, so a
+     * typo in intent is not a silent no-op. */
+    int from_server = c->current || c->watch;
+    for (size_t k = 0; k < NOPTS; k++) {
+        if (!given[k])
+            continue;
+        const opt *o = &opts[k];
+        if ((o->where & WHERE_HOST) && !c->host)
+            return fail(err, "%s: needs --host (it is about a server's scene)", o->name);
+        if ((o->where & WHERE_RENDER) && c->cmd != BT_CMD_RENDER)
+            return fail(err, "%s: only goes with rendering, not with '%s'", o->name,
+                        cmd_name(c->cmd));
+        if (o->where & WHERE_SCENE) {
+            if (c->cmd != BT_CMD_RENDER && c->cmd != BT_CMD_SCENE_SET)
+                return fail(err, "%s: scene flags do not go with '%s'", o->name, cmd_name(c->cmd));
+            if (from_server)
+                return fail(err, "%s: --current and --watch render the server's scene; scene "
+                                 "flags do not go with them", o->name);
+        }
+    }
+    if (c->cmd != BT_CMD_RENDER && !c->host)
+        return fail(err, "%s: needs --host", cmd_name(c->cmd));
+    if (c->cmd == BT_CMD_SCENE_SET && c->scene_mask == 0)
+        return fail(err, "scene set: give at least one scene flag (see --help)");
+    if (c->watch && c->repeat > 1)
+        return fail(err, "--watch: does not go with --repeat");
+    return 0;
+}
+
+/* ---- printing scenes ------------------------------------------------------ */
+
+/* The shortest %g form that reads back as exactly d. */
+static void fmt_num(char *buf, size_t cap, double d)
+{
+    /* integers as integers: %g would pick "5e+01" for 50 as shortest */
+    if (d == floor(d) && fabs(d) < 1e15) {
+        snprintf(buf, cap, "%.0f", d);
+        return;
+    }
+    for (int prec = 1; prec <= 17; prec++) {
+        snprintf(buf, cap, "%.*g", prec, d);
+        if (strtod(buf, NULL) == d)
+            return;
+    }
+}
+
+static void fmt_vec(char *buf, size_t cap, bt_vec3 v)
+{
+    char x[32], y[32], z[32];
+    fmt_num(x, sizeof x, v.x);
+    fmt_num(y, sizeof y, v.y);
+    fmt_num(z, sizeof z, v.z);
+    snprintf(buf, cap, "%s,%s,%s", x, y, z);
+}
+
+/* The value of one scene flag (selected by its BT_SF_* bit) as it is typed. */
+static void fmt_field(char *buf, size_t cap, const bt_scene *s, unsigned mask)
+{
+    char a[32], b[32];
+    switch (mask) {
+    case BT_SF_SIZE: snprintf(buf, cap, "%ux%u", s->cam.width, s->cam.height); break;
+    case BT_SF_EYE: fmt_vec(buf, cap, s->cam.eye); break;
+    case BT_SF_TARGET: fmt_vec(buf, cap, s->cam.target); break;
+    case BT_SF_UP: fmt_vec(buf, cap, s->cam.up); break;
+    case BT_SF_FOV: fmt_num(buf, cap, s->cam.fov_deg); break;
+    case BT_SF_TORUS:
+        fmt_num(a, sizeof a, s->torus.R);
+        fmt_num(b, sizeof b, s->torus.r);
+        snprintf(buf, cap, "%s,%s", a, b);
+        break;
+    case BT_SF_CENTER: fmt_vec(buf, cap, s->torus.center); break;
+    case BT_SF_AXIS: fmt_vec(buf, cap, s->torus.axis); break;
+    case BT_SF_LIGHT: fmt_vec(buf, cap, s->light); break;
+    case BT_SF_COLOR:
+        snprintf(buf, cap, "%u,%u,%u", s->torus.color[0], s->torus.color[1], s->torus.color[2]);
+        break;
+    case BT_SF_METHOD: snprintf(buf, cap, "%s", bt_method_name(s->method)); break;
+    case BT_SF_POLICY: snprintf(buf, cap, "%s", bt_policy_name(s->policy)); break;
+    default: snprintf(buf, cap, "?"); break;
+    }
+}
+
+void bt_cli_print_scene(FILE *f, const bt_scene *s)
+{
+    const char *sep = "";
+    for (size_t k = 0; k < NOPTS; k++) {
+        if (!opts[k].mask)
+            continue;
+        char v[128];
+        fmt_field(v, sizeof v, s, opts[k].mask);
+        fprintf(f, "%s%s %s", sep, opts[k].name, v);
+        sep = " ";
+    }
+    fputc('\n', f);
+}
+
+void bt_cli_apply(bt_scene *dst, const bt_scene *src, unsigned m)
+{
+    if (m & BT_SF_SIZE) {
+        dst->cam.width = src->cam.width;
+        dst->cam.height = src->cam.height;
+    }
+    if (m & BT_SF_EYE) dst->cam.eye = src->cam.eye;
+    if (m & BT_SF_TARGET) dst->cam.target = src->cam.target;
+    if (m & BT_SF_UP) dst->cam.up = src->cam.up;
+    if (m & BT_SF_FOV) dst->cam.fov_deg = src->cam.fov_deg;
+    if (m & BT_SF_TORUS) {
+        dst->torus.R = src->torus.R;
+        dst->torus.r = src->torus.r;
+    }
+    if (m & BT_SF_CENTER) dst->torus.center = src->torus.center;
+    if (m & BT_SF_AXIS) dst->torus.axis = src->torus.axis;
+    if (m & BT_SF_LIGHT) dst->light = src->light;
+    if (m & BT_SF_COLOR) memcpy(dst->torus.color, src->torus.color, sizeof dst->torus.color);
+    if (m & BT_SF_METHOD) dst->method = src->method;
+    if (m & BT_SF_POLICY) dst->policy = src->policy;
+}
+
+const char *bt_cli_flag_for(const char *msg)
+{
+    static const struct { const char *field; const char *flag; } map[] = {
+        {"width", "--size"}, {"height", "--size"}, {"size", "--size"},
+        {"eye", "--eye"}, {"target", "--target"}, {"up", "--up"}, {"fov", "--fov"},
+        {"R", "--torus"}, {"r", "--torus"}, {"R, r", "--torus"},
+        {"center", "--center"}, {"axis", "--axis"}, {"light", "--light"},
+        {"color", "--color"}, {"method", "--method"}, {"policy", "--policy"},
+    };
+    const char *colon = strchr(msg, ':');
+    if (!colon)
+        return NULL;
+    size_t len = (size_t)(colon - msg);
+    for (size_t i = 0; i < sizeof map / sizeof map[0]; i++)
+        if (strlen(map[i].field) == len && strncmp(map[i].field, msg, len) == 0)
+            return map[i].flag;
+    return NULL;
+}
+
+/* ---- help ----------------------------------------------------------------- */
+
+void bt_cli_help(FILE *f, const char *prog)
+{
+    bt_scene def;
+    bt_scene_default(&def);
+    fprintf(f,
+            "usage: %s [FLAGS]                                render in this process\n"
+            "       %s --host HOST[:PORT] [FLAGS]             render on a btserver\n"
+            "       %s --host HOST[:PORT] --current [-o FILE] render the server's scene\n"
+            "       %s --host HOST[:PORT] --watch -o FILE     follow the server's scene\n"
+            "       %s --host HOST[:PORT] ping | stats | scene get\n"
+            "       %s --host HOST[:PORT] scene set SCENE-FLAGS\n"
+            "\n"
+            "Renders the torus of the paper \"Exploring backtracing as an O(n) alternative to\n"
+            "generalized SDF\" and writes it as an image.  Values may be given as\n"
+            "'--flag VALUE' or '--flag=VALUE'; negative numbers are fine ('--eye -3,2,-1').\n",
+            prog, prog, prog, prog, prog, prog);
+    for (int sec = 0; sec < SEC_COUNT; sec++) {
+        fprintf(f, "\n%s:\n", section_title[sec]);
+        for (size_t k = 0; k < NOPTS; k++) {
+            const opt *o = &opts[k];
+            if ((int)o->sec != sec)
+                continue;
+            char head[64];
+            snprintf(head, sizeof head, "%s%s%s%s%s", o->alias ? o->alias : "",
+                     o->alias ? ", " : "", o->name, o->arg ? " " : "", o->arg ? o->arg : "");
+            fprintf(f, "  %-22s ", head);
+            for (const char *p = o->help; *p; p++) {
+                fputc(*p, f);
+                if (*p == '\n')
+                    fprintf(f, "  %-22s ", "");
+            }
+            if (o->mask) {
+                char v[128];
+                fmt_field(v, sizeof v, &def, o->mask);
+                fprintf(f, " [%s]", v);
+            }
+            fputc('\n', f);
+        }
+    }
+    fprintf(f,
+            "\nCommands (need --host):\n"
+            "  ping                   one round trip to the server\n"
+            "  stats                  the server's counters\n"
+            "  scene get              print the server's scene as flags, to paste back\n"
+            "  scene set FLAGS        change the given fields of the server's current scene\n"
+            "\nExit status:\n"
+            "  0  success\n"
+            "  1  runtime error: render failed, server error (printed with its code), network\n"
+            "     or file I/O\n"
+            "  2  usage error: unknown flag, bad value, or a scene that does not validate\n");
+}

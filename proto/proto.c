@@ -1,0 +1,861 @@
+/* proto.c - the codec: byte order, framing, and every message's layout.
+ *
+ * Wire order is big-endian.  The put_* / get_* helpers below are the only
+ * code that knows it; everything above them works in host values.
+ */
+#include "proto.h"
+
+#include <errno.h>
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+static int fail(char *err, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+static int fail(char *err, const char *fmt, ...)
+{
+    if (err) {
+        va_list ap;
+        va_start(ap, fmt);
+        vsnprintf(err, BT_ERR_LEN, fmt, ap);
+        va_end(ap);
+    }
+    return -1;
+}
+
+/* ---- byte order, at the door ------------------------------------------ */
+
+static void put_u16(uint8_t *p, uint16_t v)
+{
+    p[0] = (uint8_t)(v >> 8);
+    p[1] = (uint8_t)v;
+}
+
+static void put_u32(uint8_t *p, uint32_t v)
+{
+    p[0] = (uint8_t)(v >> 24);
+    p[1] = (uint8_t)(v >> 16);
+    p[2] = (uint8_t)(v >> 8);
+    p[3] = (uint8_t)v;
+}
+
+static void put_u64(uint8_t *p, uint64_t v)
+{
+    put_u32(p, (uint32_t)(v >> 32));
+    put_u32(p + 4, (uint32_t)v);
+}
+
+/* Floats travel as their IEEE-754 bit patterns; memcpy is the portable way
+ * to reinterpret them (NaN payloads included, nothing is normalised). */
+static void put_f64(uint8_t *p, double d)
+{
+    uint64_t v;
+    memcpy(&v, &d, sizeof v);
+    put_u64(p, v);
+}
+
+static void put_f32(uint8_t *p, float f)
+{
+    uint32_t v;
+    memcpy(&v, &f, sizeof v);
+    put_u32(p, v);
+}
+
+static uint16_t get_u16(const uint8_t *p) { return (uint16_t)((p[0] << 8) | p[1]); }
+
+static uint32_t get_u32(const uint8_t *p)
+{
+    return ((uint32_t)p[0] << 24) | ((uint32_t)p[1] << 16) | ((uint32_t)p[2] << 8) | p[3];
+}
+
+static uint64_t get_u64(const uint8_t *p) { return ((uint64_t)get_u32(p) << 32) | get_u32(p + 4); }
+
+static double get_f64(const uint8_t *p)
+{
+    uint64_t v = get_u64(p);
+    double d;
+    memcpy(&d, &v, sizeof d);
+    return d;
+}
+
+static float get_f32(const uint8_t *p)
+{
+    uint32_t v = get_u32(p);
+    float f;
+    memcpy(&f, &v, sizeof f);
+    return f;
+}
+
+static void put_vec(uint8_t *p, bt_vec3 v)
+{
+    put_f64(p, v.x);
+    put_f64(p + 8, v.y);
+    put_f64(p + 16, v.z);
+}
+
+static bt_vec3 get_vec(const uint8_t *p) { return v3(get_f64(p), get_f64(p + 8), get_f64(p + 16)); }
+
+/* ---- names and caps --------------------------------------------------- */
+
+const char *bt_msg_name(uint8_t type)
+{
+    switch (type) {
+    case BT_MSG_HELLO: return "HELLO";
+    case BT_MSG_PING: return "PING";
+    case BT_MSG_RENDER: return "RENDER";
+    case BT_MSG_RENDER_CURRENT: return "RENDER_CURRENT";
+    case BT_MSG_GET_SCENE: return "GET_SCENE";
+    case BT_MSG_SET_SCENE: return "SET_SCENE";
+    case BT_MSG_WAIT_SCENE: return "WAIT_SCENE";
+    case BT_MSG_GET_LAST_FRAME: return "GET_LAST_FRAME";
+    case BT_MSG_STATS: return "STATS";
+    case BT_MSG_HELLO_OK: return "HELLO_OK";
+    case BT_MSG_PONG: return "PONG";
+    case BT_MSG_FRAME: return "FRAME";
+    case BT_MSG_SCENE: return "SCENE";
+    case BT_MSG_STATS_REPLY: return "STATS_REPLY";
+    case BT_MSG_ERROR: return "ERROR";
+    default: return "UNKNOWN";
+    }
+}
+
+int bt_msg_known(uint8_t type) { return strcmp(bt_msg_name(type), "UNKNOWN") != 0; }
+
+const char *bt_err_name(uint16_t code)
+{
+    static const char *const names[BT_E_COUNT] = {
+        [BT_E_BAD_MAGIC] = "BAD_MAGIC",         [BT_E_BAD_VERSION] = "BAD_VERSION",
+        [BT_E_TOO_BIG] = "TOO_BIG",             [BT_E_UNKNOWN_TYPE] = "UNKNOWN_TYPE",
+        [BT_E_BAD_FLAGS] = "BAD_FLAGS",         [BT_E_MALFORMED] = "MALFORMED",
+        [BT_E_INVALID_SCENE] = "INVALID_SCENE", [BT_E_AUTH_REQUIRED] = "AUTH_REQUIRED",
+        [BT_E_AUTH_FAILED] = "AUTH_FAILED",     [BT_E_BUSY] = "BUSY",
+        [BT_E_NO_FRAME] = "NO_FRAME",           [BT_E_INTERNAL] = "INTERNAL",
+        [BT_E_SHUTDOWN] = "SHUTDOWN",
+    };
+    if (code < BT_E_COUNT && names[code])
+        return names[code];
+    return "UNKNOWN";
+}
+
+int bt_err_fatal(uint16_t code)
+{
+    return code == BT_E_BAD_MAGIC || code == BT_E_BAD_VERSION || code == BT_E_TOO_BIG ||
+           code == BT_E_AUTH_FAILED || code == BT_E_SHUTDOWN;
+}
+
+#define STATS_REPLY_MAX (4u + BT_MAX_STATS * (1u + BT_MAX_STAT_NAME + 8u))
+
+uint32_t bt_msg_max_payload(uint8_t type)
+{
+    switch (type) {
+    case BT_MSG_HELLO: return BT_HELLO_FIXED_SIZE + BT_MAX_TOKEN;
+    case BT_MSG_PING: return 0;
+    case BT_MSG_RENDER: return 4 + BT_SCENE_WIRE_SIZE;
+    case BT_MSG_RENDER_CURRENT: return 4;
+    case BT_MSG_GET_SCENE: return 0;
+    case BT_MSG_SET_SCENE: return BT_SCENE_WIRE_SIZE;
+    case BT_MSG_WAIT_SCENE: return 8;
+    case BT_MSG_GET_LAST_FRAME: return 4;
+    case BT_MSG_STATS: return 0;
+    case BT_MSG_HELLO_OK: return BT_HELLO_OK_SIZE;
+    case BT_MSG_PONG: return 0;
+    case BT_MSG_FRAME: return BT_MAX_PAYLOAD;
+    case BT_MSG_SCENE: return 4 + BT_SCENE_WIRE_SIZE;
+    case BT_MSG_STATS_REPLY: return STATS_REPLY_MAX;
+    case BT_MSG_ERROR: return BT_ERROR_FIXED_SIZE + BT_MAX_ERROR_MSG;
+    default: return BT_MAX_REQUEST;
+    }
+}
+
+/* ---- bt_buf ----------------------------------------------------------- */
+
+void bt_buf_init(bt_buf *b, size_t max)
+{
+    b->data = NULL;
+    b->len = b->cap = 0;
+    b->max = max;
+}
+
+void bt_buf_free(bt_buf *b)
+{
+    free(b->data);
+    b->data = NULL;
+    b->len = b->cap = 0;
+}
+
+void bt_buf_consume(bt_buf *b, size_t n)
+{
+    if (n >= b->len) {
+        b->len = 0;
+        return;
+    }
+    memmove(b->data, b->data + n, b->len - n);
+    b->len -= n;
+}
+
+int bt_buf_reserve(bt_buf *b, size_t n, char err[BT_ERR_LEN])
+{
+    if (n > b->max || b->len > b->max - n)
+        return fail(err, "message of %zu bytes would pass the %zu-byte buffer cap", b->len + n,
+                    b->max);
+    if (b->len + n <= b->cap)
+        return 0;
+    size_t want = b->cap ? b->cap : 256;
+    while (want < b->len + n)
+        want = want > b->max / 2 ? b->max : want * 2;
+    uint8_t *p = realloc(b->data, want);
+    if (!p)
+        return fail(err, "realloc %zu bytes: %s", want, strerror(errno));
+    b->data = p;
+    b->cap = want;
+    return 0;
+}
+
+int bt_buf_append(bt_buf *b, const void *p, size_t n, char err[BT_ERR_LEN])
+{
+    if (bt_buf_reserve(b, n, err) < 0)
+        return -1;
+    if (n)
+        memcpy(b->data + b->len, p, n);
+    b->len += n;
+    return 0;
+}
+
+/* ---- header ----------------------------------------------------------- */
+
+void bt_hdr_write(uint8_t out[BT_HDR_SIZE], const bt_hdr *h)
+{
+    put_u32(out, h->magic);
+    out[4] = h->version;
+    out[5] = h->type;
+    put_u16(out + 6, h->flags);
+    put_u32(out + 8, h->rid);
+    put_u32(out + 12, h->len);
+}
+
+/* A side knows the messages that flow towards it: requests for a server,
+ * replies for a client. */
+static int known_for(uint8_t type, bt_role role)
+{
+    if (!bt_msg_known(type))
+        return 0;
+    int reply = (type & BT_MSG_REPLY_BIT) != 0;
+    return role == BT_ROLE_CLIENT ? reply : !reply;
+}
+
+bt_parse bt_hdr_parse(const uint8_t *buf, size_t len, bt_role role, bt_hdr *h, uint16_t *code,
+                      char err[BT_ERR_LEN])
+{
+    uint16_t dummy;
+    if (!code)
+        code = &dummy;
+    if (len < BT_HDR_SIZE)
+        return BT_PARSE_NEED_MORE;
+    h->magic = get_u32(buf);
+    h->version = buf[4];
+    h->type = buf[5];
+    h->flags = get_u16(buf + 6);
+    h->rid = get_u32(buf + 8);
+    h->len = get_u32(buf + 12);
+
+    /* Fatal first: after these the stream cannot be trusted to find the
+     * next header. */
+    if (h->magic != BT_PROTO_MAGIC) {
+        *code = BT_E_BAD_MAGIC;
+        fail(err, "bad magic 0x%08x (want 0x%08x)", h->magic, BT_PROTO_MAGIC);
+        return BT_PARSE_FATAL;
+    }
+    if (h->version < BT_PROTO_MIN_VERSION || h->version > BT_PROTO_VERSION) {
+        *code = BT_E_BAD_VERSION;
+        fail(err, "protocol version %u not supported (this side speaks %u..%u)", h->version,
+             BT_PROTO_MIN_VERSION, BT_PROTO_VERSION);
+        return BT_PARSE_FATAL;
+    }
+    int known = known_for(h->type, role);
+    uint32_t cap = known ? bt_msg_max_payload(h->type) : BT_MAX_REQUEST;
+    if (h->len > cap && h->len > BT_MAX_REQUEST) {
+        *code = BT_E_TOO_BIG;
+        fail(err, "%s payload of %u bytes is over the cap of %u", bt_msg_name(h->type), h->len,
+             cap > BT_MAX_REQUEST ? cap : BT_MAX_REQUEST);
+        return BT_PARSE_FATAL;
+    }
+    /* From here the frame is delimited and at most BT_MAX_REQUEST long (or
+     * a legal size for its type), so the receiver can skip it and go on. */
+    if (!known) {
+        *code = BT_E_UNKNOWN_TYPE;
+        fail(err, "message type 0x%02x (%s) is not a %s", h->type, bt_msg_name(h->type),
+             role == BT_ROLE_SERVER ? "request" : "reply");
+        return BT_PARSE_SKIP;
+    }
+    if (h->flags & ~BT_HF_KNOWN) {
+        *code = BT_E_BAD_FLAGS;
+        fail(err, "undefined header flags 0x%04x", h->flags & ~BT_HF_KNOWN);
+        return BT_PARSE_SKIP;
+    }
+    if (h->len > cap) {
+        *code = BT_E_MALFORMED;
+        fail(err, "%s payload of %u bytes is over its size of %u", bt_msg_name(h->type), h->len,
+             cap);
+        return BT_PARSE_SKIP;
+    }
+    return BT_PARSE_OK;
+}
+
+/* Reserves header + payload at once so a failed encode leaves b as it
+ * was; returns where the payload goes. */
+static uint8_t *begin(bt_buf *b, uint8_t type, uint16_t flags, uint32_t rid, size_t plen,
+                      char *err)
+{
+    if (plen > bt_msg_max_payload(type)) {
+        fail(err, "%s payload of %zu bytes is over its cap", bt_msg_name(type), plen);
+        return NULL;
+    }
+    if (bt_buf_reserve(b, BT_HDR_SIZE + plen, err) < 0)
+        return NULL;
+    bt_hdr h = {BT_PROTO_MAGIC, BT_PROTO_VERSION, type, flags, rid, (uint32_t)plen};
+    uint8_t *p = b->data + b->len;
+    bt_hdr_write(p, &h);
+    b->len += BT_HDR_SIZE + plen;
+    return p + BT_HDR_SIZE;
+}
+
+/* ---- scene ------------------------------------------------------------ */
+
+/* Layout in PROTOCOL.md, "Scene".  float64 throughout so a scene sent from
+ * flags renders bit-identically to the in-process path. */
+void bt_scene_put(uint8_t out[BT_SCENE_WIRE_SIZE], const bt_scene *s)
+{
+    put_vec(out + 0, s->cam.eye);
+    put_vec(out + 24, s->cam.target);
+    put_vec(out + 48, s->cam.up);
+    put_f64(out + 72, s->cam.fov_deg);
+    put_u32(out + 80, s->cam.width);
+    put_u32(out + 84, s->cam.height);
+    put_vec(out + 88, s->torus.center);
+    put_vec(out + 112, s->torus.axis);
+    put_f64(out + 136, s->torus.R);
+    put_f64(out + 144, s->torus.r);
+    put_vec(out + 152, s->light);
+    out[176] = s->torus.color[0];
+    out[177] = s->torus.color[1];
+    out[178] = s->torus.color[2];
+    out[179] = (uint8_t)s->method;
+    out[180] = (uint8_t)s->policy;
+    out[181] = out[182] = out[183] = 0;
+}
+
+int bt_scene_get(const uint8_t in[BT_SCENE_WIRE_SIZE], bt_scene *s, char err[BT_ERR_LEN])
+{
+    if (in[179] >= BT_METHOD_COUNT)
+        return fail(err, "scene method %u out of range 0..%d", in[179], BT_METHOD_COUNT - 1);
+    if (in[180] >= BT_POLICY_COUNT)
+        return fail(err, "scene policy %u out of range 0..%d", in[180], BT_POLICY_COUNT - 1);
+    if (in[181] || in[182] || in[183])
+        return fail(err, "scene reserved bytes 181..183 are not zero");
+    memset(s, 0, sizeof *s);
+    s->cam.eye = get_vec(in + 0);
+    s->cam.target = get_vec(in + 24);
+    s->cam.up = get_vec(in + 48);
+    s->cam.fov_deg = get_f64(in + 72);
+    s->cam.width = get_u32(in + 80);
+    s->cam.height = get_u32(in + 84);
+    s->torus.center = get_vec(in + 88);
+    s->torus.axis = get_vec(in + 112);
+    s->torus.R = get_f64(in + 136);
+    s->torus.r = get_f64(in + 144);
+    s->light = get_vec(in + 152);
+    s->torus.color[0] = in[176];
+    s->torus.color[1] = in[177];
+    s->torus.color[2] = in[178];
+    s->method = (bt_method)in[179];
+    s->policy = (bt_policy)in[180];
+    return 0;
+}
+
+static int want_size(const char *what, size_t len, size_t want, char *err)
+{
+    if (len != want)
+        return fail(err, "%s payload is %zu bytes, must be %zu", what, len, want);
+    return 0;
+}
+
+/* ---- small messages --------------------------------------------------- */
+
+int bt_enc_empty(bt_buf *b, uint8_t type, uint32_t rid, char err[BT_ERR_LEN])
+{
+    return begin(b, type, 0, rid, 0, err) ? 0 : -1;
+}
+
+int bt_dec_empty(const uint8_t *p, size_t len, char err[BT_ERR_LEN])
+{
+    (void)p;
+    return want_size("empty", len, 0, err);
+}
+
+int bt_enc_hello(bt_buf *b, uint32_t rid, const bt_hello *m, char err[BT_ERR_LEN])
+{
+    if (m->token_len > BT_MAX_TOKEN)
+        return fail(err, "token of %u bytes is over the cap of %u", m->token_len, BT_MAX_TOKEN);
+    uint8_t *p = begin(b, BT_MSG_HELLO, 0, rid, BT_HELLO_FIXED_SIZE + m->token_len, err);
+    if (!p)
+        return -1;
+    put_u16(p, m->version);
+    put_u16(p + 2, m->token_len);
+    if (m->token_len)
+        memcpy(p + 4, m->token, m->token_len);
+    return 0;
+}
+
+int bt_dec_hello(const uint8_t *p, size_t len, bt_hello *m, char err[BT_ERR_LEN])
+{
+    if (len < BT_HELLO_FIXED_SIZE)
+        return fail(err, "HELLO payload is %zu bytes, under its fixed %u", len,
+                    BT_HELLO_FIXED_SIZE);
+    memset(m, 0, sizeof *m);
+    m->version = get_u16(p);
+    m->token_len = get_u16(p + 2);
+    if (m->token_len > BT_MAX_TOKEN)
+        return fail(err, "HELLO token of %u bytes is over the cap of %u", m->token_len,
+                    BT_MAX_TOKEN);
+    if (want_size("HELLO", len, BT_HELLO_FIXED_SIZE + (size_t)m->token_len, err) < 0)
+        return -1;
+    memcpy(m->token, p + 4, m->token_len);
+    return 0;
+}
+
+int bt_enc_hello_ok(bt_buf *b, uint32_t rid, const bt_hello_ok *m, char err[BT_ERR_LEN])
+{
+    uint8_t *p = begin(b, BT_MSG_HELLO_OK, 0, rid, BT_HELLO_OK_SIZE, err);
+    if (!p)
+        return -1;
+    put_u16(p, m->version);
+    put_u16(p + 2, m->min_version);
+    put_u32(p + 4, m->flags);
+    put_u32(p + 8, m->max_width);
+    put_u32(p + 12, m->max_height);
+    put_u64(p + 16, m->max_pixels);
+    put_u32(p + 24, m->max_request);
+    return 0;
+}
+
+int bt_dec_hello_ok(const uint8_t *p, size_t len, bt_hello_ok *m, char err[BT_ERR_LEN])
+{
+    if (want_size("HELLO_OK", len, BT_HELLO_OK_SIZE, err) < 0)
+        return -1;
+    m->version = get_u16(p);
+    m->min_version = get_u16(p + 2);
+    m->flags = get_u32(p + 4);
+    m->max_width = get_u32(p + 8);
+    m->max_height = get_u32(p + 12);
+    m->max_pixels = get_u64(p + 16);
+    m->max_request = get_u32(p + 24);
+    if (m->flags & ~BT_SRV_KNOWN)
+        return fail(err, "HELLO_OK has undefined server flags 0x%x", m->flags & ~BT_SRV_KNOWN);
+    if (m->min_version > m->version)
+        return fail(err, "HELLO_OK min_version %u is above version %u", m->min_version,
+                    m->version);
+    return 0;
+}
+
+static int check_want(uint32_t want, char *err)
+{
+    if (want & ~BT_OUT_KNOWN)
+        return fail(err, "undefined output bits 0x%x", want & ~BT_OUT_KNOWN);
+    return 0;
+}
+
+int bt_enc_render(bt_buf *b, uint32_t rid, uint32_t want, const bt_scene *s, char err[BT_ERR_LEN])
+{
+    if (check_want(want, err) < 0)
+        return -1;
+    uint8_t *p = begin(b, BT_MSG_RENDER, 0, rid, 4 + BT_SCENE_WIRE_SIZE, err);
+    if (!p)
+        return -1;
+    put_u32(p, want);
+    bt_scene_put(p + 4, s);
+    return 0;
+}
+
+int bt_dec_render(const uint8_t *p, size_t len, uint32_t *want, bt_scene *s, char err[BT_ERR_LEN])
+{
+    if (want_size("RENDER", len, 4 + BT_SCENE_WIRE_SIZE, err) < 0)
+        return -1;
+    *want = get_u32(p);
+    if (check_want(*want, err) < 0)
+        return -1;
+    return bt_scene_get(p + 4, s, err);
+}
+
+int bt_enc_want(bt_buf *b, uint8_t type, uint32_t rid, uint32_t want, char err[BT_ERR_LEN])
+{
+    if (type != BT_MSG_RENDER_CURRENT && type != BT_MSG_GET_LAST_FRAME)
+        return fail(err, "%s does not carry a want word", bt_msg_name(type));
+    if (check_want(want, err) < 0)
+        return -1;
+    uint8_t *p = begin(b, type, 0, rid, 4, err);
+    if (!p)
+        return -1;
+    put_u32(p, want);
+    return 0;
+}
+
+int bt_dec_want(const uint8_t *p, size_t len, uint32_t *want, char err[BT_ERR_LEN])
+{
+    if (want_size("want", len, 4, err) < 0)
+        return -1;
+    *want = get_u32(p);
+    return check_want(*want, err);
+}
+
+int bt_enc_set_scene(bt_buf *b, uint32_t rid, const bt_scene *s, char err[BT_ERR_LEN])
+{
+    uint8_t *p = begin(b, BT_MSG_SET_SCENE, 0, rid, BT_SCENE_WIRE_SIZE, err);
+    if (!p)
+        return -1;
+    bt_scene_put(p, s);
+    return 0;
+}
+
+int bt_dec_set_scene(const uint8_t *p, size_t len, bt_scene *s, char err[BT_ERR_LEN])
+{
+    if (want_size("SET_SCENE", len, BT_SCENE_WIRE_SIZE, err) < 0)
+        return -1;
+    return bt_scene_get(p, s, err);
+}
+
+int bt_enc_wait_scene(bt_buf *b, uint32_t rid, uint32_t known, uint32_t timeout_ms,
+                      char err[BT_ERR_LEN])
+{
+    if (timeout_ms > BT_MAX_WAIT_MS)
+        return fail(err, "wait of %u ms is over the cap of %u", timeout_ms, BT_MAX_WAIT_MS);
+    uint8_t *p = begin(b, BT_MSG_WAIT_SCENE, 0, rid, 8, err);
+    if (!p)
+        return -1;
+    put_u32(p, known);
+    put_u32(p + 4, timeout_ms);
+    return 0;
+}
+
+int bt_dec_wait_scene(const uint8_t *p, size_t len, uint32_t *known, uint32_t *timeout_ms,
+                      char err[BT_ERR_LEN])
+{
+    if (want_size("WAIT_SCENE", len, 8, err) < 0)
+        return -1;
+    *known = get_u32(p);
+    *timeout_ms = get_u32(p + 4);
+    if (*timeout_ms > BT_MAX_WAIT_MS)
+        return fail(err, "WAIT_SCENE timeout %u ms is over the cap of %u", *timeout_ms,
+                    BT_MAX_WAIT_MS);
+    return 0;
+}
+
+int bt_enc_scene_reply(bt_buf *b, uint32_t rid, uint32_t generation, const bt_scene *s,
+                       char err[BT_ERR_LEN])
+{
+    uint8_t *p = begin(b, BT_MSG_SCENE, 0, rid, 4 + BT_SCENE_WIRE_SIZE, err);
+    if (!p)
+        return -1;
+    put_u32(p, generation);
+    bt_scene_put(p + 4, s);
+    return 0;
+}
+
+int bt_dec_scene_reply(const uint8_t *p, size_t len, uint32_t *generation, bt_scene *s,
+                       char err[BT_ERR_LEN])
+{
+    if (want_size("SCENE", len, 4 + BT_SCENE_WIRE_SIZE, err) < 0)
+        return -1;
+    *generation = get_u32(p);
+    return bt_scene_get(p + 4, s, err);
+}
+
+/* ---- FRAME ------------------------------------------------------------ */
+
+/* The payload size a frame of this shape must have, or 0 if the shape is
+ * impossible.  Both sides go through here, so they agree by construction. */
+static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, char *err)
+{
+    if (planes & ~BT_PLANE_KNOWN) {
+        fail(err, "FRAME has undefined plane bits 0x%x", planes & ~BT_PLANE_KNOWN);
+        return 0;
+    }
+    if (w == 0 || h == 0 || w > BT_WIRE_MAX_DIM || h > BT_WIRE_MAX_DIM) {
+        fail(err, "FRAME size %ux%u is outside 1..%u", w, h, BT_WIRE_MAX_DIM);
+        return 0;
+    }
+    uint64_t px = (uint64_t)w * h;
+    if (px > BT_WIRE_MAX_PIXELS) {
+        fail(err, "FRAME of %llu pixels is over the cap of %u", (unsigned long long)px,
+             BT_WIRE_MAX_PIXELS);
+        return 0;
+    }
+    size_t n = BT_FRAME_FIXED_SIZE + 3 * (size_t)px;
+    if (planes & BT_PLANE_STATS)
+        n += BT_STATS_WIRE_SIZE;
+    if (planes & BT_PLANE_DEPTH)
+        n += 4 * (size_t)px;
+    return n;
+}
+
+int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, uint32_t generation,
+                 const bt_wire_stats *st, char err[BT_ERR_LEN])
+{
+    size_t n = frame_size(f->width, f->height, planes, err);
+    if (!n)
+        return -1;
+    if ((planes & BT_PLANE_STATS) && !st)
+        return fail(err, "FRAME with statistics needs the statistics");
+    if ((planes & BT_PLANE_DEPTH) && !f->depth)
+        return fail(err, "FRAME with depth needs a depth plane");
+    if (!f->rgb)
+        return fail(err, "FRAME needs an RGB plane");
+    uint8_t *p = begin(b, BT_MSG_FRAME, 0, rid, n, err);
+    if (!p)
+        return -1;
+    size_t px = (size_t)f->width * f->height;
+    put_u32(p, f->width);
+    put_u32(p + 4, f->height);
+    put_u32(p + 8, planes);
+    put_u32(p + 12, generation);
+    p += BT_FRAME_FIXED_SIZE;
+    if (planes & BT_PLANE_STATS) {
+        put_f64(p, st->dispatch_ms);
+        put_f64(p + 8, st->render_ms);
+        put_f64(p + 16, st->merge_ms);
+        put_f64(p + 24, st->shade_ms);
+        put_f64(p + 32, st->total_ms);
+        put_u64(p + 40, st->samples);
+        put_u64(p + 48, st->covered);
+        put_u32(p + 56, st->tiles);
+        put_u32(p + 60, st->workers);
+        p += BT_STATS_WIRE_SIZE;
+    }
+    memcpy(p, f->rgb, 3 * px);
+    p += 3 * px;
+    if (planes & BT_PLANE_DEPTH)
+        for (size_t i = 0; i < px; i++)
+            put_f32(p + 4 * i, f->depth[i]);
+    return 0;
+}
+
+void bt_wire_frame_free(bt_wire_frame *f)
+{
+    free(f->rgb);
+    free(f->depth);
+    f->rgb = NULL;
+    f->depth = NULL;
+}
+
+int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR_LEN])
+{
+    memset(f, 0, sizeof *f);
+    if (len < BT_FRAME_FIXED_SIZE)
+        return fail(err, "FRAME payload is %zu bytes, under its fixed %u", len,
+                    BT_FRAME_FIXED_SIZE);
+    f->width = get_u32(p);
+    f->height = get_u32(p + 4);
+    f->planes = get_u32(p + 8);
+    f->generation = get_u32(p + 12);
+    size_t n = frame_size(f->width, f->height, f->planes, err);
+    if (!n)
+        return -1;
+    if (n != len)
+        return fail(err, "FRAME %ux%u planes 0x%x needs %zu payload bytes, got %zu", f->width,
+                    f->height, f->planes, n, len);
+    /* Sizes agree with what is buffered: only now allocate. */
+    size_t px = (size_t)f->width * f->height;
+    p += BT_FRAME_FIXED_SIZE;
+    if (f->planes & BT_PLANE_STATS) {
+        f->stats.dispatch_ms = get_f64(p);
+        f->stats.render_ms = get_f64(p + 8);
+        f->stats.merge_ms = get_f64(p + 16);
+        f->stats.shade_ms = get_f64(p + 24);
+        f->stats.total_ms = get_f64(p + 32);
+        f->stats.samples = get_u64(p + 40);
+        f->stats.covered = get_u64(p + 48);
+        f->stats.tiles = get_u32(p + 56);
+        f->stats.workers = get_u32(p + 60);
+        p += BT_STATS_WIRE_SIZE;
+    }
+    f->rgb = malloc(3 * px);
+    if (!f->rgb)
+        return fail(err, "malloc %zu bytes for RGB: %s", 3 * px, strerror(errno));
+    memcpy(f->rgb, p, 3 * px);
+    p += 3 * px;
+    if (f->planes & BT_PLANE_DEPTH) {
+        f->depth = malloc(4 * px);
+        if (!f->depth) {
+            bt_wire_frame_free(f);
+            return fail(err, "malloc %zu bytes for depth: %s", 4 * px, strerror(errno));
+        }
+        for (size_t i = 0; i < px; i++)
+            f->depth[i] = get_f32(p + 4 * i);
+    }
+    return 0;
+}
+
+/* ---- STATS_REPLY ------------------------------------------------------ */
+
+static int stat_name_ok(const char *s, size_t n)
+{
+    if (n < 1 || n > BT_MAX_STAT_NAME)
+        return 0;
+    for (size_t i = 0; i < n; i++) {
+        char c = s[i];
+        if (!((c >= 'a' && c <= 'z') || (c >= '0' && c <= '9') || c == '_' || c == '.'))
+            return 0;
+    }
+    return 1;
+}
+
+int bt_enc_stats_reply(bt_buf *b, uint32_t rid, const bt_stat_kv *kv, uint32_t n,
+                       char err[BT_ERR_LEN])
+{
+    if (n > BT_MAX_STATS)
+        return fail(err, "%u counters is over the cap of %u", n, BT_MAX_STATS);
+    size_t plen = 4;
+    for (uint32_t i = 0; i < n; i++) {
+        size_t nl = strnlen(kv[i].name, sizeof kv[i].name);
+        if (!stat_name_ok(kv[i].name, nl))
+            return fail(err, "counter name \"%.*s\" is not 1..%u of [a-z0-9_.]", (int)nl,
+                        kv[i].name, BT_MAX_STAT_NAME);
+        plen += 1 + nl + 8;
+    }
+    uint8_t *p = begin(b, BT_MSG_STATS_REPLY, 0, rid, plen, err);
+    if (!p)
+        return -1;
+    put_u32(p, n);
+    p += 4;
+    for (uint32_t i = 0; i < n; i++) {
+        size_t nl = strlen(kv[i].name);
+        *p++ = (uint8_t)nl;
+        memcpy(p, kv[i].name, nl);
+        p += nl;
+        put_u64(p, kv[i].value);
+        p += 8;
+    }
+    return 0;
+}
+
+int bt_dec_stats_reply(const uint8_t *p, size_t len, bt_stat_kv *kv, uint32_t cap, uint32_t *n,
+                       char err[BT_ERR_LEN])
+{
+    if (len < 4)
+        return fail(err, "STATS_REPLY payload is %zu bytes, under its fixed 4", len);
+    uint32_t count = get_u32(p);
+    if (count > BT_MAX_STATS)
+        return fail(err, "STATS_REPLY has %u counters, over the cap of %u", count, BT_MAX_STATS);
+    if (count > cap)
+        return fail(err, "STATS_REPLY has %u counters, room for %u", count, cap);
+    size_t off = 4;
+    for (uint32_t i = 0; i < count; i++) {
+        if (off >= len)
+            return fail(err, "STATS_REPLY counter %u starts past the payload", i);
+        size_t nl = p[off++];
+        if (nl > len - off || len - off - nl < 8)
+            return fail(err, "STATS_REPLY counter %u (%zu name bytes) runs past the payload", i,
+                        nl);
+        if (!stat_name_ok((const char *)p + off, nl))
+            return fail(err, "STATS_REPLY counter %u name is not 1..%u of [a-z0-9_.]", i,
+                        BT_MAX_STAT_NAME);
+        memcpy(kv[i].name, p + off, nl);
+        kv[i].name[nl] = '\0';
+        off += nl;
+        kv[i].value = get_u64(p + off);
+        off += 8;
+    }
+    if (off != len)
+        return fail(err, "STATS_REPLY has %zu bytes after its last counter", len - off);
+    *n = count;
+    return 0;
+}
+
+/* ---- ERROR ------------------------------------------------------------ */
+
+int bt_enc_error(bt_buf *b, uint32_t rid, uint16_t flags, uint16_t code, const char *msg,
+                 char err[BT_ERR_LEN])
+{
+    if (flags & ~BT_HF_KNOWN)
+        return fail(err, "undefined header flags 0x%x", flags & ~BT_HF_KNOWN);
+    if (!msg)
+        msg = "";
+    size_t n = strlen(msg);
+    if (n > BT_MAX_ERROR_MSG) {
+        n = BT_MAX_ERROR_MSG;
+        /* Back off continuation bytes so the cut never splits a character. */
+        while (n > 0 && ((uint8_t)msg[n] & 0xC0) == 0x80)
+            n--;
+    }
+    uint8_t *p = begin(b, BT_MSG_ERROR, flags, rid, BT_ERROR_FIXED_SIZE + n, err);
+    if (!p)
+        return -1;
+    put_u16(p, code);
+    put_u16(p + 2, (uint16_t)n);
+    memcpy(p + 4, msg, n);
+    return 0;
+}
+
+/* Length of the well-formed UTF-8 sequence at s (n bytes left), or 0.
+ * Rejects overlongs, surrogates and code points past U+10FFFF. */
+static size_t utf8_seq(const uint8_t *s, size_t n)
+{
+    uint8_t c = s[0];
+    size_t k;
+    uint32_t cp;
+    if (c < 0x80)
+        return 1;
+    if (c >= 0xC2 && c <= 0xDF) {
+        k = 2;
+        cp = c & 0x1F;
+    } else if (c >= 0xE0 && c <= 0xEF) {
+        k = 3;
+        cp = c & 0x0F;
+    } else if (c >= 0xF0 && c <= 0xF4) {
+        k = 4;
+        cp = c & 0x07;
+    } else {
+        return 0;
+    }
+    if (k > n)
+        return 0;
+    for (size_t i = 1; i < k; i++) {
+        if ((s[i] & 0xC0) != 0x80)
+            return 0;
+        cp = (cp << 6) | (s[i] & 0x3F);
+    }
+    if ((k == 3 && cp < 0x800) || (k == 4 && cp < 0x10000) || cp > 0x10FFFF ||
+        (cp >= 0xD800 && cp <= 0xDFFF))
+        return 0;
+    return k;
+}
+
+int bt_dec_error(const uint8_t *p, size_t len, bt_error_msg *m, char err[BT_ERR_LEN])
+{
+    if (len < BT_ERROR_FIXED_SIZE)
+        return fail(err, "ERROR payload is %zu bytes, under its fixed %u", len,
+                    BT_ERROR_FIXED_SIZE);
+    m->code = get_u16(p);
+    size_t n = get_u16(p + 2);
+    if (n > BT_MAX_ERROR_MSG)
+        return fail(err, "ERROR message of %zu bytes is over the cap of %u", n, BT_MAX_ERROR_MSG);
+    if (want_size("ERROR", len, BT_ERROR_FIXED_SIZE + n, err) < 0)
+        return -1;
+    /* The message ends up on a terminal: control bytes and broken UTF-8
+     * become '?' rather than escape sequences. */
+    const uint8_t *s = p + 4;
+    size_t o = 0;
+    for (size_t i = 0; i < n;) {
+        size_t k = utf8_seq(s + i, n - i);
+        if (k == 0 || (k == 1 && (s[i] < 0x20 || s[i] == 0x7F))) {
+            m->msg[o++] = '?';
+            i++;
+            continue;
+        }
+        memcpy(m->msg + o, s + i, k);
+        o += k;
+        i += k;
+    }
+    m->msg[o] = '\0';
+    return 0;
+}

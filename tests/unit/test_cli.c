@@ -1,0 +1,404 @@
+/* test_cli.c - btclient as a user meets it: the built binary, run with flags.
+ *
+ * The binary comes from $BT_BIN (the Makefile's `test` target exports the
+ * absolute bin directory), else "bin".  Images are inspected with iinfo
+ * (openimageio-tools), so these tests check what a reader of the file sees.
+ * They only need a render method that produces a frame of the right size:
+ * correctness of the pictures is the renderer tests' business.
+ */
+#include <criterion/criterion.h>
+
+#include <dirent.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/stat.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#define OUT_CAP 65536
+#define MAX_ARGS 64
+
+/* What one run of a program gave: exit status (-1 if it did not exit) and
+ * its stdout and stderr, interleaved. */
+typedef struct run_result {
+    int status;
+    char out[OUT_CAP];
+} run_result;
+
+static char workdir[] = "/tmp/bt-test-cli-XXXXXX";
+
+static void setup(void)
+{
+    cr_assert_not_null(mkdtemp(workdir), "mkdtemp: %s", strerror(errno));
+}
+
+static void remove_tree(const char *dir)
+{
+    DIR *d = opendir(dir);
+    if (!d)
+        return;
+    struct dirent *e;
+    char p[4096];
+    while ((e = readdir(d)) != NULL) {
+        if (strcmp(e->d_name, ".") == 0 || strcmp(e->d_name, "..") == 0)
+            continue;
+        snprintf(p, sizeof p, "%s/%s", dir, e->d_name);
+        unlink(p);
+    }
+    closedir(d);
+    rmdir(dir);
+}
+
+static void teardown(void)
+{
+    remove_tree(workdir);
+}
+
+static const char *bin_dir(void)
+{
+    const char *b = getenv("BT_BIN");
+    return b && *b ? b : "bin";
+}
+
+/* Runs argv (argv[0] a program on PATH, or a path) in cwd, NULL-terminated. */
+static void run_argv(run_result *r, const char *cwd, char *const argv[])
+{
+    int fd[2];
+    cr_assert_eq(pipe(fd), 0, "pipe: %s", strerror(errno));
+    pid_t pid = fork();
+    cr_assert_neq(pid, -1, "fork: %s", strerror(errno));
+    if (pid == 0) {
+        dup2(fd[1], STDOUT_FILENO);
+        dup2(fd[1], STDERR_FILENO);
+        close(fd[0]);
+        close(fd[1]);
+        int null = open("/dev/null", O_RDONLY);
+        if (null >= 0)
+            dup2(null, STDIN_FILENO);
+        if (cwd && chdir(cwd) != 0)
+            _exit(126);
+        execvp(argv[0], argv);
+        fprintf(stderr, "exec %s: %s\n", argv[0], strerror(errno));
+        _exit(127);
+    }
+    close(fd[1]);
+    size_t n = 0;
+    ssize_t k;
+    while ((k = read(fd[0], r->out + n, OUT_CAP - 1 - n)) > 0 || (k < 0 && errno == EINTR))
+        if (k > 0)
+            n += (size_t)k;
+    r->out[n] = '\0';
+    close(fd[0]);
+    int st;
+    while (waitpid(pid, &st, 0) < 0 && errno == EINTR)
+        ;
+    r->status = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+/* btclient with the given flags (NULL-terminated), run in the work dir. */
+static void btclient(run_result *r, ...)
+{
+    char prog[4096];
+    snprintf(prog, sizeof prog, "%s/btclient", bin_dir());
+    char *argv[MAX_ARGS] = {prog};
+    int n = 1;
+    va_list ap;
+    va_start(ap, r);
+    const char *a;
+    while ((a = va_arg(ap, const char *)) != NULL && n < MAX_ARGS - 1)
+        argv[n++] = (char *)a;
+    va_end(ap);
+    argv[n] = NULL;
+    run_argv(r, workdir, argv);
+}
+
+static char *in_work(const char *name)
+{
+    static char p[8][4096];
+    static int next;
+    char *s = p[next++ % 8];
+    snprintf(s, sizeof p[0], "%s/%s", workdir, name);
+    return s;
+}
+
+/* Width, height and channel list of an image as iinfo reports them. */
+static void image_info(const char *path, int *w, int *h, char *channels, size_t cap)
+{
+    static run_result r;
+    char *argv[] = {"iinfo", "-v", (char *)path, NULL};
+    run_argv(&r, NULL, argv);
+    cr_assert_eq(r.status, 0, "iinfo %s failed: %s", path, r.out);
+    const char *colon = strstr(r.out, " : ");
+    cr_assert_not_null(colon, "unexpected iinfo output: %s", r.out);
+    cr_assert_eq(sscanf(colon + 3, "%d x %d", w, h), 2, "unexpected iinfo output: %s", r.out);
+    const char *cl = strstr(r.out, "channel list: ");
+    cr_assert_not_null(cl, "no channel list in: %s", r.out);
+    cl += strlen("channel list: ");
+    size_t len = strcspn(cl, "\n");
+    snprintf(channels, cap, "%.*s", (int)len, cl);
+}
+
+/* A usage error: status 2 and the message names what was wrong. */
+#define expect_usage(needle, ...)                                                                  \
+    do {                                                                                           \
+        static run_result r_;                                                                      \
+        btclient(&r_, __VA_ARGS__, NULL);                                                          \
+        cr_expect_eq(r_.status, 2, "exit status %d, want 2; output:\n%s", r_.status, r_.out);      \
+        cr_expect_not_null(strstr(r_.out, needle), "message does not mention '%s':\n%s", needle,   \
+                           r_.out);                                                                \
+    } while (0)
+
+TestSuite(cli, .init = setup, .fini = teardown, .timeout = 120);
+
+/* ---- usage errors ---------------------------------------------------------- */
+
+/* Each group stays small: every run loads OpenImageIO's ~260 shared
+ * libraries, which takes a second or more on a loaded machine. */
+
+Test(cli, invalid_fov_and_size_exit_2_naming_the_field)
+{
+    expect_usage("fov", "--fov", "0");
+    expect_usage("fov", "--fov", "180");
+    expect_usage("width", "--size", "0x5");
+    expect_usage("height", "--size", "5x0");
+    expect_usage("size", "--size", "16384x16384");
+}
+
+Test(cli, invalid_vectors_and_radii_exit_2_naming_the_field)
+{
+    expect_usage("up", "--up", "0,0,0");
+    expect_usage("up", "--up", "0,8,-6"); /* parallel to the view */
+    expect_usage("axis", "--axis", "0,0,0");
+    expect_usage("target", "--target", "0,-8,6"); /* the eye itself */
+    expect_usage("minor radius", "--torus", "3,0");
+    expect_usage("major radius", "--torus", "-3,0.5");
+}
+
+Test(cli, malformed_vectors_exit_2_naming_the_flag)
+{
+    expect_usage("--eye", "--eye", "1,2");
+    expect_usage("--eye", "--eye", "1,2,3,4");
+    expect_usage("--eye", "--eye", "1,2,3x");
+    expect_usage("--eye", "--eye", " 1,2,3");
+    expect_usage("--eye", "--eye", "1,,3");
+    expect_usage("--light", "--light", "nan,0,1");
+}
+
+Test(cli, malformed_numbers_exit_2_naming_the_flag)
+{
+    expect_usage("--fov", "--fov", "abc");
+    expect_usage("--fov", "--fov", "inf");
+    expect_usage("--fov", "--fov", "1e999");
+    expect_usage("--fov", "--fov", "");
+    expect_usage("--torus", "--torus", "3");
+}
+
+Test(cli, malformed_sizes_exit_2_naming_the_flag)
+{
+    expect_usage("--size", "--size", "10x-5");
+    expect_usage("--size", "--size", "-10x5");
+    expect_usage("--size", "--size", "10x");
+    expect_usage("--size", "--size", "10x5px");
+    expect_usage("--size", "--size", "99999999999x5");
+}
+
+Test(cli, malformed_colors_and_names_exit_2_naming_the_flag)
+{
+    expect_usage("--color", "--color", "1,2,256");
+    expect_usage("--color", "--color", "1,2,-3");
+    expect_usage("--color", "--color", "1.5,2,3");
+    expect_usage("--method", "--method", "nope");
+    expect_usage("--policy", "--policy", "nearest");
+}
+
+Test(cli, malformed_counts_and_switches_exit_2_naming_the_flag)
+{
+    expect_usage("--repeat", "--repeat", "0");
+    expect_usage("--repeat", "--repeat", "3x");
+    expect_usage("--timeout", "--timeout", "-1");
+    expect_usage("--fov", "--fov");       /* value missing at the end */
+    expect_usage("--stats", "--stats=1"); /* a switch takes no value */
+}
+
+Test(cli, unknown_flags_and_commands_exit_2)
+{
+    expect_usage("--bogus", "--bogus");
+    expect_usage("--bogus", "--bogus=3");
+    expect_usage("-x", "-x");
+    expect_usage("frobnicate", "frobnicate");
+    expect_usage("scene", "scene", "list");
+}
+
+Test(cli, unknown_image_formats_exit_2)
+{
+    expect_usage("unknown image format", "-o", "x.bmp");
+    expect_usage("unknown image format", "-o", "noextension");
+}
+
+Test(cli, server_only_requests_without_host_exit_2)
+{
+    expect_usage("--host", "ping");
+    expect_usage("--host", "scene", "get");
+    expect_usage("--host", "--current");
+    expect_usage("--host", "--watch");
+}
+
+Test(cli, flags_that_do_not_go_together_exit_2)
+{
+    expect_usage("--fov", "--host", "127.0.0.1:1", "--current", "--fov", "30");
+    expect_usage("--repeat", "--host", "127.0.0.1:1", "--watch", "--repeat", "3");
+    expect_usage("--eye", "--host", "127.0.0.1:1", "ping", "--eye", "1,2,3");
+    expect_usage("-o", "--host", "127.0.0.1:1", "stats", "-o", "x.png");
+    expect_usage("scene set", "--host", "127.0.0.1:1", "scene", "set");
+}
+
+/* ---- help and version ------------------------------------------------------ */
+
+Test(cli, help_exits_0_and_documents_every_flag)
+{
+    static const char *const flags[] = {
+        "--size",   "--eye",   "--target", "--up",   "--fov",     "--torus",  "--center",
+        "--axis",   "--light", "--color",  "--method", "--policy", "-o",      "--repeat",
+        "--stats",  "--host",  "--timeout", "--depth", "--current", "--watch", "--help",
+        "--version", "ping",   "stats",    "scene get", "scene set", "backtrace", "paper",
+        "analytic", "march",   ".png",     ".tif",   ".jpg",      ".ppm",     ".exr",
+        "Exit status",
+    };
+    static run_result r;
+    btclient(&r, "--help", NULL);
+    cr_assert_eq(r.status, 0, "--help exited %d:\n%s", r.status, r.out);
+    for (size_t i = 0; i < sizeof flags / sizeof flags[0]; i++)
+        cr_expect_not_null(strstr(r.out, flags[i]), "--help does not mention '%s'", flags[i]);
+    btclient(&r, "-h", NULL);
+    cr_expect_eq(r.status, 0);
+}
+
+Test(cli, version_exits_0)
+{
+    static run_result r;
+    btclient(&r, "--version", NULL);
+    cr_expect_eq(r.status, 0, "--version exited %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "btclient"), "%s", r.out);
+}
+
+/* ---- rendering and files --------------------------------------------------- */
+
+static void expect_image(const char *name, int w, int h, const char *channels)
+{
+    static run_result r;
+    char size[32];
+    snprintf(size, sizeof size, "%dx%d", w, h);
+    const char *path = in_work(name);
+    btclient(&r, "--method", "analytic", "--size", size, "-o", path, NULL);
+    cr_assert_eq(r.status, 0, "%s: exit %d:\n%s", name, r.status, r.out);
+    int gw = 0, gh = 0;
+    char ch[256];
+    image_info(path, &gw, &gh, ch, sizeof ch);
+    cr_expect_eq(gw, w, "%s: width %d, want %d", name, gw, w);
+    cr_expect_eq(gh, h, "%s: height %d, want %d", name, gh, h);
+    cr_expect_str_eq(ch, channels, "%s: channels '%s', want '%s'", name, ch, channels);
+}
+
+Test(cli, writes_png) { expect_image("a.png", 64, 48, "R, G, B"); }
+Test(cli, writes_tif) { expect_image("a.tif", 50, 30, "R, G, B"); }
+Test(cli, writes_jpg) { expect_image("a.jpg", 40, 20, "R, G, B"); }
+Test(cli, writes_ppm) { expect_image("a.ppm", 33, 17, "R, G, B"); }
+Test(cli, writes_exr_with_depth_as_z) { expect_image("a.exr", 64, 36, "R, G, B, Z"); }
+
+Test(cli, negative_values_parse)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--eye", "-3,2,-1", "--target",
+             "-0.5,0,-0", "--light", "-1e1,-2,3", "--center", "-0.25,0,0", "-o", in_work("neg.png"),
+             NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--method=analytic", "--size=32x24", "--eye=-3,2,-1", "-o", in_work("neg2.png"),
+             NULL);
+    cr_expect_eq(r.status, 0, "--flag=value form: exit %d:\n%s", r.status, r.out);
+}
+
+Test(cli, default_output_is_torus_png)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "40x30", NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    int w, h;
+    char ch[256];
+    image_info(in_work("torus.png"), &w, &h, ch, sizeof ch);
+    cr_expect_eq(w, 40);
+    cr_expect_eq(h, 30);
+}
+
+Test(cli, leaves_no_temporary_file_behind)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "20x10", "-o", in_work("only.png"), NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    DIR *d = opendir(workdir);
+    cr_assert_not_null(d);
+    struct dirent *e;
+    int files = 0;
+    while ((e = readdir(d)) != NULL)
+        if (e->d_name[0] != '.' || strstr(e->d_name, ".tmp-")) {
+            files++;
+            cr_expect_str_eq(e->d_name, "only.png", "stray file '%s'", e->d_name);
+        }
+    closedir(d);
+    cr_expect_eq(files, 1);
+}
+
+Test(cli, unwritable_output_exits_1)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "20x10", "-o", in_work("missing/dir/x.png"),
+             NULL);
+    cr_expect_eq(r.status, 1, "exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "x.png"), "%s", r.out);
+}
+
+Test(cli, repeat_prints_min_median_max)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--repeat", "3", "-o",
+             in_work("rep.png"), NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "x 3"), "%s", r.out);
+    cr_expect_not_null(strstr(r.out, "min"), "%s", r.out);
+    cr_expect_not_null(strstr(r.out, "median"), "%s", r.out);
+    cr_expect_not_null(strstr(r.out, "max"), "%s", r.out);
+    int w, h;
+    char ch[256];
+    image_info(in_work("rep.png"), &w, &h, ch, sizeof ch);
+    cr_expect_eq(w, 32);
+}
+
+Test(cli, stats_prints_samples_and_covered)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--stats", "-o", in_work("st.png"),
+             NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    unsigned long long samples = 0, covered = 0;
+    const char *s = strstr(r.out, "samples ");
+    const char *c = strstr(r.out, "covered ");
+    cr_assert_not_null(s, "%s", r.out);
+    cr_assert_not_null(c, "%s", r.out);
+    cr_expect_eq(sscanf(s, "samples %llu", &samples), 1, "%s", r.out);
+    cr_expect_eq(sscanf(c, "covered %llu", &covered), 1, "%s", r.out);
+    cr_expect_leq(covered, 32ull * 24ull, "covered %llu of 768 pixels", covered);
+}
+
+/* ---- the network path, as far as it goes without a server ------------------ */
+
+Test(cli, unreachable_server_exits_1_with_a_message)
+{
+    static run_result r;
+    /* port 1 (tcpmux) is not served here: connect is refused at once */
+    btclient(&r, "--host", "127.0.0.1:1", "--timeout", "2000", "ping", NULL);
+    cr_expect_eq(r.status, 1, "exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "127.0.0.1:1"), "%s", r.out);
+}
