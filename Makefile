@@ -65,7 +65,9 @@ ifneq ($(BENCH_SRC),)
 PROGRAMS += $(BIN)/btbench
 endif
 
-.PHONY: all demo test test-unit test-integration sanitize bench clean deps
+.PHONY: all demo test sanitize bench clean deps
+# keep object files of test binaries (they are intermediate to make)
+.SECONDARY:
 all: $(PROGRAMS)
 
 $(BUILD)/%.o: %.c
