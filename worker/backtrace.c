@@ -34,6 +34,10 @@
 #include <stdlib.h>
 
 #define T_EXTENT 0.98      /* T in (1): margin for rounding in float math */
+
+static double extent_T = T_EXTENT;
+
+void bt_backtrace_set_extent(double T) { extent_T = T > 0.0 ? T : T_EXTENT; }
 #define BT_MAX_RATE 256    /* sub-cells along one side of a diced cell */
 #define BT_MAX_LEVEL 12    /* recursive splits of one base cell */
 #define CELL_PX 16.0       /* target base-cell size on screen, pixels */
@@ -108,7 +112,7 @@ static void deriv_bound(const bt_ctx *k, bt_vec3 p, double rho, bt_vec3 d, doubl
 /* Smallest (m_t + 1)(m_p + 1) with A/m_t + B/m_p <= T and C/m_t + D/m_p <= T. */
 static void choose_rates(double A, double B, double C, double D, int *mt, int *mp)
 {
-    const double T = T_EXTENT;
+    const double T = extent_T;
     int lo = (int)floor(fmax(A, C) / T) + 1;
     if (lo < 1)
         lo = 1;

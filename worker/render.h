@@ -102,6 +102,9 @@ double bt_now_ms(void);
 /* Per-method entry points, dispatched by bt_domain / bt_render_tile. */
 void bt_backtrace_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
 int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
+/* For tests and studies only: the sub-cell extent bound T of backtrace.c's
+ * rule (1), default 0.98.  Above 1 the no-hole guarantee is gone. */
+void bt_backtrace_set_extent(double T);
 void bt_paper_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
 int bt_paper_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
 int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
