@@ -309,31 +309,13 @@ static int torus_hit(bt_vec3 o, bt_vec3 d, double R, double r, double *t)
     return 0;
 }
 
-/* Where on the torus a hit point p (torus frame) is: its (theta, phi) bits
- * (zbuf.h), from which shading rebuilds the point and the normal (paper 2.1).
- * On the outer sheet theta is p's own direction around the axis.  On the
- * lemon of a spindle torus (swept where R + r cos(phi) < 0) the tube circle
- * through p has its centre on the far side of the axis, so theta turns by pi
- * and phi is measured from that centre: then R + r cos(phi) = -rho. */
-static inline uint32_t hit_bits(bt_vec3 p, double R, double r)
-{
-    double rho = sqrt(p.x * p.x + p.y * p.y);
-    /* inside the sphere through the spindle tips: the lemon */
-    if (r > R && v3_dot(p, p) < r * r - R * R)
-        return bt_param_bits(atan2(-p.y, -p.x), atan2(p.z, -rho - R));
-    return bt_param_bits(atan2(p.y, p.x), atan2(p.z, rho - R));
-}
-
 /* Conservative range of pixel columns [*i0, *i1) and rows [*j0, *j1) whose
  * centre rays can meet the bound.  The bound is the box |x|, |y| <= R + r,
  * |z| <= r in the torus frame; when all 8 corners lie in front of the eye its
  * image is the convex hull of theirs.  Otherwise nothing is skipped. */
-static void screen_box(const bt_view *v, uint32_t *i0, uint32_t *i1, uint32_t *j0, uint32_t *j1)
+static bt_rect screen_box(const bt_view *v)
 {
-    *i0 = 0;
-    *i1 = v->width;
-    *j0 = 0;
-    *j1 = v->height;
+    bt_rect all = {0, 0, (int32_t)v->width, (int32_t)v->height};
     double Rb = v->R + v->r;
     double minx = INFINITY, maxx = -INFINITY, miny = INFINITY, maxy = -INFINITY;
     for (int k = 0; k < 8; k++) {
@@ -343,7 +325,7 @@ static void screen_box(const bt_view *v, uint32_t *i0, uint32_t *i1, uint32_t *j
         double z = v3_dot(q, v->fwd);
         /* a corner near or behind the eye plane: its image is unbounded */
         if (!(z > 1e-9 * (Rb + v3_len(q))))
-            return;
+            return all;
         double sx = v->cx + v->focal * v3_dot(q, v->right) / z;
         double sy = v->cy - v->focal * v3_dot(q, v->up) / z;
         minx = fmin(minx, sx);
@@ -351,17 +333,8 @@ static void screen_box(const bt_view *v, uint32_t *i0, uint32_t *i1, uint32_t *j
         miny = fmin(miny, sy);
         maxy = fmax(maxy, sy);
     }
-    /* pixel i has its centre at i + 0.5; one pixel of margin covers rounding */
-    double a = floor(minx) - 1.0, b = ceil(maxx) + 1.0;
-    double c = floor(miny) - 1.0, d = ceil(maxy) + 1.0;
-    *i0 = a <= 0.0 ? 0 : a >= (double)v->width ? v->width : (uint32_t)a;
-    *i1 = b <= 0.0 ? 0 : b >= (double)v->width ? v->width : (uint32_t)b;
-    *j0 = c <= 0.0 ? 0 : c >= (double)v->height ? v->height : (uint32_t)c;
-    *j1 = d <= 0.0 ? 0 : d >= (double)v->height ? v->height : (uint32_t)d;
+    return bt_view_screen_box(v, minx, maxx, miny, maxy);
 }
-
-static inline uint32_t umax(uint32_t a, uint32_t b) { return a > b ? a : b; }
-static inline uint32_t umin(uint32_t a, uint32_t b) { return a < b ? a : b; }
 
 /* Contract in render.h.  The work domain is pixels: u = columns, v = rows.
  * stats: samples counts the rays actually intersected (pixels outside the
@@ -369,24 +342,21 @@ static inline uint32_t umin(uint32_t a, uint32_t b) { return a < b ? a : b; }
 int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
 {
     (void)err;
-    uint32_t bi0, bi1, bj0, bj1;
-    screen_box(v, &bi0, &bi1, &bj0, &bj1);
-    uint32_t i0 = umax(t->u0, bi0), i1 = umin(t->u1, bi1);
-    uint32_t j0 = umax(t->v0, bj0), j1 = umin(t->v1, bj1);
-    if (i0 >= i1 || j0 >= j1)
+    bt_rect tr = {(int32_t)t->u0, (int32_t)t->v0, (int32_t)t->u1, (int32_t)t->v1};
+    bt_rect span = bt_rect_clip(screen_box(v), tr);
+    if (bt_rect_is_empty(span))
         return 0;
+    const uint32_t i0 = (uint32_t)span.x0, i1 = (uint32_t)span.x1;
+    const uint32_t j0 = (uint32_t)span.y0, j1 = (uint32_t)span.y1;
 
     /* The camera frame in torus coordinates, so that a pixel's direction is
      * formed directly in the frame the quartic lives in. */
-    const bt_vec3 b1 = v->b1, b2 = v->b2, b3 = v->b3;
-#define TO_LOCAL(a) v3(v3_dot((a), b1), v3_dot((a), b2), v3_dot((a), b3))
-    const bt_vec3 fwd = TO_LOCAL(v->fwd), right = TO_LOCAL(v->right), up = TO_LOCAL(v->up);
-    const bt_vec3 eo = v3_sub(v->eye, v->c);
-    const bt_vec3 o = TO_LOCAL(eo);
-#undef TO_LOCAL
+    bt_local_cam lc;
+    bt_view_local_cam(v, &lc);
+    const bt_vec3 fwd = lc.fwd, right = lc.right, up = lc.up, o = lc.eye;
     const double R = v->R, r = v->r;
     uint64_t rays = 0, hits = 0;
-    int32_t bx0 = INT32_MAX, by0 = INT32_MAX, bx1 = INT32_MIN, by1 = INT32_MIN;
+    bt_rect bb = bt_rect_empty();
 
     for (uint32_t j = j0; j < j1; j++) {
         double py = (double)j + 0.5 - v->cy;
@@ -402,19 +372,13 @@ int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *
                 continue;
             bt_vec3 pl = v3_lin(o, 1.0, d, th);
             /* zbuf.h: the low bits are the hit's (theta, phi), in the local frame */
-            bt_z_put(&out[i], bt_z_pack((float)th, hit_bits(pl, R, r)));
+            bt_z_put(&out[i], bt_z_pack((float)th, bt_local_point_bits(pl, R, r)));
             hits++;
-            if ((int32_t)i < bx0) bx0 = (int32_t)i;
-            if ((int32_t)i >= bx1) bx1 = (int32_t)i + 1;
-            if ((int32_t)j < by0) by0 = (int32_t)j;
-            if ((int32_t)j >= by1) by1 = (int32_t)j + 1;
+            bt_rect_add(&bb, (int32_t)i, (int32_t)j);
         }
     }
     st->samples += rays;
     st->written += hits;
-    if (hits) {
-        bt_rect bb = {bx0, by0, bx1, by1};
-        st->bbox = bt_rect_union(st->bbox, bb);
-    }
+    st->bbox = bt_rect_union(st->bbox, bb);
     return 0;
 }

@@ -67,28 +67,18 @@ static int disc_extent(double X, double Z, double rho, double *lo, double *hi)
  * of a point equals that of its shadow, so the tangents from the eye to that
  * disc bound sx; likewise for sy.  With the eye near or inside the sphere,
  * nothing is skipped. */
-static void sphere_box(const bt_view *v, uint32_t *i0, uint32_t *i1, uint32_t *j0, uint32_t *j1)
+static bt_rect sphere_box(const bt_view *v)
 {
-    *i0 = 0;
-    *i1 = v->width;
-    *j0 = 0;
-    *j1 = v->height;
+    bt_rect all = {0, 0, (int32_t)v->width, (int32_t)v->height};
     bt_vec3 q = v3_sub(v->c, v->eye);
     double Z = v3_dot(q, v->fwd), X = v3_dot(q, v->right), Y = v3_dot(q, v->up);
     double rho = v->R + v->r, xl, xh, yl, yh;
     if (disc_extent(X, Z, rho, &xl, &xh) != 0 || disc_extent(Y, Z, rho, &yl, &yh) != 0)
-        return;
+        return all;
     /* sy grows downwards: the top of the image is the largest Y/Z */
-    double a = floor(v->cx + v->focal * xl) - 1.0, b = ceil(v->cx + v->focal * xh) + 1.0;
-    double c = floor(v->cy - v->focal * yh) - 1.0, d = ceil(v->cy - v->focal * yl) + 1.0;
-    *i0 = a <= 0.0 ? 0 : a >= (double)v->width ? v->width : (uint32_t)a;
-    *i1 = b <= 0.0 ? 0 : b >= (double)v->width ? v->width : (uint32_t)b;
-    *j0 = c <= 0.0 ? 0 : c >= (double)v->height ? v->height : (uint32_t)c;
-    *j1 = d <= 0.0 ? 0 : d >= (double)v->height ? v->height : (uint32_t)d;
+    return bt_view_screen_box(v, v->cx + v->focal * xl, v->cx + v->focal * xh,
+                              v->cy - v->focal * yh, v->cy - v->focal * yl);
 }
-
-static inline uint32_t umax(uint32_t a, uint32_t b) { return a > b ? a : b; }
-static inline uint32_t umin(uint32_t a, uint32_t b) { return a < b ? a : b; }
 
 /* Contract in render.h; the domain is pixels.  samples counts rays marched,
  * written the hits.  With the eye inside the solid the march follows -sdf, so
@@ -96,18 +86,16 @@ static inline uint32_t umin(uint32_t a, uint32_t b) { return a < b ? a : b; }
 int bt_march_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
 {
     (void)err;
-    uint32_t bi0, bi1, bj0, bj1;
-    sphere_box(v, &bi0, &bi1, &bj0, &bj1);
-    uint32_t i0 = umax(t->u0, bi0), i1 = umin(t->u1, bi1);
-    uint32_t j0 = umax(t->v0, bj0), j1 = umin(t->v1, bj1);
-    if (i0 >= i1 || j0 >= j1)
+    bt_rect tr = {(int32_t)t->u0, (int32_t)t->v0, (int32_t)t->u1, (int32_t)t->v1};
+    bt_rect span = bt_rect_clip(sphere_box(v), tr);
+    if (bt_rect_is_empty(span))
         return 0;
+    const uint32_t i0 = (uint32_t)span.x0, i1 = (uint32_t)span.x1;
+    const uint32_t j0 = (uint32_t)span.y0, j1 = (uint32_t)span.y1;
 
-    const bt_vec3 b1 = v->b1, b2 = v->b2, b3 = v->b3;
-#define TO_LOCAL(a) v3(v3_dot((a), b1), v3_dot((a), b2), v3_dot((a), b3))
-    const bt_vec3 fwd = TO_LOCAL(v->fwd), right = TO_LOCAL(v->right), up = TO_LOCAL(v->up);
-    const bt_vec3 od = TO_LOCAL(v3_sub(v->eye, v->c));
-#undef TO_LOCAL
+    bt_local_cam lc;
+    bt_view_local_cam(v, &lc);
+    const bt_vec3 fwd = lc.fwd, right = lc.right, up = lc.up, od = lc.eye;
     const fvec3 o = f3(od);
     const float R = (float)v->R, r = (float)v->r;
     const double Rb = v->R + v->r;
@@ -118,7 +106,7 @@ int bt_march_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
     const float eps_floor = (float)(8.0 * FLT_EPSILON * (v3_len(od) + 2.0 * Rb));
     const float sgn = v->inside ? -1.0f : 1.0f;
     uint64_t rays = 0, hits = 0;
-    int32_t bx0 = INT32_MAX, by0 = INT32_MAX, bx1 = INT32_MIN, by1 = INT32_MIN;
+    bt_rect bb = bt_rect_empty();
 
     for (uint32_t j = j0; j < j1; j++) {
         double py = (double)j + 0.5 - v->cy;
@@ -181,22 +169,14 @@ int bt_march_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
                 continue;
             /* The (theta, phi) of the point: the normal shading derives from
              * them is the SDF's gradient, (p - ring point) / |p - ring point|. */
-            float rho = sqrtf(x * x + y * y);
-            uint32_t bits = bt_param_bits(atan2((double)y, (double)x),
-                                          atan2((double)z, (double)(rho - R)));
+            uint32_t bits = bt_local_point_bits(v3(x, y, z), v->R, v->r);
             bt_z_put(&out[i], bt_z_pack(tm, bits));
             hits++;
-            if ((int32_t)i < bx0) bx0 = (int32_t)i;
-            if ((int32_t)i >= bx1) bx1 = (int32_t)i + 1;
-            if ((int32_t)j < by0) by0 = (int32_t)j;
-            if ((int32_t)j >= by1) by1 = (int32_t)j + 1;
+            bt_rect_add(&bb, (int32_t)i, (int32_t)j);
         }
     }
     st->samples += rays;
     st->written += hits;
-    if (hits) {
-        bt_rect bb = {bx0, by0, bx1, by1};
-        st->bbox = bt_rect_union(st->bbox, bb);
-    }
+    st->bbox = bt_rect_union(st->bbox, bb);
     return 0;
 }

@@ -35,11 +35,32 @@ double bt_torus_sdf(const bt_view *v, bt_vec3 p)
     return sqrt(a * a + h * h) - v->r;
 }
 
-uint32_t bt_point_bits(const bt_view *v, bt_vec3 p)
+void bt_view_local_cam(const bt_view *v, bt_local_cam *lc)
 {
-    bt_vec3 q = v3_sub(p, v->c);
-    double x = v3_dot(q, v->b1), y = v3_dot(q, v->b2), h = v3_dot(q, v->b3);
-    double theta = atan2(y, x);
-    double phi = atan2(h, sqrt(x * x + y * y) - v->R);
-    return bt_param_bits(theta, phi);
+#define TO_LOCAL(a) v3(v3_dot((a), v->b1), v3_dot((a), v->b2), v3_dot((a), v->b3))
+    lc->fwd = TO_LOCAL(v->fwd);
+    lc->right = TO_LOCAL(v->right);
+    lc->up = TO_LOCAL(v->up);
+    lc->eye = TO_LOCAL(v3_sub(v->eye, v->c));
+#undef TO_LOCAL
+}
+
+uint32_t bt_local_point_bits(bt_vec3 p, double R, double r)
+{
+    double rho = sqrt(p.x * p.x + p.y * p.y);
+    if (r > R && v3_dot(p, p) < r * r - R * R) /* inside the sphere through the tips */
+        return bt_param_bits(atan2(-p.y, -p.x), atan2(p.z, -rho - R));
+    return bt_param_bits(atan2(p.y, p.x), atan2(p.z, rho - R));
+}
+
+static int32_t clamp_px(double a, uint32_t n)
+{
+    return a <= 0.0 ? 0 : a >= (double)n ? (int32_t)n : (int32_t)a;
+}
+
+bt_rect bt_view_screen_box(const bt_view *v, double x0, double x1, double y0, double y1)
+{
+    bt_rect r = {clamp_px(floor(x0) - 1.0, v->width), clamp_px(floor(y0) - 1.0, v->height),
+                 clamp_px(ceil(x1) + 1.0, v->width), clamp_px(ceil(y1) + 1.0, v->height)};
+    return r;
 }

@@ -39,10 +39,25 @@ static inline bt_vec3 bt_view_ray(const bt_view *v, uint32_t i, uint32_t j)
     return v3_norm(d);
 }
 
-/* The (theta, phi) parameter bits (zbuf.h) of a point on the torus surface:
- * theta from its direction around the axis, phi around the tube (paper 2.1),
- * so that shading recovers the outward normal of the nearest tube circle. */
-uint32_t bt_point_bits(const bt_view *v, bt_vec3 p);
+/* The camera frame and the eye expressed in the torus frame (b1, b2, b3,
+ * origin c): where the per-pixel methods solve for the surface. */
+typedef struct bt_local_cam {
+    bt_vec3 fwd, right, up, eye;
+} bt_local_cam;
+void bt_view_local_cam(const bt_view *v, bt_local_cam *lc);
+
+/* The (theta, phi) bits (zbuf.h) of a surface point p given in the torus
+ * frame, from which shading rebuilds the point and normal (paper 2.1).  On
+ * the outer sheet theta is p's own direction around the axis.  On the lemon
+ * of a spindle torus (swept where R + r cos(phi) < 0) the tube circle through
+ * p has its centre on the far side of the axis, so theta turns by pi and phi
+ * is measured from that centre: then R + r cos(phi) = -rho. */
+uint32_t bt_local_point_bits(bt_vec3 p, double R, double r);
+
+/* The pixels whose centres may lie in the screen box [x0, x1] x [y0, y1]
+ * (continuous screen coordinates), with a pixel of margin, clipped to the
+ * image. */
+bt_rect bt_view_screen_box(const bt_view *v, double x0, double x1, double y0, double y1);
 
 /* Signed distance from p to the torus surface (negative inside the solid). */
 double bt_torus_sdf(const bt_view *v, bt_vec3 p);

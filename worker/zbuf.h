@@ -13,7 +13,7 @@
  * broken by the parameter bits: the result is the same whatever order
  * samples, tiles or workers arrive in.  BT_Z_EMPTY marks a pixel no sample
  * reached.  Per-pixel methods derive the bits from their hit point with
- * bt_point_bits (view.h).
+ * bt_local_point_bits (view.h).
  *
  * The buffer does not own its memory: the server points it at shared memory,
  * the in-process path at the heap.
@@ -51,6 +51,15 @@ static inline bt_rect bt_rect_union(bt_rect a, bt_rect b)
 }
 
 /* depth: distance from the eye (> 0); param_bits: bt_param_bits(theta, phi) */
+/* Grows r to hold pixel (x, y). */
+static inline void bt_rect_add(bt_rect *r, int32_t x, int32_t y)
+{
+    if (x < r->x0) r->x0 = x;
+    if (x >= r->x1) r->x1 = x + 1;
+    if (y < r->y0) r->y0 = y;
+    if (y >= r->y1) r->y1 = y + 1;
+}
+
 /* r clipped to c. */
 static inline bt_rect bt_rect_clip(bt_rect r, bt_rect c)
 {
