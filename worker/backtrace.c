@@ -113,9 +113,13 @@ static void deriv_bound(const bt_ctx *k, bt_vec3 p, double rho, bt_vec3 d, doubl
 static void choose_rates(double A, double B, double C, double D, int *mt, int *mp)
 {
     const double T = extent_T;
-    int lo = (int)floor(fmax(A, C) / T) + 1;
-    if (lo < 1)
-        lo = 1;
+    double lo_d = floor(fmax(A, C) / T) + 1.0;
+    if (!(lo_d <= BT_MAX_RATE) || !(B >= 0.0) || !(D >= 0.0)) {
+        /* more than the cap (or not a number at all): the caller splits */
+        *mt = *mp = BT_MAX_RATE + 1;
+        return;
+    }
+    int lo = lo_d < 1.0 ? 1 : (int)lo_d;
     int best_t = -1, best_p = -1;
     double best = DBL_MAX;
     /* The optimum of one constraint alone sits at m_t = 2A/T, about twice
@@ -277,6 +281,8 @@ static void cell(bt_ctx *k, double ta, double tb, double pa, double pb, int leve
     double rho_c = v->R + v->r * cp;
     bt_vec3 p = v3_add(k->q, v3_lin(U, rho_c, k->B3, v->r * sp));
     double rad = k->rho_theta * ht + v->r * hp;
+    if (!isfinite(p.z) || !isfinite(rad))
+        return; /* validation bounds the scene, so this is only a safeguard */
 
     /* Frustum: behind the eye, or outside a side plane (planes pass through
      * the eye, so a signed distance below -rad means the whole ball is out). */

@@ -47,11 +47,13 @@ static int fail(char *err, const char *fmt, ...)
     return -1;
 }
 
-/* Finite and not the zero vector. */
+/* Finite, within BT_MAX_COORD, and (if asked) not the zero vector. */
 static int check_vec(const char *name, bt_vec3 v, int nonzero, char *err)
 {
     if (!v3_finite(v))
         return fail(err, "%s: every component must be a finite number", name);
+    if (fabs(v.x) > BT_MAX_COORD || fabs(v.y) > BT_MAX_COORD || fabs(v.z) > BT_MAX_COORD)
+        return fail(err, "%s: components must lie within +-%g", name, BT_MAX_COORD);
     if (nonzero && v3_len(v) < 1e-12)
         return fail(err, "%s: must not be the zero vector", name);
     return 0;
@@ -83,12 +85,20 @@ int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_L
 
     if (!isfinite(c->fov_deg) || !(c->fov_deg > 0.0) || !(c->fov_deg < 180.0))
         return fail(err, "fov: must be a number of degrees in (0, 180), got %g", c->fov_deg);
+    if (c->fov_deg < BT_MIN_FOV || c->fov_deg > 180.0 - BT_MIN_FOV)
+        return fail(err, "fov: must lie within [%g, %g] degrees, got %g", BT_MIN_FOV,
+                    180.0 - BT_MIN_FOV, c->fov_deg);
     if (!isfinite(t->R) || !(t->R > 0.0))
         return fail(err, "R: the major radius must be a finite number > 0, got %g", t->R);
     if (!isfinite(t->r) || !(t->r > 0.0))
         return fail(err, "r: the minor radius must be a finite number > 0, got %g", t->r);
-    if (t->R > 1e6 || t->r > 1e6)
-        return fail(err, "R, r: radii above 1e6 are not supported");
+    if (t->R > BT_MAX_COORD)
+        return fail(err, "R: radii above %g are not supported", BT_MAX_COORD);
+    if (t->r > BT_MAX_COORD)
+        return fail(err, "r: radii above %g are not supported", BT_MAX_COORD);
+    if (t->r < BT_MIN_RADIUS_RATIO * t->R || t->R < BT_MIN_RADIUS_RATIO * t->r)
+        return fail(err, "r: R / r must lie within [%g, %g]", BT_MIN_RADIUS_RATIO,
+                    1.0 / BT_MIN_RADIUS_RATIO);
 
     if (c->width == 0 || c->width > lim->max_width)
         return fail(err, "width: must be in 1..%u, got %u", lim->max_width, c->width);

@@ -71,6 +71,14 @@ typedef struct bt_limits {
     uint64_t max_pixels;
 } bt_limits;
 
+/* Numeric range a scene must keep so that every derived quantity stays
+ * finite in double and float arithmetic: coordinates and radii within
+ * +-BT_MAX_COORD, the two radii within a factor 1e6 of each other, the field
+ * of view at least BT_MIN_FOV degrees from 0 and from 180. */
+#define BT_MAX_COORD 1e6
+#define BT_MIN_RADIUS_RATIO 1e-6
+#define BT_MIN_FOV 1e-3
+
 #define BT_DEFAULT_MAX_DIM 16384u
 #define BT_DEFAULT_MAX_PIXELS (7680ull * 4320ull)
 
@@ -78,8 +86,9 @@ typedef struct bt_limits {
 void bt_scene_default(bt_scene *s);
 void bt_limits_default(bt_limits *l);
 
-/* Checks every field; on failure names the field in err and returns -1.
- * lim may be NULL for the defaults. */
+/* Checks every field (finite, in range, the up vector not parallel to the
+ * view, the size within lim); on failure names the field in err ("fov: ...")
+ * and returns -1.  lim may be NULL for the defaults. */
 int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_LEN]);
 
 /* Orthonormal b1, b2, b3 for the torus (b3 = normalised axis).  Deterministic:
