@@ -5,6 +5,8 @@
 #   make test       build and run every test (unit, then integration)
 #   make sanitize   the tests again under ASan + UBSan (objects in build/san)
 #   make bench      the renderer benchmark (one core) and the server benchmark
+#   make install    btserver, btclient and their man pages (PREFIX, DESTDIR)
+#   make uninstall  removes what install put there (same PREFIX, DESTDIR)
 #   make clean
 #
 # Sources are found by folder, so a new .c file in a room needs no edit here:
@@ -127,8 +129,18 @@ sanitize:
 	$(MAKE) BUILD=build/san BIN=build/san/bin OPT=-O1 \
 	    SAN="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" test
 
-bench: all
+bench: all bench-server
 	$(BIN)/btbench
+
+# The server benchmark: real btservers on loopback (tests/bench/server/).
+SRVBENCH_SRC := $(wildcard tests/bench/server/*.c)
+$(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
+
+.PHONY: bench-server
+bench-server: all $(BIN)/srvbench
+	BT_BIN=$(abspath $(BIN)) $(BIN)/srvbench
 
 demo: deps all
 	$(BIN)/btclient -o torus.png
@@ -139,5 +151,131 @@ deps:
 
 clean:
 	rm -rf build bin
+
+# make install PREFIX=/usr DESTDIR=/tmp/stage: the two programs and their man
+# pages, nothing else (the tests and btbench stay in the build tree).
+PREFIX  ?= /usr/local
+BINDIR  ?= $(PREFIX)/bin
+MANDIR  ?= $(PREFIX)/share/man
+INSTALL ?= install
+INSTALLED_PROGRAMS := btserver btclient
+INSTALLED_MAN1     := btserver.1 btclient.1
+
+.PHONY: install uninstall
+install: $(addprefix $(BIN)/,$(INSTALLED_PROGRAMS)) $(addprefix docs/,$(INSTALLED_MAN1))
+	$(INSTALL) -d $(DESTDIR)$(BINDIR) $(DESTDIR)$(MANDIR)/man1
+	$(INSTALL) -m 0755 $(addprefix $(BIN)/,$(INSTALLED_PROGRAMS)) $(DESTDIR)$(BINDIR)/
+	$(INSTALL) -m 0644 $(addprefix docs/,$(INSTALLED_MAN1)) $(DESTDIR)$(MANDIR)/man1/
+
+uninstall:
+	rm -f $(addprefix $(DESTDIR)$(BINDIR)/,$(INSTALLED_PROGRAMS)) \
+	    $(addprefix $(DESTDIR)$(MANDIR)/man1/,$(INSTALLED_MAN1))
+
+# ---- fuzzing and valgrind ---------------------------------------------------
+#   make fuzz        each libFuzzer target (tests/fuzz/fuzz_*.c) for FUZZ_SECONDS
+#                    (120) s, seeded from PROTOCOL.md's vectors; prints libFuzzer's
+#                    "Done N runs in S second(s)" line per target
+#   make fuzz-short  the same, 30 s each (CI)
+#   make valgrind    the unit tests, and the servers of the integration tests,
+#                    under memcheck (objects in build/vg, built without AVX-512)
+# Fuzz objects are clang's, in their own directory: nothing shared with gcc.
+FUZZ_CC      ?= clang
+FUZZ_BUILD   ?= build/fuzz
+FUZZ_SECONDS ?= 120
+FUZZ_OPT     ?= -O1
+FUZZ_FLAGS   ?=
+FUZZ_SAN     := -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
+# Known findings the targets step around so the search goes on (each one is a
+# failing case in tests/unit/test_fuzz_regress.c); FUZZ_KNOWN= (and a
+# rebuild of tests/fuzz) to be strict.
+FUZZ_KNOWN   ?= -DBT_FUZZ_SKIP_KNOWN
+FUZZ_CFLAGS  := -std=gnu11 $(FUZZ_OPT) -g $(ARCH) $(WARN) -MMD -MP -I. $(FUZZ_SAN) -fsanitize=fuzzer-no-link
+FUZZ_TARGETS := proto scene modbus
+FUZZ_BINS    := $(patsubst %,$(FUZZ_BUILD)/bin/fuzz_%,$(FUZZ_TARGETS))
+FUZZ_LIB_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,$(WORKER_SRC) $(PROTO_SRC))
+FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus state log)
+# largest input per target: a whole request and more / a scene and a tile / pipelined ADUs
+FUZZ_MAXLEN_proto  := 8300
+FUZZ_MAXLEN_scene  := 188
+FUZZ_MAXLEN_modbus := 4700
+
+$(FUZZ_BUILD)/%.o: %.c
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) $(FUZZ_CFLAGS) $(if $(filter server/%,$<),$(MODBUS_CFLAGS)) $(if $(filter worker/%,$<),-fno-math-errno) -c $< -o $@
+
+$(FUZZ_BUILD)/tests/fuzz/%.o: tests/fuzz/%.c
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) $(FUZZ_CFLAGS) $(FUZZ_KNOWN) -c $< -o $@
+
+$(FUZZ_BUILD)/bin/fuzz_proto $(FUZZ_BUILD)/bin/fuzz_scene: $(FUZZ_BUILD)/bin/fuzz_%: $(FUZZ_BUILD)/tests/fuzz/fuzz_%.o $(FUZZ_LIB_OBJ)
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) -fsanitize=fuzzer,address,undefined $^ -o $@ -lm
+
+$(FUZZ_BUILD)/bin/fuzz_modbus: $(FUZZ_BUILD)/tests/fuzz/fuzz_modbus.o $(FUZZ_MB_OBJ) $(FUZZ_LIB_OBJ)
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) -fsanitize=fuzzer,address,undefined $^ -o $@ $(MODBUS_LIBS) -lm
+
+.PHONY: fuzz fuzz-short fuzz-build valgrind valgrind-run
+fuzz-build: $(FUZZ_BINS)
+
+# One target at a time (single process); new inputs go to $(FUZZ_BUILD)/corpus/T,
+# crashes to $(FUZZ_BUILD)/crashes/T/, the whole log to $(FUZZ_BUILD)/fuzz_T.log.
+fuzz: $(FUZZ_BINS)
+	@sh tests/fuzz/seeds.sh $(FUZZ_BUILD)/seeds
+	@fail=0; for t in $(FUZZ_TARGETS); do \
+	    mkdir -p $(FUZZ_BUILD)/corpus/$$t $(FUZZ_BUILD)/crashes/$$t; \
+	    case $$t in proto) ml=$(FUZZ_MAXLEN_proto);; scene) ml=$(FUZZ_MAXLEN_scene);; *) ml=$(FUZZ_MAXLEN_modbus);; esac; \
+	    echo "== fuzz_$$t: $(FUZZ_SECONDS) s"; \
+	    UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+	    $(FUZZ_BUILD)/bin/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) -max_len=$$ml -timeout=10 \
+	        -rss_limit_mb=2048 -print_final_stats=1 -artifact_prefix=$(FUZZ_BUILD)/crashes/$$t/ \
+	        $(FUZZ_FLAGS) $(FUZZ_BUILD)/corpus/$$t $(FUZZ_BUILD)/seeds/$$t >$(FUZZ_BUILD)/fuzz_$$t.log 2>&1; \
+	    rc=$$?; \
+	    grep -a -E '^Done [0-9]+ runs in [0-9]+ second' $(FUZZ_BUILD)/fuzz_$$t.log || true; \
+	    grep -a -E '^stat::(number_of_executed_units|peak_rss_mb)' $(FUZZ_BUILD)/fuzz_$$t.log || true; \
+	    if [ $$rc -ne 0 ]; then \
+	        fail=1; echo "FAILED: fuzz_$$t (exit $$rc), the end of $(FUZZ_BUILD)/fuzz_$$t.log:"; \
+	        tail -n 40 $(FUZZ_BUILD)/fuzz_$$t.log; \
+	    fi; \
+	done; exit $$fail
+
+fuzz-short:
+	$(MAKE) fuzz FUZZ_SECONDS=30
+
+VG_BUILD ?= build/vg
+VALGRIND ?= valgrind
+VG_FLAGS ?= --error-exitcode=99 --leak-check=full --errors-for-leak-kinds=definite
+# Its own build (no -march=native: memcheck cannot run AVX-512), then run.
+valgrind:
+	$(MAKE) BUILD=$(VG_BUILD) BIN=$(VG_BUILD)/bin ARCH= VG_BUILD=$(VG_BUILD) valgrind-run
+
+# The integration tests start $BT_BIN/btserver: BT_BIN points at a wrapper that
+# execs the real one under memcheck (workers are forks, so memcheck follows
+# them), one log per process.  Unit tests run under memcheck directly.
+valgrind-run: all $(UNIT_BINS) $(INTEG_BINS)
+	@rm -rf $(VG_BUILD)/wrap $(VG_BUILD)/logs && mkdir -p $(VG_BUILD)/wrap $(VG_BUILD)/logs
+	@printf '#!/bin/sh\nexec %s %s --log-file=%s/btserver.%%p.log %s "$$@"\n' \
+	    '$(VALGRIND)' '$(VG_FLAGS)' '$(abspath $(VG_BUILD)/logs)' '$(abspath $(BIN)/btserver)' \
+	    >$(VG_BUILD)/wrap/btserver && chmod +x $(VG_BUILD)/wrap/btserver
+	@for p in $(filter-out $(BIN)/btserver,$(PROGRAMS)); do ln -sf $(abspath $$p) $(VG_BUILD)/wrap/; done
+	@fail=0; for t in $(UNIT_BINS); do \
+	    echo "== memcheck $$t"; \
+	    $(VALGRIND) $(VG_FLAGS) --trace-children=yes --log-file=$(VG_BUILD)/logs/$$(basename $$t).%p.log \
+	        $$t --jobs 1 >$(VG_BUILD)/logs/$$(basename $$t).out 2>&1 || { fail=1; echo "FAILED: $$t"; }; \
+	    grep -a 'Synthesis:' $(VG_BUILD)/logs/$$(basename $$t).out | tail -n 1; \
+	done; \
+	echo "== integration tests, servers under memcheck"; \
+	BT_BIN=$(abspath $(VG_BUILD)/wrap) BT_TEST_TIMEOUT=$${BT_TEST_TIMEOUT:-1800} \
+	    scripts/run-tests.sh $(INTEG_BINS) >$(VG_BUILD)/logs/integration.out 2>&1 || fail=1; \
+	tail -n 3 $(VG_BUILD)/logs/integration.out; \
+	bad=$$(grep -l -a -E 'ERROR SUMMARY: [1-9]' $(VG_BUILD)/logs/*.log); \
+	cut=$$(grep -L -a 'ERROR SUMMARY' $(VG_BUILD)/logs/*.log); \
+	n=$$(ls $(VG_BUILD)/logs/*.log | wc -l); \
+	echo "memcheck: $$n process logs in $(VG_BUILD)/logs: $$(echo $$bad | wc -w) with errors," \
+	    "$$(echo $$cut | wc -w) killed before their summary"; \
+	for f in $$bad; do echo "  $$f:"; grep -a -E 'ERROR SUMMARY|definitely lost:|Invalid|uninitialised|Mismatched' $$f | head -n 5; done; \
+	[ -z "$$bad" ] && exit $$fail || exit 1
+
+-include $(shell find $(FUZZ_BUILD) -name '*.d' 2>/dev/null)
 
 -include $(shell find $(BUILD) -name '*.d' 2>/dev/null)

@@ -1,0 +1,478 @@
+/* conn.c - one client connection: its input and output buffers, the
+ * request parser, and the replies that need no worker.
+ *
+ * Input: a fixed buffer holds at most one whole request (BT_HDR_SIZE +
+ * BT_MAX_REQUEST); bt_hdr_parse bounds every length before anything else
+ * looks at it.  Output: a bt_buf capped at one max FRAME plus
+ * BT_SRV_OUT_LOW; the next request is parsed only while less than
+ * BT_SRV_OUT_LOW is unsent, so a client that pipelines but does not read
+ * stops being served (and after BT_SRV_SEND_STALL_MS is dropped) instead of
+ * growing the buffer.
+ */
+#define _GNU_SOURCE
+#include "server/server.h"
+
+#include <errno.h>
+#include <poll.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+size_t bt_client_pending(const bt_client *c) { return c->out.len - c->out_off; }
+
+bt_client *bt_client_new(bt_server *s, int fd, const char *peer)
+{
+    bt_client *c = calloc(1, sizeof *c);
+    if (!c)
+        return NULL;
+    c->fd = fd;
+    c->id = ++s->next_id;
+    snprintf(c->peer, sizeof c->peer, "%s", peer);
+    bt_buf_init(&c->out, s->max_frame_bytes + BT_SRV_OUT_LOW + 65536);
+    c->last_progress = bt_now_ms();
+    c->next = s->clients;
+    if (s->clients)
+        s->clients->prev = c;
+    s->clients = c;
+    s->nclients++;
+    s->c.clients_total++;
+    return c;
+}
+
+void bt_client_free(bt_server *s, bt_client *c)
+{
+    if (c->queued)
+        bt_server_dequeue(s, c);
+    if (s->busy && s->fr_client == c) {
+        s->fr_client = NULL;
+        s->fr_cancelled = 1;
+        s->fr.failed = 1; /* no more tiles for it; the running ones settle */
+        snprintf(s->fr.err, sizeof s->fr.err, "client left");
+        bt_pool_cancel(&s->pool);
+    }
+    if (c->prev)
+        c->prev->next = c->next;
+    else
+        s->clients = c->next;
+    if (c->next)
+        c->next->prev = c->prev;
+    s->nclients--;
+    close(c->fd);
+    c->out.len = c->out_off = 0;
+    bt_client_shed(s, c);
+    bt_buf_free(&c->out);
+    bt_debug("client %llu (%s) closed", (unsigned long long)c->id, c->peer);
+    free(c);
+}
+
+void bt_client_shed(bt_server *s, bt_client *c)
+{
+    if (c->out.len != 0 || c->out.cap <= BT_SRV_OUT_KEEP)
+        return;
+    /* keep the biggest buffers: replace the smallest spare if this one is bigger */
+    int k = 0;
+    for (int i = 1; i < BT_SRV_SPARES; i++)
+        if (s->spare[i].cap < s->spare[k].cap)
+            k = i;
+    if (s->spare[k].cap < c->out.cap) {
+        free(s->spare[k].data);
+        s->spare[k].data = c->out.data;
+        s->spare[k].cap = c->out.cap;
+    } else {
+        free(c->out.data);
+    }
+    c->out.data = NULL;
+    c->out.cap = 0;
+}
+
+void bt_client_adopt(bt_server *s, bt_client *c, size_t need)
+{
+    if (c->out.len != 0 || c->out.cap >= need)
+        return;
+    int best = -1; /* the smallest spare that fits, else the biggest one */
+    for (int i = 0; i < BT_SRV_SPARES; i++) {
+        if (!s->spare[i].data)
+            continue;
+        if (best < 0)
+            best = i;
+        else if (s->spare[i].cap >= need
+                     ? (s->spare[best].cap < need || s->spare[i].cap < s->spare[best].cap)
+                     : (s->spare[best].cap < need && s->spare[i].cap > s->spare[best].cap))
+            best = i;
+    }
+    if (best < 0 || s->spare[best].cap <= c->out.cap || s->spare[best].cap > c->out.max)
+        return;
+    free(c->out.data);
+    c->out.data = s->spare[best].data;
+    c->out.cap = s->spare[best].cap;
+    c->out_off = 0;
+    s->spare[best].data = NULL;
+    s->spare[best].cap = 0;
+}
+
+/* After appending to out. */
+static void out_appended(bt_client *c, size_t before)
+{
+    if (before == c->out_off) /* was empty: the stall clock starts now */
+        c->last_progress = bt_now_ms();
+}
+
+static void send_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, int close_after,
+                       const char *msg)
+{
+    char err[BT_ERR_LEN];
+    size_t before = c->out.len;
+    close_after = close_after || bt_err_fatal(code);
+    s->c.errors++;
+    bt_debug("client %llu: ERROR %s: %s", (unsigned long long)c->id, bt_err_name(code), msg);
+    if (bt_enc_error(&c->out, rid, close_after ? BT_HF_CLOSE : 0, code, msg, err) != 0) {
+        bt_warn("client %llu: cannot queue an ERROR (%s); closing", (unsigned long long)c->id,
+                err);
+        c->state = BT_CS_DEAD;
+        return;
+    }
+    out_appended(c, before);
+    if (close_after)
+        c->state = BT_CS_CLOSING; /* what else is buffered is never read */
+}
+
+void bt_client_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, const char *fmt, ...)
+{
+    char msg[BT_ERR_LEN];
+    va_list ap;
+    va_start(ap, fmt);
+    vsnprintf(msg, sizeof msg, fmt, ap);
+    va_end(ap);
+    send_error(s, c, rid, code, 0, msg);
+}
+
+/* A reply failed to encode: only possible if the output cap is hit. */
+static void enc_failed(bt_server *s, bt_client *c, const char *what, const char *err)
+{
+    bt_warn("client %llu: cannot queue %s (%s); closing", (unsigned long long)c->id, what, err);
+    s->c.dropped_slow++;
+    c->state = BT_CS_DEAD;
+}
+
+static void reply_scene(bt_server *s, bt_client *c, uint32_t rid)
+{
+    char err[BT_ERR_LEN];
+    size_t before = c->out.len;
+    if (bt_enc_scene_reply(&c->out, rid, s->state.generation, &s->state.scene, err) != 0)
+        enc_failed(s, c, "SCENE", err);
+    else
+        out_appended(c, before);
+}
+
+void bt_client_wake(bt_server *s, bt_client *c)
+{
+    if (c->state != BT_CS_WAIT)
+        return;
+    c->state = BT_CS_READY;
+    reply_scene(s, c, c->rid);
+}
+
+int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t want)
+{
+    char err[BT_ERR_LEN];
+    const bt_state *st = &s->state;
+    bt_wire_stats ws;
+    memset(&ws, 0, sizeof ws);
+    ws.dispatch_ms = st->last_stage_ms[0];
+    ws.render_ms = st->last_stage_ms[1];
+    ws.merge_ms = st->last_stage_ms[2];
+    ws.shade_ms = st->last_stage_ms[3];
+    ws.total_ms = st->last_stage_ms[5];
+    ws.samples = st->last_samples;
+    ws.covered = st->last.stats.covered;
+    ws.tiles = st->last_tiles;
+    ws.workers = st->last_workers;
+    uint32_t planes = want & (BT_PLANE_DEPTH | BT_PLANE_STATS);
+    size_t px = (size_t)st->last.width * st->last.height;
+    bt_client_adopt(s, c, BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE + 3 * px +
+                              ((planes & BT_PLANE_DEPTH) ? 4 * px : 0));
+    size_t before = c->out.len;
+    if (bt_enc_frame(&c->out, rid, &st->last, planes, st->last_generation,
+                     (planes & BT_PLANE_STATS) ? &ws : NULL, err) != 0) {
+        enc_failed(s, c, "FRAME", err);
+        return -1;
+    }
+    out_appended(c, before);
+    c->send_t0 = bt_now_ms();
+    return 0;
+}
+
+/* Serves one whole request whose header h passed bt_hdr_parse. */
+static void serve(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p)
+{
+    char err[BT_ERR_LEN];
+    size_t before = c->out.len;
+    uint32_t want;
+    s->c.requests++;
+    bt_debug("client %llu: %s rid %u len %u", (unsigned long long)c->id, bt_msg_name(h->type),
+             h->rid, h->len);
+    switch (h->type) {
+    case BT_MSG_HELLO: {
+        bt_hello m;
+        if (bt_dec_hello(p, h->len, &m, err) != 0)
+            goto malformed;
+        if (m.version < BT_PROTO_MIN_VERSION) {
+            send_error(s, c, h->rid, BT_E_BAD_VERSION, 1, "client version is older than ours");
+            return;
+        }
+        bt_hello_ok ok;
+        memset(&ok, 0, sizeof ok);
+        ok.version = BT_PROTO_VERSION;
+        ok.min_version = BT_PROTO_MIN_VERSION;
+        ok.flags = 0;
+        ok.max_width = s->lim.max_width;
+        ok.max_height = s->lim.max_height;
+        ok.max_pixels = s->lim.max_pixels;
+        ok.max_request = BT_MAX_REQUEST;
+        if (bt_enc_hello_ok(&c->out, h->rid, &ok, err) != 0)
+            { enc_failed(s, c, "HELLO_OK", err); return; }
+        break;
+    }
+    case BT_MSG_PING:
+        if (bt_dec_empty(p, h->len, err) != 0)
+            goto malformed;
+        if (bt_enc_empty(&c->out, BT_MSG_PONG, h->rid, err) != 0)
+            { enc_failed(s, c, "PONG", err); return; }
+        break;
+    case BT_MSG_RENDER:
+        if (bt_dec_render(p, h->len, &want, &c->scene, err) != 0)
+            goto malformed;
+        if (bt_scene_validate(&c->scene, &s->lim, err) != 0) {
+            send_error(s, c, h->rid, BT_E_INVALID_SCENE, 0, err);
+            return;
+        }
+        c->generation = 0;
+        goto render;
+    case BT_MSG_RENDER_CURRENT:
+        if (bt_dec_want(p, h->len, &want, err) != 0)
+            goto malformed;
+        c->scene = s->state.scene;
+        c->generation = s->state.generation;
+    render:
+        if (s->stopping) {
+            send_error(s, c, h->rid, BT_E_SHUTDOWN, 1, "server is stopping");
+            return;
+        }
+        c->req_type = h->type;
+        c->rid = h->rid;
+        c->want = want;
+        c->t_req = bt_now_ms();
+        c->state = BT_CS_FRAME;
+        bt_server_enqueue(s, c);
+        return;
+    case BT_MSG_GET_SCENE:
+        if (bt_dec_empty(p, h->len, err) != 0)
+            goto malformed;
+        reply_scene(s, c, h->rid);
+        return;
+    case BT_MSG_SET_SCENE: {
+        bt_scene sc;
+        if (bt_dec_set_scene(p, h->len, &sc, err) != 0)
+            goto malformed;
+        if (bt_state_set_scene(&s->state, &sc, err) == 0) {
+            send_error(s, c, h->rid, BT_E_INVALID_SCENE, 0, err);
+            return;
+        }
+        bt_info("scene set by client %llu: generation %u", (unsigned long long)c->id,
+                s->state.generation);
+        reply_scene(s, c, h->rid);
+        return;
+    }
+    case BT_MSG_WAIT_SCENE: {
+        uint32_t known, timeout_ms;
+        if (bt_dec_wait_scene(p, h->len, &known, &timeout_ms, err) != 0)
+            goto malformed;
+        if (known != s->state.generation || timeout_ms == 0 || s->stopping) {
+            reply_scene(s, c, h->rid);
+            return;
+        }
+        c->req_type = h->type;
+        c->rid = h->rid;
+        c->generation = known;
+        c->deadline = bt_now_ms() + timeout_ms;
+        c->state = BT_CS_WAIT;
+        return;
+    }
+    case BT_MSG_GET_LAST_FRAME:
+        if (bt_dec_want(p, h->len, &want, err) != 0)
+            goto malformed;
+        if (!s->state.has_last) {
+            send_error(s, c, h->rid, BT_E_NO_FRAME, 0, "no frame rendered yet");
+            return;
+        }
+        bt_server_reply_frame(s, c, h->rid, want);
+        return;
+    case BT_MSG_STATS: {
+        bt_stat_kv kv[64];
+        if (bt_dec_empty(p, h->len, err) != 0)
+            goto malformed;
+        uint32_t n = bt_server_stats(s, kv, 64);
+        if (bt_enc_stats_reply(&c->out, h->rid, kv, n, err) != 0)
+            { enc_failed(s, c, "STATS_REPLY", err); return; }
+        break;
+    }
+    default:
+        send_error(s, c, h->rid, BT_E_UNKNOWN_TYPE, 0, "not a request type");
+        return;
+    }
+    out_appended(c, before);
+    return;
+malformed:
+    send_error(s, c, h->rid, BT_E_MALFORMED, 0, err);
+}
+
+void bt_client_process(bt_server *s, bt_client *c)
+{
+    while (c->state == BT_CS_READY && bt_client_pending(c) < BT_SRV_OUT_LOW) {
+        bt_hdr h;
+        uint16_t code = BT_E_MALFORMED;
+        char err[BT_ERR_LEN];
+        bt_parse r = bt_hdr_parse(c->in, c->in_len, BT_ROLE_SERVER, &h, &code, err);
+        if (r == BT_PARSE_NEED_MORE)
+            break;
+        if (r == BT_PARSE_FATAL) {
+            bt_info("client %llu (%s): %s; closing", (unsigned long long)c->id, c->peer, err);
+            send_error(s, c, h.rid, code, 1, err);
+            return;
+        }
+        size_t total = (size_t)BT_HDR_SIZE + h.len;
+        if (total > sizeof c->in) { /* the codec's caps keep this from happening */
+            send_error(s, c, h.rid, BT_E_TOO_BIG, 1, "request over the input buffer");
+            return;
+        }
+        if (c->in_len < total)
+            break;
+        if (r == BT_PARSE_SKIP)
+            send_error(s, c, h.rid, code, 0, err);
+        else
+            serve(s, c, &h, c->in + BT_HDR_SIZE);
+        memmove(c->in, c->in + total, c->in_len - total);
+        c->in_len -= total;
+        if (c->state == BT_CS_CLOSING)
+            c->in_len = 0;
+        if (r == BT_PARSE_OK && (h.flags & BT_HF_CLOSE)) {
+            c->read_eof = 1; /* the peer says it sends nothing more */
+            c->in_len = 0;
+        }
+    }
+    if (c->read_eof && c->state == BT_CS_READY) {
+        if (c->in_len > 0) {
+            bt_hdr h;
+            uint32_t need = BT_HDR_SIZE;
+            if (bt_hdr_parse(c->in, c->in_len, BT_ROLE_SERVER, &h, NULL, NULL) == BT_PARSE_OK)
+                need += h.len;
+            char msg[BT_ERR_LEN];
+            snprintf(msg, sizeof msg, "truncated message: connection closed after %zu of %u bytes",
+                     c->in_len, need);
+            send_error(s, c, 0, BT_E_MALFORMED, 1, msg);
+        } else if (bt_client_pending(c) == 0) {
+            c->state = BT_CS_DEAD;
+        } else {
+            c->state = BT_CS_CLOSING;
+        }
+    }
+}
+
+short bt_client_events(const bt_server *s, const bt_client *c)
+{
+    (void)s;
+    short ev = 0;
+    switch (c->state) {
+    case BT_CS_READY:
+    case BT_CS_FRAME:
+    case BT_CS_WAIT:
+        if (!c->read_eof && c->in_len < sizeof c->in)
+            ev |= POLLIN;
+        if (bt_client_pending(c))
+            ev |= POLLOUT;
+        break;
+    case BT_CS_CLOSING:
+        if (bt_client_pending(c))
+            ev |= POLLOUT;
+        break;
+    case BT_CS_LINGER:
+        ev |= POLLIN;
+        break;
+    case BT_CS_DEAD:
+        break;
+    }
+    return ev;
+}
+
+void bt_client_on_read(bt_server *s, bt_client *c)
+{
+    if (c->state == BT_CS_LINGER) {
+        uint8_t sink[4096];
+        for (;;) {
+            ssize_t n = read(c->fd, sink, sizeof sink);
+            if (n > 0)
+                continue;
+            if (n < 0 && errno == EINTR)
+                continue;
+            if (n == 0 || (errno != EAGAIN && errno != EWOULDBLOCK))
+                c->state = BT_CS_DEAD;
+            return;
+        }
+    }
+    while (!c->read_eof && c->in_len < sizeof c->in) {
+        ssize_t n = read(c->fd, c->in + c->in_len, sizeof c->in - c->in_len);
+        if (n > 0) {
+            c->in_len += (size_t)n;
+            s->c.bytes_in += (uint64_t)n;
+            continue;
+        }
+        if (n == 0) {
+            c->read_eof = 1;
+            break;
+        }
+        if (errno == EINTR)
+            continue;
+        if (errno != EAGAIN && errno != EWOULDBLOCK) {
+            bt_debug("client %llu: read: %s", (unsigned long long)c->id, strerror(errno));
+            c->state = BT_CS_DEAD;
+        }
+        break;
+    }
+}
+
+void bt_client_on_write(bt_server *s, bt_client *c)
+{
+    while (bt_client_pending(c) > 0) {
+        ssize_t n = send(c->fd, c->out.data + c->out_off, bt_client_pending(c),
+                         MSG_NOSIGNAL | MSG_DONTWAIT);
+        if (n > 0) {
+            c->out_off += (size_t)n;
+            s->c.bytes_out += (uint64_t)n;
+            c->last_progress = bt_now_ms();
+            continue;
+        }
+        if (n < 0 && errno == EINTR)
+            continue;
+        if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK))
+            return;
+        bt_debug("client %llu: send: %s", (unsigned long long)c->id, strerror(errno));
+        c->state = BT_CS_DEAD;
+        return;
+    }
+    /* drained: reuse the buffer from the start */
+    c->out.len = 0;
+    c->out_off = 0;
+    bt_client_shed(s, c);
+    if (c->send_t0 > 0) {
+        s->stage_ms[4] = bt_now_ms() - c->send_t0;
+        c->send_t0 = 0;
+    }
+    if (c->state == BT_CS_CLOSING) {
+        shutdown(c->fd, SHUT_WR);
+        c->state = BT_CS_LINGER;
+        c->deadline = bt_now_ms() + BT_SRV_LINGER_MS;
+    }
+}

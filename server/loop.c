@@ -1,0 +1,956 @@
+/* loop.c - the poll loop: listener, self-pipe for signals, worker channels,
+ * client sockets; the frame queue and the frame in the pool; shutdown. */
+#define _GNU_SOURCE
+#include "server/server.h"
+
+#include <arpa/inet.h>
+#include <errno.h>
+#include <fcntl.h>
+#include <math.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <poll.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+/* ---- signals: a flag and a byte into the self-pipe, nothing else ------- */
+
+static int g_sig_w = -1;
+static volatile sig_atomic_t g_term, g_chld;
+
+static void on_signal(int sig)
+{
+    int saved = errno;
+    if (sig == SIGCHLD)
+        g_chld = 1;
+    else
+        g_term = 1;
+    char b = (char)sig;
+    ssize_t n = write(g_sig_w, &b, 1);
+    (void)n;
+    errno = saved;
+}
+
+static int setup_signals(bt_server *s, char err[BT_ERR_LEN])
+{
+    int p[2];
+    if (pipe2(p, O_NONBLOCK | O_CLOEXEC) != 0) {
+        snprintf(err, BT_ERR_LEN, "pipe2: %s", strerror(errno));
+        return -1;
+    }
+    s->sig_r = p[0];
+    s->sig_w = p[1];
+    g_sig_w = p[1];
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sa.sa_flags = SA_RESTART | SA_NOCLDSTOP;
+    sigemptyset(&sa.sa_mask);
+    int sigs[] = {SIGINT, SIGTERM, SIGCHLD};
+    for (size_t i = 0; i < sizeof sigs / sizeof sigs[0]; i++)
+        if (sigaction(sigs[i], &sa, NULL) != 0) {
+            snprintf(err, BT_ERR_LEN, "sigaction: %s", strerror(errno));
+            return -1;
+        }
+    sa.sa_handler = SIG_IGN;
+    sa.sa_flags = 0;
+    sigaction(SIGPIPE, &sa, NULL);
+    return 0;
+}
+
+/* ---- listener and port file ------------------------------------------ */
+
+static void fmt_addr(const struct sockaddr *sa, char *out, size_t cap)
+{
+    char host[INET6_ADDRSTRLEN] = "?";
+    int port = 0;
+    if (sa->sa_family == AF_INET) {
+        const struct sockaddr_in *a = (const void *)sa;
+        inet_ntop(AF_INET, &a->sin_addr, host, sizeof host);
+        port = ntohs(a->sin_port);
+        snprintf(out, cap, "%s:%d", host, port);
+    } else if (sa->sa_family == AF_INET6) {
+        const struct sockaddr_in6 *a = (const void *)sa;
+        inet_ntop(AF_INET6, &a->sin6_addr, host, sizeof host);
+        port = ntohs(a->sin6_port);
+        snprintf(out, cap, "[%s]:%d", host, port);
+    } else {
+        snprintf(out, cap, "?");
+    }
+}
+
+static int open_listener(bt_server *s, char err[BT_ERR_LEN])
+{
+    struct addrinfo hints, *res = NULL;
+    memset(&hints, 0, sizeof hints);
+    hints.ai_family = AF_UNSPEC;
+    hints.ai_socktype = SOCK_STREAM;
+    hints.ai_flags = AI_PASSIVE | AI_NUMERICSERV;
+    char port[16];
+    snprintf(port, sizeof port, "%d", s->o.port);
+    int rc = getaddrinfo(s->o.bind, port, &hints, &res);
+    if (rc != 0) {
+        snprintf(err, BT_ERR_LEN, "bind address %s: %s", s->o.bind, gai_strerror(rc));
+        return -1;
+    }
+    int fd = -1;
+    for (struct addrinfo *ai = res; ai; ai = ai->ai_next) {
+        fd = socket(ai->ai_family, ai->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC, ai->ai_protocol);
+        if (fd < 0) {
+            snprintf(err, BT_ERR_LEN, "socket: %s", strerror(errno));
+            continue;
+        }
+        int one = 1;
+        setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+        if (bind(fd, ai->ai_addr, ai->ai_addrlen) != 0) {
+            snprintf(err, BT_ERR_LEN, "bind %s port %d: %s", s->o.bind, s->o.port, strerror(errno));
+            close(fd);
+            fd = -1;
+            continue;
+        }
+        if (listen(fd, 128) != 0) {
+            snprintf(err, BT_ERR_LEN, "listen: %s", strerror(errno));
+            close(fd);
+            fd = -1;
+            continue;
+        }
+        break;
+    }
+    freeaddrinfo(res);
+    if (fd < 0)
+        return -1;
+    struct sockaddr_storage ss;
+    socklen_t sl = sizeof ss;
+    if (getsockname(fd, (struct sockaddr *)&ss, &sl) != 0) {
+        snprintf(err, BT_ERR_LEN, "getsockname: %s", strerror(errno));
+        close(fd);
+        return -1;
+    }
+    fmt_addr((struct sockaddr *)&ss, s->listen_addr, sizeof s->listen_addr);
+    s->port = ss.ss_family == AF_INET6 ? ntohs(((struct sockaddr_in6 *)&ss)->sin6_port)
+                                       : ntohs(((struct sockaddr_in *)&ss)->sin_port);
+    s->lfd = fd;
+    return 0;
+}
+
+/* Written once listening: temp file + rename, so a reader never sees half. */
+static int write_port_file(const bt_server *s, char err[BT_ERR_LEN])
+{
+    char tmp[4096];
+    if (snprintf(tmp, sizeof tmp, "%s.tmp.%d", s->o.port_file, (int)getpid()) >= (int)sizeof tmp) {
+        snprintf(err, BT_ERR_LEN, "port file name too long");
+        return -1;
+    }
+    FILE *f = fopen(tmp, "w");
+    if (!f) {
+        snprintf(err, BT_ERR_LEN, "open %.200s: %s", tmp, strerror(errno));
+        return -1;
+    }
+    fprintf(f, "proto=%d\n", s->port);
+    if (s->mb)
+        fprintf(f, "modbus=%d\n", bt_mb_port(s->mb));
+    if (fclose(f) != 0 || rename(tmp, s->o.port_file) != 0) {
+        snprintf(err, BT_ERR_LEN, "write %.200s: %s", s->o.port_file, strerror(errno));
+        unlink(tmp);
+        return -1;
+    }
+    return 0;
+}
+
+/* ---- the frame queue ------------------------------------------------- */
+
+void bt_server_enqueue(bt_server *s, bt_client *c)
+{
+    if (c->queued)
+        return;
+    c->queued = 1;
+    c->qnext = NULL;
+    if (s->qtail)
+        s->qtail->qnext = c;
+    else
+        s->qhead = c;
+    s->qtail = c;
+}
+
+void bt_server_dequeue(bt_server *s, bt_client *c)
+{
+    bt_client **pp = &s->qhead, *prev = NULL;
+    while (*pp && *pp != c) {
+        prev = *pp;
+        pp = &(*pp)->qnext;
+    }
+    if (*pp) {
+        *pp = c->qnext;
+        if (s->qtail == c)
+            s->qtail = prev;
+    }
+    c->queued = 0;
+    c->qnext = NULL;
+}
+
+static bt_client *queue_pop(bt_server *s)
+{
+    bt_client *c = s->qhead;
+    if (c)
+        bt_server_dequeue(s, c);
+    return c;
+}
+
+/* ---- serving a client ------------------------------------------------ */
+
+/* Serve, write, and serve again while that makes progress: a write may make
+ * room for the next pipelined request, and no poll event would say so.
+ * Returns 1 if the client's turn ended with work left. */
+static int serve_client(bt_server *s, bt_client *c)
+{
+    for (int round = 0; round < 32; round++) {
+        if (c->state == BT_CS_DEAD)
+            return 0;
+        size_t in0 = c->in_len;
+        bt_cstate st0 = c->state;
+        int full0 = bt_client_pending(c) >= BT_SRV_OUT_LOW;
+        bt_client_process(s, c);
+        if (bt_client_pending(c))
+            bt_client_on_write(s, c);
+        int room = full0 && bt_client_pending(c) < BT_SRV_OUT_LOW;
+        if (c->in_len == in0 && c->state == st0 && !room)
+            return 0;
+    }
+    return 1;
+}
+
+/* ---- the frame in the pool ------------------------------------------- */
+
+/* 1 while the frame's current round may still change a slot: a tile is
+ * not taken yet, or one was taken by a worker that has not answered.  A
+ * worker that took nothing is not waited for. */
+static int round_open(const bt_server *s)
+{
+    if (s->fr.round == 0)
+        return 0;
+    for (uint32_t j = 0; j < s->fr.nmap; j++) {
+        int o = bt_pool_owner(&s->pool, j);
+        if (o < 0 || bt_pool_owes(&s->pool, o, s->fr.id, s->fr.round))
+            return 1;
+    }
+    return 0;
+}
+
+/* 1 while some worker owes an answer to the current round at all (for a
+ * failed or cancelled frame, whose tiles are not all taken). */
+static int round_owed(const bt_server *s)
+{
+    for (int i = 0; i < s->pool.n; i++)
+        if (bt_pool_owes(&s->pool, i, s->fr.id, s->fr.round))
+            return 1;
+    return 0;
+}
+
+/* Publishes the frame's pending tiles as a new round and sends every live
+ * worker its FRAME job.  Does nothing while a round is open or no worker
+ * is up (a respawn will come, or the frame fails in the loop). */
+static void start_round(bt_server *s)
+{
+    static bt_tile tiles[BT_FR_MAX_TILES];
+    static double cost[BT_FR_MAX_TILES];
+    int up[BT_POOL_MAX_WORKERS], nup = 0;
+    if (!s->busy || s->fr.failed || round_open(s) || s->fr.ndone == s->fr.ntiles)
+        return;
+    for (int i = 0; i < s->pool.n; i++)
+        nup += (up[i] = bt_pool_up(&s->pool, i));
+    if (nup == 0)
+        return;
+    uint32_t n = bt_fr_round(&s->fr, tiles, cost);
+    bt_pool_publish(&s->pool, s->fr.id, s->fr.round, tiles, cost, n, up);
+    s->fr_t_round = bt_now_ms();
+    if (s->fr.round == 1)
+        s->fr_t_disp = s->fr_t_round; /* the render stage starts with the first job */
+    for (int i = 0; i < s->pool.n; i++)
+        if (up[i])
+            bt_pool_send_frame(&s->pool, i, &s->fr.view.s, s->fr.id, s->fr.round);
+    if (s->fr.round > 1)
+        bt_debug("frame %u: round %u with %u tiles", s->fr.id, s->fr.round, n);
+}
+
+/* Plans a frame of scene (a client's, or the current one for the Modbus
+ * render coil) and starts its first round.  Returns 0, or the bt_errcode to
+ * answer with (err set). */
+static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, uint32_t generation,
+                            char err[BT_ERR_LEN])
+{
+    bt_view v;
+    double t0 = bt_now_ms();
+    if (bt_view_init(&v, scene, &s->lim, err) != 0)
+        return BT_E_INVALID_SCENE;
+    if (++s->frame_seq == 0)
+        s->frame_seq = 1;
+    if (bt_fr_plan(&s->fr, &v, s->frame_seq, s->pool.n, err) != 0)
+        return BT_E_INTERNAL;
+    s->busy = 1;
+    s->fr_client = NULL;
+    s->fr_modbus = 0;
+    s->fr_cancelled = 0;
+    s->fr_t0 = t0;
+    s->fr_t_req = t_req;
+    s->fr_generation = generation;
+    for (int i = 0; i < s->pool.n; i++) { /* cleared after the last frame */
+        s->pool.w[i].ndirty = 0;
+        s->pool.w[i].dirty_w = v.width;
+        s->pool.w[i].dirty_h = v.height;
+    }
+    s->fr_t_disp = bt_now_ms(); /* if no worker is up yet, from now */
+    start_round(s);
+    return 0;
+}
+
+/* Starts the next frame while the pool is free: the Modbus render coil's
+ * (it alternates with the queue, so it is one more round-robin turn), else
+ * the queue's head. */
+static void start_frame(bt_server *s)
+{
+    char err[BT_ERR_LEN];
+    while (!s->busy) {
+        if (s->mb && !s->stopping && (!s->mb_prev || !s->qhead) && bt_mb_take_render(s->mb)) {
+            uint16_t code = begin_frame(s, &s->state.scene, bt_now_ms(), s->state.generation, err);
+            s->mb_prev = 1;
+            if (code == 0) {
+                s->fr_modbus = 1;
+                bt_debug("frame %u: %ux%u %s, %u tiles, for the modbus render coil", s->fr.id,
+                         s->fr.view.width, s->fr.view.height, bt_method_name(s->fr.view.s.method),
+                         s->fr.ntiles);
+            } else {
+                bt_warn("modbus render: %s", err);
+                s->last_error = code;
+                bt_mb_render_done(s->mb, 0);
+            }
+            continue;
+        }
+        if (!s->qhead)
+            break;
+        s->mb_prev = 0;
+        bt_client *c = queue_pop(s);
+        uint16_t code = begin_frame(s, &c->scene, c->t_req, c->generation, err);
+        if (code != 0) {
+            c->state = BT_CS_READY;
+            bt_client_error(s, c, c->rid, code, "%s", err);
+            s->more = 1;
+            continue;
+        }
+        s->fr_client = c;
+        bt_debug("frame %u: %ux%u %s, %u tiles, for client %llu", s->fr.id, s->fr.view.width,
+                 s->fr.view.height, bt_method_name(s->fr.view.s.method), s->fr.ntiles,
+                 (unsigned long long)c->id);
+    }
+}
+
+/* Makes sure the first n entries of the merge scratch hold EMPTY. */
+static void scratch_ready(bt_server *s, size_t n)
+{
+    if (n > s->scratch_ready) {
+        memset(s->scratch + s->scratch_ready, 0xff, (n - s->scratch_ready) * sizeof(uint64_t));
+        s->scratch_ready = n;
+    }
+}
+
+/* Every tile is done (or the frame failed) and none is running. */
+static void finish_frame(bt_server *s)
+{
+    bt_fr *f = &s->fr;
+    const bt_view *v = &f->view;
+    bt_client *c = s->fr_client;
+    char err[BT_ERR_LEN] = "";
+    int ok = !f->failed;
+    s->fr_t_done = bt_now_ms();
+
+    if (ok && bt_state_last_reserve(&s->state, v->width, v->height, err) != 0) {
+        ok = 0;
+        snprintf(f->err, sizeof f->err, "%s", err);
+    }
+    if (ok) {
+        bt_fr_src src[BT_POOL_MAX_WORKERS];
+        for (int i = 0; i < s->pool.n; i++) {
+            src[i].zb = bt_pool_zbuf(&s->pool, i, v->width, v->height);
+            src[i].rects = s->pool.w[i].dirty;
+            src[i].n = s->pool.w[i].ndirty;
+        }
+        scratch_ready(s, (size_t)v->width * v->height);
+        double merge_ms = 0, shade_ms = 0;
+        uint64_t covered = 0;
+        bt_fr_merge_shade(v, src, s->pool.n, s->scratch, s->state.last.rgb,
+                          s->state.last.depth, &s->state.last_shown, &merge_ms, &shade_ms,
+                          &covered);
+        bt_state *st = &s->state;
+        st->last.stats = f->st;
+        st->last.stats.covered = covered;
+        st->last.stats.shade_ms = shade_ms;
+        st->has_last = 1;
+        st->last_generation = s->fr_generation;
+        st->last_samples = f->st.samples;
+        st->last_tiles = f->ntiles;
+        st->last_workers = (uint32_t)s->pool.n;
+        s->stage_ms[0] = s->fr_t_disp - s->fr_t0;
+        s->stage_ms[1] = s->fr_t_done - s->fr_t_disp;
+        s->stage_ms[2] = merge_ms;
+        s->stage_ms[3] = shade_ms;
+        s->stage_ms[5] = bt_now_ms() - s->fr_t_req;
+        memcpy(st->last_stage_ms, s->stage_ms, sizeof st->last_stage_ms);
+        s->c.frames++;
+        s->last_error = 0;
+        bt_debug("frame %u done: dispatch %.2f render %.2f (workers busy %.2f) merge %.2f "
+                 "shade %.2f ms",
+                 f->id, s->stage_ms[0], s->stage_ms[1], f->st.sample_ms, merge_ms, shade_ms);
+    } else if (!s->fr_cancelled) {
+        bt_warn("frame %u failed: %s", f->id, f->err);
+        s->last_error = BT_E_INTERNAL;
+    }
+    /* every slot back to all-EMPTY, in the workers, while we go on */
+    for (int i = 0; i < s->pool.n; i++)
+        bt_pool_clear(&s->pool, i);
+    snprintf(err, sizeof err, "%s", f->err);
+    bt_fr_free(f);
+    s->busy = 0;
+    s->fr_client = NULL;
+    if (s->fr_modbus) { /* the render coil clears (unless it was set again meanwhile) */
+        s->fr_modbus = 0;
+        bt_mb_render_done(s->mb, ok);
+    }
+
+    start_frame(s); /* the workers start on the next one while we encode this */
+
+    if (c) {
+        c->state = BT_CS_READY;
+        if (ok)
+            bt_server_reply_frame(s, c, c->rid, c->want);
+        else if (s->stopping && !s->fr_cancelled)
+            bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping");
+        else
+            bt_client_error(s, c, c->rid, BT_E_INTERNAL, "render failed: %s", err);
+        if (serve_client(s, c))
+            s->more = 1;
+    }
+}
+
+static int board_owner(void *ctx, uint32_t j) { return bt_pool_owner(ctx, j); }
+
+static void on_worker_death(void *ctx, int slot)
+{
+    bt_server *s = ctx;
+    bt_worker *w = &s->pool.w[slot];
+    if (s->busy)
+        bt_fr_lost(&s->fr, slot, w->owed > 0 && w->frame_id == s->fr.id && w->round == s->fr.round,
+                   board_owner, &s->pool);
+}
+
+static void on_worker_readable(bt_server *s, int slot)
+{
+    bt_job_done d;
+    int r;
+    while ((r = bt_pool_recv(&s->pool, slot, &d)) == 1) {
+        s->c.tiles += d.tiles;
+        if (!s->busy || d.frame_id != s->fr.id || d.round != s->fr.round) {
+            bt_debug("worker %d: stale answer for frame %u round %u", slot, d.frame_id, d.round);
+            continue;
+        }
+        const bt_view *v = &s->fr.view;
+        for (uint32_t k = 0; k < d.nrects && k < BT_DIRTY_MAX; k++)
+            bt_pool_dirty(&s->pool, slot, d.rects[k], v->width, v->height);
+        for (uint32_t j = 0; j < s->fr.nmap; j++)
+            if (bt_pool_owner(&s->pool, j) == slot)
+                bt_fr_took(&s->fr, j, slot);
+        bt_fr_add(&s->fr, &d.st, d.rc, d.err);
+        if (d.rc != 0 && !s->fr_cancelled)
+            bt_warn("worker %d: frame %u failed: %s", slot, d.frame_id, d.err);
+        if (s->fr.failed)
+            bt_pool_cancel(&s->pool); /* the others stop taking tiles */
+    }
+}
+
+/* The frame in the pool is finished: every tile done, or failed/cancelled,
+ * and no worker still owes an answer. */
+static int frame_settled(const bt_server *s)
+{
+    if (!s->busy)
+        return 0;
+    if (s->fr.failed) /* tiles may be left untaken: wait for every answer */
+        return !round_owed(s);
+    return s->fr.ndone == s->fr.ntiles && !round_open(s);
+}
+
+/* ---- STATS ----------------------------------------------------------- */
+
+uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
+{
+    uint32_t n = 0;
+#define KV(nm, val)                                                              \
+    do {                                                                         \
+        if (n < cap) {                                                           \
+            snprintf(kv[n].name, sizeof kv[n].name, "%s", nm);                   \
+            kv[n].value = (uint64_t)(val);                                       \
+            n++;                                                                 \
+        }                                                                        \
+    } while (0)
+    uint32_t queued = 0;
+    for (const bt_client *c = s->qhead; c; c = c->qnext)
+        queued++;
+    KV("proto_version", BT_PROTO_VERSION);
+    KV("uptime_ms", bt_now_ms() - s->t_start);
+    KV("frames", s->c.frames);
+    KV("errors", s->c.errors);
+    KV("requests", s->c.requests);
+    KV("clients_connected", s->nclients);
+    KV("clients_total", s->c.clients_total);
+    KV("clients_rejected", s->c.rejected);
+    KV("clients_dropped_slow", s->c.dropped_slow);
+    KV("bytes_in", s->c.bytes_in);
+    KV("bytes_out", s->c.bytes_out);
+    KV("workers", s->pool.n);
+    KV("workers_alive", bt_pool_alive(&s->pool));
+    KV("worker_deaths", s->pool.died);
+    KV("tiles_done", s->c.tiles);
+    KV("frames_queued", queued);
+    KV("frame_in_flight", s->busy);
+    KV("scene_generation", s->state.generation);
+    KV("max_pixels", s->lim.max_pixels);
+    KV("last_width", s->state.has_last ? s->state.last.width : 0);
+    KV("last_height", s->state.has_last ? s->state.last.height : 0);
+    KV("last_tiles", s->state.last_tiles);
+    KV("last_dispatch_us", llround(s->stage_ms[0] * 1e3));
+    KV("last_render_us", llround(s->stage_ms[1] * 1e3));
+    KV("last_merge_us", llround(s->stage_ms[2] * 1e3));
+    KV("last_shade_us", llround(s->stage_ms[3] * 1e3));
+    KV("last_send_us", llround(s->stage_ms[4] * 1e3));
+    KV("last_total_us", llround(s->stage_ms[5] * 1e3));
+    if (s->mb) {
+        const bt_mb_counters *m = bt_mb_counts(s->mb);
+        KV("modbus_clients", bt_mb_nclients(s->mb));
+        KV("modbus_clients_total", m->clients_total);
+        KV("modbus_rejected", m->rejected);
+        KV("modbus_requests", m->requests);
+        KV("modbus_exceptions", m->exceptions);
+        KV("modbus_writes", m->writes);
+        KV("modbus_renders", m->renders);
+        KV("modbus_bad_frames", m->bad_frames);
+        KV("modbus_idle_closed", m->idle_closed);
+    }
+#undef KV
+    return n;
+}
+
+/* ---- accepting ------------------------------------------------------- */
+
+static void reject(bt_server *s, int fd, const char *why)
+{
+    bt_buf b;
+    bt_buf_init(&b, 1024);
+    if (bt_enc_error(&b, 0, BT_HF_CLOSE, BT_E_BUSY, why, NULL) == 0) {
+        ssize_t n = send(fd, b.data, b.len, MSG_NOSIGNAL | MSG_DONTWAIT);
+        (void)n;
+    }
+    bt_buf_free(&b);
+    close(fd);
+    s->c.rejected++;
+}
+
+static void on_accept(bt_server *s)
+{
+    for (;;) {
+        struct sockaddr_storage ss;
+        socklen_t sl = sizeof ss;
+        int fd = accept4(s->lfd, (struct sockaddr *)&ss, &sl, SOCK_NONBLOCK | SOCK_CLOEXEC);
+        if (fd < 0) {
+            if (errno == EINTR || errno == ECONNABORTED)
+                continue;
+            if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM) {
+                bt_warn("accept: %s; pausing the listener for 100 ms", strerror(errno));
+                s->accept_paused_until = bt_now_ms() + 100;
+            } else if (errno != EAGAIN && errno != EWOULDBLOCK) {
+                bt_warn("accept: %s", strerror(errno));
+            }
+            return;
+        }
+        char peer[64];
+        fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
+        if (s->nclients >= s->o.max_clients) {
+            bt_warn("client %s rejected: %d clients connected (--max-clients)", peer, s->nclients);
+            reject(s, fd, "too many clients");
+            continue;
+        }
+        int one = 1;
+        setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+        bt_client *c = bt_client_new(s, fd, peer);
+        if (!c) {
+            bt_warn("client %s rejected: out of memory", peer);
+            reject(s, fd, "out of memory");
+            continue;
+        }
+        bt_debug("client %llu connected from %s", (unsigned long long)c->id, peer);
+    }
+}
+
+/* ---- shutdown -------------------------------------------------------- */
+
+static void begin_stop(bt_server *s)
+{
+    double now = bt_now_ms();
+    if (s->stopping) { /* a second signal: stop now */
+        s->stop_deadline = now;
+        return;
+    }
+    s->stopping = 1;
+    s->stop_deadline = now + BT_SRV_SHUTDOWN_MS;
+    bt_info("stopping: no new connections; finishing the frame in flight");
+    if (s->lfd >= 0) {
+        close(s->lfd);
+        s->lfd = -1;
+    }
+    if (s->mb)
+        bt_mb_stop_listening(s->mb);
+    bt_client *c;
+    while ((c = queue_pop(s))) {
+        c->state = BT_CS_READY;
+        bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping");
+    }
+    for (c = s->clients; c; c = c->next)
+        if (c->state == BT_CS_WAIT)
+            bt_client_wake(s, c);
+}
+
+/* Stopping and nothing left to finish: no frame in flight, nothing unsent. */
+static int stop_done(const bt_server *s)
+{
+    if (bt_now_ms() >= s->stop_deadline)
+        return 1;
+    if (s->busy)
+        return 0;
+    for (const bt_client *c = s->clients; c; c = c->next)
+        if (c->state != BT_CS_DEAD && c->state != BT_CS_LINGER && bt_client_pending(c) > 0)
+            return 0;
+    return 1;
+}
+
+/* ---- the Modbus door ------------------------------------------------- */
+
+/* What the input registers show (modbus.h), fresh for every request. */
+static void modbus_status(void *ctx, bt_mb_status *out)
+{
+    const bt_server *s = ctx;
+    const bt_state *st = &s->state;
+    out->rendering = s->busy;
+    out->last_error = s->last_error;
+    out->frames = s->c.frames;
+    out->last_render_ms = st->has_last ? st->last_stage_ms[5] : 0;
+    out->workers_alive = bt_pool_alive(&s->pool);
+    out->proto_clients = s->nclients;
+    out->has_last = st->has_last;
+    out->last_generation = st->last_generation;
+    out->last_width = st->has_last ? st->last.width : 0;
+    out->last_height = st->has_last ? st->last.height : 0;
+}
+
+/* The door over s->state.  The default port being taken is not fatal (a
+ * second server on this machine, e.g. in tests): it runs without the door. */
+static int open_modbus(bt_server *s, char err[BT_ERR_LEN])
+{
+    s->mb = bt_mb_new(&s->o.mb, &s->state, modbus_status, s, err);
+    if (!s->mb)
+        return -1;
+    if (bt_mb_listen(s->mb, err) == 0)
+        return 0;
+    if (errno == EADDRINUSE && !s->o.modbus_port_set) {
+        bt_warn("%s: running without the Modbus door (--modbus-port P makes this fatal, "
+                "--modbus-port 0 picks a free port)",
+                err);
+        bt_mb_free(s->mb);
+        s->mb = NULL;
+        return 0;
+    }
+    bt_mb_free(s->mb);
+    s->mb = NULL;
+    return -1;
+}
+
+/* ---- the loop -------------------------------------------------------- */
+
+enum { K_SIG, K_LISTEN, K_WORKER, K_CLIENT, K_MODBUS };
+
+static double min_deadline(double a, double b) { return a < 0 ? b : (b < 0 ? a : (a < b ? a : b)); }
+
+static int loop(bt_server *s)
+{
+    size_t cap = 0;
+    struct pollfd *pfd = NULL;
+    int *kind = NULL;
+    void **ref = NULL;
+
+    for (;;) {
+        size_t need = 2 + (size_t)s->pool.n + (size_t)s->nclients +
+                      (s->mb ? bt_mb_poll_max(s->mb) : 0);
+        if (need > cap) {
+            cap = need * 2;
+            pfd = realloc(pfd, cap * sizeof *pfd);
+            kind = realloc(kind, cap * sizeof *kind);
+            ref = realloc(ref, cap * sizeof *ref);
+            if (!pfd || !kind || !ref) {
+                bt_error("out of memory for the poll set");
+                return 1;
+            }
+        }
+        double now = bt_now_ms(), deadline = -1;
+        size_t n = 0;
+        pfd[n] = (struct pollfd){s->sig_r, POLLIN, 0};
+        kind[n++] = K_SIG;
+        if (s->lfd >= 0) {
+            if (s->accept_paused_until <= now) {
+                pfd[n] = (struct pollfd){s->lfd, POLLIN, 0};
+                kind[n++] = K_LISTEN;
+            } else {
+                deadline = min_deadline(deadline, s->accept_paused_until);
+            }
+        }
+        for (int i = 0; i < s->pool.n; i++)
+            if (s->pool.w[i].fd >= 0) {
+                pfd[n] = (struct pollfd){s->pool.w[i].fd, POLLIN, 0};
+                kind[n] = K_WORKER;
+                ref[n++] = &s->pool.w[i];
+            }
+        for (bt_client *c = s->clients; c; c = c->next) {
+            short ev = bt_client_events(s, c);
+            if (c->state == BT_CS_WAIT || c->state == BT_CS_LINGER)
+                deadline = min_deadline(deadline, c->deadline);
+            if (bt_client_pending(c))
+                deadline = min_deadline(deadline, c->last_progress + BT_SRV_SEND_STALL_MS);
+            if (!ev)
+                continue;
+            pfd[n] = (struct pollfd){c->fd, ev, 0};
+            kind[n] = K_CLIENT;
+            ref[n++] = c;
+        }
+        size_t mb_at = n, mb_n = 0; /* the Modbus door's entries, in its own order */
+        if (s->mb) {
+            mb_n = bt_mb_poll_fill(s->mb, pfd + n, now, &deadline);
+            for (size_t k = 0; k < mb_n; k++)
+                kind[n + k] = K_MODBUS;
+            n += mb_n;
+        }
+        int respawn = bt_pool_respawn(&s->pool, now);
+        if (respawn >= 0)
+            deadline = min_deadline(deadline, now + respawn);
+        if (s->stopping)
+            deadline = min_deadline(deadline, s->stop_deadline);
+        for (int i = 0; i < s->pool.n; i++)
+            if (s->pool.w[i].owed > 0)
+                deadline = min_deadline(deadline,
+                                        s->pool.w[i].owed_since + BT_SRV_ROUND_TIMEOUT_MS);
+        int timeout = deadline < 0 ? -1 : (int)ceil(deadline - now);
+        if ((deadline >= 0 && timeout < 0) || s->more)
+            timeout = 0;
+
+        int pr = poll(pfd, n, timeout);
+        if (pr < 0 && errno != EINTR) {
+            bt_error("poll: %s", strerror(errno));
+            return 1;
+        }
+        if (pr < 0)
+            pr = 0;
+
+        /* signals first: the self-pipe only wakes us, the flags say what */
+        if (pr > 0 && (pfd[0].revents & POLLIN)) {
+            char buf[64];
+            while (read(s->sig_r, buf, sizeof buf) > 0)
+                ;
+        }
+        if (g_chld) {
+            g_chld = 0;
+            bt_pool_reap(&s->pool, on_worker_death, s);
+        }
+        if (g_term) {
+            g_term = 0;
+            begin_stop(s);
+        }
+
+        for (size_t k = 1; pr > 0 && k < n; k++) {
+            if (!pfd[k].revents)
+                continue;
+            if (kind[k] == K_LISTEN && s->lfd >= 0) {
+                on_accept(s);
+            } else if (kind[k] == K_WORKER) {
+                bt_worker *w = ref[k];
+                on_worker_readable(s, (int)(w - s->pool.w));
+            } else if (kind[k] == K_CLIENT) {
+                bt_client *c = ref[k];
+                if (pfd[k].revents & (POLLIN | POLLHUP | POLLERR))
+                    bt_client_on_read(s, c);
+                if ((pfd[k].revents & POLLOUT) && c->state != BT_CS_DEAD)
+                    bt_client_on_write(s, c);
+                if (pfd[k].revents & POLLNVAL)
+                    c->state = BT_CS_DEAD;
+            }
+        }
+        if (s->mb) { /* Modbus requests are answered here, with its idle timeouts */
+            if (pr <= 0)
+                for (size_t k = 0; k < mb_n; k++)
+                    pfd[mb_at + k].revents = 0;
+            bt_mb_poll_done(s->mb, pfd + mb_at, mb_n, bt_now_ms());
+        }
+
+        /* requests, timers, writes */
+        now = bt_now_ms();
+        s->more = 0;
+        for (bt_client *c = s->clients; c; c = c->next) {
+            if (c->state == BT_CS_DEAD)
+                continue;
+            if (c->state == BT_CS_WAIT &&
+                (c->generation != s->state.generation || now >= c->deadline))
+                bt_client_wake(s, c);
+            /* serve, write, and serve again: the write may have made room
+             * for the next pipelined request, and no poll event would say so */
+            if (serve_client(s, c))
+                s->more = 1; /* its turn is over; poll without sleeping */
+            if (c->state == BT_CS_LINGER && now >= c->deadline)
+                c->state = BT_CS_DEAD;
+            if (bt_client_pending(c) && c->state != BT_CS_DEAD) {
+                if (bt_client_pending(c) && now - c->last_progress >= BT_SRV_SEND_STALL_MS) {
+                    bt_warn("client %llu (%s) took no output for %.0f s; dropping it",
+                            (unsigned long long)c->id, c->peer, BT_SRV_SEND_STALL_MS / 1000);
+                    s->c.dropped_slow++;
+                    c->state = BT_CS_DEAD;
+                }
+            }
+        }
+
+        /* frames */
+        for (int i = 0; i < s->pool.n; i++) {
+            bt_worker *w = &s->pool.w[i];
+            if (w->owed > 0 && w->pid > 0 && now - w->owed_since >= BT_SRV_ROUND_TIMEOUT_MS) {
+                bt_warn("worker %d (pid %d) has not answered for %.0f s: killing it", i,
+                        (int)w->pid, (now - w->owed_since) / 1000);
+                kill(w->pid, SIGKILL);
+                w->owed_since = now; /* once per timeout; the reap does the rest */
+            }
+        }
+        if (s->busy && !s->fr.failed && !round_owed(s) && !bt_pool_viable(&s->pool)) {
+            s->fr.failed = 1;
+            snprintf(s->fr.err, sizeof s->fr.err, "no worker left (they exit with code %d)",
+                     BT_WORKER_EXIT_FATAL);
+        }
+        if (frame_settled(s))
+            finish_frame(s);
+        start_frame(s);
+        start_round(s); /* a lost worker's tiles, or workers back after a respawn */
+        if (frame_settled(s)) /* e.g. a frame cancelled before any tile ran */
+            finish_frame(s);
+
+        /* the dead */
+        for (bt_client *c = s->clients, *nx; c; c = nx) {
+            nx = c->next;
+            if (c->state == BT_CS_DEAD)
+                bt_client_free(s, c);
+        }
+
+        if (s->stopping && stop_done(s))
+            break;
+    }
+    free(pfd);
+    free(kind);
+    free(ref);
+    return 0;
+}
+
+int bt_server_run(const bt_srv_opts *o)
+{
+    static bt_server srv; /* large (the pool table); one per process */
+    bt_server *s = &srv;
+    char err[BT_ERR_LEN];
+    memset(s, 0, sizeof *s);
+    s->o = *o;
+    s->lfd = -1;
+    s->sig_r = s->sig_w = -1;
+    s->t_start = bt_now_ms();
+    bt_limits_default(&s->lim);
+    if (s->lim.max_width > BT_WIRE_MAX_DIM)
+        s->lim.max_width = BT_WIRE_MAX_DIM;
+    if (s->lim.max_height > BT_WIRE_MAX_DIM)
+        s->lim.max_height = BT_WIRE_MAX_DIM;
+    s->lim.max_pixels = o->max_pixels;
+    s->max_frame_bytes = BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE +
+                         (size_t)o->max_pixels * (3 + sizeof(float));
+    bt_state_init(&s->state, &s->lim);
+    {
+        bt_scene d;
+        bt_scene_default(&d);
+        if (bt_scene_validate(&d, &s->lim, err) != 0) { /* e.g. --max-pixels under 1280x720 */
+            bt_scene_default(&s->state.scene);
+            uint64_t w = s->state.scene.cam.width, h = s->state.scene.cam.height;
+            while (w * h > s->lim.max_pixels && w > 16 && h > 9) {
+                w /= 2;
+                h /= 2;
+            }
+            s->state.scene.cam.width = (uint32_t)w;
+            s->state.scene.cam.height = (uint32_t)h;
+            bt_info("default scene reduced to %llux%llu to fit --max-pixels",
+                    (unsigned long long)w, (unsigned long long)h);
+        }
+    }
+
+    int rc = 1;
+    if (setup_signals(s, err) != 0 || open_listener(s, err) != 0) {
+        bt_error("%s", err);
+        goto out;
+    }
+    if (o->modbus && open_modbus(s, err) != 0) {
+        bt_error("%s", err);
+        goto out;
+    }
+    s->scratch_bytes = (size_t)o->max_pixels * sizeof(uint64_t);
+    void *a = mmap(NULL, s->scratch_bytes, PROT_READ | PROT_WRITE,
+                   MAP_PRIVATE | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
+    if (a == MAP_FAILED) {
+        bt_error("mmap of the merge buffer: %s", strerror(errno));
+        s->scratch = NULL;
+        goto out;
+    }
+    s->scratch = a;
+    if (bt_pool_init(&s->pool, o->workers, &s->lim, err) != 0) {
+        bt_error("%s", err);
+        goto out;
+    }
+    if (o->port_file && write_port_file(s, err) != 0) {
+        bt_error("%s", err);
+        goto out;
+    }
+    bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d",
+            s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off", o->workers,
+            (unsigned long long)o->max_pixels, o->max_clients);
+    rc = loop(s);
+    bt_info("stopped: %llu frames, %llu clients served", (unsigned long long)s->c.frames,
+            (unsigned long long)s->c.clients_total);
+out:
+    while (s->clients)
+        bt_client_free(s, s->clients);
+    bt_mb_free(s->mb);
+    s->mb = NULL;
+    if (s->busy)
+        bt_fr_free(&s->fr);
+    if (s->pool.n)
+        bt_pool_stop(&s->pool, BT_SRV_WORKER_GRACE_MS);
+    if (s->scratch)
+        munmap(s->scratch, s->scratch_bytes);
+    for (int i = 0; i < BT_SRV_SPARES; i++)
+        free(s->spare[i].data);
+    if (s->lfd >= 0)
+        close(s->lfd);
+    if (o->port_file && s->port > 0 && rc == 0)
+        unlink(o->port_file);
+    bt_state_free(&s->state);
+    if (s->sig_r >= 0)
+        close(s->sig_r);
+    if (s->sig_w >= 0)
+        close(s->sig_w);
+    return rc;
+}

@@ -1,0 +1,199 @@
+/* main.c - btserver: flags, then bt_server_run (server.h). */
+#include <errno.h>
+#include <getopt.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <unistd.h>
+
+#include "server/server.h"
+
+static void usage(FILE *f)
+{
+    fprintf(f,
+            "usage: btserver [options]\n"
+            "Renders torus frames for btclient over TCP (proto/PROTOCOL.md, server/SERVER.md).\n"
+            "\n"
+            "  --bind ADDR        address to listen on (default 127.0.0.1)\n"
+            "  --port P           TCP port (default %d; 0 picks a free one)\n"
+            "  --port-file FILE   once listening, write \"proto=PORT\" and \"modbus=PORT\" lines\n"
+            "                     there (temp + rename)\n"
+            "  --workers N        worker processes (default: online cores, here %ld; 1..%d)\n"
+            "  --max-pixels N     largest frame, width * height (default %llu, at most %llu)\n"
+            "  --max-clients N    simultaneous connections (default %d)\n"
+            "  --log-level L      debug, info, warn or error (default info)\n"
+            "\n"
+            "Modbus TCP (proto/MODBUS.md).  Modbus has no authentication: anyone who can\n"
+            "connect can change the scene and start renders.\n"
+            "  --modbus-bind ADDR          address to listen on (default 127.0.0.1)\n"
+            "  --modbus-port P             TCP port (default %d; 0 picks a free one)\n"
+            "  --no-modbus                 no Modbus listener\n"
+            "  --modbus-allow CIDR[,CIDR]  only these peers may connect (default: anyone)\n"
+            "  --modbus-read-only          every write gets exception 01\n"
+            "  --modbus-max-clients N      simultaneous Modbus connections (default %d)\n"
+            "  --modbus-idle-timeout MS    close a silent connection after MS (default %d; 0 never)\n"
+            "  --help             this text\n"
+            "\n"
+            "SIGINT / SIGTERM: stop accepting, finish the frame in flight (%.0f s at most),\n"
+            "stop the workers, exit 0.\n",
+            BT_DEFAULT_PORT, sysconf(_SC_NPROCESSORS_ONLN), BT_POOL_MAX_WORKERS,
+            (unsigned long long)BT_WIRE_MAX_PIXELS, (unsigned long long)BT_WIRE_MAX_PIXELS,
+            BT_SRV_DEFAULT_MAX_CLIENTS, BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS,
+            BT_MB_DEFAULT_IDLE_MS, BT_SRV_SHUTDOWN_MS / 1000);
+}
+
+/* Whole decimal number in [lo, hi]. */
+static int parse_u64(const char *flag, const char *s, unsigned long long lo, unsigned long long hi,
+                     unsigned long long *out)
+{
+    char *end;
+    errno = 0;
+    if (!s || !*s || *s == '-') {
+        fprintf(stderr, "btserver: %s: expected a number, got \"%s\"\n", flag, s ? s : "");
+        return -1;
+    }
+    unsigned long long v = strtoull(s, &end, 10);
+    if (errno || *end) {
+        fprintf(stderr, "btserver: %s: expected a number, got \"%s\"\n", flag, s);
+        return -1;
+    }
+    if (v < lo || v > hi) {
+        fprintf(stderr, "btserver: %s: %llu is not in %llu..%llu\n", flag, v, lo, hi);
+        return -1;
+    }
+    *out = v;
+    return 0;
+}
+
+int main(int argc, char **argv)
+{
+    bt_srv_opts o;
+    memset(&o, 0, sizeof o);
+    o.bind = "127.0.0.1";
+    o.port = BT_DEFAULT_PORT;
+    long cores = sysconf(_SC_NPROCESSORS_ONLN);
+    o.workers = cores < 1 ? 1 : cores > BT_POOL_MAX_WORKERS ? BT_POOL_MAX_WORKERS : (int)cores;
+    o.max_pixels = BT_WIRE_MAX_PIXELS;
+    o.max_clients = BT_SRV_DEFAULT_MAX_CLIENTS;
+    o.modbus = 1;
+    bt_mb_opts_default(&o.mb);
+
+    enum {
+        O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
+        O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE
+    };
+    static const struct option opts[] = {
+        {"bind", required_argument, NULL, O_BIND},
+        {"port", required_argument, NULL, O_PORT},
+        {"port-file", required_argument, NULL, O_PORT_FILE},
+        {"workers", required_argument, NULL, O_WORKERS},
+        {"max-pixels", required_argument, NULL, O_MAX_PIXELS},
+        {"max-clients", required_argument, NULL, O_MAX_CLIENTS},
+        {"log-level", required_argument, NULL, O_LOG},
+        {"help", no_argument, NULL, O_HELP},
+        {"modbus-bind", required_argument, NULL, O_MB_BIND},
+        {"modbus-port", required_argument, NULL, O_MB_PORT},
+        {"no-modbus", no_argument, NULL, O_NO_MB},
+        {"modbus-allow", required_argument, NULL, O_MB_ALLOW},
+        {"modbus-read-only", no_argument, NULL, O_MB_RO},
+        {"modbus-max-clients", required_argument, NULL, O_MB_MAX_CLIENTS},
+        {"modbus-idle-timeout", required_argument, NULL, O_MB_IDLE},
+        {NULL, 0, NULL, 0},
+    };
+    int ch;
+    unsigned long long v;
+    opterr = 0;
+    while ((ch = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
+        switch (ch) {
+        case O_BIND:
+            o.bind = optarg;
+            break;
+        case O_PORT:
+            if (parse_u64("--port", optarg, 0, 65535, &v) != 0)
+                return 2;
+            o.port = (int)v;
+            break;
+        case O_PORT_FILE:
+            o.port_file = optarg;
+            break;
+        case O_WORKERS:
+            if (parse_u64("--workers", optarg, 1, BT_POOL_MAX_WORKERS, &v) != 0)
+                return 2;
+            o.workers = (int)v;
+            break;
+        case O_MAX_PIXELS:
+            if (parse_u64("--max-pixels", optarg, 1, BT_WIRE_MAX_PIXELS, &v) != 0)
+                return 2;
+            o.max_pixels = v;
+            break;
+        case O_MAX_CLIENTS:
+            if (parse_u64("--max-clients", optarg, 1, 100000, &v) != 0)
+                return 2;
+            o.max_clients = (int)v;
+            break;
+        case O_LOG: {
+            bt_log_level l;
+            if (bt_log_parse_level(optarg, &l) != 0) {
+                fprintf(stderr, "btserver: --log-level: \"%s\" is not debug, info, warn or error\n",
+                        optarg);
+                return 2;
+            }
+            bt_log_set_level(l);
+            break;
+        }
+        case O_MB_BIND:
+            o.mb.bind = optarg;
+            break;
+        case O_MB_PORT:
+            if (parse_u64("--modbus-port", optarg, 0, 65535, &v) != 0)
+                return 2;
+            o.mb.port = (int)v;
+            o.modbus_port_set = 1;
+            break;
+        case O_NO_MB:
+            o.modbus = 0;
+            break;
+        case O_MB_ALLOW: {
+            bt_mb_cidr list[BT_MB_MAX_ALLOW];
+            int nl;
+            char err[BT_ERR_LEN];
+            if (bt_mb_allow_parse(optarg, list, BT_MB_MAX_ALLOW, &nl, err) != 0) {
+                fprintf(stderr, "btserver: %s\n", err);
+                return 2;
+            }
+            o.mb.allow = optarg;
+            break;
+        }
+        case O_MB_RO:
+            o.mb.read_only = 1;
+            break;
+        case O_MB_MAX_CLIENTS:
+            if (parse_u64("--modbus-max-clients", optarg, 1, 10000, &v) != 0)
+                return 2;
+            o.mb.max_clients = (int)v;
+            break;
+        case O_MB_IDLE:
+            if (parse_u64("--modbus-idle-timeout", optarg, 0, 86400000, &v) != 0)
+                return 2;
+            o.mb.idle_ms = (int)v;
+            break;
+        case 'h':
+        case O_HELP:
+            usage(stdout);
+            return 0;
+        default:
+            if (optopt)
+                fprintf(stderr, "btserver: option needs a value or is unknown: %s\n",
+                        argv[optind - 1]);
+            else
+                fprintf(stderr, "btserver: unknown option %s\n", argv[optind - 1]);
+            usage(stderr);
+            return 2;
+        }
+    }
+    if (optind < argc) {
+        fprintf(stderr, "btserver: unexpected argument \"%s\"\n", argv[optind]);
+        return 2;
+    }
+    return bt_server_run(&o);
+}

@@ -1,0 +1,649 @@
+/* pool.c - fork, channels, reaping and respawn of the worker processes, and
+ * the worker's own job loop (what a child runs after fork). */
+#define _GNU_SOURCE
+#include "server/pool.h"
+
+#include <errno.h>
+#include <fcntl.h>
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include <sys/mman.h>
+#include <sys/prctl.h>
+#include <sys/socket.h>
+#include <sys/syscall.h>
+#include <sys/wait.h>
+#include <time.h>
+#include <unistd.h>
+
+#include "server/log.h"
+
+#define CHILD_FD 3 /* the worker's channel, after it drops every other descriptor */
+
+static void fail(char *err, const char *what)
+{
+    if (err)
+        snprintf(err, BT_ERR_LEN, "%s: %s", what, strerror(errno));
+}
+
+bt_zbuf bt_pool_zbuf(const bt_pool *p, int i, uint32_t width, uint32_t height)
+{
+    bt_zbuf zb = {p->shm.addr + (size_t)i * p->shm.slot_px, width, height};
+    return zb;
+}
+
+/* ---- the worker process ---------------------------------------------- */
+
+/* Closes every descriptor from lo up. */
+static void close_from(int lo)
+{
+#ifdef SYS_close_range
+    if (syscall(SYS_close_range, (unsigned)lo, ~0u, 0u) == 0)
+        return;
+#endif
+    long max = sysconf(_SC_OPEN_MAX);
+    if (max < 0 || max > 65536)
+        max = 65536;
+    for (int fd = lo; fd < max; fd++)
+        close(fd);
+}
+
+static void write_done(int fd, const bt_job_done *d)
+{
+    for (;;) {
+        ssize_t n = send(fd, d, sizeof *d, MSG_NOSIGNAL);
+        if (n == (ssize_t)sizeof *d)
+            return;
+        if (n < 0 && errno == EINTR)
+            continue;
+        _exit(n < 0 && errno == EPIPE ? 0 : 1); /* the parent is gone or the channel broke */
+    }
+}
+
+/* A run word: epoch (16 bits) | lo (24) | hi (24). */
+static inline uint64_t pack(uint32_t epoch, uint32_t lo, uint32_t hi)
+{
+    return ((uint64_t)(epoch & 0xffffu) << 48) | ((uint64_t)(lo & 0xffffffu) << 24) |
+           (hi & 0xffffffu);
+}
+static inline uint32_t r_epoch(uint64_t r) { return (uint32_t)(r >> 48); }
+static inline uint32_t r_lo(uint64_t r) { return (uint32_t)(r >> 24) & 0xffffffu; }
+static inline uint32_t r_hi(uint64_t r) { return (uint32_t)r & 0xffffffu; }
+
+/* A tile of publication `epoch` for slot: the front of its own run, else
+ * the back of the run with the most expected cost left.  -1 when every run
+ * is empty or the board has moved on to another publication. */
+static int take(bt_board *b, int slot, uint32_t epoch)
+{
+    epoch &= 0xffffu;
+    if ((uint32_t)slot < b->nslots) {
+        uint64_t r = atomic_load(&b->run[slot]);
+        for (;;) {
+            uint32_t lo = r_lo(r), hi = r_hi(r);
+            if (r_epoch(r) != epoch)
+                return -1;
+            if (lo >= hi)
+                break;
+            if (atomic_compare_exchange_weak(&b->run[slot], &r, pack(epoch, lo + 1, hi)))
+                return (int)lo;
+        }
+    }
+    for (;;) {
+        int victim = -1;
+        double most = -1;
+        uint64_t vr = 0;
+        for (uint32_t s = 0; s < b->nslots; s++) {
+            uint64_t r = atomic_load(&b->run[s]);
+            uint32_t lo = r_lo(r), hi = r_hi(r);
+            if (r_epoch(r) != epoch)
+                return -1;
+            if (lo >= hi)
+                continue;
+            double c = b->prefix[hi] - b->prefix[lo];
+            if (c > most) {
+                most = c;
+                victim = (int)s;
+                vr = r;
+            }
+        }
+        if (victim < 0)
+            return -1;
+        uint32_t lo = r_lo(vr), hi = r_hi(vr);
+        if (atomic_compare_exchange_strong(&b->run[victim], &vr, pack(epoch, lo, hi - 1)))
+            return (int)(hi - 1);
+        /* someone moved that run meanwhile: look again */
+    }
+}
+
+static void worker_main(bt_pool *p, int slot, int chan)
+{
+    char tag[32];
+    snprintf(tag, sizeof tag, "worker %d", slot);
+    bt_log_set_tag(tag);
+
+    /* die with the parent; if it is already gone, do not linger */
+    if (prctl(PR_SET_PDEATHSIG, SIGKILL) != 0 || getppid() != p->parent)
+        _exit(BT_WORKER_EXIT_FATAL);
+
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = SIG_DFL;
+    sigaction(SIGTERM, &sa, NULL);
+    sigaction(SIGCHLD, &sa, NULL);
+    sigaction(SIGHUP, &sa, NULL);
+    sa.sa_handler = SIG_IGN;
+    sigaction(SIGINT, &sa, NULL); /* a terminal's ^C goes to the group; the parent stops us */
+    sigaction(SIGPIPE, &sa, NULL);
+    sigset_t none;
+    sigemptyset(&none);
+    sigprocmask(SIG_SETMASK, &none, NULL);
+
+    if (chan != CHILD_FD) {
+        if (dup2(chan, CHILD_FD) < 0)
+            _exit(BT_WORKER_EXIT_FATAL);
+        chan = CHILD_FD;
+    }
+    /* listening sockets, clients, the self-pipe, other workers' channels */
+    close_from(CHILD_FD + 1);
+    int fl = fcntl(chan, F_GETFL);
+    if (fl >= 0)
+        fcntl(chan, F_SETFL, fl & ~O_NONBLOCK);
+
+    bt_board *b = p->shm.board;
+    bt_job job;
+    bt_job_done done;
+    for (;;) {
+        ssize_t n = read(chan, &job, sizeof job);
+        if (n == 0)
+            _exit(0); /* the parent closed the channel: stop */
+        if (n < 0) {
+            if (errno == EINTR)
+                continue;
+            _exit(1);
+        }
+        if (n != (ssize_t)sizeof job)
+            _exit(1);
+        if (job.kind == BT_JOB_CLEAR) {
+            if ((size_t)job.width * job.height <= p->shm.slot_px) {
+                bt_zbuf zb = bt_pool_zbuf(p, slot, job.width, job.height);
+                for (uint32_t k = 0; k < job.nrects && k < BT_DIRTY_MAX; k++)
+                    bt_zbuf_clear(&zb, job.rects[k]);
+            }
+            continue;
+        }
+        memset(&done, 0, sizeof done);
+        done.frame_id = job.frame_id;
+        done.round = job.round;
+        bt_stats_init(&done.st);
+        bt_view view;
+        if (bt_view_init(&view, &job.scene, &p->lim, done.err) != 0) {
+            done.rc = -1;
+            write_done(chan, &done);
+            continue;
+        }
+        size_t px = (size_t)view.width * view.height;
+        if (px > p->shm.slot_px) {
+            done.rc = -1;
+            snprintf(done.err, sizeof done.err, "frame of %ux%u is over the slot", view.width,
+                     view.height);
+            write_done(chan, &done);
+            continue;
+        }
+        if (job.init_from < px) {
+            uint64_t *base = p->shm.addr + (size_t)slot * p->shm.slot_px;
+            memset(base + job.init_from, 0xff, (px - job.init_from) * sizeof(uint64_t));
+        }
+        bt_zbuf zb = bt_pool_zbuf(p, slot, view.width, view.height);
+        int k;
+        while (!atomic_load(&b->cancel) && (k = take(b, slot, job.epoch)) >= 0) {
+            atomic_store(&b->owner[k], (int16_t)slot);
+            bt_stats st;
+            bt_stats_init(&st);
+            int rc = bt_render_tile(&view, &b->tiles[k], &zb, &st, done.err);
+            if (rc != 0) { /* it may have written anywhere in the frame */
+                st.bbox = bt_zbuf_full(&zb);
+            }
+            if (!bt_rect_is_empty(st.bbox)) {
+                if (done.nrects < BT_DIRTY_MAX)
+                    done.rects[done.nrects++] = st.bbox;
+                else
+                    done.rects[BT_DIRTY_MAX - 1] =
+                        bt_rect_union(done.rects[BT_DIRTY_MAX - 1], st.bbox);
+            }
+            bt_stats_add(&done.st, &st);
+            if (rc != 0) {
+                done.rc = -1;
+                break;
+            }
+            done.tiles++;
+        }
+        write_done(chan, &done);
+    }
+}
+
+/* ---- the parent's side ----------------------------------------------- */
+
+static int spawn(bt_pool *p, int i, char err[BT_ERR_LEN])
+{
+    bt_worker *w = &p->w[i];
+    int sv[2];
+    if (socketpair(AF_UNIX, SOCK_SEQPACKET | SOCK_CLOEXEC, 0, sv) != 0) {
+        fail(err, "socketpair");
+        return -1;
+    }
+    /* no handler of the parent's may run in the child before it resets them */
+    sigset_t all, old;
+    sigfillset(&all);
+    sigprocmask(SIG_BLOCK, &all, &old);
+    pid_t pid = fork();
+    if (pid != 0)
+        sigprocmask(SIG_SETMASK, &old, NULL);
+    if (pid < 0) {
+        fail(err, "fork");
+        close(sv[0]);
+        close(sv[1]);
+        return -1;
+    }
+    if (pid == 0) {
+        close(sv[0]);
+        worker_main(p, i, sv[1]);
+        _exit(1);
+    }
+    close(sv[1]);
+    int fl = fcntl(sv[0], F_GETFL);
+    if (fl < 0 || fcntl(sv[0], F_SETFL, fl | O_NONBLOCK) < 0)
+        bt_warn("fcntl O_NONBLOCK on worker %d channel: %s", i, strerror(errno));
+    w->pid = pid;
+    w->fd = sv[0];
+    w->owed = 0;
+    w->started_ms = bt_now_ms();
+    w->respawn_at = 0;
+    p->spawned++;
+    bt_debug("worker %d started, pid %d", i, (int)pid);
+    return 0;
+}
+
+int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, char err[BT_ERR_LEN])
+{
+    memset(p, 0, sizeof *p);
+    if (n < 1 || n > BT_POOL_MAX_WORKERS) {
+        if (err)
+            snprintf(err, BT_ERR_LEN, "workers: %d is not in 1..%d", n, BT_POOL_MAX_WORKERS);
+        return -1;
+    }
+    p->n = n;
+    p->lim = *lim;
+    p->parent = getpid();
+    p->shm.slot_px = (size_t)lim->max_pixels;
+    p->shm.slots = n;
+    p->shm.bytes = p->shm.slot_px * sizeof(uint64_t) * (size_t)n;
+    void *a = mmap(NULL, p->shm.bytes, PROT_READ | PROT_WRITE,
+                   MAP_SHARED | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
+    if (a == MAP_FAILED) {
+        fail(err, "mmap of the depth buffers");
+        p->shm.addr = NULL;
+        return -1;
+    }
+    p->shm.addr = a;
+    void *bd = mmap(NULL, sizeof(bt_board), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS,
+                    -1, 0);
+    if (bd == MAP_FAILED) {
+        fail(err, "mmap of the tile board");
+        munmap(p->shm.addr, p->shm.bytes);
+        p->shm.addr = NULL;
+        return -1;
+    }
+    p->shm.board = bd;
+    for (int i = 0; i < n; i++) {
+        p->w[i].fd = -1;
+        p->w[i].ndirty = 0;
+    }
+    for (int i = 0; i < n; i++)
+        if (spawn(p, i, err) != 0) {
+            bt_pool_stop(p, 0);
+            return -1;
+        }
+    return 0;
+}
+
+int bt_pool_alive(const bt_pool *p)
+{
+    int k = 0;
+    for (int i = 0; i < p->n; i++)
+        k += p->w[i].pid > 0 && p->w[i].fd >= 0;
+    return k;
+}
+
+int bt_pool_viable(const bt_pool *p)
+{
+    for (int i = 0; i < p->n; i++)
+        if ((p->w[i].pid > 0 && p->w[i].fd >= 0) || (!p->w[i].no_respawn && p->w[i].respawn_at > 0))
+            return 1;
+    return 0;
+}
+
+int bt_pool_up(const bt_pool *p, int i) { return p->w[i].pid > 0 && p->w[i].fd >= 0; }
+
+/* One job down the channel; closes it if that fails (the reap follows). */
+static int send_job(bt_pool *p, int i, const bt_job *job)
+{
+    bt_worker *w = &p->w[i];
+    if (w->fd < 0)
+        return -1;
+    for (;;) {
+        ssize_t n = send(w->fd, job, sizeof *job, MSG_NOSIGNAL | MSG_DONTWAIT);
+        if (n == (ssize_t)sizeof *job)
+            return 0;
+        if (n < 0 && errno == EINTR)
+            continue;
+        bt_warn("send to worker %d: %s", i, n < 0 ? strerror(errno) : "short write");
+        close(w->fd);
+        w->fd = -1;
+        return -1;
+    }
+}
+
+void bt_pool_publish(bt_pool *p, uint32_t frame_id, uint32_t round, const bt_tile *tiles,
+                     const double *cost, uint32_t n, const int *up)
+{
+    bt_board *b = p->shm.board;
+    if (n > BT_BOARD_MAX_TILES)
+        n = BT_BOARD_MAX_TILES;
+    b->frame_id = frame_id;
+    b->round = round;
+    b->epoch++;
+    b->ntiles = n;
+    b->nslots = (uint32_t)p->n;
+    atomic_store(&b->cancel, 0);
+    b->prefix[0] = 0;
+    for (uint32_t k = 0; k < n; k++) {
+        b->tiles[k] = tiles[k];
+        b->prefix[k + 1] = b->prefix[k] + (cost[k] > 0 ? cost[k] : 0);
+        atomic_store(&b->owner[k], (int16_t)-1);
+    }
+    /* runs of equal expected cost over the live slots, in tile order: slot
+     * number j of m gets the tiles whose cost midpoint falls in the j-th
+     * m-th of the total */
+    int m = 0;
+    for (int i = 0; i < p->n; i++)
+        m += up[i] != 0;
+    double total = b->prefix[n];
+    if (!(total > 0)) { /* no usable costs: equal counts */
+        for (uint32_t q = 0; q <= n; q++)
+            b->prefix[q] = q;
+        total = n;
+    }
+    uint32_t k = 0;
+    int j = 0;
+    for (int i = 0; i < p->n; i++) {
+        if (!up[i]) {
+            atomic_store(&b->run[i], pack(b->epoch, 0, 0));
+            continue;
+        }
+        uint32_t lo = k;
+        j++;
+        if (j == m) {
+            k = n;
+        } else {
+            while (k < n && (b->prefix[k] + b->prefix[k + 1]) * 0.5 < total * j / m)
+                k++;
+        }
+        atomic_store(&b->run[i], pack(b->epoch, lo, k));
+    }
+    atomic_thread_fence(memory_order_seq_cst);
+}
+
+void bt_pool_cancel(bt_pool *p) { atomic_store(&p->shm.board->cancel, 1); }
+
+int bt_pool_owner(const bt_pool *p, uint32_t k)
+{
+    if (k >= p->shm.board->ntiles)
+        return -1;
+    return atomic_load(&p->shm.board->owner[k]);
+}
+
+int bt_pool_send_frame(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round)
+{
+    bt_worker *w = &p->w[i];
+    bt_job job;
+    memset(&job, 0, sizeof job);
+    job.kind = BT_JOB_FRAME;
+    job.frame_id = frame_id;
+    job.round = round;
+    job.epoch = p->shm.board->epoch;
+    job.scene = *s;
+    job.init_from = w->hwm;
+    if (send_job(p, i, &job) != 0)
+        return -1;
+    size_t px = (size_t)s->cam.width * s->cam.height;
+    if (px > w->hwm)
+        w->hwm = px;
+    if (w->owed++ == 0)
+        w->owed_since = bt_now_ms();
+    w->frame_id = frame_id;
+    w->round = round;
+    return 0;
+}
+
+int bt_pool_owes(const bt_pool *p, int i, uint32_t frame_id, uint32_t round)
+{
+    const bt_worker *w = &p->w[i];
+    return w->owed > 0 && w->frame_id == frame_id && w->round == round;
+}
+
+/* The parent clears a slot itself: used when its worker is gone. */
+static void clear_slot_here(bt_pool *p, int i)
+{
+    bt_worker *w = &p->w[i];
+    if (w->hwm > 0)
+        memset(p->shm.addr + (size_t)i * p->shm.slot_px, 0xff, w->hwm * sizeof(uint64_t));
+    w->ndirty = 0;
+}
+
+void bt_pool_dirty(bt_pool *p, int i, bt_rect r, uint32_t width, uint32_t height)
+{
+    bt_worker *w = &p->w[i];
+    if (bt_rect_is_empty(r))
+        return;
+    if (w->ndirty > 0 && (w->dirty_w != width || w->dirty_h != height)) {
+        bt_warn("worker %d: dirty rects of a %ux%u frame left over; clearing", i, w->dirty_w,
+                w->dirty_h);
+        clear_slot_here(p, i);
+    }
+    w->dirty_w = width;
+    w->dirty_h = height;
+    for (int k = 0; k < w->ndirty; k++) /* already inside one: nothing new */
+        if (w->dirty[k].x0 <= r.x0 && w->dirty[k].y0 <= r.y0 && r.x1 <= w->dirty[k].x1 &&
+            r.y1 <= w->dirty[k].y1)
+            return;
+    if (w->ndirty < BT_DIRTY_MAX)
+        w->dirty[w->ndirty++] = r;
+    else
+        w->dirty[BT_DIRTY_MAX - 1] = bt_rect_union(w->dirty[BT_DIRTY_MAX - 1], r);
+}
+
+void bt_pool_clear(bt_pool *p, int i)
+{
+    bt_worker *w = &p->w[i];
+    if (w->ndirty == 0)
+        return;
+    bt_job job;
+    memset(&job, 0, sizeof job);
+    job.kind = BT_JOB_CLEAR;
+    job.width = w->dirty_w;
+    job.height = w->dirty_h;
+    job.nrects = (uint32_t)w->ndirty;
+    memcpy(job.rects, w->dirty, (size_t)w->ndirty * sizeof job.rects[0]);
+    if (send_job(p, i, &job) != 0)
+        clear_slot_here(p, i);
+    w->ndirty = 0;
+}
+
+int bt_pool_recv(bt_pool *p, int i, bt_job_done *d)
+{
+    bt_worker *w = &p->w[i];
+    if (w->fd < 0)
+        return -1;
+    for (;;) {
+        ssize_t n = recv(w->fd, d, sizeof *d, MSG_DONTWAIT);
+        if (n == (ssize_t)sizeof *d) {
+            if (w->owed > 0 && --w->owed > 0)
+                w->owed_since = bt_now_ms(); /* roughly: the next one is owed from now */
+            w->tiles_done += d->tiles;
+            return 1;
+        }
+        if (n < 0 && errno == EINTR)
+            continue;
+        if (n < 0 && (errno == EAGAIN || errno == EWOULDBLOCK))
+            return 0;
+        if (n > 0)
+            bt_warn("worker %d sent a %zd-byte message; dropping its channel", i, n);
+        else if (n < 0)
+            bt_warn("recv from worker %d: %s", i, strerror(errno));
+        close(w->fd);
+        w->fd = -1;
+        return -1;
+    }
+}
+
+int bt_pool_reap(bt_pool *p, bt_pool_death_fn dead, void *ctx)
+{
+    int reaped = 0;
+    for (;;) {
+        int st;
+        pid_t pid = waitpid(-1, &st, WNOHANG);
+        if (pid == 0)
+            break;
+        if (pid < 0) {
+            if (errno == EINTR)
+                continue;
+            if (errno != ECHILD)
+                bt_warn("waitpid: %s", strerror(errno));
+            break;
+        }
+        int i;
+        for (i = 0; i < p->n && p->w[i].pid != pid; i++)
+            ;
+        if (i == p->n) {
+            bt_debug("reaped unknown child %d", (int)pid);
+            continue;
+        }
+        reaped++;
+        bt_worker *w = &p->w[i];
+        double now = bt_now_ms(), lived = now - w->started_ms;
+        if (WIFEXITED(st) && WEXITSTATUS(st) == BT_WORKER_EXIT_FATAL) {
+            bt_error("worker %d (pid %d) exited with code %d: not respawning", i, (int)pid,
+                     WEXITSTATUS(st));
+            w->no_respawn = 1;
+        } else if (WIFEXITED(st)) {
+            bt_warn("worker %d (pid %d) exited with code %d after %.0f ms", i, (int)pid,
+                    WEXITSTATUS(st), lived);
+        } else if (WIFSIGNALED(st)) {
+            bt_warn("worker %d (pid %d) killed by signal %d (%s) after %.0f ms", i, (int)pid,
+                    WTERMSIG(st), strsignal(WTERMSIG(st)), lived);
+        }
+        p->died++;
+        if (w->fd >= 0) {
+            close(w->fd);
+            w->fd = -1;
+        }
+        w->pid = 0;
+        if (dead)
+            dead(ctx, i);
+        w->owed = 0;
+        /* whatever it was writing, and whatever CLEAR it did not get to */
+        clear_slot_here(p, i);
+        if (!w->no_respawn)
+            w->respawn_at = lived < BT_POOL_RESPAWN_MIN_MS ? now + BT_POOL_RESPAWN_MIN_MS : now;
+    }
+    return reaped;
+}
+
+int bt_pool_respawn(bt_pool *p, double now)
+{
+    double next = -1;
+    for (int i = 0; i < p->n; i++) {
+        bt_worker *w = &p->w[i];
+        if (w->pid > 0 || w->no_respawn || w->respawn_at <= 0)
+            continue;
+        if (w->respawn_at <= now) {
+            char err[BT_ERR_LEN];
+            if (spawn(p, i, err) == 0) {
+                bt_info("worker %d respawned, pid %d", i, (int)w->pid);
+                continue;
+            }
+            bt_error("respawn of worker %d: %s", i, err);
+            w->respawn_at = now + BT_POOL_RESPAWN_MIN_MS;
+        }
+        double d = w->respawn_at - now;
+        if (next < 0 || d < next)
+            next = d;
+    }
+    return next < 0 ? -1 : (int)next + 1;
+}
+
+static void sleep_ms(int ms)
+{
+    struct timespec ts = {ms / 1000, (long)(ms % 1000) * 1000000L};
+    while (nanosleep(&ts, &ts) != 0 && errno == EINTR)
+        ;
+}
+
+void bt_pool_stop(bt_pool *p, int grace_ms)
+{
+    int left = 0;
+    for (int i = 0; i < p->n; i++) {
+        bt_worker *w = &p->w[i];
+        w->respawn_at = 0;
+        w->no_respawn = 1;
+        if (w->fd >= 0) {
+            close(w->fd);
+            w->fd = -1;
+        }
+        if (w->pid > 0) {
+            if (kill(w->pid, SIGTERM) != 0 && errno != ESRCH)
+                bt_warn("kill(%d, SIGTERM): %s", (int)w->pid, strerror(errno));
+            left++;
+        }
+    }
+    double deadline = bt_now_ms() + grace_ms;
+    while (left > 0) {
+        int st;
+        pid_t pid = waitpid(-1, &st, WNOHANG);
+        if (pid < 0 && errno == EINTR)
+            continue;
+        if (pid < 0)
+            break; /* ECHILD: nobody left */
+        if (pid > 0) {
+            for (int i = 0; i < p->n; i++)
+                if (p->w[i].pid == pid) {
+                    p->w[i].pid = 0;
+                    left--;
+                }
+            continue;
+        }
+        if (bt_now_ms() >= deadline)
+            break;
+        sleep_ms(5);
+    }
+    for (int i = 0; i < p->n; i++) {
+        bt_worker *w = &p->w[i];
+        if (w->pid <= 0)
+            continue;
+        bt_warn("worker %d (pid %d) did not stop within %d ms: SIGKILL", i, (int)w->pid,
+                grace_ms);
+        kill(w->pid, SIGKILL);
+        while (waitpid(w->pid, NULL, 0) < 0 && errno == EINTR)
+            ;
+        w->pid = 0;
+    }
+    if (p->shm.addr) {
+        munmap(p->shm.addr, p->shm.bytes);
+        p->shm.addr = NULL;
+    }
+    if (p->shm.board) {
+        munmap(p->shm.board, sizeof(bt_board));
+        p->shm.board = NULL;
+    }
+}

@@ -1,0 +1,185 @@
+/* pool.h - the pre-forked worker processes, their shared depth buffers and
+ * the shared tile board they pull work from.
+ *
+ * Memory.  bt_pool_init maps, before the first fork, one
+ * MAP_SHARED|MAP_ANONYMOUS|MAP_NORESERVE region of depth slots (max_pixels
+ * entries per worker; a slot is the worker's bt_zbuf for every frame,
+ * reshaped to the frame's width x height) and one small shared bt_board.
+ * Pages are touched only as frames use them, nothing appears in /dev/shm,
+ * and the memory dies with the last process.  Invariant between frames:
+ * every slot holds BT_Z_EMPTY everywhere; the parent tracks the rectangles
+ * each slot wrote (dirty) and has its worker clear them.
+ *
+ * Tiles.  For each round of a frame the parent publishes the tiles on the
+ * board (bt_pool_publish): the tile list, a prefix sum of their expected
+ * costs and one contiguous run [lo, hi) per slot.  It then sends each live
+ * worker one FRAME job; the worker takes the front tile of its own run with
+ * a compare-and-swap on the packed (epoch, lo, hi) word, and when its run is empty
+ * steals the back tile of the run with the most expected cost left.  It
+ * records on the board which slot took each tile, renders it into its slot,
+ * and when no tile is left answers once with its summed bt_stats and the
+ * rectangles it wrote.  So the parent wakes twice per worker per frame, not
+ * per tile, and the last tiles go to whoever is free.  A round is over when
+ * every tile has been taken and every worker that took one has answered: a
+ * worker that got no CPU in time and took nothing is not waited for (its
+ * late answer, with no tiles, is recognised as stale; the epoch keeps it
+ * from taking a tile of a later round with an old scene).
+ *
+ * Channels.  Each worker has a SOCK_SEQPACKET socketpair: the parent's end
+ * is non-blocking and watched by the poll loop; the worker blocks in read()
+ * on its end.  One message is one bt_job (parent -> worker) or one
+ * bt_job_done (worker -> parent), answered in order.
+ *
+ * Processes.  A worker is forked from the single-threaded parent with every
+ * signal blocked; it keeps only stdin/out/err and its channel, sets
+ * PR_SET_PDEATHSIG(SIGKILL) (and checks getppid), ignores SIGINT (the parent
+ * decides when to stop) and dies on SIGTERM or when its channel closes.
+ * (Not SCHED_BATCH: a batch worker waits out the slice of whatever else runs
+ * when it is woken, tens of ms on a busy machine.)  The parent reaps with bt_pool_reap (waitpid
+ * WNOHANG in a loop) on SIGCHLD and respawns with a throttle.
+ */
+#ifndef BT_SRV_POOL_H
+#define BT_SRV_POOL_H
+
+#include <stdatomic.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <sys/types.h>
+#include "worker/render.h"
+
+#define BT_POOL_MAX_WORKERS 64
+#define BT_WORKER_EXIT_FATAL 2        /* worker exit code: do not respawn (nginx's 2) */
+#define BT_POOL_RESPAWN_MIN_MS 1000.0 /* a worker that lived less than this waits this long */
+#define BT_BOARD_MAX_TILES 1024       /* tiles one round can publish */
+#define BT_DIRTY_MAX 32               /* rectangles tracked per slot; more fold into the last */
+
+/* Job kinds (bt_job.kind). */
+#define BT_JOB_FRAME 1 /* take tiles of `round` from the board until none is left; one answer */
+#define BT_JOB_CLEAR 2 /* set rects of the slot (as a width x height buffer) to EMPTY; no answer */
+
+typedef struct bt_job {
+    uint32_t kind;
+    uint32_t frame_id;
+    uint32_t round;         /* FRAME: which round of the frame */
+    uint32_t epoch;         /* FRAME: the board publication it is for (bt_board.epoch) */
+    uint32_t width, height; /* CLEAR: the geometry rects refer to */
+    uint32_t nrects;        /* CLEAR */
+    bt_rect rects[BT_DIRTY_MAX];
+    uint64_t init_from;     /* FRAME: slot entries from here to width*height were never
+                               written: fill them with EMPTY first (fresh pages are 0) */
+    bt_scene scene;         /* FRAME: validated by the parent, validated again by the worker */
+} bt_job;
+
+typedef struct bt_job_done {
+    uint32_t frame_id, round;
+    int32_t rc;             /* 0, or -1 with err (the worker stopped at that tile) */
+    uint32_t tiles;         /* tiles it rendered */
+    bt_stats st;            /* their summed counters */
+    uint32_t nrects;        /* st.bbox of each tile (folded past BT_DIRTY_MAX) */
+    bt_rect rects[BT_DIRTY_MAX];
+    char err[BT_ERR_LEN];
+} bt_job_done;
+
+/* The tile board, shared.  Written by the parent only while no worker
+ * works on it (between rounds); during a round workers touch only `run`,
+ * `owner` and `cancel` reads. */
+typedef struct bt_board {
+    uint32_t frame_id, round;
+    uint32_t epoch;                              /* bumped by every publication */
+    uint32_t ntiles, nslots;
+    atomic_uint cancel;                          /* nonzero: take no more tiles */
+    bt_tile tiles[BT_BOARD_MAX_TILES];
+    double prefix[BT_BOARD_MAX_TILES + 1];       /* prefix[k]: cost of tiles [0, k) */
+    _Atomic uint64_t run[BT_POOL_MAX_WORKERS];   /* epoch (16 bits) | lo (24) | hi (24): what
+                                                    the slot has left; a worker holding an older
+                                                    epoch can neither read nor take from it */
+    _Atomic int16_t owner[BT_BOARD_MAX_TILES];   /* slot that took the tile, or -1 */
+} bt_board;
+
+/* The shared regions: one struct says where they are and whose. */
+typedef struct bt_shm {
+    uint64_t *addr;         /* depth slots: MAP_SHARED|MAP_ANONYMOUS, mapped by the parent */
+    size_t bytes;
+    size_t slot_px;         /* depth entries per slot (= max_pixels) */
+    int slots;              /* one per worker */
+    bt_board *board;        /* its own shared mapping */
+} bt_shm;
+
+typedef struct bt_worker {
+    pid_t pid;              /* 0 while down */
+    int fd;                 /* parent's channel end; -1 while down or closed */
+    int owed;               /* FRAME jobs sent and not answered yet */
+    uint32_t frame_id, round; /* of the last FRAME job sent */
+    double owed_since;      /* when the oldest unanswered job was sent */
+    bt_rect dirty[BT_DIRTY_MAX]; /* the slot holds EMPTY outside these (dirty_w x dirty_h) */
+    int ndirty;
+    uint32_t dirty_w, dirty_h;
+    size_t hwm;             /* slot entries [0, hwm) hold EMPTY or tracked samples; the
+                               rest are untouched zero pages */
+    double started_ms;
+    double respawn_at;      /* > 0: due for respawn at this bt_now_ms() */
+    int no_respawn;         /* exited with BT_WORKER_EXIT_FATAL */
+    uint64_t tiles_done;
+} bt_worker;
+
+typedef struct bt_pool {
+    int n;
+    bt_worker w[BT_POOL_MAX_WORKERS];
+    bt_shm shm;
+    bt_limits lim;          /* what workers validate scenes against */
+    pid_t parent;
+    uint64_t spawned, died; /* counters for STATS */
+} bt_pool;
+
+/* Called by bt_pool_reap for each worker that exited, after its slot was
+ * marked down and before its buffer is cleared and it is respawned
+ * (w->owed and w->frame_id/round still say what it owed). */
+typedef void (*bt_pool_death_fn)(void *ctx, int slot);
+
+/* Maps the slots and the board and forks n workers.  0, or -1 with err
+ * (nothing left behind). */
+int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, char err[BT_ERR_LEN]);
+/* Workers alive (forked, not yet reaped, channel open). */
+int bt_pool_alive(const bt_pool *p);
+/* 1 if worker i is alive. */
+int bt_pool_up(const bt_pool *p, int i);
+/* 1 if some worker is alive or due for respawn (else frames cannot finish). */
+int bt_pool_viable(const bt_pool *p);
+/* Slot i as a width x height buffer. */
+bt_zbuf bt_pool_zbuf(const bt_pool *p, int i, uint32_t width, uint32_t height);
+
+/* Publishes a round: tiles[k] with expected cost cost[k] (k < n <=
+ * BT_BOARD_MAX_TILES), cut into runs of equal cost over the slots for
+ * which up[slot] is nonzero.  Only call while no worker is busy. */
+void bt_pool_publish(bt_pool *p, uint32_t frame_id, uint32_t round, const bt_tile *tiles,
+                     const double *cost, uint32_t n, const int *up);
+/* Asks the workers to stop taking tiles of the current round. */
+void bt_pool_cancel(bt_pool *p);
+/* Slot that took board tile k of the current round, or -1. */
+int bt_pool_owner(const bt_pool *p, uint32_t k);
+
+/* Sends a FRAME job for the published round to worker i (one more owed).
+ * 0, or -1 (the worker is gone; its death is reported by bt_pool_reap). */
+int bt_pool_send_frame(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round);
+/* Records that slot i's worker wrote inside r (frame geometry w x h). */
+void bt_pool_dirty(bt_pool *p, int i, bt_rect r, uint32_t w, uint32_t h);
+/* Sends CLEAR for the slot's dirty rects, then marks it clean.  If the
+ * worker is down the parent clears the slot itself. */
+void bt_pool_clear(bt_pool *p, int i);
+/* 1 if worker i still owes its answer to (frame_id, round). */
+int bt_pool_owes(const bt_pool *p, int i, uint32_t frame_id, uint32_t round);
+/* Reads one answer.  1: *d filled (one fewer owed); 0: nothing yet; -1:
+ * the channel closed (fd closed and set to -1; the reap follows). */
+int bt_pool_recv(bt_pool *p, int i, bt_job_done *d);
+/* Reaps every exited worker (loop waitpid WNOHANG), logs exit code or
+ * signal, calls dead() for each, then clears its slot and schedules the
+ * respawn.  Returns how many were reaped. */
+int bt_pool_reap(bt_pool *p, bt_pool_death_fn dead, void *ctx);
+/* Respawns the workers whose time has come.  Returns the ms until the next
+ * pending respawn, or -1 if none. */
+int bt_pool_respawn(bt_pool *p, double now);
+/* Stops every worker: close channels and SIGTERM, wait up to grace_ms, then
+ * SIGKILL and reap.  Unmaps the shared regions. */
+void bt_pool_stop(bt_pool *p, int grace_ms);
+
+#endif

@@ -1,0 +1,186 @@
+/* server.h - the server as a whole: options, the shared struct the loop and
+ * the connection code work on, and the one entry point main() calls.
+ *
+ * Processes: one parent (this loop) and --workers worker processes
+ * (pool.h).  The parent is single-threaded; everything below is touched only
+ * from its poll loop, and signal handlers only write a byte to a self-pipe.
+ *
+ * A frame's way: conn.c decodes a RENDER / RENDER_CURRENT into the
+ * connection's pending request and appends the connection to the frame
+ * queue (one entry per connection at most).  When the pool is free, loop.c
+ * takes the queue's head, plans the tiles (frame.h), publishes them on the
+ * shared tile board and sends each live worker one FRAME job; the workers
+ * pull tiles from the board themselves and answer once each (pool.h).  When
+ * every tile is done it merges and shades into the state's last frame, has
+ * the workers clear what they wrote, starts the next queued frame, and
+ * encodes the FRAME into the connection's output buffer.
+ *
+ * Fairness: one frame at a time in the pool, connections served round-robin
+ * from the queue; a connection's pipelined requests wait behind its own
+ * frame, so N busy clients each get every N-th frame.
+ */
+#ifndef BT_SRV_SERVER_H
+#define BT_SRV_SERVER_H
+
+#include <stddef.h>
+#include <stdint.h>
+#include "proto/proto.h"
+#include "server/frame.h"
+#include "server/log.h"
+#include "server/modbus.h"
+#include "server/pool.h"
+#include "server/state.h"
+
+#define BT_SRV_DEFAULT_MAX_CLIENTS 256
+#define BT_SRV_OUT_LOW (256u * 1024u)      /* parse the next request only below this much unsent output */
+#define BT_SRV_OUT_KEEP (1u << 20)        /* a drained output buffer larger than this goes to the spares */
+#define BT_SRV_SPARES 2                    /* big output buffers kept for the next FRAME: fresh
+                                              pages cost a fault each, ~14 us here (90 ms per 4K frame) */
+#define BT_SRV_SEND_STALL_MS 30000.0       /* a reader that takes nothing for this long is dropped */
+#define BT_SRV_LINGER_MS 1000.0            /* after a fatal error: drain the peer this long, then close */
+#define BT_SRV_SHUTDOWN_MS 10000.0         /* on SIGTERM: finish the frame in flight and flush, this long at most */
+#define BT_SRV_WORKER_GRACE_MS 2000        /* SIGTERM to the workers, then SIGKILL after this */
+#define BT_SRV_ROUND_TIMEOUT_MS 60000.0    /* a worker that has not answered a round for this long
+                                              is killed (its tiles are retried, BT_TILE_MAX_TRIES) */
+
+typedef struct bt_srv_opts {
+    const char *bind;          /* --bind, default 127.0.0.1 */
+    int port;                  /* --port, default BT_DEFAULT_PORT; 0 picks a free one */
+    const char *port_file;     /* --port-file, NULL for none */
+    int workers;               /* --workers, default: online cores */
+    uint64_t max_pixels;       /* --max-pixels */
+    int max_clients;           /* --max-clients */
+    int modbus;                /* the Modbus door (modbus.h); 0 with --no-modbus */
+    int modbus_port_set;       /* --modbus-port given: failing to bind it is fatal */
+    bt_mb_opts mb;             /* --modbus-bind, --modbus-port, --modbus-allow, ... */
+} bt_srv_opts;
+
+/* Connection states. */
+typedef enum bt_cstate {
+    BT_CS_READY = 0,   /* parsing requests */
+    BT_CS_FRAME = 1,   /* a RENDER is queued or in the pool; later requests wait */
+    BT_CS_WAIT = 2,    /* a WAIT_SCENE is held */
+    BT_CS_CLOSING = 3, /* flush the output (ends with a fatal ERROR or EOF), then linger */
+    BT_CS_LINGER = 4,  /* output shut down; discard input until EOF or the deadline */
+    BT_CS_DEAD = 5,    /* to be freed by the loop */
+} bt_cstate;
+
+typedef struct bt_client {
+    struct bt_client *prev, *next;   /* all clients */
+    struct bt_client *qnext;         /* frame queue */
+    int fd;
+    uint64_t id;
+    char peer[64];
+    bt_cstate state;
+    int read_eof;                    /* the peer shut down its side */
+    int queued;                      /* in the frame queue */
+
+    uint8_t in[BT_HDR_SIZE + BT_MAX_REQUEST]; /* one whole request always fits */
+    size_t in_len;
+    bt_buf out;                      /* max: one max frame + BT_SRV_OUT_LOW + slack */
+    size_t out_off;                  /* bytes of out already written */
+    double last_progress;            /* last time a write took bytes, or out became non-empty */
+    double deadline;                 /* WAIT: reply time; LINGER: close time */
+    double send_t0;                  /* > 0: a FRAME is in out, appended at this time */
+
+    /* the request being served in BT_CS_FRAME / BT_CS_WAIT */
+    uint8_t req_type;
+    uint32_t rid, want, generation;
+    bt_scene scene;
+    double t_req;                    /* when it was parsed */
+} bt_client;
+
+typedef struct bt_counters {
+    uint64_t frames, errors, requests, clients_total, bytes_in, bytes_out, tiles;
+    uint64_t rejected, dropped_slow;
+} bt_counters;
+
+typedef struct bt_server {
+    bt_srv_opts o;
+    bt_limits lim;
+    int lfd;
+    char listen_addr[80];            /* "127.0.0.1:7878" */
+    int port;
+    int sig_r, sig_w;                /* self-pipe */
+    double t_start;
+
+    bt_pool pool;
+    bt_state state;
+
+    bt_client *clients;
+    int nclients;
+    uint64_t next_id;
+    bt_client *qhead, *qtail;        /* frame queue, round-robin over connections */
+
+    /* the frame in the pool */
+    int busy;
+    bt_fr fr;
+    bt_client *fr_client;            /* NULL once its client left (the frame is cancelled) */
+    int fr_cancelled;
+    double fr_t0, fr_t_disp, fr_t_done;
+    double fr_t_req;                 /* when its request was parsed */
+    double fr_t_round;               /* when the current round was published */
+    uint32_t fr_generation;          /* scene generation (0: an explicit RENDER) */
+    int fr_modbus;                   /* the frame was asked for by the Modbus render coil */
+    int mb_prev;                     /* the last frame started was the coil's: the queue goes next */
+    uint16_t last_error;             /* bt_errcode of the last failed frame; 0 after a good one */
+    uint32_t frame_seq;
+    uint64_t *scratch;               /* merge rows: max_pixels entries, private */
+    size_t scratch_bytes, scratch_ready; /* entries known to hold EMPTY */
+
+    /* last frame's stage times: dispatch, render, merge, shade, send, total (ms) */
+    double stage_ms[6];
+    bt_counters c;
+    struct { uint8_t *data; size_t cap; } spare[BT_SRV_SPARES]; /* drained big output buffers */
+
+    int more;                        /* some client has requests left to serve: poll(0) */
+    double accept_paused_until;      /* after EMFILE: let the listener rest */
+    int stopping;                    /* SIGINT/SIGTERM seen */
+    double stop_deadline;
+    size_t max_frame_bytes;          /* the largest FRAME message for --max-pixels */
+    bt_mb *mb;                       /* the Modbus door; NULL when off */
+} bt_server;
+
+/* Runs the server until SIGINT/SIGTERM.  Returns the process exit code. */
+int bt_server_run(const bt_srv_opts *o);
+
+/* ---- conn.c: connections, their buffers and their requests ------------- */
+
+bt_client *bt_client_new(bt_server *s, int fd, const char *peer);
+/* Closes the socket, takes the client off every list, frees it.  A frame in
+ * flight for it is cancelled. */
+void bt_client_free(bt_server *s, bt_client *c);
+/* Reads what the socket has (bounded by the input buffer). */
+void bt_client_on_read(bt_server *s, bt_client *c);
+/* Writes what the output buffer holds. */
+void bt_client_on_write(bt_server *s, bt_client *c);
+/* Parses and serves buffered requests while the state allows it. */
+void bt_client_process(bt_server *s, bt_client *c);
+/* Appends an ERROR; a fatal code moves the client to BT_CS_CLOSING. */
+void bt_client_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, const char *fmt, ...)
+    __attribute__((format(printf, 5, 6)));
+/* Replies to a held WAIT_SCENE with the current scene. */
+void bt_client_wake(bt_server *s, bt_client *c);
+/* Hands c's drained output buffer to the spares if it is big (else frees
+ * nothing: small buffers stay with the connection). */
+void bt_client_shed(bt_server *s, bt_client *c);
+/* Gives c a spare buffer of at least need bytes if its output is empty and
+ * smaller than that. */
+void bt_client_adopt(bt_server *s, bt_client *c, size_t need);
+/* Unsent output bytes. */
+size_t bt_client_pending(const bt_client *c);
+/* Poll events wanted for c (0: none). */
+short bt_client_events(const bt_server *s, const bt_client *c);
+
+/* ---- loop.c: services conn.c calls ----------------------------------- */
+
+/* Puts c (in BT_CS_FRAME with its request filled) at the queue's tail. */
+void bt_server_enqueue(bt_server *s, bt_client *c);
+/* Removes c from the queue if it is there. */
+void bt_server_dequeue(bt_server *s, bt_client *c);
+/* Text of STATS into kv (cap entries); returns the count. */
+uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap);
+/* Encodes FRAME of the state's last frame for c's request. */
+int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t want);
+
+#endif
