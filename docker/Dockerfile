@@ -1,0 +1,78 @@
+# syntax=docker/dockerfile:1
+#
+# backtrace: btserver (and btclient, for the health check) on Debian bookworm.
+#
+#   docker build -f docker/Dockerfile -t backtrace/btserver .      (from the repository root)
+#   docker run --rm -p 7878:7878 backtrace/btserver
+#
+# The build stage runs the project's own Makefile (make install into a
+# staging directory); the runtime stage holds the two binaries and the Debian
+# packages of the shared libraries they link, nothing else.
+#
+# ARCH is passed to the Makefile.  The default (empty) builds for any x86-64 or
+# arm64 host; the Makefile's own default, -march=native, would tie the image
+# to the CPU that built it.  Frames are bit-identical between processes built
+# with the same ARCH: all replicas of one image agree, and so does a btclient
+# built with `make ARCH=`.  Build with --build-arg ARCH=-march=native only if
+# the image runs on the machine (or CPU family) that builds it.
+
+ARG DEBIAN=bookworm
+
+FROM debian:${DEBIAN} AS build
+ARG ARCH=
+RUN apt-get update \
+ && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
+        build-essential pkg-config libopenimageio-dev libmodbus-dev \
+ && rm -rf /var/lib/apt/lists/*
+WORKDIR /src
+# Only what the two programs and the man pages are made of: no build/ or bin/
+# left over from the host.
+COPY Makefile ./
+COPY worker/ worker/
+COPY proto/ proto/
+COPY client/ client/
+COPY server/ server/
+COPY docs/ docs/
+RUN make -j"$(nproc)" ARCH="${ARCH}" BUILD=/tmp/build BIN=/tmp/bin \
+        install PREFIX=/usr/local DESTDIR=/staging \
+ && strip /staging/usr/local/bin/btserver /staging/usr/local/bin/btclient \
+ && /staging/usr/local/bin/btclient --version
+# The Debian packages that own the libraries the binaries link directly
+# (apt brings the rest): the runtime stage installs exactly these.
+RUN set -e; cd /staging/usr/local/bin; \
+    for b in btserver btclient; do \
+        ldd "$b" | awk '$2 == "=>" && $3 ~ /^\// {print $1, $3}' > /tmp/ldd; \
+        objdump -p "$b" | awk '$1 == "NEEDED" {print $2}' | while read -r so; do \
+            awk -v so="$so" '$1 == so {print $2}' /tmp/ldd; \
+        done; \
+    done | sort -u | while read -r lib; do \
+        dpkg -S "$lib" 2>/dev/null || dpkg -S "$(readlink -f "$lib")"; \
+    done | cut -d: -f1 | sort -u > /staging/runtime-packages; \
+    cat /staging/runtime-packages
+
+FROM debian:${DEBIAN}-slim AS runtime
+COPY --from=build /staging/runtime-packages /tmp/runtime-packages
+RUN apt-get update \
+ && DEBIAN_FRONTEND=noninteractive xargs -a /tmp/runtime-packages \
+        apt-get install -y --no-install-recommends \
+ && rm -rf /var/lib/apt/lists/* /tmp/runtime-packages \
+ && useradd --system --uid 10001 --user-group --no-create-home --home-dir /nonexistent \
+        --shell /usr/sbin/nologin backtrace
+COPY --from=build /staging/usr/local/bin/btserver /staging/usr/local/bin/btclient /usr/local/bin/
+
+# Numeric, so an orchestrator can check runAsNonRoot without /etc/passwd.
+USER 10001:10001
+# 7878: the binary protocol (proto/PROTOCOL.md); 1502: Modbus TCP (proto/MODBUS.md).
+EXPOSE 7878/tcp 1502/tcp
+# btserver finishes the frame in flight on SIGTERM (10 s at most): give it
+# that long before the SIGKILL (docker stop -t 15, compose stop_grace_period).
+STOPSIGNAL SIGTERM
+# The check asks the protocol port of the CMD below; a CMD with another
+# --port needs its own HEALTHCHECK (or compose healthcheck:).
+HEALTHCHECK --interval=10s --timeout=5s --start-period=5s --retries=3 \
+    CMD ["btclient", "--host", "127.0.0.1:7878", "--timeout", "3000", "ping"]
+ENTRYPOINT ["btserver"]
+# 0.0.0.0 inside the container only: from outside, only the published ports
+# reach it.  Modbus has no authentication, and containers on the same network
+# reach it too: docker/compose.yaml turns it off (--no-modbus) on the replicas.
+CMD ["--bind", "0.0.0.0", "--port", "7878", "--modbus-bind", "0.0.0.0", "--modbus-port", "1502"]
