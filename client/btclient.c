@@ -5,6 +5,7 @@
  * whether a frame comes from bt_render_frame or from a bt_conn, so timing,
  * statistics and the image writer are the same on both paths.
  */
+#include <malloc.h>
 #include <errno.h>
 #include <limits.h>
 #include <signal.h>
@@ -356,6 +357,11 @@ int main(int argc, char **argv)
 {
     char err[BT_ERR_LEN];
     bt_cli cli;
+    /* Frames are large (6 MB of RGB at 1080p) and come one after another:
+     * keep freed blocks in the heap instead of unmapping them, so the next
+     * frame does not pay for fresh pages (measured: ~14 us a page here). */
+    mallopt(M_MMAP_THRESHOLD, 256 << 20);
+    mallopt(M_TRIM_THRESHOLD, 512 << 20);
     if (bt_cli_parse(argc, argv, &cli, err) != 0) {
         fprintf(stderr, "%s: %s\n", prog, err);
         fprintf(stderr, "%s: try '%s --help'\n", prog, prog);

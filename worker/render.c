@@ -88,10 +88,18 @@ static void fill_tables(void)
 {
     if (tabs_ready)
         return;
-    for (uint32_t i = 0; i < BT_PARAM_STEPS; i++) {
-        double a = (double)i / BT_PARAM_SCALE;
-        cos_tab[i] = (float)cos(a);
-        sin_tab[i] = (float)sin(a);
+    /* a rotation by one step, re-seeded exactly every 256 steps: 512 libm
+     * calls instead of 131072, and the error stays far below float's */
+    const double step = 1.0 / BT_PARAM_SCALE, cd = cos(step), sd = sin(step);
+    for (uint32_t i0 = 0; i0 < BT_PARAM_STEPS; i0 += 256) {
+        double c = cos(i0 * step), sn = sin(i0 * step);
+        for (uint32_t i = i0; i < i0 + 256; i++) {
+            cos_tab[i] = (float)c;
+            sin_tab[i] = (float)sn;
+            double cn = c * cd - sn * sd;
+            sn = sn * cd + c * sd;
+            c = cn;
+        }
     }
     tabs_ready = 1;
 }
