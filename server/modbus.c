@@ -789,6 +789,19 @@ int bt_mb_serve(bt_mb *m, const uint8_t *adu, size_t len, bt_buf *out, char err[
     if (ex) {
         m->c.exceptions++;
         bt_debug("modbus: tid %u fc %u: exception %d: %s", be16(adu), adu[7], ex, why);
+        if (adu[7] >= 0x80) {
+            /* 0x80..0xFF are exception codes, never requests; libmodbus would
+             * answer fc + 0x80 cut to 8 bits (0x83 -> 0x03, a normal FC03
+             * reply in shape), so this one reply is built here: fc | 0x80 */
+            uint8_t r[9];
+            memcpy(r, adu, 4); /* transaction id, protocol id 0 */
+            r[4] = 0;
+            r[5] = 3;
+            r[6] = adu[6];
+            r[7] = adu[7];
+            r[8] = (uint8_t)ex;
+            return bt_buf_append(out, r, sizeof r, err);
+        }
         rc = modbus_reply_exception(m->ctx, adu, (unsigned)ex);
     } else {
         refresh(m);
