@@ -303,7 +303,7 @@ static void cell(bt_ctx *k, double ta, double tb, double pa, double pb, int leve
     double zmin = p.z - rad;
     int split = 0;
     int mt = 1, mp = 1;
-    if (zmin <= 1e-9 * (1.0 + p.z)) {
+    if (zmin <= 1e-9 * (fabs(p.z) + rad)) {
         split = 1; /* crosses the eye plane: no bound on the projection */
     } else {
         /* dx/dtheta = u'(theta) (R + r cos phi), varies by at most rad;
