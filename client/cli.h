@@ -11,7 +11,8 @@
 #include <stdio.h>
 #include "worker/scene.h"
 
-#define BT_CLIENT_VERSION "0.1.0"
+#include "proto/proto.h"
+#define BT_CLIENT_VERSION BT_VERSION /* proto/proto.h */
 
 /* Exit statuses of btclient. */
 #define BT_EXIT_OK 0

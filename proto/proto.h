@@ -29,6 +29,8 @@
 /* ---- constants ------------------------------------------------------- */
 
 #define BT_PROTO_MAGIC 0x42545250u /* "BTRP" as the first four bytes of every message */
+/* The release of btserver and btclient, which both print with --version. */
+#define BT_VERSION "0.1.0"
 #define BT_PROTO_VERSION 1u        /* the version this codec speaks (header byte 4) */
 #define BT_PROTO_MIN_VERSION 1u    /* the oldest version this codec accepts */
 #define BT_DEFAULT_PORT 7878       /* TCP port when "HOST" carries none */

@@ -498,7 +498,7 @@ uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
     uint32_t queued = 0;
     for (const bt_client *c = s->qhead; c; c = c->qnext)
         queued++;
-    KV("proto_version", BT_PROTO_VERSION);
+    KV("protocol_version", BT_PROTO_VERSION);
     KV("uptime_ms", bt_now_ms() - s->t_start);
     KV("frames", s->c.frames);
     KV("errors", s->c.errors);

@@ -32,6 +32,7 @@ static void usage(FILE *f)
             "  --modbus-read-only          every write gets exception 01\n"
             "  --modbus-max-clients N      simultaneous Modbus connections (default %d)\n"
             "  --modbus-idle-timeout MS    close a silent connection after MS (default %d; 0 never)\n"
+            "  --version          print the version and the protocol version, exit 0\n"
             "  --help             this text\n"
             "\n"
             "SIGINT / SIGTERM: stop accepting, finish the frame in flight (%.0f s at most),\n"
@@ -80,7 +81,7 @@ int main(int argc, char **argv)
 
     enum {
         O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
-        O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE
+        O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION
     };
     static const struct option opts[] = {
         {"bind", required_argument, NULL, O_BIND},
@@ -91,6 +92,7 @@ int main(int argc, char **argv)
         {"max-clients", required_argument, NULL, O_MAX_CLIENTS},
         {"log-level", required_argument, NULL, O_LOG},
         {"help", no_argument, NULL, O_HELP},
+        {"version", no_argument, NULL, O_VERSION},
         {"modbus-bind", required_argument, NULL, O_MB_BIND},
         {"modbus-port", required_argument, NULL, O_MB_PORT},
         {"no-modbus", no_argument, NULL, O_NO_MB},
@@ -105,6 +107,9 @@ int main(int argc, char **argv)
     opterr = 0;
     while ((ch = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
         switch (ch) {
+        case O_VERSION:
+            printf("btserver %s (protocol %u)\n", BT_VERSION, BT_PROTO_VERSION);
+            return 0;
         case O_BIND:
             o.bind = optarg;
             break;
