@@ -9,8 +9,9 @@
  * a step of omega * dist, omega up to 1.8, is kept only if the free balls at
  * both ends overlap, so no surface can hide between them; otherwise the march
  * falls back to the plain step.  Rays running parallel to the tube a few eps
- * above it (close-ups, grazing views) are where the 128-step budget runs out;
- * relaxation roughly halves the steps they need.  It is used only while the
+ * above it (close-ups, grazing views) need the most steps: up to 269 plain,
+ * about 135 relaxed in the grazing test scene, so the budget is 256 (at 128,
+ * 2 interior pixels of that scene were left empty).  It is used only while the
  * free radius shrinks slowly, which is exactly that case.
  *
  * Hit threshold: eps = t * pixel_angle / 2, half a pixel's width at the
@@ -30,7 +31,7 @@
 #include <float.h>
 #include <math.h>
 
-#define MARCH_MAX_STEPS 128 /* distance evaluations per ray, rejected ones included */
+#define MARCH_MAX_STEPS 256 /* distance evaluations per ray, rejected ones included */
 #define MARCH_OMEGA 1.8f    /* largest over-relaxation of a step */
 
 typedef struct fvec3 {

@@ -5,9 +5,7 @@
  *   pov:      analytic against POV-Ray 3.7 (tests/lib/pov.h): the same pixels
  *             covered, and colours within 2 levels per channel everywhere;
  *   march:    sphere tracing against analytic: no stray pixels and no holes
- *             away from the silhouette band (but a stated few in the grazing
- *             close-up, where the 128-step budget runs out), depth within a
- *             stated tolerance;
+ *             away from the silhouette band, depth within a stated tolerance;
  *   domain:   tiling and statistics of the per-pixel work domain.
  */
 #include <criterion/criterion.h>
@@ -438,11 +436,10 @@ static const pov_scene pov_scenes[] = {
     /* close-up, grazing along the top of the tube.  Some rays here run
      * parallel to the tube about 3 eps above it for half a unit before they
      * dip in: plain sphere tracing needs up to 269 steps for them, the
-     * over-relaxed march about 135, so a 128-step budget leaves a few holes
-     * (2 in this build; FMA contraction and -O levels move rays by an ulp,
-     * so the bound has slack).  A property of the method, not a bug to hide. */
+     * over-relaxed march about 135; march.c's budget of 256 covers them (at
+     * 128 it left 2 holes here). */
     {"grazing", {3.0, -1.2, 0.55}, {1.5, 2.6, 0.2}, {0, 0, 1}, 60, 320, 240, {0, 0, 0}, {0, 0, 1},
-     3, 0.5, {0, 0, 10}, 8},
+     3, 0.5, {0, 0, 10}, 0},
     /* the eye inside the tube, looking along it */
     {"inside", {3, 0, 0.1}, {2, 2.5, 0}, {0, 0, 1}, 70, 240, 180, {0, 0, 0}, {0, 0, 1}, 3, 0.5,
      {0, 0, 10}, 0},
