@@ -176,7 +176,8 @@ uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt
                 /* shade the side that faces the eye */
                 float away = nx * (px - ex) + ny * (py - ey) + nz * (pz - ez);
                 k = away > 0.0f ? -k : k;
-                k = k > 0.0f ? k : 0.0f;
+                k = k > 0.0f ? k : 0.0f; /* also turns NaN (light on the point) into 0 */
+                k = k < 1.0f ? k : 1.0f; /* float error in huge scenes */
                 kk[q] = hit[q] ? k : 0.0f;
                 d2[q] = hit[q] ? sqrtf(d2[q]) : inf;
             }
