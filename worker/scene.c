@@ -96,6 +96,10 @@ int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_L
         return fail(err, "R: radii above %g are not supported", BT_MAX_COORD);
     if (t->r > BT_MAX_COORD)
         return fail(err, "r: radii above %g are not supported", BT_MAX_COORD);
+    if (t->R < BT_MIN_RADIUS)
+        return fail(err, "R: radii below %g are not supported", BT_MIN_RADIUS);
+    if (t->r < BT_MIN_RADIUS)
+        return fail(err, "r: radii below %g are not supported", BT_MIN_RADIUS);
     if (t->r < BT_MIN_RADIUS_RATIO * t->R || t->R < BT_MIN_RADIUS_RATIO * t->r)
         return fail(err, "r: R / r must lie within [%g, %g]", BT_MIN_RADIUS_RATIO,
                     1.0 / BT_MIN_RADIUS_RATIO);

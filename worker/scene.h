@@ -72,10 +72,12 @@ typedef struct bt_limits {
 } bt_limits;
 
 /* Numeric range a scene must keep so that every derived quantity stays
- * finite in double and float arithmetic: coordinates and radii within
- * +-BT_MAX_COORD, the two radii within a factor 1e6 of each other, the field
- * of view at least BT_MIN_FOV degrees from 0 and from 180. */
+ * finite and normal in double and float arithmetic: coordinates within
+ * +-BT_MAX_COORD, radii within [BT_MIN_RADIUS, BT_MAX_COORD] and within a
+ * factor 1e6 of each other, the field of view at least BT_MIN_FOV degrees
+ * from 0 and from 180. */
 #define BT_MAX_COORD 1e6
+#define BT_MIN_RADIUS 1e-6
 #define BT_MIN_RADIUS_RATIO 1e-6
 #define BT_MIN_FOV 1e-3
 

@@ -56,6 +56,7 @@ static void eye_far(bt_scene *s) { s->cam.eye.z = 2e6; }
 static void fov_tiny(bt_scene *s) { s->cam.fov_deg = 1e-5; }
 static void r_ratio(bt_scene *s) { s->torus.r = 1e-7 * s->torus.R; }
 static void R_huge(bt_scene *s) { s->torus.R = 1e7; }
+static void r_tiny(bt_scene *s) { s->torus.r = 1e-7; }
 static void method_bad(bt_scene *s) { s->method = (bt_method)77; }
 static void policy_bad(bt_scene *s) { s->policy = (bt_policy)9; }
 
@@ -70,7 +71,7 @@ Test(scene, each_invalid_field_names_itself)
         {"light", light_inf},      {"width", width_zero},    {"height", height_zero},
         {"width", width_huge},     {"size", too_many_pixels}, {"method", method_bad},
         {"policy", policy_bad},    {"eye", eye_far},         {"fov", fov_tiny},
-        {"r", r_ratio},            {"R", R_huge},
+        {"r", r_ratio},            {"R", R_huge},            {"r", r_tiny},
     };
     for (size_t k = 0; k < sizeof cases / sizeof cases[0]; k++) {
         bt_scene s;
