@@ -199,9 +199,12 @@ FUZZ_MAXLEN_proto  := 8300
 FUZZ_MAXLEN_scene  := 188
 FUZZ_MAXLEN_modbus := 4700
 
+# The renderers' comparisons are of computed floats, useless to libFuzzer's
+# comparison tracing and most of an exec's time: edge coverage only there.
+FUZZ_NO_CMP := -fno-sanitize-coverage=trace-cmp
 $(FUZZ_BUILD)/%.o: %.c
 	@mkdir -p $(dir $@)
-	$(FUZZ_CC) $(FUZZ_CFLAGS) $(if $(filter server/%,$<),$(MODBUS_CFLAGS)) $(if $(filter worker/%,$<),-fno-math-errno) -c $< -o $@
+	$(FUZZ_CC) $(FUZZ_CFLAGS) $(if $(filter server/%,$<),$(MODBUS_CFLAGS)) $(if $(filter worker/%,$<),-fno-math-errno) $(if $(filter-out worker/scene.c,$(filter worker/%,$<)),$(FUZZ_NO_CMP)) -c $< -o $@
 
 $(FUZZ_BUILD)/tests/fuzz/%.o: tests/fuzz/%.c
 	@mkdir -p $(dir $@)
@@ -251,7 +254,10 @@ valgrind:
 
 # The integration tests start $BT_BIN/btserver: BT_BIN points at a wrapper that
 # execs the real one under memcheck (workers are forks, so memcheck follows
-# them), one log per process.  Unit tests run under memcheck directly.
+# them), one log per process.  Unit tests run under memcheck directly, with
+# --trace-children (Criterion re-executes the binary for each test; system
+# programs they run, povray, and btclient, which test_cli gives 5 s a run,
+# are skipped).
 valgrind-run: all $(UNIT_BINS) $(INTEG_BINS)
 	@rm -rf $(VG_BUILD)/wrap $(VG_BUILD)/logs && mkdir -p $(VG_BUILD)/wrap $(VG_BUILD)/logs
 	@printf '#!/bin/sh\nexec %s %s --log-file=%s/btserver.%%p.log %s "$$@"\n' \
@@ -260,7 +266,8 @@ valgrind-run: all $(UNIT_BINS) $(INTEG_BINS)
 	@for p in $(filter-out $(BIN)/btserver,$(PROGRAMS)); do ln -sf $(abspath $$p) $(VG_BUILD)/wrap/; done
 	@fail=0; for t in $(UNIT_BINS); do \
 	    echo "== memcheck $$t"; \
-	    $(VALGRIND) $(VG_FLAGS) --trace-children=yes --log-file=$(VG_BUILD)/logs/$$(basename $$t).%p.log \
+	    BT_BIN=$(abspath $(BIN)) $(VALGRIND) $(VG_FLAGS) --trace-children=yes \
+	        --trace-children-skip='/usr/*,/bin/*,*/btclient' --log-file=$(abspath $(VG_BUILD)/logs)/$$(basename $$t).%p.log \
 	        $$t --jobs 1 >$(VG_BUILD)/logs/$$(basename $$t).out 2>&1 || { fail=1; echo "FAILED: $$t"; }; \
 	    grep -a 'Synthesis:' $(VG_BUILD)/logs/$$(basename $$t).out | tail -n 1; \
 	done; \
@@ -272,7 +279,7 @@ valgrind-run: all $(UNIT_BINS) $(INTEG_BINS)
 	cut=$$(grep -L -a 'ERROR SUMMARY' $(VG_BUILD)/logs/*.log); \
 	n=$$(ls $(VG_BUILD)/logs/*.log | wc -l); \
 	echo "memcheck: $$n process logs in $(VG_BUILD)/logs: $$(echo $$bad | wc -w) with errors," \
-	    "$$(echo $$cut | wc -w) killed before their summary"; \
+	    "$$(echo $$cut | wc -w) without a summary (exec of a skipped program, or SIGKILL)"; \
 	for f in $$bad; do echo "  $$f:"; grep -a -E 'ERROR SUMMARY|definitely lost:|Invalid|uninitialised|Mismatched' $$f | head -n 5; done; \
 	[ -z "$$bad" ] && exit $$fail || exit 1
 

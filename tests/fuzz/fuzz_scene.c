@@ -1,0 +1,255 @@
+/* fuzz_scene.c - libFuzzer target: arbitrary scenes through bt_scene_validate,
+ * and every scene it accepts through bt_view_init and all four renderers.
+ *
+ * Input: the first BT_SCENE_WIRE_SIZE bytes are a scene in its wire layout
+ * (PROTOCOL.md 6.4: big-endian float64 bit patterns, so NaN, infinities,
+ * subnormals and 1e308 all occur); a shorter input overrides the start of
+ * the default scene.  The method and policy bytes are taken raw (out of
+ * range included) and the reserved bytes ignored, so the validator, not the
+ * codec, sees every value.  4 further bytes place a tile of 1..4 x 1..4
+ * work units (without them, one on the side facing the default eye).
+ *
+ * Steps and invariants (abort, so libFuzzer reports them):
+ *   1. validate the raw scene with the default limits (huge sizes included);
+ *   2. fold width and height into 0..16 and validate with 16 x 16 limits;
+ *      when the raw size already was that small, both verdicts agree;
+ *   3. if accepted: for every method bt_view_init succeeds with a finite
+ *      camera frame; a tile past the domain is refused and writes nothing;
+ *      the tile renders, writing no pixel outside its reported bbox; cut in
+ *      two halves rendered into separate buffers and merged it gives the
+ *      same buffer (render.h's tiling rule); shading gives depths that are
+ *      +inf or >= 0, never NaN, and the same image through bt_shade and
+ *      bt_shade_region over the bbox.  paper runs with a 512-entry queue
+ *      and 10 levels, for one input in 256 (FS_PAPER_*), so that an exec
+ *      stays short.
+ *
+ * The entry point is bt_fuzz_scene_one (replayed by test_fuzz_regress.c).
+ */
+#include <math.h>
+#include <stdint.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "proto/proto.h"
+#include "worker/paper.h"
+#include "worker/render.h"
+
+#ifndef BT_FUZZ_CHECK
+#define BT_FUZZ_CHECK
+#define CHECK(c)                                                                         \
+    do {                                                                                 \
+        if (!(c)) {                                                                      \
+            fprintf(stderr, "%s:%d: invariant failed: %s\n", __FILE__, __LINE__, #c);    \
+            abort();                                                                     \
+        }                                                                                \
+    } while (0)
+#endif
+
+#define FS_DIM 16u
+#define FS_PX (FS_DIM * FS_DIM)
+/* paper's queue and depth, smaller than its defaults so one exec stays short
+ * (a surface crossing the eye plane fills the default 2^24-entry queue) */
+#define FS_PAPER_QUEUE 512u
+#define FS_PAPER_LEVEL 10u
+/* paper allocates a 2 MB queue block per tile, which under ASan costs some
+ * 3 ms against tens of microseconds for the rest of an exec: it renders for
+ * one input in FS_PAPER_EVERY, chosen by a hash of the input, so a replay of
+ * the same bytes does the same */
+#define FS_PAPER_EVERY 256u
+
+static uint32_t fs_hash(const uint8_t *p, size_t n)
+{
+    uint32_t h = 2166136261u; /* FNV-1a */
+    for (size_t i = 0; i < n; i++)
+        h = (h ^ p[i]) * 16777619u;
+    return h;
+}
+
+static int fs_finite3(bt_vec3 a) { return isfinite(a.x) && isfinite(a.y) && isfinite(a.z); }
+
+/* Size folded into 0..16: 0 stays 0 (the validator must refuse it). */
+static uint32_t fs_fold(uint32_t d) { return d <= FS_DIM ? d : 1 + (d - 1) % FS_DIM; }
+
+/* One tile of v->s.method into a cleared zb; paper runs with the fuzzing
+ * caps.  Returns bt_render_tile's status; *drops gets paper's queue drops. */
+static int fs_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, uint64_t *drops)
+{
+    char err[BT_ERR_LEN];
+    bt_zbuf_clear(zb, bt_zbuf_full(zb));
+    bt_stats_init(st);
+    *drops = 0;
+    if (v->s.method != BT_METHOD_PAPER)
+        return bt_render_tile(v, t, zb, st, err);
+    static bt_paper_trace tr;
+    bt_paper_opts o = {FS_PAPER_QUEUE, FS_PAPER_LEVEL};
+    int rc = bt_paper_render_ex(v, t, zb, st, &o, &tr, err);
+    *drops = tr.cap_drops;
+    return rc;
+}
+
+/* No pixel outside the tile's reported bbox was written. */
+static void fs_check_bbox(const bt_zbuf *zb, const bt_stats *st)
+{
+    for (uint32_t y = 0; y < zb->height; y++)
+        for (uint32_t x = 0; x < zb->width; x++)
+            if (zb->px[(size_t)y * zb->width + x] != BT_Z_EMPTY)
+                CHECK((int32_t)x >= st->bbox.x0 && (int32_t)x < st->bbox.x1 &&
+                      (int32_t)y >= st->bbox.y0 && (int32_t)y < st->bbox.y1);
+}
+
+/* A tile of 1..4 x 1..4 work units placed by ctl (or a default one). */
+static bt_tile fs_pick(uint32_t nu, uint32_t nv, const uint8_t *ctl, size_t nctl)
+{
+    uint8_t c[4] = {0xC0, 1, 0x00, 1}; /* theta 3/4 turn: the side facing the default eye */
+    if (nctl >= 4)
+        memcpy(c, ctl, 4);
+    bt_tile t;
+    t.u0 = (uint32_t)((uint64_t)c[0] * nu / 256);
+    t.v0 = (uint32_t)((uint64_t)c[2] * nv / 256);
+    t.u1 = t.u0 + 1 + c[1] % 4;
+    t.v1 = t.v0 + 1 + c[3] % 4;
+    if (t.u1 > nu)
+        t.u1 = nu;
+    if (t.v1 > nv)
+        t.v1 = nv;
+    return t;
+}
+
+static void fs_render(const bt_scene *s, const bt_limits *lim, const uint8_t *ctl, size_t nctl)
+{
+    char err[BT_ERR_LEN];
+    bt_view v;
+    CHECK(bt_view_init(&v, s, lim, err) == 0); /* validated, so it must derive */
+    int finite = fs_finite3(v.fwd) && fs_finite3(v.right) && fs_finite3(v.up) &&
+                 isfinite(v.focal) && v.focal > 0.0 && fs_finite3(v.b1) && fs_finite3(v.b2) &&
+                 fs_finite3(v.b3);
+    CHECK(finite);
+
+    uint32_t nu, nv;
+    bt_domain(&v, &nu, &nv);
+    CHECK(nu >= 1 && nv >= 1);
+
+    static uint64_t px[FS_PX], px2[FS_PX];
+    bt_zbuf zb = {px, v.width, v.height}, zb2 = {px2, v.width, v.height};
+    bt_stats st, st2;
+    uint64_t drops, drops2;
+
+    /* a tile past the domain is refused and writes nothing */
+    bt_tile bad = {0, nu + 1, 0, nv};
+    bt_zbuf_clear(&zb, bt_zbuf_full(&zb));
+    bt_stats_init(&st);
+    CHECK(bt_render_tile(&v, &bad, &zb, &st, err) == -1);
+    for (size_t i = 0; i < (size_t)v.width * v.height; i++)
+        CHECK(px[i] == BT_Z_EMPTY);
+
+    /* the tile cut in two, each half in its own buffer, merged */
+    bt_tile t = fs_pick(nu, nv, ctl, nctl);
+    bt_tile h1 = t, h2 = t;
+    int cut = 0;
+    if (t.u1 - t.u0 >= 2) {
+        h1.u1 = h2.u0 = t.u0 + (t.u1 - t.u0) / 2;
+        cut = 1;
+    } else if (t.v1 - t.v0 >= 2) {
+        h1.v1 = h2.v0 = t.v0 + (t.v1 - t.v0) / 2;
+        cut = 1;
+    }
+    static uint64_t halves[FS_PX];
+    uint64_t hdrops = 0;
+    if (cut) {
+        CHECK(fs_tile(&v, &h1, &zb, &st, &drops) == 0);
+        fs_check_bbox(&zb, &st);
+        CHECK(fs_tile(&v, &h2, &zb2, &st2, &drops2) == 0);
+        fs_check_bbox(&zb2, &st2);
+        bt_zbuf_merge(&zb2, &zb, bt_zbuf_full(&zb));
+        memcpy(halves, px2, sizeof halves);
+        hdrops = drops + drops2;
+    }
+
+    /* the whole tile */
+    CHECK(fs_tile(&v, &t, &zb, &st, &drops) == 0);
+    fs_check_bbox(&zb, &st);
+    size_t n = (size_t)v.width * v.height;
+    /* however the domain is tiled, the merged buffer is the same (render.h),
+     * except paper's order-dependent policies and a paper run that hit its
+     * queue cap */
+    int order_free = v.s.method != BT_METHOD_PAPER ||
+                     (v.s.policy == BT_POLICY_DEPTH && drops == 0 && hdrops == 0);
+    if (cut && order_free)
+        CHECK(memcmp(halves, px, n * sizeof px[0]) == 0);
+
+    static uint8_t rgb[3 * FS_PX], rgb2[3 * FS_PX];
+    static float depth[FS_PX], depth2[FS_PX];
+    uint64_t cov = bt_shade(&v, &zb, 0, v.height, rgb, depth);
+    CHECK(cov <= n);
+    for (size_t i = 0; i < n; i++)
+        CHECK(!isnan(depth[i]) && depth[i] >= 0.0f);
+
+    bt_rect live = bt_rect_clip(st.bbox, bt_zbuf_full(&zb));
+    uint64_t cov2 = bt_shade_region(&v, &zb, bt_zbuf_full(&zb), live, rgb2, depth2);
+    CHECK(cov2 == cov);
+    CHECK(memcmp(rgb, rgb2, 3 * n) == 0);
+    CHECK(memcmp(depth, depth2, sizeof(float) * n) == 0);
+}
+
+int bt_fuzz_scene_one(const uint8_t *data, size_t size);
+int bt_fuzz_scene_one(const uint8_t *data, size_t size)
+{
+    uint8_t w[BT_SCENE_WIRE_SIZE];
+    bt_scene s;
+    char err[BT_ERR_LEN];
+    bt_scene_default(&s);
+    bt_scene_put(w, &s);
+    memcpy(w, data, size < sizeof w ? size : sizeof w);
+    const uint8_t *ctl = size > sizeof w ? data + sizeof w : NULL;
+    size_t nctl = size > sizeof w ? size - sizeof w : 0;
+
+    int method = (int8_t)w[179], policy = (int8_t)w[180]; /* negatives too */
+    w[179] = w[180] = w[181] = w[182] = w[183] = 0;
+    CHECK(bt_scene_get(w, &s, err) == 0);
+    s.method = (bt_method)method;
+    s.policy = (bt_policy)policy;
+
+    /* 1: the raw scene, as a server with default limits sees it */
+    int raw = bt_scene_validate(&s, NULL, err);
+    CHECK(raw == 0 || raw == -1);
+    CHECK(raw == 0 || memchr(err, '\0', sizeof err) != NULL);
+
+    /* 2: the same scene at most 16 x 16 */
+    bt_limits lim = {FS_DIM, FS_DIM, FS_PX};
+    bt_scene t = s;
+    t.cam.width = fs_fold(s.cam.width);
+    t.cam.height = fs_fold(s.cam.height);
+    int tiny = bt_scene_validate(&t, &lim, err);
+    if (s.cam.width == t.cam.width && s.cam.height == t.cam.height)
+        CHECK(tiny == raw);
+    if (tiny != 0)
+        return 0;
+
+    /* 3: every method renders it (paper for one input in FS_PAPER_EVERY) */
+    int paper = fs_hash(data, size) % FS_PAPER_EVERY == 0;
+    int skip_backtrace = 0;
+#ifdef BT_FUZZ_SKIP_KNOWN
+    /* Known finding (test_fuzz_regress.c, scene_underflowing_scale): a torus
+     * of size and distance from the eye under about 1e-155 hangs backtrace
+     * (zmin * zmin underflows in deriv_bound, every rate is over the cap,
+     * every cell splits to BT_MAX_LEVEL).  Stepped around, with a margin,
+     * while the fuzzer looks for others; remove once fixed. */
+    skip_backtrace = v3_len(v3_sub(t.torus.center, t.cam.eye)) + t.torus.R + t.torus.r < 1e-100;
+#endif
+    for (int m = 0; m < BT_METHOD_COUNT; m++) {
+        if ((m == BT_METHOD_PAPER && !paper) || (m == BT_METHOD_BACKTRACE && skip_backtrace))
+            continue;
+        t.method = (bt_method)m;
+        fs_render(&t, &lim, ctl, nctl);
+    }
+    return 0;
+}
+
+#ifndef BT_FUZZ_NO_MAIN
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    return bt_fuzz_scene_one(data, size);
+}
+#endif
