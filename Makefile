@@ -185,10 +185,6 @@ FUZZ_SECONDS ?= 120
 FUZZ_OPT     ?= -O1
 FUZZ_FLAGS   ?=
 FUZZ_SAN     := -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
-# Known findings the targets step around so the search goes on (each one is a
-# failing case in tests/unit/test_fuzz_regress.c); FUZZ_KNOWN= (and a
-# rebuild of tests/fuzz) to be strict.
-FUZZ_KNOWN   ?= -DBT_FUZZ_SKIP_KNOWN
 FUZZ_CFLAGS  := -std=gnu11 $(FUZZ_OPT) -g $(ARCH) $(WARN) -MMD -MP -I. $(FUZZ_SAN) -fsanitize=fuzzer-no-link
 FUZZ_TARGETS := proto scene modbus
 FUZZ_BINS    := $(patsubst %,$(FUZZ_BUILD)/bin/fuzz_%,$(FUZZ_TARGETS))
@@ -205,10 +201,6 @@ FUZZ_NO_CMP := -fno-sanitize-coverage=trace-cmp
 $(FUZZ_BUILD)/%.o: %.c
 	@mkdir -p $(dir $@)
 	$(FUZZ_CC) $(FUZZ_CFLAGS) $(if $(filter server/%,$<),$(MODBUS_CFLAGS)) $(if $(filter worker/%,$<),-fno-math-errno) $(if $(filter-out worker/scene.c,$(filter worker/%,$<)),$(FUZZ_NO_CMP)) -c $< -o $@
-
-$(FUZZ_BUILD)/tests/fuzz/%.o: tests/fuzz/%.c
-	@mkdir -p $(dir $@)
-	$(FUZZ_CC) $(FUZZ_CFLAGS) $(FUZZ_KNOWN) -c $< -o $@
 
 $(FUZZ_BUILD)/bin/fuzz_proto $(FUZZ_BUILD)/bin/fuzz_scene: $(FUZZ_BUILD)/bin/fuzz_%: $(FUZZ_BUILD)/tests/fuzz/fuzz_%.o $(FUZZ_LIB_OBJ)
 	@mkdir -p $(dir $@)

@@ -228,17 +228,8 @@ int bt_fuzz_scene_one(const uint8_t *data, size_t size)
 
     /* 3: every method renders it (paper for one input in FS_PAPER_EVERY) */
     int paper = fs_hash(data, size) % FS_PAPER_EVERY == 0;
-    int skip_backtrace = 0;
-#ifdef BT_FUZZ_SKIP_KNOWN
-    /* Known finding (test_fuzz_regress.c, scene_underflowing_scale): a torus
-     * of size and distance from the eye under about 1e-155 hangs backtrace
-     * (zmin * zmin underflows in deriv_bound, every rate is over the cap,
-     * every cell splits to BT_MAX_LEVEL).  Stepped around, with a margin,
-     * while the fuzzer looks for others; remove once fixed. */
-    skip_backtrace = v3_len(v3_sub(t.torus.center, t.cam.eye)) + t.torus.R + t.torus.r < 1e-100;
-#endif
     for (int m = 0; m < BT_METHOD_COUNT; m++) {
-        if ((m == BT_METHOD_PAPER && !paper) || (m == BT_METHOD_BACKTRACE && skip_backtrace))
+        if (m == BT_METHOD_PAPER && !paper)
             continue;
         t.method = (bt_method)m;
         fs_render(&t, &lim, ctl, nctl);

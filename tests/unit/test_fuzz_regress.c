@@ -6,14 +6,14 @@
  * LLVMFuzzerTestOneInput); their CHECK is Criterion's assertion, so a
  * failure names the invariant.
  *
- * Findings of make fuzz (see the test names):
- * Fixed since:
+ * Findings of make fuzz (see the test names), all fixed since:
  *   scene_underflowing_scale  a torus of size and distance from the eye
- *                           under about 1e-155 (radii 5e-315 next to the
- *                           eye): zmin * zmin underflowed in backtrace.c
- *                           deriv_bound and every cell split to the depth
- *                           cap, stalling a worker.  Fixed by the lead:
- *                           bt_scene_validate requires radii >= 1e-6.
+ *                           under about 1e-155 (the fuzzer's radii were
+ *                           5e-315 next to the eye): zmin * zmin underflowed
+ *                           in backtrace.c deriv_bound, every rate was over
+ *                           the cap, every cell split to BT_MAX_LEVEL; a
+ *                           RENDER of it stalled the server's frame slot.
+ *                           Fixed by 714341e (radii >= 1e-6).
  *   scene_shade_inf         R 1.4e-309, light 6e-39 from the centre: the
  *                           Lambert factor came out inf and (uint8_t) of it
  *                           in render.c bt_shade_region is UB.  Fixed by
@@ -298,9 +298,8 @@ Test(fuzz_regress, scene_tiny_scale, .timeout = 10)
 
 /* Found by fuzz_scene (timeout-dab16aa1..., radii 5e-315 next to the eye)
  * after 69302ec, reduced: a torus at 1e-200 in front of the eye, 1 to the
- * target.  At 1e-150 the frame takes milliseconds (and shows nothing); at
- * 1e-160 it does not finish.  Open: worker/scene.c bt_scene_validate (no
- * lower bound on R, r), worker/backtrace.c deriv_bound / cell. */
+ * target.  At 1e-150 the frame took milliseconds (and showed nothing); at
+ * 1e-160 it did not finish.  Fixed by 714341e: the scene is now refused. */
 static void underflowing_scale(bt_scene *s)
 {
     const double k = 1e-200;
