@@ -43,6 +43,11 @@ void bt_backtrace_set_extent(double T) { extent_T = T > 0.0 ? T : T_EXTENT; }
 #define CELL_PX 16.0       /* target base-cell size on screen, pixels */
 #define BT_MAX_BASE_T 128
 #define BT_MAX_BASE_P 64
+/* The derivative bounds of a cell are the maximum of interval bounds over
+ * SPLIT_T x SPLIT_P sub-boxes: interval arithmetic overestimates in
+ * proportion to the box, so this trades a few flops per cell for samples. */
+#define SPLIT_T 2
+#define SPLIT_P 3
 
 /* The view in the camera frame, in the form the inner loop wants. */
 typedef struct bt_ctx {
@@ -56,6 +61,12 @@ typedef struct bt_ctx {
     double sense;       /* +1: visible where f < 0; -1 when the eye is inside */
     double planes[4][3];/* inward normals of the frustum sides, camera coords */
     double rho_theta;   /* sup |dx/dtheta| = R + r */
+    /* Level-0 cells all have the same size, so the cos/sin they need come
+     * from tables: offsets inside a cell, and the dicing steps dT/m, dP/m
+     * (filled on first use). */
+    double offT[2 * SPLIT_T + 1][2], offP[2 * SPLIT_P + 1][2];
+    double stepT[BT_MAX_RATE + 1][2], stepP[BT_MAX_RATE + 1][2];
+    unsigned char haveT[BT_MAX_RATE + 1], haveP[BT_MAX_RATE + 1];
 } bt_ctx;
 
 static inline bt_vec3 to_cam(const bt_view *v, bt_vec3 w)
@@ -81,22 +92,26 @@ void bt_backtrace_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
     *nv = (uint32_t)iclamp((int)ceil(fmin(np, 1e6)), 32, BT_MAX_BASE_P);
 }
 
+/* min and max of finite numbers (libm's fmin/fmax handle NaN, and are calls) */
+static inline double dmin(double a, double b) { return a < b ? a : b; }
+static inline double dmax(double a, double b) { return a > b ? a : b; }
+
 /* Interval [lo, hi] helpers for the derivative bounds. */
 typedef struct { double lo, hi; } ival;
 static inline ival iv(double mid, double rad) { ival r = {mid - rad, mid + rad}; return r; }
 static inline ival iv_mul(ival a, ival b)
 {
     double p1 = a.lo * b.lo, p2 = a.lo * b.hi, p3 = a.hi * b.lo, p4 = a.hi * b.hi;
-    ival r = {fmin(fmin(p1, p2), fmin(p3, p4)), fmax(fmax(p1, p2), fmax(p3, p4))};
+    ival r = {dmin(dmin(p1, p2), dmin(p3, p4)), dmax(dmax(p1, p2), dmax(p3, p4))};
     return r;
 }
 static inline ival iv_sub(ival a, ival b) { ival r = {a.lo - b.hi, a.hi - b.lo}; return r; }
-static inline double iv_abs(ival a) { return fmax(fabs(a.lo), fabs(a.hi)); }
+static inline double iv_abs(ival a) { return dmax(fabs(a.lo), fabs(a.hi)); }
 
 /* sup over the cell of |d(screen x)/ds| and |d(screen y)/ds| for a direction
  * s whose derivative dx/ds is d (camera coords) at the centre and varies by
  * at most dvar; p is the centre point relative to the eye, varying by rho. */
-static void deriv_bound(const bt_ctx *k, bt_vec3 p, double rho, bt_vec3 d, double dvar,
+static inline void deriv_bound(const bt_ctx *k, bt_vec3 p, double rho, bt_vec3 d, double dvar,
                         double zmin, double *gx, double *gy)
 {
     ival a = iv(p.x, rho), b = iv(p.y, rho), z = iv(p.z, rho);
@@ -107,48 +122,6 @@ static void deriv_bound(const bt_ctx *k, bt_vec3 p, double rho, bt_vec3 d, doubl
     double s = k->v->focal / (zmin * zmin);
     *gx = nx * s;
     *gy = ny * s;
-}
-
-/* Smallest (m_t + 1)(m_p + 1) with A/m_t + B/m_p <= T and C/m_t + D/m_p <= T. */
-static void choose_rates(double A, double B, double C, double D, int *mt, int *mp)
-{
-    const double T = extent_T;
-    double lo_d = floor(fmax(A, C) / T) + 1.0;
-    if (!(lo_d <= BT_MAX_RATE) || !(B >= 0.0) || !(D >= 0.0)) {
-        /* more than the cap (or not a number at all): the caller splits */
-        *mt = *mp = BT_MAX_RATE + 1;
-        return;
-    }
-    int lo = lo_d < 1.0 ? 1 : (int)lo_d;
-    int best_t = -1, best_p = -1;
-    double best = DBL_MAX;
-    /* The optimum of one constraint alone sits at m_t = 2A/T, about twice
-     * the lower bound; searching to twice it (plus a little) covers both
-     * (measured: a wider search changes no rate on the benchmark scenes). */
-    int hi = lo * 2 + 4;
-    if (hi > BT_MAX_RATE)
-        hi = BT_MAX_RATE;
-    for (int t = lo; t <= hi; t++) {
-        double rb = T - A / t, rd = T - C / t;
-        if (rb <= 0.0 || rd <= 0.0)
-            continue;
-        double need = fmax(B / rb, D / rd);
-        double p = floor(need) + 1.0;
-        if (p < 1.0)
-            p = 1.0;
-        double cost = (double)(t + 1) * (p + 1.0);
-        if (cost < best) {
-            best = cost;
-            best_t = t;
-            best_p = p > 1e9 ? 1000000000 : (int)p;
-        }
-    }
-    if (best_t < 0) {
-        best_t = hi;
-        best_p = BT_MAX_RATE + 1;
-    }
-    *mt = best_t;
-    *mp = best_p;
 }
 
 /* Eight lanes of the first pass; GCC and Clang lower these vector types to
@@ -162,11 +135,92 @@ static inline v8f vsplat(float a) { return (v8f){a, a, a, a, a, a, a, a}; }
 static inline v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
 static inline v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
 static inline v8i vmax(v8i a, v8i b) { v8i m = a > b; return (a & m) | (b & ~m); }
+static inline v8f fsel(v8i m, v8f a, v8f b) { return (v8f)(((v8i)a & m) | ((v8i)b & ~m)); }
+
+/* (t + 1)(p + 1) for eight candidate m_t = t, p the least m_p that meets
+ * both constraints; +inf where none does. */
+static inline v8f rate_cost(v8f t, v8f A, v8f B, v8f C, v8f D, v8f T)
+{
+    v8f rb = T - A / t, rd = T - C / t;
+    v8f nb = B / rb, nd = D / rd;
+    v8f need = fsel(nb > nd, nb, nd);
+    need = fsel(need < vsplat(1e9f), need, vsplat(1e9f));
+    v8f p = __builtin_convertvector(__builtin_convertvector(need, v8i), v8f) + vsplat(1.0f);
+    v8f cost = (t + vsplat(1.0f)) * (p + vsplat(1.0f));
+    return fsel((rb > vsplat(0.0f)) & (rd > vsplat(0.0f)), cost, vsplat(INFINITY));
+}
+
+/* Index of the smallest lane (the first of equals). */
+static inline int argmin8(v8f c)
+{
+    int best = 0;
+    for (int l = 1; l < VW; l++)
+        if (c[l] < c[best])
+            best = l;
+    return best;
+}
+
+/* Smallest (m_t + 1)(m_p + 1) with A/m_t + B/m_p <= T and C/m_t + D/m_p <= T.
+ * m_t is searched in float (eight spread candidates, then the eight around
+ * the best); m_p for the pick is computed in double, so float rounding can
+ * cost a little optimality but never the rule. */
+static void choose_rates(double A, double B, double C, double D, int *mt, int *mp)
+{
+    const double T = extent_T;
+    double lo_d = floor(dmax(A, C) / T) + 1.0;
+    if (!(lo_d <= BT_MAX_RATE) || !(B >= 0.0) || !(D >= 0.0)) {
+        /* more than the cap (or not a number at all): the caller splits */
+        *mt = *mp = BT_MAX_RATE + 1;
+        return;
+    }
+    int lo = lo_d < 1.0 ? 1 : (int)lo_d;
+    /* The optimum of one constraint alone sits at m_t = 2A/T, about twice
+     * the lower bound; searching to twice it (plus a little) covers both
+     * (measured: a wider search changes no rate on the benchmark scenes). */
+    int hi = lo * 2 + 4;
+    if (hi > BT_MAX_RATE)
+        hi = BT_MAX_RATE;
+    const v8f vA = vsplat((float)A), vB = vsplat((float)B), vC = vsplat((float)C);
+    const v8f vD = vsplat((float)D), vT = vsplat((float)T);
+    const v8f lane = {0, 1, 2, 3, 4, 5, 6, 7};
+    int first = lo;
+    if (hi - lo >= VW) {
+        float step = (float)(hi - lo) / (VW - 1);
+        v8f t = __builtin_convertvector(
+            __builtin_convertvector(vsplat((float)lo + 0.5f) + lane * vsplat(step), v8i), v8f);
+        int l = argmin8(rate_cost(t, vA, vB, vC, vD, vT));
+        first = (int)t[l] - VW / 2 + 1;
+        first = first < lo ? lo : first > hi - VW + 1 ? hi - VW + 1 : first;
+    }
+    v8f t = vsplat((float)first) + lane;
+    v8f c = rate_cost(t, vA, vB, vC, vD, vT);
+    c = fsel(t <= vsplat((float)hi), c, vsplat(INFINITY));
+    int best_t = first + argmin8(c);
+    for (; best_t <= BT_MAX_RATE; best_t++) {
+        double rb = T - A / best_t, rd = T - C / best_t;
+        if (rb > 0.0 && rd > 0.0) {
+            double p = floor(dmax(B / rb, D / rd)) + 1.0;
+            *mt = best_t;
+            *mp = p > 1e9 ? 1000000000 : p < 1.0 ? 1 : (int)p;
+            return;
+        }
+    }
+    *mt = *mp = BT_MAX_RATE + 1;
+}
 
 /* Evaluates the (mt+1) x (mp+1) corners of the cell and z-tests them.  Each
  * theta row runs in two passes: cull, project and clip eight samples at a
  * time, then scatter the survivors into the buffer without branches. */
-static void dice(bt_ctx *k, double t0, double dt, int mt, double p0, double dp, int mp, double tau)
+/* cos and sin of one angle */
+typedef struct cs {
+    double c, s;
+} cs;
+static inline cs cs_of(double a) { cs r = {cos(a), sin(a)}; return r; }
+/* the angle of a plus the angle of b */
+static inline cs cs_add(cs a, cs b) { cs r = {a.c * b.c - a.s * b.s, a.s * b.c + a.c * b.s}; return r; }
+
+static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p0, cs P0,
+                 double dp, cs DP, int mp, double tau)
 {
     const bt_view *v = k->v;
     const v8f F = vsplat((float)v->focal), cx = vsplat((float)v->cx), cy = vsplat((float)v->cy);
@@ -182,18 +236,17 @@ static void dice(bt_ctx *k, double t0, double dt, int mt, double p0, double dp, 
      * term; a rotation recurrence replaces sin/cos per sample.  Padding
      * lanes sit behind the eye, so they are never valid. */
     v8f Px[NBLK], Py[NBLK], Pz[NBLK], rho[NBLK], cphi[NBLK], G[NBLK];
-    union { v8i v[NBLK]; uint32_t u[NBLK * VW]; } slot, dsq;
-    uint32_t pbits[NBLK * VW];
+    union { v8i v[NBLK]; uint32_t u[NBLK * VW]; } slot, dsq, low, pbits;
     const int n = mp + 1, nb = (n + VW - 1) / VW;
     {
         float *fx = (float *)Px, *fy = (float *)Py, *fz = (float *)Pz;
         float *fr = (float *)rho, *fc = (float *)cphi, *fg = (float *)G;
-        double c = cos(p0), sn = sin(p0), cd = cos(dp), sd = sin(dp);
+        double c = P0.c, sn = P0.s, cd = DP.c, sd = DP.s;
         for (int j = 0; j < nb * VW; j++) {
             if (j >= n) {
                 fx[j] = fy[j] = fr[j] = fc[j] = fg[j] = 0.0f;
                 fz[j] = -1.0f;
-                pbits[j] = 0;
+                pbits.u[j] = 0;
                 continue;
             }
             double h = v->r * sn;
@@ -203,20 +256,20 @@ static void dice(bt_ctx *k, double t0, double dt, int mt, double p0, double dp, 
             fr[j] = (float)(v->R + v->r * c);
             fc[j] = (float)c;
             fg[j] = (float)(sn * k->qb3 + v->r);
-            pbits[j] = bt_param_q(p0 + j * dp);
+            pbits.u[j] = bt_param_q(p0 + j * dp);
             double cn = c * cd - sn * sd;
             sn = sn * cd + c * sd;
             c = cn;
         }
     }
 
-    double ct = cos(t0), st = sin(t0), cdt = cos(dt), sdt = sin(dt);
+    double ct = T0.c, st = T0.s, cdt = DT.c, sdt = DT.s;
     for (int i = 0; i <= mt; i++) {
         const v8f Ux = vsplat((float)(k->B1.x * ct + k->B2.x * st));
         const v8f Uy = vsplat((float)(k->B1.y * ct + k->B2.y * st));
         const v8f Uz = vsplat((float)(k->B1.z * ct + k->B2.z * st));
         const v8f K = vsplat((float)(k->qb1 * ct + k->qb2 * st + v->R)); /* q.u + R */
-        const uint32_t tbits = bt_param_q(t0 + i * dt) << 16;
+        const v8i tbits = isplat((int32_t)(bt_param_q(t0 + i * dt) << 16));
         for (int b = 0; b < nb; b++) {
             v8f f = sense * (cphi[b] * K + G[b]);
             v8f ax = Px[b] + Ux * rho[b];
@@ -229,20 +282,21 @@ static void dice(bt_ctx *k, double t0, double dt, int mt, double p0, double dp, 
             /* out-of-range floats never reach the int conversion */
             v8i ix = __builtin_convertvector((v8f)((v8i)sx & ok), v8i);
             v8i iy = __builtin_convertvector((v8f)((v8i)sy & ok), v8i);
-            slot.v[b] = (iy * width + ix) | ~ok;
+            slot.v[b] = (iy * width + ix) & ok;
             v8f d2 = ax * ax + ay * ay + az * az;
-            dsq.v[b] = (v8i)d2;
+            dsq.v[b] = (v8i)d2 | ~ok;
+            low.v[b] = tbits | pbits.v[b] | ~ok;
             /* the box of every in-image sample holds every pixel written */
             xmin = vmin(xmin, ix | (~ok & isplat(INT32_MAX)));
             ymin = vmin(ymin, iy | (~ok & isplat(INT32_MAX)));
             xmax = vmax(xmax, (ix & ok) | (~ok & isplat(INT32_MIN)));
             ymax = vmax(ymax, (iy & ok) | (~ok & isplat(INT32_MIN)));
         }
-        /* invalid lanes (slot all ones) hit a dummy holding 0, which nothing beats */
-        uint64_t dummy = 0;
-        for (int j = 0; j < n; j++) {
-            uint64_t z = ((uint64_t)dsq.u[j] << 32) | tbits | pbits[j];
-            uint64_t *sp = slot.u[j] == UINT32_MAX ? &dummy : px + slot.u[j];
+        /* invalid lanes carry z = all ones at pixel 0: they never win */
+        for (int j0 = 0; j0 < 2; j0++)
+        for (int j = j0; j < n; j += 2) {
+            uint64_t z = ((uint64_t)dsq.u[j] << 32) | low.u[j];
+            uint64_t *sp = px + slot.u[j];
             uint64_t old = *sp;
             int win = z < old;
             *sp = win ? z : old;
@@ -267,17 +321,46 @@ static void dice(bt_ctx *k, double t0, double dt, int mt, double p0, double dp, 
     }
 }
 
-static void cell(bt_ctx *k, double ta, double tb, double pa, double pb, int level)
+/* cos, sin of the step h/m: from the tile's table for level-0 cells */
+static inline cs step_cs(double (*tab)[2], unsigned char *have, int level, double h, int m)
+{
+    if (level > 0)
+        return cs_of(h / m);
+    if (!have[m]) {
+        tab[m][0] = cos(h / m);
+        tab[m][1] = sin(h / m);
+        have[m] = 1;
+    }
+    cs r = {tab[m][0], tab[m][1]};
+    return r;
+}
+
+/* The cell [ta, ta + 2 ht] x [pa, pa + 2 hp]; TA, PA: cos and sin of ta, pa. */
+static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, cs PA, int level)
 {
     const bt_view *v = k->v;
-    double ht = 0.5 * (tb - ta), hp = 0.5 * (pb - pa);
-    double tm = ta + ht, pm = pa + hp;
-    double ct = cos(tm), st = sin(tm), cp = cos(pm), sp = sin(pm);
+    /* cos, sin of the offsets j ht / SPLIT_T, j = 0 .. 2 SPLIT_T (and in phi) */
+    double lt[2 * SPLIT_T + 1][2], lp[2 * SPLIT_P + 1][2];
+    const double (*ot)[2] = k->offT, (*op)[2] = k->offP;
+    if (level > 0) {
+        for (int j = 0; j <= 2 * SPLIT_T; j++) {
+            lt[j][0] = cos(j * ht / SPLIT_T);
+            lt[j][1] = sin(j * ht / SPLIT_T);
+        }
+        for (int j = 0; j <= 2 * SPLIT_P; j++) {
+            lp[j][0] = cos(j * hp / SPLIT_P);
+            lp[j][1] = sin(j * hp / SPLIT_P);
+        }
+        ot = (const double (*)[2])lt;
+        op = (const double (*)[2])lp;
+    }
+#define OFF(tab, j) ((cs){(tab)[j][0], (tab)[j][1]})
+    cs TM = cs_add(TA, OFF(ot, SPLIT_T)), PM = cs_add(PA, OFF(op, SPLIT_P));
+    double ct = TM.c, st = TM.s, cp = PM.c, sp = PM.s;
 
     /* Centre point relative to the eye, in camera coordinates, and a ball
      * holding the whole patch: arc lengths bound the distance. */
     bt_vec3 U = v3_lin(k->B1, ct, k->B2, st);
-    bt_vec3 Ut = v3_lin(k->B1, -st, k->B2, ct); /* du/dtheta */
     double rho_c = v->R + v->r * cp;
     bt_vec3 p = v3_add(k->q, v3_lin(U, rho_c, k->B3, v->r * sp));
     double rad = k->rho_theta * ht + v->r * hp;
@@ -306,24 +389,49 @@ static void cell(bt_ctx *k, double ta, double tb, double pa, double pb, int leve
     if (zmin <= 1e-9 * (fabs(p.z) + rad)) {
         split = 1; /* crosses the eye plane: no bound on the projection */
     } else {
-        /* dx/dtheta = u'(theta) (R + r cos phi), varies by at most rad;
-         * dx/dphi = r (-sin phi u + cos phi b3), varies by at most r (ht + hp). */
-        bt_vec3 dxt = v3_scale(Ut, rho_c);
-        bt_vec3 dxp = v3_lin(U, -v->r * sp, k->B3, v->r * cp);
-        double gtx, gty, gpx, gpy;
-        deriv_bound(k, p, rad, dxt, rad, zmin, &gtx, &gty);
-        deriv_bound(k, p, rad, dxp, v->r * (ht + hp), zmin, &gpx, &gpy);
+        /* The largest of the bounds over the sub-boxes.  In a sub-box of
+         * half-widths (sht, shp) around (theta, phi): dx/dtheta = u'(theta)
+         * (R + r cos phi) varies by at most srad, dx/dphi = r (-sin phi u +
+         * cos phi b3) by at most r (sht + shp); its points lie within srad
+         * of its centre and no nearer the eye plane than the whole cell. */
+        double sht = ht / SPLIT_T, shp = hp / SPLIT_P;
+        double srad = k->rho_theta * sht + v->r * shp, svar = v->r * (sht + shp);
+        double gtx = 0.0, gty = 0.0, gpx = 0.0, gpy = 0.0;
+        cs PB[SPLIT_P];
+        for (int b = 0; b < SPLIT_P; b++)
+            PB[b] = cs_add(PA, OFF(op, 2 * b + 1));
+        for (int a = 0; a < SPLIT_T; a++) {
+            cs TB = cs_add(TA, OFF(ot, 2 * a + 1));
+            bt_vec3 Ua = v3_lin(k->B1, TB.c, k->B2, TB.s);
+            bt_vec3 Ut = v3_lin(k->B1, -TB.s, k->B2, TB.c); /* du/dtheta */
+            for (int b = 0; b < SPLIT_P; b++) {
+                double rho = v->R + v->r * PB[b].c;
+                bt_vec3 ps = v3_add(k->q, v3_lin(Ua, rho, k->B3, v->r * PB[b].s));
+                double zs = dmax(ps.z - srad, zmin);
+                bt_vec3 dxt = v3_scale(Ut, rho);
+                bt_vec3 dxp = v3_lin(Ua, -v->r * PB[b].s, k->B3, v->r * PB[b].c);
+                double tx, ty, qx, qy;
+                deriv_bound(k, ps, srad, dxt, srad, zs, &tx, &ty);
+                deriv_bound(k, ps, srad, dxp, svar, zs, &qx, &qy);
+                gtx = dmax(gtx, tx);
+                gty = dmax(gty, ty);
+                gpx = dmax(gpx, qx);
+                gpy = dmax(gpy, qy);
+            }
+        }
         choose_rates(gtx * 2.0 * ht, gpx * 2.0 * hp, gty * 2.0 * ht, gpy * 2.0 * hp, &mt, &mp);
         if (mt > BT_MAX_RATE || mp > BT_MAX_RATE)
             split = 1;
     }
     if (split && level < BT_MAX_LEVEL) {
-        cell(k, ta, tm, pa, pm, level + 1);
-        cell(k, tm, tb, pa, pm, level + 1);
-        cell(k, ta, tm, pm, pb, level + 1);
-        cell(k, tm, tb, pm, pb, level + 1);
+        double qt = 0.5 * ht, qp = 0.5 * hp;
+        cell(k, ta, qt, TA, pa, qp, PA, level + 1);
+        cell(k, ta + ht, qt, TM, pa, qp, PA, level + 1);
+        cell(k, ta, qt, TA, pa + hp, qp, PM, level + 1);
+        cell(k, ta + ht, qt, TM, pa + hp, qp, PM, level + 1);
         return;
     }
+#undef OFF
     if (split) {
         /* Out of levels (the surface touches the eye plane): dice at the cap
          * with per-sample clipping; coverage is not guaranteed here. */
@@ -334,7 +442,9 @@ static void cell(bt_ctx *k, double ta, double tb, double pa, double pb, int leve
     double tau = 0.5 * (k->L_theta * dt + k->L_phi * dp);
     if (f - fvar >= tau)
         return;
-    dice(k, ta, dt, mt, pa, dp, mp, tau);
+    cs DT = step_cs(k->stepT, k->haveT, level, 2.0 * ht, mt);
+    cs DP = step_cs(k->stepP, k->haveP, level, 2.0 * hp, mp);
+    dice(k, ta, TA, dt, DT, mt, pa, PA, dp, DP, mp, tau);
 }
 
 int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
@@ -376,8 +486,30 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
     uint32_t nu, nv;
     bt_backtrace_domain(v, &nu, &nv);
     double dT = 2.0 * M_PI / nu, dP = 2.0 * M_PI / nv;
+    /* cos and sin of the tile's base-grid angles: a function of the index
+     * alone, so every tiling sees the same values */
+    double tb[BT_MAX_BASE_T + 1][2], pb[BT_MAX_BASE_P + 1][2];
+    for (uint32_t iu = t->u0; iu <= t->u1 && t->u1 > t->u0; iu++) {
+        tb[iu - t->u0][0] = cos(iu * dT);
+        tb[iu - t->u0][1] = sin(iu * dT);
+    }
+    for (uint32_t jv = t->v0; jv <= t->v1 && t->v1 > t->v0; jv++) {
+        pb[jv - t->v0][0] = cos(jv * dP);
+        pb[jv - t->v0][1] = sin(jv * dP);
+    }
+    for (int j = 0; j <= 2 * SPLIT_T; j++) {
+        k.offT[j][0] = cos(j * (0.5 * dT) / SPLIT_T);
+        k.offT[j][1] = sin(j * (0.5 * dT) / SPLIT_T);
+    }
+    for (int j = 0; j <= 2 * SPLIT_P; j++) {
+        k.offP[j][0] = cos(j * (0.5 * dP) / SPLIT_P);
+        k.offP[j][1] = sin(j * (0.5 * dP) / SPLIT_P);
+    }
     for (uint32_t iu = t->u0; iu < t->u1; iu++)
-        for (uint32_t jv = t->v0; jv < t->v1; jv++)
-            cell(&k, iu * dT, (iu + 1) * dT, jv * dP, (jv + 1) * dP, 0);
+        for (uint32_t jv = t->v0; jv < t->v1; jv++) {
+            cs TA = {tb[iu - t->u0][0], tb[iu - t->u0][1]};
+            cs PA = {pb[jv - t->v0][0], pb[jv - t->v0][1]};
+            cell(&k, iu * dT, 0.5 * dT, TA, jv * dP, 0.5 * dP, PA, 0);
+        }
     return 0;
 }
