@@ -32,6 +32,7 @@ struct bt_conn {
     bt_hello_ok server;  /* what the handshake learnt */
     bt_buf out;          /* one encoded request */
     bt_buf in;           /* one reply payload */
+    bt_wire_frame *sink; /* set: a FRAME reply is decoded straight into it */
 };
 
 static int fail(char *err, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
@@ -237,6 +238,51 @@ static int recv_payload(bt_conn *c, uint32_t len, double deadline, char *err)
     return 0;
 }
 
+/* Reads a FRAME payload of len bytes into *wf without staging it: the head
+ * is decoded from the first bytes, then each plane is received straight
+ * into its own buffer (the bytes that came with the head first).  The
+ * planes are allocated once the head agrees with len, which the header
+ * parse has already held to the FRAME cap; pages no byte reached stay
+ * untouched. */
+static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *wf, char *err)
+{
+    char derr[BT_ERR_LEN];
+    size_t pre = len < BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE ? len
+                                                                : BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE;
+    size_t head;
+    c->in.len = 0;
+    c->in.max = pre;
+    if (bt_buf_reserve(&c->in, pre, err) < 0 ||
+        recv_exact(c, c->in.data, pre, deadline, "reading a frame", err) < 0)
+        return -1;
+    c->in.len = pre;
+    if (bt_dec_frame_head(c->in.data, pre, len, wf, &head, derr) < 0)
+        return fail(err, "bad FRAME reply from server: %s", derr);
+    size_t px = (size_t)wf->width * wf->height;
+    wf->rgb = malloc(3 * px);
+    wf->depth = (wf->planes & BT_PLANE_DEPTH) ? malloc(4 * px) : NULL;
+    if (!wf->rgb || ((wf->planes & BT_PLANE_DEPTH) && !wf->depth)) {
+        bt_wire_frame_free(wf);
+        return fail(err, "malloc for a %ux%u frame: %s", wf->width, wf->height, strerror(errno));
+    }
+    uint8_t *dst[2] = {wf->rgb, (uint8_t *)wf->depth};
+    size_t dn[2] = {3 * px, wf->depth ? 4 * px : 0}, have = pre - head;
+    const uint8_t *src = c->in.data + head;
+    for (int k = 0; k < 2; k++) {
+        size_t take = have < dn[k] ? have : dn[k];
+        memcpy(dst[k], src, take);
+        src += take;
+        have -= take;
+        if (recv_exact(c, dst[k] + take, dn[k] - take, deadline, "reading a frame", err) < 0) {
+            bt_wire_frame_free(wf);
+            return -1;
+        }
+    }
+    if (wf->depth)
+        bt_dec_depth_plane(wf->depth, px);
+    return 0;
+}
+
 /* Reads an ERROR payload already framed by h and renders it as the
  * "server error <code> (<NAME>): <message>" line of net.h. */
 static int server_error(bt_conn *c, const bt_hdr *h, double deadline, char *err)
@@ -303,8 +349,12 @@ static int roundtrip(bt_conn *c, uint8_t want, int extra_ms, char *err)
         if (h.type != want)
             return fail(err, "server answered %s with %s", bt_msg_name(want),
                         bt_msg_name(h.type));
-        if (recv_payload(c, h.len, deadline, err) < 0)
+        if (c->sink && h.type == BT_MSG_FRAME) {
+            if (recv_frame(c, h.len, deadline, c->sink, err) < 0)
+                return -1;
+        } else if (recv_payload(c, h.len, deadline, err) < 0) {
             return -1;
+        }
         c->dead = (h.flags & BT_HF_CLOSE) != 0;
         return 0;
     }
@@ -426,10 +476,7 @@ int bt_conn_ping(bt_conn *c, char err[BT_ERR_LEN])
 static int take_frame(bt_conn *c, unsigned want, const bt_scene *s, bt_frame *out,
                       bt_remote_stats *rs, char *err)
 {
-    char derr[BT_ERR_LEN];
-    bt_wire_frame wf;
-    if (bt_dec_frame(c->in.data, c->in.len, &wf, derr) < 0)
-        return bad_reply(c, "FRAME", derr, err);
+    bt_wire_frame wf = *c->sink;
     if (((want & BT_WANT_DEPTH) && !(wf.planes & BT_PLANE_DEPTH)) ||
         ((want & BT_WANT_STATS) && !(wf.planes & BT_PLANE_STATS))) {
         bt_wire_frame_free(&wf);
@@ -479,19 +526,27 @@ static unsigned want_bits(unsigned want)
 int bt_conn_render(bt_conn *c, const bt_scene *s, unsigned want, bt_frame *out,
                    bt_remote_stats *rs, char err[BT_ERR_LEN])
 {
-    if (bt_enc_render(&c->out, next_request(c), want_bits(want), s, err) < 0 ||
-        roundtrip(c, BT_MSG_FRAME, 0, err) < 0)
-        return -1;
-    return take_frame(c, want, s, out, rs, err);
+    bt_wire_frame wf;
+    c->sink = &wf;
+    int rc = bt_enc_render(&c->out, next_request(c), want_bits(want), s, err) < 0 ||
+                     roundtrip(c, BT_MSG_FRAME, 0, err) < 0
+                 ? -1
+                 : take_frame(c, want, s, out, rs, err);
+    c->sink = NULL;
+    return rc;
 }
 
 int bt_conn_render_current(bt_conn *c, unsigned want, bt_frame *out, bt_remote_stats *rs,
                            char err[BT_ERR_LEN])
 {
-    if (bt_enc_want(&c->out, BT_MSG_RENDER_CURRENT, next_request(c), want_bits(want), err) < 0 ||
-        roundtrip(c, BT_MSG_FRAME, 0, err) < 0)
-        return -1;
-    return take_frame(c, want, NULL, out, rs, err);
+    bt_wire_frame wf;
+    c->sink = &wf;
+    int rc = bt_enc_want(&c->out, BT_MSG_RENDER_CURRENT, next_request(c), want_bits(want), err) < 0 ||
+                     roundtrip(c, BT_MSG_FRAME, 0, err) < 0
+                 ? -1
+                 : take_frame(c, want, NULL, out, rs, err);
+    c->sink = NULL;
+    return rc;
 }
 
 static int take_scene(bt_conn *c, bt_scene *s, uint32_t *generation, char *err)

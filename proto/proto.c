@@ -647,11 +647,12 @@ void bt_wire_frame_free(bt_wire_frame *f)
     f->depth = NULL;
 }
 
-int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR_LEN])
+int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame *f,
+                      size_t *head, char err[BT_ERR_LEN])
 {
     memset(f, 0, sizeof *f);
-    if (len < BT_FRAME_FIXED_SIZE)
-        return fail(err, "FRAME payload is %zu bytes, under its fixed %u", len,
+    if (len < BT_FRAME_FIXED_SIZE || avail < BT_FRAME_FIXED_SIZE)
+        return fail(err, "FRAME payload is %zu bytes, under its fixed %u", len < avail ? len : avail,
                     BT_FRAME_FIXED_SIZE);
     f->width = get_u32(p);
     f->height = get_u32(p + 4);
@@ -663,10 +664,12 @@ int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR
     if (n != len)
         return fail(err, "FRAME %ux%u planes 0x%x needs %zu payload bytes, got %zu", f->width,
                     f->height, f->planes, n, len);
-    /* Sizes agree with what is buffered: only now allocate. */
-    size_t px = (size_t)f->width * f->height;
-    p += BT_FRAME_FIXED_SIZE;
+    *head = BT_FRAME_FIXED_SIZE;
     if (f->planes & BT_PLANE_STATS) {
+        if (avail < BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE)
+            return fail(err, "FRAME head is %zu bytes, its statistics need %u", avail,
+                        BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE);
+        p += BT_FRAME_FIXED_SIZE;
         f->stats.dispatch_ms = get_f64(p);
         f->stats.render_ms = get_f64(p + 8);
         f->stats.merge_ms = get_f64(p + 16);
@@ -676,8 +679,27 @@ int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR
         f->stats.covered = get_u64(p + 48);
         f->stats.tiles = get_u32(p + 56);
         f->stats.workers = get_u32(p + 60);
-        p += BT_STATS_WIRE_SIZE;
+        *head += BT_STATS_WIRE_SIZE;
     }
+    return 0;
+}
+
+void bt_dec_depth_plane(float *depth, size_t px)
+{
+    /* each float is read whole before its own four bytes are written */
+    const uint8_t *b = (const uint8_t *)depth;
+    for (size_t i = 0; i < px; i++)
+        depth[i] = get_f32(b + 4 * i);
+}
+
+int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR_LEN])
+{
+    size_t head;
+    if (bt_dec_frame_head(p, len, len, f, &head, err) < 0)
+        return -1;
+    /* Sizes agree with what is buffered: only now allocate. */
+    size_t px = (size_t)f->width * f->height;
+    p += head;
     f->rgb = malloc(3 * px);
     if (!f->rgb)
         return fail(err, "malloc %zu bytes for RGB: %s", 3 * px, strerror(errno));
@@ -689,8 +711,8 @@ int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR
             bt_wire_frame_free(f);
             return fail(err, "malloc %zu bytes for depth: %s", 4 * px, strerror(errno));
         }
-        for (size_t i = 0; i < px; i++)
-            f->depth[i] = get_f32(p + 4 * i);
+        memcpy(f->depth, p, 4 * px);
+        bt_dec_depth_plane(f->depth, px);
     }
     return 0;
 }

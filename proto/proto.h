@@ -298,6 +298,16 @@ int bt_dec_scene_reply(const uint8_t *p, size_t len, uint32_t *generation, bt_sc
 /* Allocates f->rgb (and f->depth) only after every size is checked; on
  * failure nothing is left allocated. */
 int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR_LEN]);
+/* The same in steps, for a reader that receives the planes straight into
+ * their own buffers: the head (fixed fields, then the statistics when the
+ * planes have them) from the first avail bytes of a payload of len bytes,
+ * len checked against the shape; f is filled except rgb and depth, and
+ * *head gets where the RGB plane starts (the depth plane follows it).
+ * avail >= BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE (or len) always suffices. */
+int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame *f,
+                      size_t *head, char err[BT_ERR_LEN]);
+/* Turns a depth plane as it came off the wire into floats, in place. */
+void bt_dec_depth_plane(float *depth, size_t px);
 void bt_wire_frame_free(bt_wire_frame *f);
 /* kv has room for cap entries; *n gets the count (more than cap: -1). */
 int bt_dec_stats_reply(const uint8_t *p, size_t len, bt_stat_kv *kv, uint32_t cap, uint32_t *n,
