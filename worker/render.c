@@ -149,6 +149,18 @@ uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt
         enum { CH = 64 };
         for (int32_t c0 = a; c0 < b; c0 += CH) {
             int n = b - c0 < CH ? b - c0 : CH;
+            /* a chunk with no sample (the hole, the corners) is background:
+             * EMPTY is all ones, so their AND is all ones only then */
+            uint64_t all = BT_Z_EMPTY;
+            for (int q = 0; q < n; q++)
+                all &= row[c0 + q];
+            if (all == BT_Z_EMPTY) {
+                memset(out + 3 * (size_t)c0, 0, 3 * (size_t)n);
+                if (drow)
+                    for (int q = 0; q < n; q++)
+                        drow[c0 + q] = inf;
+                continue;
+            }
             float tct[CH], tst[CH], tcp[CH], tsp[CH], d2[CH], kk[CH];
             int32_t hit[CH];
             for (int q = 0; q < n; q++) {
