@@ -33,6 +33,12 @@
 #include <stdio.h>
 #include <stdlib.h>
 
+/* The vector helpers below are static and inlined, so GCC's note that their
+ * ABI differs without -mavx / -mavx512f (an ARCH= build) says nothing here. */
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wpsabi"
+#endif
+
 #define T_EXTENT 0.98      /* T in (1): margin for rounding in float math */
 
 static double extent_T = T_EXTENT;
@@ -92,37 +98,8 @@ void bt_backtrace_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
     *nv = (uint32_t)iclamp((int)ceil(fmin(np, 1e6)), 32, BT_MAX_BASE_P);
 }
 
-/* min and max of finite numbers (libm's fmin/fmax handle NaN, and are calls) */
-static inline double dmin(double a, double b) { return a < b ? a : b; }
+/* max of finite numbers (libm's fmax handles NaN, and is a call) */
 static inline double dmax(double a, double b) { return a > b ? a : b; }
-
-/* Interval [lo, hi] helpers for the derivative bounds. */
-typedef struct { double lo, hi; } ival;
-static inline ival iv(double mid, double rad) { ival r = {mid - rad, mid + rad}; return r; }
-static inline ival iv_mul(ival a, ival b)
-{
-    double p1 = a.lo * b.lo, p2 = a.lo * b.hi, p3 = a.hi * b.lo, p4 = a.hi * b.hi;
-    ival r = {dmin(dmin(p1, p2), dmin(p3, p4)), dmax(dmax(p1, p2), dmax(p3, p4))};
-    return r;
-}
-static inline ival iv_sub(ival a, ival b) { ival r = {a.lo - b.hi, a.hi - b.lo}; return r; }
-static inline double iv_abs(ival a) { return dmax(fabs(a.lo), fabs(a.hi)); }
-
-/* sup over the cell of |d(screen x)/ds| and |d(screen y)/ds| for a direction
- * s whose derivative dx/ds is d (camera coords) at the centre and varies by
- * at most dvar; p is the centre point relative to the eye, varying by rho. */
-static inline void deriv_bound(const bt_ctx *k, bt_vec3 p, double rho, bt_vec3 d, double dvar,
-                        double zmin, double *gx, double *gy)
-{
-    ival a = iv(p.x, rho), b = iv(p.y, rho), z = iv(p.z, rho);
-    ival da = iv(d.x, dvar), db = iv(d.y, dvar), dz = iv(d.z, dvar);
-    /* d(a/z) = (da z - a dz) / z^2 */
-    double nx = iv_abs(iv_sub(iv_mul(da, z), iv_mul(a, dz)));
-    double ny = iv_abs(iv_sub(iv_mul(db, z), iv_mul(b, dz)));
-    double s = k->v->focal / (zmin * zmin);
-    *gx = nx * s;
-    *gy = ny * s;
-}
 
 /* Eight lanes of the first pass; GCC and Clang lower these vector types to
  * AVX (or pairs of SSE registers) without intrinsics. */
@@ -321,6 +298,75 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
     }
 }
 
+/* Interval bounds on the screen derivatives over the SPLIT_T x SPLIT_P
+ * sub-boxes of a cell, one sub-box per lane (the spare lanes repeat lane 0).
+ * In a sub-box with centre p (camera coordinates, relative to the eye) and
+ * derivative d = dx/ds there, every point lies within srad of p and the
+ * derivative within dvar of d (per coordinate), so with (a, b, z) = x - e
+ *     |d(screen x)/ds| = F |da z - a dz| / z^2
+ * is at most F/zs^2 times the interval bound of the numerator, zs being no
+ * more than any z in the sub-box.  g gets the largest over the sub-boxes:
+ * theta x, theta y, phi x, phi y.  TA, PA: the cell's corner; ot, op: cos and
+ * sin of the offsets inside it (cell()). */
+typedef double v8d __attribute__((vector_size(VW * sizeof(double))));
+typedef int64_t v8l __attribute__((vector_size(VW * sizeof(int64_t))));
+static inline v8d dsplat(double a) { return (v8d){a, a, a, a, a, a, a, a}; }
+static inline v8d dvsel(v8l m, v8d a, v8d b) { return (v8d)(((v8l)a & m) | ((v8l)b & ~m)); }
+static inline v8d dvmin(v8d a, v8d b) { return dvsel(a < b, a, b); }
+static inline v8d dvmax(v8d a, v8d b) { return dvsel(a > b, a, b); }
+static inline v8d dvabs(v8d a) { return dvmax(a, -a); }
+/* max |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on (iv_mul, iv_sub) */
+static inline v8d dv_absdiff(v8d xm, v8d xr, v8d ym, v8d yr, v8d um, v8d ur, v8d wm, v8d wr)
+{
+    v8d xl = xm - xr, xh = xm + xr, yl = ym - yr, yh = ym + yr;
+    v8d ul = um - ur, uh = um + ur, wl = wm - wr, wh = wm + wr;
+    v8d p1 = xl * yl, p2 = xl * yh, p3 = xh * yl, p4 = xh * yh;
+    v8d q1 = ul * wl, q2 = ul * wh, q3 = uh * wl, q4 = uh * wh;
+    v8d plo = dvmin(dvmin(p1, p2), dvmin(p3, p4)), phi = dvmax(dvmax(p1, p2), dvmax(p3, p4));
+    v8d qlo = dvmin(dvmin(q1, q2), dvmin(q3, q4)), qhi = dvmax(dvmax(q1, q2), dvmax(q3, q4));
+    return dvmax(dvabs(plo - qhi), dvabs(phi - qlo));
+}
+static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], const double (*op)[2],
+                       double srad, double svar, double zmin, double g[4])
+{
+    const bt_view *v = k->v;
+    v8d tc, ts, pc, psn;
+    for (int l = 0; l < VW; l++) {
+        int c = l < SPLIT_T * SPLIT_P ? l : 0, a = c / SPLIT_P, b = c % SPLIT_P;
+        cs TB = cs_add(TA, (cs){ot[2 * a + 1][0], ot[2 * a + 1][1]});
+        cs PB = cs_add(PA, (cs){op[2 * b + 1][0], op[2 * b + 1][1]});
+        tc[l] = TB.c;
+        ts[l] = TB.s;
+        pc[l] = PB.c;
+        psn[l] = PB.s;
+    }
+    /* u, du/dtheta, the sub-box centre relative to the eye, the derivatives */
+    v8d Ux = k->B1.x * tc + k->B2.x * ts, Uy = k->B1.y * tc + k->B2.y * ts,
+        Uz = k->B1.z * tc + k->B2.z * ts;
+    v8d Tx = k->B2.x * tc - k->B1.x * ts, Ty = k->B2.y * tc - k->B1.y * ts,
+        Tz = k->B2.z * tc - k->B1.z * ts;
+    v8d rho = v->R + v->r * pc, h = v->r * psn, hc = v->r * pc;
+    v8d px = k->q.x + Ux * rho + k->B3.x * h, py = k->q.y + Uy * rho + k->B3.y * h,
+        pz = k->q.z + Uz * rho + k->B3.z * h;
+    v8d zs = dvmax(pz - srad, dsplat(zmin));
+    v8d sc = v->focal / (zs * zs);
+    v8d R = dsplat(srad), Vt = dsplat(srad), Vp = dsplat(svar);
+    /* d(a/z) = (da z - a dz) / z^2, the same for b */
+    v8d dtx = Tx * rho, dty = Ty * rho, dtz = Tz * rho;
+    v8d dpx = k->B3.x * hc - Ux * h, dpy = k->B3.y * hc - Uy * h, dpz = k->B3.z * hc - Uz * h;
+    v8d gtx = dv_absdiff(dtx, Vt, pz, R, px, R, dtz, Vt) * sc;
+    v8d gty = dv_absdiff(dty, Vt, pz, R, py, R, dtz, Vt) * sc;
+    v8d gpx = dv_absdiff(dpx, Vp, pz, R, px, R, dpz, Vp) * sc;
+    v8d gpy = dv_absdiff(dpy, Vp, pz, R, py, R, dpz, Vp) * sc;
+    g[0] = g[1] = g[2] = g[3] = 0.0;
+    for (int l = 0; l < VW; l++) {
+        g[0] = dmax(g[0], gtx[l]);
+        g[1] = dmax(g[1], gty[l]);
+        g[2] = dmax(g[2], gpx[l]);
+        g[3] = dmax(g[3], gpy[l]);
+    }
+}
+
 /* cos, sin of the step h/m: from the tile's table for level-0 cells */
 static inline cs step_cs(double (*tab)[2], unsigned char *have, int level, double h, int m)
 {
@@ -396,29 +442,9 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
          * of its centre and no nearer the eye plane than the whole cell. */
         double sht = ht / SPLIT_T, shp = hp / SPLIT_P;
         double srad = k->rho_theta * sht + v->r * shp, svar = v->r * (sht + shp);
-        double gtx = 0.0, gty = 0.0, gpx = 0.0, gpy = 0.0;
-        cs PB[SPLIT_P];
-        for (int b = 0; b < SPLIT_P; b++)
-            PB[b] = cs_add(PA, OFF(op, 2 * b + 1));
-        for (int a = 0; a < SPLIT_T; a++) {
-            cs TB = cs_add(TA, OFF(ot, 2 * a + 1));
-            bt_vec3 Ua = v3_lin(k->B1, TB.c, k->B2, TB.s);
-            bt_vec3 Ut = v3_lin(k->B1, -TB.s, k->B2, TB.c); /* du/dtheta */
-            for (int b = 0; b < SPLIT_P; b++) {
-                double rho = v->R + v->r * PB[b].c;
-                bt_vec3 ps = v3_add(k->q, v3_lin(Ua, rho, k->B3, v->r * PB[b].s));
-                double zs = dmax(ps.z - srad, zmin);
-                bt_vec3 dxt = v3_scale(Ut, rho);
-                bt_vec3 dxp = v3_lin(Ua, -v->r * PB[b].s, k->B3, v->r * PB[b].c);
-                double tx, ty, qx, qy;
-                deriv_bound(k, ps, srad, dxt, srad, zs, &tx, &ty);
-                deriv_bound(k, ps, srad, dxp, svar, zs, &qx, &qy);
-                gtx = dmax(gtx, tx);
-                gty = dmax(gty, ty);
-                gpx = dmax(gpx, qx);
-                gpy = dmax(gpy, qy);
-            }
-        }
+        double g[4];
+        sub_bounds(k, TA, PA, ot, op, srad, svar, zmin, g);
+        double gtx = g[0], gty = g[1], gpx = g[2], gpy = g[3];
         choose_rates(gtx * 2.0 * ht, gpx * 2.0 * hp, gty * 2.0 * ht, gpy * 2.0 * hp, &mt, &mp);
         if (mt > BT_MAX_RATE || mp > BT_MAX_RATE)
             split = 1;
