@@ -4,8 +4,9 @@
  * u(theta) = b1 cos theta + b2 sin theta (paper 2.1), is split into a base
  * grid of cells in (theta, phi).  For each cell we bound the screen-space
  * derivatives of the projection over the whole cell (the largest interval
- * bound over a few sub-boxes: measured 15% fewer samples than one box) and
- * pick dicing rates m_theta x m_phi so that
+ * bound over a few sub-boxes, with per-coordinate Taylor radii: measured
+ * 18-23% fewer samples than one box with norm radii) and pick dicing rates
+ * m_theta x m_phi so that
  *
  *     G_theta_x / m_theta + G_phi_x / m_phi <= T   and the same in y,      (1)
  *
@@ -300,15 +301,17 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
 }
 
 /* Interval bounds on the screen derivatives over the SPLIT_T x SPLIT_P
- * sub-boxes of a cell, one sub-box per lane (the spare lanes repeat lane 0).
- * In a sub-box with centre p (camera coordinates, relative to the eye) and
- * derivative d = dx/ds there, every point lies within srad of p and the
- * derivative within dvar of d (per coordinate), so with (a, b, z) = x - e
+ * sub-boxes of a cell (half-widths sht, shp), one sub-box per lane (the spare
+ * lanes repeat lane 0).  In a sub-box with centre p (camera coordinates,
+ * relative to the eye) and derivative d = dx/ds there, each coordinate of
+ * the points and of the derivative stays within a radius of its value at
+ * the centre (below), so with (a, b, z) = x - e
  *     |d(screen x)/ds| = F |da z - a dz| / z^2
  * is at most F/zs^2 times the interval bound of the numerator, zs being no
- * more than any z in the sub-box.  g gets the largest over the sub-boxes:
- * theta x, theta y, phi x, phi y.  TA, PA: the cell's corner; ot, op: cos and
- * sin of the offsets inside it (cell()). */
+ * more than any z in the sub-box (nor than zmin, the whole cell's bound).
+ * g gets the largest over the sub-boxes: theta x, theta y, phi x, phi y.
+ * TA, PA: the cell's corner; ot, op: cos and sin of the offsets inside it
+ * (cell()). */
 typedef double v8d __attribute__((vector_size(VW * sizeof(double))));
 typedef int64_t v8l __attribute__((vector_size(VW * sizeof(int64_t))));
 static inline v8d dsplat(double a) { return (v8d){a, a, a, a, a, a, a, a}; }
@@ -328,7 +331,7 @@ static inline v8d dv_absdiff(v8d xm, v8d xr, v8d ym, v8d yr, v8d um, v8d ur, v8d
     return dvmax(dvabs(plo - qhi), dvabs(phi - qlo));
 }
 static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], const double (*op)[2],
-                       double srad, double svar, double zmin, double g[4])
+                       double sht, double shp, double zmin, double g[4])
 {
     const bt_view *v = k->v;
     v8d tc, ts, pc, psn;
@@ -349,16 +352,34 @@ static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], con
     v8d rho = v->R + v->r * pc, h = v->r * psn, hc = v->r * pc;
     v8d px = k->q.x + Ux * rho + k->B3.x * h, py = k->q.y + Uy * rho + k->B3.y * h,
         pz = k->q.z + Uz * rho + k->B3.z * h;
-    v8d zs = dvmax(pz - srad, dsplat(zmin));
-    v8d sc = v->focal / (zs * zs);
-    v8d R = dsplat(srad), Vt = dsplat(srad), Vp = dsplat(svar);
-    /* d(a/z) = (da z - a dz) / z^2, the same for b */
     v8d dtx = Tx * rho, dty = Ty * rho, dtz = Tz * rho;
     v8d dpx = k->B3.x * hc - Ux * h, dpy = k->B3.y * hc - Uy * h, dpz = k->B3.z * hc - Uz * h;
-    v8d gtx = dv_absdiff(dtx, Vt, pz, R, px, R, dtz, Vt) * sc;
-    v8d gty = dv_absdiff(dty, Vt, pz, R, py, R, dtz, Vt) * sc;
-    v8d gpx = dv_absdiff(dpx, Vp, pz, R, px, R, dpz, Vp) * sc;
-    v8d gpy = dv_absdiff(dpy, Vp, pz, R, py, R, dpz, Vp) * sc;
+    /* How far each coordinate of x, x_theta and x_phi strays from its value
+     * at the centre: Taylor, the first order from the centre's derivatives
+     * and the rest at most (1/2) M (sht + shp)^2, M bounding the second
+     * derivatives (R + r for x and x_theta, r for x_phi); or the cruder
+     * norm bounds srad, srad and svar, whichever is smaller. */
+    const double srad = k->rho_theta * sht + v->r * shp, svar = v->r * (sht + shp);
+    const v8d Sr = dsplat(srad), Sv = dsplat(svar);
+    double e = 0.5 * (sht + shp) * (sht + shp), eR = (v->R + v->r) * e, er = v->r * e;
+    v8d rx = dvmin(Sr, dvabs(dtx) * sht + dvabs(dpx) * shp + eR),
+        ry = dvmin(Sr, dvabs(dty) * sht + dvabs(dpy) * shp + eR),
+        rz = dvmin(Sr, dvabs(dtz) * sht + dvabs(dpz) * shp + eR);
+    /* d/dtheta of x_theta = -rho u, d/dphi of it = -r sin phi u' */
+    v8d vtx = dvmin(Sr, dvabs(rho * Ux) * sht + dvabs(h * Tx) * shp + eR),
+        vty = dvmin(Sr, dvabs(rho * Uy) * sht + dvabs(h * Ty) * shp + eR),
+        vtz = dvmin(Sr, dvabs(rho * Uz) * sht + dvabs(h * Tz) * shp + eR);
+    /* d/dphi of x_phi = -(r cos phi u + r sin phi b3), d/dtheta of it = -r sin phi u' */
+    v8d vpx = dvmin(Sv, dvabs(hc * Ux + h * k->B3.x) * shp + dvabs(h * Tx) * sht + er),
+        vpy = dvmin(Sv, dvabs(hc * Uy + h * k->B3.y) * shp + dvabs(h * Ty) * sht + er),
+        vpz = dvmin(Sv, dvabs(hc * Uz + h * k->B3.z) * shp + dvabs(h * Tz) * sht + er);
+    v8d zs = dvmax(pz - rz, dsplat(zmin));
+    v8d sc = v->focal / (zs * zs);
+    /* d(a/z) = (da z - a dz) / z^2, the same for b */
+    v8d gtx = dv_absdiff(dtx, vtx, pz, rz, px, rx, dtz, vtz) * sc;
+    v8d gty = dv_absdiff(dty, vty, pz, rz, py, ry, dtz, vtz) * sc;
+    v8d gpx = dv_absdiff(dpx, vpx, pz, rz, px, rx, dpz, vpz) * sc;
+    v8d gpy = dv_absdiff(dpy, vpy, pz, rz, py, ry, dpz, vpz) * sc;
     g[0] = g[1] = g[2] = g[3] = 0.0;
     for (int l = 0; l < VW; l++) {
         g[0] = dmax(g[0], gtx[l]);
@@ -436,15 +457,10 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
     if (zmin <= 1e-9 * (fabs(p.z) + rad)) {
         split = 1; /* crosses the eye plane: no bound on the projection */
     } else {
-        /* The largest of the bounds over the sub-boxes.  In a sub-box of
-         * half-widths (sht, shp) around (theta, phi): dx/dtheta = u'(theta)
-         * (R + r cos phi) varies by at most srad, dx/dphi = r (-sin phi u +
-         * cos phi b3) by at most r (sht + shp); its points lie within srad
-         * of its centre and no nearer the eye plane than the whole cell. */
+        /* the largest of the bounds over sub-boxes of half-widths (sht, shp) */
         double sht = ht / SPLIT_T, shp = hp / SPLIT_P;
-        double srad = k->rho_theta * sht + v->r * shp, svar = v->r * (sht + shp);
         double g[4];
-        sub_bounds(k, TA, PA, ot, op, srad, svar, zmin, g);
+        sub_bounds(k, TA, PA, ot, op, sht, shp, zmin, g);
         double gtx = g[0], gty = g[1], gpx = g[2], gpy = g[3];
         choose_rates(gtx * 2.0 * ht, gpx * 2.0 * hp, gty * 2.0 * ht, gpy * 2.0 * hp, &mt, &mp);
         if (mt > BT_MAX_RATE || mp > BT_MAX_RATE)
