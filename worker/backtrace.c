@@ -330,6 +330,7 @@ static inline v8d dv_absdiff(v8d xm, v8d xr, v8d ym, v8d yr, v8d um, v8d ur, v8d
     v8d qlo = dvmin(dvmin(q1, q2), dvmin(q3, q4)), qhi = dvmax(dvmax(q1, q2), dvmax(q3, q4));
     return dvmax(dvabs(plo - qhi), dvabs(phi - qlo));
 }
+_Static_assert(SPLIT_T * SPLIT_P <= VW, "one sub-box per lane");
 static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], const double (*op)[2],
                        double sht, double shp, double zmin, double g[4])
 {
