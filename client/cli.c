@@ -12,6 +12,7 @@
 #include <string.h>
 
 #include "client/image.h"
+#include "worker/scenetext.h"
 
 static int fail(char *err, const char *fmt, ...)
 {
@@ -24,64 +25,11 @@ static int fail(char *err, const char *fmt, ...)
     return -1;
 }
 
-/* ---- strict number parsing ------------------------------------------------
- * strtod and strtoul are lenient in ways a command line must not be: they skip
- * leading blanks, accept "inf" and "nan", and strtoul silently wraps "-1".
- * These wrappers take exactly one number starting at s and report where it
- * ended; the caller decides what may follow. */
-
-static int take_double(const char *s, double *out, const char **end)
-{
-    if (!*s || isspace((unsigned char)*s))
-        return -1;
-    char *e;
-    errno = 0;
-    double d = strtod(s, &e);
-    if (e == s || errno == ERANGE || !isfinite(d))
-        return -1;
-    *out = d;
-    *end = e;
-    return 0;
-}
-
-static int take_uint(const char *s, unsigned long max, unsigned long *out, const char **end)
-{
-    if (!isdigit((unsigned char)*s)) /* no sign, no blank, no empty */
-        return -1;
-    char *e;
-    errno = 0;
-    unsigned long u = strtoul(s, &e, 10);
-    if (e == s || errno == ERANGE || u > max)
-        return -1;
-    *out = u;
-    *end = e;
-    return 0;
-}
-
-/* n numbers separated by commas, nothing else. */
-static int parse_doubles(const char *s, double *out, int n)
-{
-    for (int i = 0; i < n; i++) {
-        const char *e;
-        if (take_double(s, &out[i], &e) != 0)
-            return -1;
-        if (i + 1 < n) {
-            if (*e != ',')
-                return -1;
-            s = e + 1;
-        } else if (*e != '\0') {
-            return -1;
-        }
-    }
-    return 0;
-}
-
 static int parse_vec(const char *flag, const char *v, bt_vec3 *out, char *err)
 {
     double d[3];
-    if (parse_doubles(v, d, 3) != 0)
-        return fail(err, "%s: expected X,Y,Z (three finite numbers separated by commas), got '%s'",
-                    flag, v);
+    if (bt_parse_doubles(v, d, 3) != 0)
+        return fail(err, "%s: expected " BT_SYN_VEC ", got '%s'", flag, v);
     *out = v3(d[0], d[1], d[2]);
     return 0;
 }
@@ -92,26 +40,23 @@ typedef int (*set_fn)(bt_cli *c, const char *flag, const char *v, char *err);
 
 static int set_size(bt_cli *c, const char *flag, const char *v, char *err)
 {
-    unsigned long w, h;
-    const char *e;
-    if (take_uint(v, UINT32_MAX, &w, &e) != 0 || *e != 'x' ||
-        take_uint(e + 1, UINT32_MAX, &h, &e) != 0 || *e != '\0')
-        return fail(err, "%s: expected WIDTHxHEIGHT in pixels (e.g. 1280x720), got '%s'", flag, v);
-    c->scene.cam.width = (uint32_t)w;
-    c->scene.cam.height = (uint32_t)h;
+    if (bt_parse_size(v, &c->scene.cam.width, &c->scene.cam.height) != 0)
+        return fail(err, "%s: expected " BT_SYN_SIZE ", got '%s'", flag, v);
     return 0;
 }
 
 static int set_eye(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.cam.eye, err); }
 static int set_target(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.cam.target, err); }
 static int set_up(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.cam.up, err); }
-static int set_center(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.torus.center, err); }
-static int set_axis(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.torus.axis, err); }
+/* --center and --axis change the torus of the latest --torus (the first
+ * torus before any), --color the latest object of any kind. */
+static int set_center(bt_cli *c, const char *f, const char *v, char *err) { c->other_object = c->cur_torus > 0; return parse_vec(f, v, &c->scene.tori[c->cur_torus].center, err); }
+static int set_axis(bt_cli *c, const char *f, const char *v, char *err) { c->other_object = c->cur_torus > 0; return parse_vec(f, v, &c->scene.tori[c->cur_torus].axis, err); }
 static int set_light(bt_cli *c, const char *f, const char *v, char *err) { return parse_vec(f, v, &c->scene.light, err); }
 
 static int set_fov(bt_cli *c, const char *flag, const char *v, char *err)
 {
-    if (parse_doubles(v, &c->scene.cam.fov_deg, 1) != 0)
+    if (bt_parse_doubles(v, &c->scene.cam.fov_deg, 1) != 0)
         return fail(err, "%s: expected a number of degrees, got '%s'", flag, v);
     return 0;
 }
@@ -119,24 +64,85 @@ static int set_fov(bt_cli *c, const char *flag, const char *v, char *err)
 static int set_torus(bt_cli *c, const char *flag, const char *v, char *err)
 {
     double d[2];
-    if (parse_doubles(v, d, 2) != 0)
-        return fail(err, "%s: expected R,r (major and minor radius), got '%s'", flag, v);
-    c->scene.torus.R = d[0];
-    c->scene.torus.r = d[1];
+    if (bt_parse_doubles(v, d, 2) != 0)
+        return fail(err, "%s: expected " BT_SYN_TORUS ", got '%s'", flag, v);
+    /* the first --torus is the first torus, each later one adds one */
+    if (c->torus_flags++ == 0) {
+        c->scene.torus.R = d[0];
+        c->scene.torus.r = d[1];
+    } else {
+        char msg[BT_ERR_LEN];
+        if (bt_scene_add_torus(&c->scene, d[0], d[1], msg) != 0)
+            return fail(err, "%s: %s", flag, msg);
+        c->cur_torus = c->scene.more_tori;
+        c->other_object = 1;
+    }
+    c->color_kind = 0;
+    c->color_idx = c->cur_torus;
+    return 0;
+}
+
+static int set_sphere(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    double d[4];
+    char msg[BT_ERR_LEN];
+    if (bt_parse_doubles(v, d, 4) != 0)
+        return fail(err, "%s: expected " BT_SYN_SPHERE ", got '%s'", flag, v);
+    if (bt_scene_add_sphere(&c->scene, d, msg) != 0)
+        return fail(err, "%s: %s", flag, msg);
+    c->color_kind = 1;
+    c->color_idx = c->scene.nspheres - 1;
+    return 0;
+}
+
+static int set_plane(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    double d[6];
+    char msg[BT_ERR_LEN];
+    if (bt_parse_doubles(v, d, 6) != 0)
+        return fail(err, "%s: expected " BT_SYN_PLANE ", got '%s'", flag, v);
+    if (bt_scene_add_plane(&c->scene, d, msg) != 0)
+        return fail(err, "%s: %s", flag, msg);
+    c->color_kind = 2;
+    c->color_idx = c->scene.nplanes - 1;
+    return 0;
+}
+
+/* --scene FILE: the file's scene replaces the defaults; later flags change it. */
+static int set_scene_file(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    if (c->scene_mask)
+        return fail(err, "%s: must come before the other scene flags", flag);
+    FILE *f = fopen(v, "rb");
+    if (!f)
+        return fail(err, "%s: cannot open '%s': %s", flag, v, strerror(errno));
+    /* the cap before the buffer: one byte more tells a file that is too long */
+    char *buf = malloc(BT_SCENE_TEXT_MAX + 1);
+    if (!buf) {
+        fclose(f);
+        return fail(err, "%s: out of memory", flag);
+    }
+    size_t n = fread(buf, 1, BT_SCENE_TEXT_MAX + 1, f);
+    int bad = ferror(f);
+    fclose(f);
+    char msg[BT_ERR_LEN];
+    int rc = bad ? fail(msg, "%s: read error", v) : bt_scene_text_parse(buf, n, v, &c->scene, msg);
+    free(buf);
+    if (rc != 0)
+        return fail(err, "%s: %s", flag, msg);
+    c->torus_flags = 0; /* a --torus then changes the file's first torus */
     return 0;
 }
 
 static int set_color(bt_cli *c, const char *flag, const char *v, char *err)
 {
-    const char *s = v;
-    for (int i = 0; i < 3; i++) {
-        unsigned long u;
-        const char *e;
-        if (take_uint(s, 255, &u, &e) != 0 || *e != (i < 2 ? ',' : '\0'))
-            return fail(err, "%s: expected R,G,B (three integers 0..255), got '%s'", flag, v);
-        c->scene.torus.color[i] = (uint8_t)u;
-        s = e + 1;
-    }
+    bt_scene *s = &c->scene;
+    uint8_t *to = c->color_kind == 1   ? s->spheres[c->color_idx].color
+                  : c->color_kind == 2 ? s->planes[c->color_idx].color
+                                       : s->tori[c->color_idx].color;
+    if (bt_parse_color(v, to) != 0)
+        return fail(err, "%s: expected " BT_SYN_COLOR ", got '%s'", flag, v);
+    c->other_object = to != s->torus.color;
     return 0;
 }
 
@@ -167,7 +173,7 @@ static int set_repeat(bt_cli *c, const char *flag, const char *v, char *err)
 {
     unsigned long u;
     const char *e;
-    if (take_uint(v, BT_CLI_MAX_REPEAT, &u, &e) != 0 || *e || u == 0)
+    if (bt_take_uint(v, BT_CLI_MAX_REPEAT, &u, &e) != 0 || *e || u == 0)
         return fail(err, "%s: expected a count in 1..%u, got '%s'", flag, BT_CLI_MAX_REPEAT, v);
     c->repeat = (unsigned)u;
     return 0;
@@ -177,7 +183,7 @@ static int set_timeout(bt_cli *c, const char *flag, const char *v, char *err)
 {
     unsigned long u;
     const char *e;
-    if (take_uint(v, INT_MAX, &u, &e) != 0 || *e)
+    if (bt_take_uint(v, INT_MAX, &u, &e) != 0 || *e)
         return fail(err, "%s: expected milliseconds in 0..%d (0: no limit), got '%s'", flag,
                     INT_MAX, v);
     c->timeout_ms = (int)u;
@@ -224,11 +230,26 @@ static const opt opts[] = {
     {"--target", NULL, "X,Y,Z", set_target, 0, BT_SF_TARGET, WHERE_SCENE, SEC_SCENE, "point the camera looks at"},
     {"--up", NULL, "X,Y,Z", set_up, 0, BT_SF_UP, WHERE_SCENE, SEC_SCENE, "camera up vector, not parallel to the view"},
     {"--fov", NULL, "DEG", set_fov, 0, BT_SF_FOV, WHERE_SCENE, SEC_SCENE, "vertical field of view in degrees, in (0, 180)"},
-    {"--torus", NULL, "R,r", set_torus, 0, BT_SF_TORUS, WHERE_SCENE, SEC_SCENE, "major and minor radius, both > 0"},
-    {"--center", NULL, "X,Y,Z", set_center, 0, BT_SF_CENTER, WHERE_SCENE, SEC_SCENE, "centre of the torus"},
-    {"--axis", NULL, "X,Y,Z", set_axis, 0, BT_SF_AXIS, WHERE_SCENE, SEC_SCENE, "axis of the torus (any length but zero)"},
+    {"--scene", NULL, "FILE", set_scene_file, 0, BT_SF_ALL, WHERE_SCENE, SEC_SCENE,
+     "read the scene from FILE (format: docs/SCENE.md); it\n"
+     "must come before the other scene flags, which then\n"
+     "change it (a --torus: the file's first torus)"},
+    {"--torus", NULL, "R,r", set_torus, 0, BT_SF_TORUS, WHERE_SCENE, SEC_SCENE,
+     "major and minor radius, both > 0.  The first --torus\n"
+     "is the first torus; each later one adds a torus (at\n"
+     "most 16), centred at 0 with axis z"},
+    {"--center", NULL, "X,Y,Z", set_center, 0, BT_SF_CENTER, WHERE_SCENE, SEC_SCENE, "centre of the latest --torus (the first before any)"},
+    {"--axis", NULL, "X,Y,Z", set_axis, 0, BT_SF_AXIS, WHERE_SCENE, SEC_SCENE, "axis of the latest --torus (any length but zero)"},
+    {"--sphere", NULL, "X,Y,Z,RADIUS", set_sphere, 0, BT_SF_OBJECTS, WHERE_SCENE, SEC_SCENE,
+     "add a sphere (repeatable; spheres and planes: at\n"
+     "most 16 together)"},
+    {"--plane", NULL, "X,Y,Z,NX,NY,NZ", set_plane, 0, BT_SF_OBJECTS, WHERE_SCENE, SEC_SCENE,
+     "add a plane through X,Y,Z with normal NX,NY,NZ\n"
+     "(repeatable)"},
     {"--light", NULL, "X,Y,Z", set_light, 0, BT_SF_LIGHT, WHERE_SCENE, SEC_SCENE, "point light position (Lambert shading)"},
-    {"--color", NULL, "R,G,B", set_color, 0, BT_SF_COLOR, WHERE_SCENE, SEC_SCENE, "surface colour, integers 0..255"},
+    {"--color", NULL, "R,G,B", set_color, 0, BT_SF_COLOR, WHERE_SCENE, SEC_SCENE,
+     "colour, integers 0..255, of the latest --torus,\n"
+     "--sphere or --plane (the first torus before any)"},
     {"--method", NULL, "NAME", set_method, 0, BT_SF_METHOD, WHERE_SCENE, SEC_SCENE,
      "backtrace (diced forward projection), paper (recursive\n"
      "sampling as the paper has it), analytic (ray-torus\n"
@@ -352,9 +373,11 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         } else {
             return fail(err, "%s: needs a value %s", o->name, o->arg);
         }
+        c->other_object = 0;
         if (o->set(c, o->name, v, err) != 0)
             return -1;
-        c->scene_mask |= o->mask;
+        /* a field of another object than the first torus is in the list */
+        c->scene_mask |= c->other_object ? BT_SF_OBJECTS : o->mask;
     }
     if (c->help || c->version)
         return 0;
@@ -441,16 +464,44 @@ static void fmt_field(char *buf, size_t cap, const bt_scene *s, unsigned mask)
     }
 }
 
+/* A flag of one field of the first torus or the camera (what fmt_field prints). */
+static int field_flag(const opt *o) { return o->mask && o->mask < BT_SF_OBJECTS; }
+
 void bt_cli_print_scene(FILE *f, const bt_scene *s)
 {
     const char *sep = "";
     for (size_t k = 0; k < NOPTS; k++) {
-        if (!opts[k].mask)
+        if (!field_flag(&opts[k]))
             continue;
         char v[128];
         fmt_field(v, sizeof v, s, opts[k].mask);
         fprintf(f, "%s%s %s", sep, opts[k].name, v);
         sep = " ";
+    }
+    /* the rest of the list, each object followed by what attaches to it */
+    char a[32], b[32], c[128], d[128];
+    for (uint32_t k = 1; k < bt_scene_ntori(s); k++) {
+        const bt_torus *t = &s->tori[k];
+        fmt_num(a, sizeof a, t->R);
+        fmt_num(b, sizeof b, t->r);
+        fmt_vec(c, sizeof c, t->center);
+        fmt_vec(d, sizeof d, t->axis);
+        fprintf(f, " --torus %s,%s --center %s --axis %s --color %u,%u,%u", a, b, c, d,
+                t->color[0], t->color[1], t->color[2]);
+    }
+    for (uint32_t k = 0; k < s->nspheres; k++) {
+        const bt_sphere *sp = &s->spheres[k];
+        fmt_vec(c, sizeof c, sp->center);
+        fmt_num(a, sizeof a, sp->radius);
+        fprintf(f, " --sphere %s,%s --color %u,%u,%u", c, a, sp->color[0], sp->color[1],
+                sp->color[2]);
+    }
+    for (uint32_t k = 0; k < s->nplanes; k++) {
+        const bt_plane *pl = &s->planes[k];
+        fmt_vec(c, sizeof c, pl->point);
+        fmt_vec(d, sizeof d, pl->normal);
+        fprintf(f, " --plane %s,%s --color %u,%u,%u", c, d, pl->color[0], pl->color[1],
+                pl->color[2]);
     }
     fputc('\n', f);
 }
@@ -475,6 +526,15 @@ void bt_cli_apply(bt_scene *dst, const bt_scene *src, unsigned m)
     if (m & BT_SF_COLOR) memcpy(dst->torus.color, src->torus.color, sizeof dst->torus.color);
     if (m & BT_SF_METHOD) dst->method = src->method;
     if (m & BT_SF_POLICY) dst->policy = src->policy;
+    if (m & BT_SF_OBJECTS) {
+        /* the whole list after the first torus */
+        dst->more_tori = src->more_tori;
+        memcpy(&dst->tori[1], &src->tori[1], sizeof dst->tori - sizeof dst->tori[0]);
+        dst->nspheres = src->nspheres;
+        dst->nplanes = src->nplanes;
+        memcpy(dst->spheres, src->spheres, sizeof dst->spheres);
+        memcpy(dst->planes, src->planes, sizeof dst->planes);
+    }
 }
 
 const char *bt_cli_flag_for(const char *msg)
@@ -485,11 +545,16 @@ const char *bt_cli_flag_for(const char *msg)
         {"R", "--torus"}, {"r", "--torus"}, {"R, r", "--torus"},
         {"center", "--center"}, {"axis", "--axis"}, {"light", "--light"},
         {"color", "--color"}, {"method", "--method"}, {"policy", "--policy"},
+        {"tori", "--torus"}, {"torus", "--torus"}, {"spheres", "--sphere"},
+        {"sphere", "--sphere"}, {"plane", "--plane"},
     };
     const char *colon = strchr(msg, ':');
     if (!colon)
         return NULL;
     size_t len = (size_t)(colon - msg);
+    const char *bracket = memchr(msg, '[', len); /* "torus[3].r: ..." */
+    if (bracket)
+        len = (size_t)(bracket - msg);
     for (size_t i = 0; i < sizeof map / sizeof map[0]; i++)
         if (strlen(map[i].field) == len && strncmp(map[i].field, msg, len) == 0)
             return map[i].flag;
@@ -529,7 +594,7 @@ void bt_cli_help(FILE *f, const char *prog)
                 if (*p == '\n')
                     fprintf(f, "  %-22s ", "");
             }
-            if (o->mask) {
+            if (field_flag(o)) {
                 char v[128];
                 fmt_field(v, sizeof v, &def, o->mask);
                 fprintf(f, " [%s]", v);

@@ -46,6 +46,10 @@ typedef enum bt_cli_cmd {
 #define BT_SF_COLOR  (1u << 9)  /* --color */
 #define BT_SF_METHOD (1u << 10) /* --method */
 #define BT_SF_POLICY (1u << 11) /* --policy */
+#define BT_SF_OBJECTS (1u << 12) /* the tori after the first, the spheres and planes:
+                                    --sphere, --plane, a second --torus, and
+                                    --center/--axis/--color of those */
+#define BT_SF_ALL ((1u << 13) - 1u) /* --scene FILE: everything */
 
 typedef struct bt_cli {
     bt_cli_cmd cmd;
@@ -61,6 +65,12 @@ typedef struct bt_cli {
     int watch;           /* --watch */
     int help;            /* --help: print help, do nothing else */
     int version;         /* --version */
+    /* Where the per-object flags go (see --help): */
+    uint32_t cur_torus;  /* --center, --axis: the latest --torus's (0 before any) */
+    int color_kind;      /* --color: the latest object: 0 torus, 1 sphere, 2 plane */
+    uint32_t color_idx;
+    unsigned torus_flags; /* --torus flags so far: the first sets torus 0 */
+    int other_object;    /* set by a handler: it changed an object other than torus 0 */
 } bt_cli;
 
 /* Parses argv (argv[0] is the program) into *cli.  Checks the syntax of every

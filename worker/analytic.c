@@ -372,7 +372,7 @@ int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *
                 continue;
             bt_vec3 pl = v3_lin(o, 1.0, d, th);
             /* zbuf.h: the low bits are the hit's (theta, phi), in the local frame */
-            bt_z_put(&out[i], bt_z_pack((float)th, bt_local_point_bits(pl, R, r)));
+            bt_z_put(&out[i], bt_z_pack((float)th, bt_local_point_bits(pl, R, r) | v->zobj));
             hits++;
             bt_rect_add(&bb, (int32_t)i, (int32_t)j);
         }

@@ -203,7 +203,7 @@ static void dice(bt_ctx *k, double t0, double dt, int mt, double p0, double dp, 
             fr[j] = (float)(v->R + v->r * c);
             fc[j] = (float)c;
             fg[j] = (float)(sn * k->qb3 + v->r);
-            pbits[j] = bt_param_q(p0 + j * dp);
+            pbits[j] = bt_param_phi(p0 + j * dp);
             double cn = c * cd - sn * sd;
             sn = sn * cd + c * sd;
             c = cn;
@@ -216,7 +216,7 @@ static void dice(bt_ctx *k, double t0, double dt, int mt, double p0, double dp, 
         const v8f Uy = vsplat((float)(k->B1.y * ct + k->B2.y * st));
         const v8f Uz = vsplat((float)(k->B1.z * ct + k->B2.z * st));
         const v8f K = vsplat((float)(k->qb1 * ct + k->qb2 * st + v->R)); /* q.u + R */
-        const uint32_t tbits = bt_param_q(t0 + i * dt) << 16;
+        const uint32_t tbits = bt_param_theta(t0 + i * dt) | v->zobj;
         for (int b = 0; b < nb; b++) {
             v8f f = sense * (cphi[b] * K + G[b]);
             v8f ax = Px[b] + Ux * rho[b];

@@ -170,7 +170,7 @@ int bt_march_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
                 continue;
             /* The (theta, phi) of the point: the normal shading derives from
              * them is the SDF's gradient, (p - ring point) / |p - ring point|. */
-            uint32_t bits = bt_local_point_bits(v3(x, y, z), v->R, v->r);
+            uint32_t bits = bt_local_point_bits(v3(x, y, z), v->R, v->r) | v->zobj;
             bt_z_put(&out[i], bt_z_pack(tm, bits));
             hits++;
             bt_rect_add(&bb, (int32_t)i, (int32_t)j);

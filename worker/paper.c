@@ -216,7 +216,7 @@ static void enter(ctx *c, const point *p, double tau)
      * low bits name the sample's (theta, phi), from which shading derives the
      * parametric unit normal (paper 2.1, zbuf.h) */
     float dist = (float)sqrt(p->X * p->X + p->Y * p->Y + p->Z * p->Z);
-    uint64_t z = bt_z_pack(dist, bt_param_bits(p->theta, p->phi));
+    uint64_t z = bt_z_pack(dist, bt_param_bits(p->theta, p->phi) | v->zobj);
 
     switch (c->policy) {
     case BT_POLICY_CENTER: {

@@ -30,7 +30,7 @@ void bt_stats_add(bt_stats *acc, const bt_stats *add)
     acc->bbox = bt_rect_union(acc->bbox, add->bbox);
 }
 
-void bt_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
+void bt_method_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
 {
     switch (v->s.method) {
     case BT_METHOD_BACKTRACE:
@@ -44,6 +44,28 @@ void bt_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
         *nv = v->height;
         return;
     }
+}
+
+int bt_method_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
+{
+    switch (v->s.method) {
+    case BT_METHOD_BACKTRACE: return bt_backtrace_tile(v, t, zb, st, err);
+    case BT_METHOD_PAPER: return bt_paper_tile(v, t, zb, st, err);
+    case BT_METHOD_ANALYTIC: return bt_analytic_tile(v, t, zb, st, err);
+    case BT_METHOD_MARCH: return bt_march_tile(v, t, zb, st, err);
+    default:
+        if (err)
+            snprintf(err, BT_ERR_LEN, "method: unknown method %d", (int)v->s.method);
+        return -1;
+    }
+}
+
+void bt_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
+{
+    if (bt_scene_single(&v->s))
+        bt_method_domain(v, nu, nv);
+    else
+        bt_multi_domain(v, nu, nv);
 }
 
 int bt_render_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
@@ -64,34 +86,26 @@ int bt_render_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st
         return -1;
     }
     double t0 = bt_now_ms();
-    int rc;
-    switch (v->s.method) {
-    case BT_METHOD_BACKTRACE: rc = bt_backtrace_tile(v, t, zb, st, err); break;
-    case BT_METHOD_PAPER: rc = bt_paper_tile(v, t, zb, st, err); break;
-    case BT_METHOD_ANALYTIC: rc = bt_analytic_tile(v, t, zb, st, err); break;
-    case BT_METHOD_MARCH: rc = bt_march_tile(v, t, zb, st, err); break;
-    default:
-        if (err)
-            snprintf(err, BT_ERR_LEN, "method: unknown method %d", (int)v->s.method);
-        return -1;
-    }
+    int rc = bt_scene_single(&v->s) ? bt_method_tile(v, t, zb, st, err)
+                                    : bt_multi_tile(v, t, zb, st, err);
     st->sample_ms += bt_now_ms() - t0;
     return rc;
 }
 
-/* cos and sin at every quantised angle (zbuf.h), filled on first use.  The
- * project has no threads; each worker process fills its own copy. */
-static float cos_tab[BT_PARAM_STEPS], sin_tab[BT_PARAM_STEPS];
+/* cos and sin at every quantised theta (zbuf.h; phi's steps are every
+ * other one), filled on first use.  The project has no threads; each worker
+ * process fills its own copy. */
+static float cos_tab[BT_THETA_STEPS], sin_tab[BT_THETA_STEPS];
 static int tabs_ready;
 
 static void fill_tables(void)
 {
     if (tabs_ready)
         return;
-    /* a rotation by one step, re-seeded exactly every 256 steps: 512 libm
-     * calls instead of 131072, and the error stays far below float's */
-    const double step = 1.0 / BT_PARAM_SCALE, cd = cos(step), sd = sin(step);
-    for (uint32_t i0 = 0; i0 < BT_PARAM_STEPS; i0 += 256) {
+    /* a rotation by one step, re-seeded exactly every 256 steps: 128 libm
+     * calls instead of 32768, and the error stays far below float's */
+    const double step = 1.0 / BT_THETA_SCALE, cd = cos(step), sd = sin(step);
+    for (uint32_t i0 = 0; i0 < BT_THETA_STEPS; i0 += 256) {
         double c = cos(i0 * step), sn = sin(i0 * step);
         for (uint32_t i = i0; i < i0 + 256; i++) {
             cos_tab[i] = (float)c;
@@ -103,22 +117,117 @@ static void fill_tables(void)
     }
     tabs_ready = 1;
 }
+#define PHI_TAB_SHIFT 1 /* phi step k is theta-table entry k << 1 */
+
+/* One torus's shading constants, in float, relative to its centre. */
+typedef struct tshade {
+    float b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z;
+    float ex, ey, ez, lx, ly, lz, R, r;
+    float col[3];
+} tshade;
+
+static void tshade_init(tshade *T, const bt_view *v, uint32_t k)
+{
+    const bt_torus *t = &v->s.tori[k];
+    bt_vec3 b1, b2, b3;
+    bt_torus_basis(t, &b1, &b2, &b3);
+    *T = (tshade){(float)b1.x, (float)b1.y, (float)b1.z, (float)b2.x, (float)b2.y, (float)b2.z,
+                  (float)b3.x, (float)b3.y, (float)b3.z,
+                  (float)(v->eye.x - t->center.x), (float)(v->eye.y - t->center.y),
+                  (float)(v->eye.z - t->center.z), (float)(v->s.light.x - t->center.x),
+                  (float)(v->s.light.y - t->center.y), (float)(v->s.light.z - t->center.z),
+                  (float)t->R, (float)t->r, {t->color[0], t->color[1], t->color[2]}};
+}
+
+/* The Lambert factor of the torus point at (theta, phi), seen from the eye
+ * (paper 2.1: n = u cos phi + b3 sin phi, x = u (R + r cos phi) + b3 r sin phi). */
+static inline float torus_lambert(const tshade *T, float ct, float st, float cp, float sp)
+{
+    float ux = T->b1x * ct + T->b2x * st, uy = T->b1y * ct + T->b2y * st,
+          uz = T->b1z * ct + T->b2z * st;
+    float nx = ux * cp + T->b3x * sp, ny = uy * cp + T->b3y * sp, nz = uz * cp + T->b3z * sp;
+    float rc = T->R + T->r * cp, rs = T->r * sp;
+    float px = ux * rc + T->b3x * rs, py = uy * rc + T->b3y * rs, pz = uz * rc + T->b3z * rs;
+    float Lx = T->lx - px, Ly = T->ly - py, Lz = T->lz - pz;
+    float k = (nx * Lx + ny * Ly + nz * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
+    /* shade the side that faces the eye */
+    float away = nx * (px - T->ex) + ny * (py - T->ey) + nz * (pz - T->ez);
+    k = away > 0.0f ? -k : k;
+    k = k > 0.0f ? k : 0.0f; /* also turns NaN (light on the point) into 0 */
+    return k < 1.0f ? k : 1.0f; /* float error in huge scenes */
+}
+
+/* The same for a sphere or plane hit at distance d along the centre ray of
+ * pixel (i, j): the point is rebuilt from the ray, the normal from the
+ * object. */
+static float prim_lambert(const bt_view *v, uint32_t obj, uint32_t i, uint32_t j, double d)
+{
+    bt_vec3 p = v3_add(v->eye, v3_scale(bt_view_ray(v, i, j), d)), n;
+    uint32_t k = obj - BT_MAX_TORI;
+    if (k < v->s.nspheres)
+        n = v3_scale(v3_sub(p, v->s.spheres[k].center), 1.0 / v->s.spheres[k].radius);
+    else
+        n = v3_norm(v->s.planes[k - v->s.nspheres].normal);
+    bt_vec3 L = v3_sub(v->s.light, p);
+    double kk = v3_dot(n, L) / v3_len(L);
+    if (v3_dot(n, v3_sub(p, v->eye)) > 0.0)
+        kk = -kk;
+    kk = kk > 0.0 ? kk : 0.0;
+    return (float)(kk < 1.0 ? kk : 1.0);
+}
+
+static const uint8_t *prim_color(const bt_view *v, uint32_t obj)
+{
+    uint32_t k = obj - BT_MAX_TORI;
+    return k < v->s.nspheres ? v->s.spheres[k].color : v->s.planes[k - v->s.nspheres].color;
+}
+
+/* Pixels [a, b) of row j, with any object in the entries. */
+static uint64_t shade_multi(const bt_view *v, const tshade *T, const uint64_t *row, uint32_t j,
+                            int32_t a, int32_t b, uint8_t *out, float *drow)
+{
+    uint64_t covered = 0;
+    for (int32_t x = a; x < b; x++) {
+        uint64_t z = row[x];
+        uint8_t *o = out + 3 * (size_t)x;
+        if (z == BT_Z_EMPTY) {
+            o[0] = o[1] = o[2] = 0;
+            if (drow)
+                drow[x] = INFINITY;
+            continue;
+        }
+        covered++;
+        uint32_t obj = bt_z_obj(z), dbits = (uint32_t)(z >> 32);
+        float d2, k;
+        memcpy(&d2, &dbits, sizeof d2);
+        float d = sqrtf(d2);
+        const uint8_t *col;
+        if (obj < BT_MAX_TORI) {
+            uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << PHI_TAB_SHIFT;
+            k = torus_lambert(&T[obj], cos_tab[tq], sin_tab[tq], cos_tab[pq], sin_tab[pq]);
+            col = v->s.tori[obj].color;
+        } else {
+            k = prim_lambert(v, obj, (uint32_t)x, j, d);
+            col = prim_color(v, obj);
+        }
+        for (int ch = 0; ch < 3; ch++)
+            o[ch] = (uint8_t)((float)col[ch] * k + 0.5f);
+        if (drow)
+            drow[x] = d;
+    }
+    return covered;
+}
 
 uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
                          uint8_t *rgb, float *depth)
 {
     fill_tables();
     const float inf = INFINITY;
-    const float cr = v->s.torus.color[0], cg = v->s.torus.color[1], cb = v->s.torus.color[2];
-    const float R = (float)v->R, r = (float)v->r;
-    /* everything relative to the torus centre */
-    const float b1x = (float)v->b1.x, b1y = (float)v->b1.y, b1z = (float)v->b1.z;
-    const float b2x = (float)v->b2.x, b2y = (float)v->b2.y, b2z = (float)v->b2.z;
-    const float b3x = (float)v->b3.x, b3y = (float)v->b3.y, b3z = (float)v->b3.z;
-    const float ex = (float)(v->eye.x - v->c.x), ey = (float)(v->eye.y - v->c.y),
-                ez = (float)(v->eye.z - v->c.z);
-    const float lx = (float)(v->s.light.x - v->c.x), ly = (float)(v->s.light.y - v->c.y),
-                lz = (float)(v->s.light.z - v->c.z);
+    const int single = bt_scene_single(&v->s);
+    tshade T[BT_MAX_TORI];
+    for (uint32_t k = 0; k < (single ? 1 : bt_scene_ntori(&v->s)); k++)
+        tshade_init(&T[k], v, k);
+    const float cr = T[0].col[0], cg = T[0].col[1], cb = T[0].col[2];
     uint64_t covered = 0;
     bt_zbuf frame = {NULL, v->width, v->height};
     region = bt_rect_clip(region, bt_zbuf_full(&frame));
@@ -143,9 +252,14 @@ uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt
             for (int32_t x = b; x < region.x1; x++)
                 drow[x] = inf;
         }
-        /* The live span in chunks: gather the table values (scalar), then
-         * the arithmetic over plain arrays (the compiler vectorises it),
-         * then the bytes.  Empty pixels ride along and come out black. */
+        if (!single) {
+            covered += shade_multi(v, T, row, (uint32_t)j, a, b, out, drow);
+            continue;
+        }
+        /* One torus: the live span in chunks: gather the table values
+         * (scalar), then the arithmetic over plain arrays (the compiler
+         * vectorises it), then the bytes.  Empty pixels ride along and come
+         * out black. */
         enum { CH = 64 };
         for (int32_t c0 = a; c0 < b; c0 += CH) {
             int n = b - c0 < CH ? b - c0 : CH;
@@ -154,7 +268,7 @@ uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt
             for (int q = 0; q < n; q++) {
                 uint64_t z = row[c0 + q];
                 int h = z != BT_Z_EMPTY;
-                uint32_t tq = (uint32_t)(z >> 16) & 0xffffu, pq = (uint32_t)z & 0xffffu;
+                uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << PHI_TAB_SHIFT;
                 uint32_t dbits = (uint32_t)(z >> 32);
                 hit[q] = h;
                 covered += (uint64_t)h;
@@ -165,19 +279,7 @@ uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt
                 memcpy(&d2[q], &dbits, sizeof dbits);
             }
             for (int q = 0; q < n; q++) {
-                /* paper 2.1: n = u cos phi + b3 sin phi, x = u (R + r cos phi) + b3 r sin phi */
-                float ct = tct[q], st = tst[q], cp = tcp[q], sp = tsp[q];
-                float ux = b1x * ct + b2x * st, uy = b1y * ct + b2y * st, uz = b1z * ct + b2z * st;
-                float nx = ux * cp + b3x * sp, ny = uy * cp + b3y * sp, nz = uz * cp + b3z * sp;
-                float rc = R + r * cp, rs = r * sp;
-                float px = ux * rc + b3x * rs, py = uy * rc + b3y * rs, pz = uz * rc + b3z * rs;
-                float Lx = lx - px, Ly = ly - py, Lz = lz - pz;
-                float k = (nx * Lx + ny * Ly + nz * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
-                /* shade the side that faces the eye */
-                float away = nx * (px - ex) + ny * (py - ey) + nz * (pz - ez);
-                k = away > 0.0f ? -k : k;
-                k = k > 0.0f ? k : 0.0f; /* also turns NaN (light on the point) into 0 */
-                k = k < 1.0f ? k : 1.0f; /* float error in huge scenes */
+                float k = torus_lambert(&T[0], tct[q], tst[q], tcp[q], tsp[q]);
                 kk[q] = hit[q] ? k : 0.0f;
                 d2[q] = hit[q] ? sqrtf(d2[q]) : inf;
             }

@@ -14,6 +14,16 @@
  *   - analytic, march: pixels; a unit is one pixel column (u) / row (v).
  * Exception: paper with policy center or first is order-dependent by nature
  * (paper 3.1); it is only deterministic when rendered as one tile.
+ *
+ * A scene of several objects (scene.h; gsdf.c) has the domains of its tori
+ * side by side along u, torus 0 first, each torus's own method domain, and
+ * then, if it has spheres or planes, a width x height section of pixels
+ * (columns along u, rows along v) where every sphere and plane is
+ * intersected per pixel.  nv is the largest section's; a section's units
+ * past its own nv are empty.  Each unit still yields the same samples
+ * whatever the tiling, and entries carry their object's index (zbuf.h),
+ * so the min-merged image is again tiling-independent.  A single-torus
+ * scene's domain is its method's, as before.
  */
 #ifndef BT_RENDER_H
 #define BT_RENDER_H
@@ -98,6 +108,13 @@ const bt_frame *bt_renderer_frame(bt_renderer *rd, const bt_scene *s, const bt_l
 
 /* Milliseconds on the monotonic clock. */
 double bt_now_ms(void);
+
+/* One torus view's method (v->s.method), whatever the scene holds. */
+void bt_method_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
+int bt_method_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
+/* The domain of a scene of several objects, and one tile of it (gsdf.c). */
+void bt_multi_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
+int bt_multi_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
 
 /* Per-method entry points, dispatched by bt_domain / bt_render_tile. */
 void bt_backtrace_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);

@@ -59,6 +59,83 @@ static int check_vec(const char *name, bt_vec3 v, int nonzero, char *err)
     return 0;
 }
 
+/* Field name with the object's prefix: "R" for the first torus, "torus[3].R"
+ * for the others, "sphere[0].radius"... */
+static const char *fname(char *buf, const char *pre, const char *field)
+{
+    if (!pre[0])
+        return field;
+    snprintf(buf, 64, "%s.%s", pre, field);
+    return buf;
+}
+
+static int check_radius(const char *name, double v, char *err)
+{
+    if (!isfinite(v) || !(v > 0.0))
+        return fail(err, "%s: must be a finite number > 0, got %g", name, v);
+    if (v > BT_MAX_COORD)
+        return fail(err, "%s: radii above %g are not supported", name, BT_MAX_COORD);
+    if (v < BT_MIN_RADIUS)
+        return fail(err, "%s: radii below %g are not supported", name, BT_MIN_RADIUS);
+    return 0;
+}
+
+/* pre: "" for the first torus (its historic short names), else "torus[k]". */
+static int check_torus(const bt_torus *t, const char *pre, char *err)
+{
+    char b[64];
+    if (check_vec(fname(b, pre, "center"), t->center, 0, err) ||
+        check_vec(fname(b, pre, "axis"), t->axis, 1, err))
+        return -1;
+    if (!isfinite(t->R) || !(t->R > 0.0))
+        return fail(err, "%s: the major radius must be a finite number > 0, got %g",
+                    fname(b, pre, "R"), t->R);
+    if (!isfinite(t->r) || !(t->r > 0.0))
+        return fail(err, "%s: the minor radius must be a finite number > 0, got %g",
+                    fname(b, pre, "r"), t->r);
+    if (check_radius(fname(b, pre, "R"), t->R, err) || check_radius(fname(b, pre, "r"), t->r, err))
+        return -1;
+    if (t->r < BT_MIN_RADIUS_RATIO * t->R || t->R < BT_MIN_RADIUS_RATIO * t->r)
+        return fail(err, "%s: R / r must lie within [%g, %g]", fname(b, pre, "r"),
+                    BT_MIN_RADIUS_RATIO, 1.0 / BT_MIN_RADIUS_RATIO);
+    return 0;
+}
+
+int bt_scene_check_counts(uint32_t ntori, uint32_t nspheres, uint32_t nplanes,
+                          char err[BT_ERR_LEN])
+{
+    if (ntori < 1 || ntori > BT_MAX_TORI)
+        return fail(err, "tori: a scene holds 1..%d tori, got %u", BT_MAX_TORI, ntori);
+    if (nspheres > BT_MAX_PRIMS || nplanes > BT_MAX_PRIMS ||
+        nspheres + nplanes > BT_MAX_PRIMS)
+        return fail(err, "spheres: a scene holds at most %d spheres and planes together, got "
+                    "%u spheres and %u planes", BT_MAX_PRIMS, nspheres, nplanes);
+    return 0;
+}
+
+static int check_objects(const bt_scene *s, char *err)
+{
+    char pre[32], b[64];
+    for (uint32_t k = 1; k < bt_scene_ntori(s); k++) {
+        snprintf(pre, sizeof pre, "torus[%u]", k);
+        if (check_torus(&s->tori[k], pre, err))
+            return -1;
+    }
+    for (uint32_t k = 0; k < s->nspheres; k++) {
+        snprintf(pre, sizeof pre, "sphere[%u]", k);
+        if (check_vec(fname(b, pre, "center"), s->spheres[k].center, 0, err) ||
+            check_radius(fname(b, pre, "radius"), s->spheres[k].radius, err))
+            return -1;
+    }
+    for (uint32_t k = 0; k < s->nplanes; k++) {
+        snprintf(pre, sizeof pre, "plane[%u]", k);
+        if (check_vec(fname(b, pre, "point"), s->planes[k].point, 0, err) ||
+            check_vec(fname(b, pre, "normal"), s->planes[k].normal, 1, err))
+            return -1;
+    }
+    return 0;
+}
+
 int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_LEN])
 {
     bt_limits dl;
@@ -67,11 +144,13 @@ int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_L
         lim = &dl;
     }
     const bt_camera *c = &s->cam;
-    const bt_torus *t = &s->torus;
 
+    if (bt_scene_check_counts(s->more_tori < BT_MAX_TORI ? bt_scene_ntori(s) : BT_MAX_TORI + 1,
+                              s->nspheres, s->nplanes, err))
+        return -1;
     if (check_vec("eye", c->eye, 0, err) || check_vec("target", c->target, 0, err) ||
-        check_vec("up", c->up, 1, err) || check_vec("center", t->center, 0, err) ||
-        check_vec("axis", t->axis, 1, err) || check_vec("light", s->light, 0, err))
+        check_vec("up", c->up, 1, err) || check_torus(&s->torus, "", err) ||
+        check_vec("light", s->light, 0, err))
         return -1;
 
     bt_vec3 view = v3_sub(c->target, c->eye);
@@ -88,21 +167,8 @@ int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_L
     if (c->fov_deg < BT_MIN_FOV || c->fov_deg > 180.0 - BT_MIN_FOV)
         return fail(err, "fov: must lie within [%g, %g] degrees, got %g", BT_MIN_FOV,
                     180.0 - BT_MIN_FOV, c->fov_deg);
-    if (!isfinite(t->R) || !(t->R > 0.0))
-        return fail(err, "R: the major radius must be a finite number > 0, got %g", t->R);
-    if (!isfinite(t->r) || !(t->r > 0.0))
-        return fail(err, "r: the minor radius must be a finite number > 0, got %g", t->r);
-    if (t->R > BT_MAX_COORD)
-        return fail(err, "R: radii above %g are not supported", BT_MAX_COORD);
-    if (t->r > BT_MAX_COORD)
-        return fail(err, "r: radii above %g are not supported", BT_MAX_COORD);
-    if (t->R < BT_MIN_RADIUS)
-        return fail(err, "R: radii below %g are not supported", BT_MIN_RADIUS);
-    if (t->r < BT_MIN_RADIUS)
-        return fail(err, "r: radii below %g are not supported", BT_MIN_RADIUS);
-    if (t->r < BT_MIN_RADIUS_RATIO * t->R || t->R < BT_MIN_RADIUS_RATIO * t->r)
-        return fail(err, "r: R / r must lie within [%g, %g]", BT_MIN_RADIUS_RATIO,
-                    1.0 / BT_MIN_RADIUS_RATIO);
+    if (check_objects(s, err))
+        return -1;
 
     if (c->width == 0 || c->width > lim->max_width)
         return fail(err, "width: must be in 1..%u, got %u", lim->max_width, c->width);

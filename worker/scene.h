@@ -56,13 +56,51 @@ typedef struct bt_torus {
     uint8_t color[3]; /* RGB8 */
 } bt_torus;
 
+/* Sphere and plane: the per-pixel objects (their GSDF is closed-form, paper
+ * 1.1).  A plane is the points p with (p - point) . normal = 0; both sides
+ * are shaded, like the tori's. */
+typedef struct bt_sphere {
+    bt_vec3 center;
+    double radius;
+    uint8_t color[3];
+} bt_sphere;
+
+typedef struct bt_plane {
+    bt_vec3 point;
+    bt_vec3 normal;
+    uint8_t color[3];
+} bt_plane;
+
+/* Scene object counts.  Every scene has at least one torus (torus, which is
+ * tori[0], the one the Modbus map addresses); more_tori more follow it.
+ * Spheres and planes share one budget of BT_MAX_PRIMS: together with the
+ * tori that is 32 objects, the 5-bit object index of a depth-buffer entry
+ * (zbuf.h). */
+#define BT_MAX_TORI 16
+#define BT_MAX_PRIMS 16
+
 typedef struct bt_scene {
     bt_camera cam;
-    bt_torus torus;
+    union {
+        bt_torus torus;              /* the first torus */
+        bt_torus tori[BT_MAX_TORI];  /* tori[0] is torus */
+    };
     bt_vec3 light;    /* point light position; Lambert shading, no ambient */
-    bt_method method;
+    bt_method method; /* renders the tori; spheres and planes are per pixel */
     bt_policy policy;
+    /* Zero in a zeroed scene: one torus and nothing else, as before. */
+    uint32_t more_tori;  /* tori[1 .. more_tori] are in use too */
+    uint32_t nspheres, nplanes;
+    bt_sphere spheres[BT_MAX_PRIMS];
+    bt_plane planes[BT_MAX_PRIMS];
 } bt_scene;
+
+static inline uint32_t bt_scene_ntori(const bt_scene *s) { return 1 + s->more_tori; }
+/* One torus and nothing else: the fast path everywhere. */
+static inline int bt_scene_single(const bt_scene *s)
+{
+    return s->more_tori == 0 && s->nspheres == 0 && s->nplanes == 0;
+}
 
 /* Caps on image size; a server sets its own from --max-pixels. */
 typedef struct bt_limits {
@@ -90,12 +128,21 @@ void bt_limits_default(bt_limits *l);
 
 /* Checks every field (finite, in range, the up vector not parallel to the
  * view, the size within lim); on failure names the field in err ("fov: ...")
- * and returns -1.  lim may be NULL for the defaults. */
+ * and returns -1.  lim may be NULL for the defaults.  The object counts are
+ * checked first (more_tori < BT_MAX_TORI, nspheres + nplanes <= BT_MAX_PRIMS),
+ * then each object; a field of any torus but the first, or of a sphere or a
+ * plane, is named with its index: "torus[3].r: ...", "sphere[0].radius: ...".
+ * The first torus keeps its short names ("R: ...", "center: ..."). */
 int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_LEN]);
 
 /* Orthonormal b1, b2, b3 for the torus (b3 = normalised axis).  Deterministic:
  * the same axis always gives the same basis. */
 void bt_torus_basis(const bt_torus *t, bt_vec3 *b1, bt_vec3 *b2, bt_vec3 *b3);
+
+/* Checks the object counts only (what a decoder must know before it
+ * allocates or reads the objects).  0, or -1 with err naming the count. */
+int bt_scene_check_counts(uint32_t ntori, uint32_t nspheres, uint32_t nplanes,
+                          char err[BT_ERR_LEN]);
 
 const char *bt_method_name(bt_method m);
 const char *bt_policy_name(bt_policy p);

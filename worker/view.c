@@ -18,12 +18,21 @@ int bt_view_init(bt_view *v, const bt_scene *s, const bt_limits *lim, char err[B
     v->cx = 0.5 * (double)v->width;
     v->cy = 0.5 * (double)v->height;
     v->focal = v->cy / tan(0.5 * s->cam.fov_deg * M_PI / 180.0);
-    bt_torus_basis(&s->torus, &v->b1, &v->b2, &v->b3);
-    v->c = s->torus.center;
-    v->R = s->torus.R;
-    v->r = s->torus.r;
-    v->inside = bt_torus_sdf(v, v->eye) < 0.0;
+    bt_view_torus(v, 0, v);
     return 0;
+}
+
+void bt_view_torus(const bt_view *v, uint32_t k, bt_view *out)
+{
+    if (out != v)
+        *out = *v;
+    const bt_torus *t = &v->s.tori[k];
+    bt_torus_basis(t, &out->b1, &out->b2, &out->b3);
+    out->c = t->center;
+    out->R = t->R;
+    out->r = t->r;
+    out->inside = bt_torus_sdf(out, out->eye) < 0.0;
+    out->zobj = bt_obj_bits(k);
 }
 
 double bt_torus_sdf(const bt_view *v, bt_vec3 p)

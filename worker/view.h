@@ -26,10 +26,15 @@ typedef struct bt_view {
     double R, r;
     int inside;                /* the eye is inside the solid torus: the visible
                                   side of the surface faces away from the eye */
+    uint32_t zobj;             /* bt_obj_bits of the torus above (0: the first) */
 } bt_view;
 
 /* Validates s against lim (NULL: defaults) and derives the view. */
 int bt_view_init(bt_view *v, const bt_scene *s, const bt_limits *lim, char err[BT_ERR_LEN]);
+
+/* *out = v with the torus fields (b1..b3, c, R, r, inside, zobj) of torus k
+ * of the scene (k < bt_scene_ntori): what a method renders torus k from. */
+void bt_view_torus(const bt_view *v, uint32_t k, bt_view *out);
 
 /* Unit direction of the ray through the centre of pixel (i, j). */
 static inline bt_vec3 bt_view_ray(const bt_view *v, uint32_t i, uint32_t j)

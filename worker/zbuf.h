@@ -5,10 +5,19 @@
  *                   eye to the sample, paper 3.1) as its IEEE bit pattern.
  *                   Squares are positive, so the bit patterns order like the
  *                   depths, and the hot loop needs no square root;
- *     low 32 bits:  where on the torus the sample is: its parameters
- *                   (theta, phi) quantised to 16 bits each (bt_param_bits),
- *                   theta in the high half.  Shading derives the point and
- *                   the normal from them (paper 2.1) with two table look-ups.
+ *     low 32 bits:  which object and where on it: the object's index in
+ *                   the top 5 bits (tori 0..15, then the spheres, then the
+ *                   planes, scene.h), and for a torus its parameters
+ *                   (theta, phi) quantised to 14 and 13 bits (bt_param_bits).
+ *                   Shading derives the point and the normal from them
+ *                   (paper 2.1) with table look-ups; a sphere or plane entry
+ *                   has zero parameter bits, and shading rebuilds its point
+ *                   from the pixel's ray and the depth.
+ * Why 14 + 13: 5 bits had to come from somewhere, and the depth bits order
+ * the samples.  A step of 2 pi / 8192 in phi moves the normal by 4e-4 rad at
+ * most from the rounding, which changes a Lambert factor by < 4e-4, a tenth
+ * of one 8-bit level; theta keeps the extra bit because it sweeps the longer
+ * circle (R >= r usually) and so moves the point more.
  * "Keep the nearest" is then a single unsigned min, and equal depths are
  * broken by the parameter bits: the result is the same whatever order
  * samples, tiles or workers arrive in.  BT_Z_EMPTY marks a pixel no sample
@@ -96,18 +105,34 @@ static inline void bt_z_put(uint64_t *slot, uint64_t z)
         *slot = z;
 }
 
-/* Quantised angles: 2*pi maps to 65536 steps (about 1e-4 rad each). */
-#define BT_PARAM_STEPS 65536u
-#define BT_PARAM_SCALE (65536.0 / (2.0 * M_PI))
-static inline uint32_t bt_param_q(double angle)
+/* Quantised angles: 2*pi maps to BT_THETA_STEPS (theta) or BT_PHI_STEPS
+ * (phi) steps.  The entry's low 32 bits: obj << 27 | theta << 13 | phi. */
+#define BT_OBJ_SHIFT 27
+#define BT_THETA_SHIFT 13
+#define BT_THETA_STEPS 16384u
+#define BT_PHI_STEPS 8192u
+#define BT_THETA_SCALE (16384.0 / (2.0 * M_PI))
+#define BT_PHI_SCALE (8192.0 / (2.0 * M_PI))
+/* angles may be negative or >= 2 pi: floor of the rounded step, wrapped */
+static inline uint32_t bt_param_theta(double theta)
 {
-    /* floor of the rounded step, wrapped; angles may be negative or >= 2 pi */
-    return (uint32_t)(int64_t)floor(angle * BT_PARAM_SCALE + 0.5) & 0xffffu;
+    return ((uint32_t)(int64_t)floor(theta * BT_THETA_SCALE + 0.5) & (BT_THETA_STEPS - 1u))
+           << BT_THETA_SHIFT;
+}
+static inline uint32_t bt_param_phi(double phi)
+{
+    return (uint32_t)(int64_t)floor(phi * BT_PHI_SCALE + 0.5) & (BT_PHI_STEPS - 1u);
 }
 static inline uint32_t bt_param_bits(double theta, double phi)
 {
-    return (bt_param_q(theta) << 16) | bt_param_q(phi);
+    return bt_param_theta(theta) | bt_param_phi(phi);
 }
+/* The object-index bits of object k (OR'd into the parameter bits), and
+ * the parts of an entry. */
+static inline uint32_t bt_obj_bits(uint32_t k) { return k << BT_OBJ_SHIFT; }
+static inline uint32_t bt_z_obj(uint64_t z) { return (uint32_t)z >> BT_OBJ_SHIFT; }
+static inline uint32_t bt_z_theta(uint64_t z) { return ((uint32_t)z >> BT_THETA_SHIFT) & (BT_THETA_STEPS - 1u); }
+static inline uint32_t bt_z_phi(uint64_t z) { return (uint32_t)z & (BT_PHI_STEPS - 1u); }
 
 /* Sets every pixel of the rectangle (clipped to the buffer) to BT_Z_EMPTY. */
 void bt_zbuf_clear(bt_zbuf *zb, bt_rect r);

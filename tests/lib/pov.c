@@ -30,20 +30,33 @@ static void put_vec(FILE *f, bt_vec3 a)
     fprintf(f, "<%.17g, %.17g, %.17g>", a.x, a.z, a.y);
 }
 
+/* The pigment and finish of object `obj` (its zbuf.h index), and the
+ * object's closing brace. */
+static void put_finish(FILE *f, bt_pov_mode mode, const uint8_t *color, uint32_t obj)
+{
+    if (mode == BT_POV_MASK || mode == BT_POV_IDS)
+        fprintf(f, "  pigment { color rgb %.17g }\n"
+                   "  finish { ambient 1 diffuse 0 emission 0 specular 0 phong 0 reflection 0 }\n",
+                mode == BT_POV_MASK ? 1.0 : BT_POV_ID_LEVEL * (obj + 1) / 255.0);
+    else
+        fprintf(f,
+                "  pigment { color rgb <%.17g, %.17g, %.17g> }\n"
+                "  finish { ambient 0 emission 0 diffuse 1 brilliance 1 specular 0 phong 0 "
+                "reflection 0 }\n",
+                color[0] / 255.0, color[1] / 255.0, color[2] / 255.0);
+    fprintf(f, "}\n");
+}
+
 void bt_pov_write_scene(const bt_scene *s, bt_pov_mode mode, FILE *f)
 {
     const bt_camera *c = &s->cam;
-    const bt_torus *t = &s->torus;
     double aspect = (double)c->width / (double)c->height;
     /* POV's angle is the horizontal field of view; ours is vertical */
     double hfov = 2.0 * atan(tan(0.5 * c->fov_deg * M_PI / 180.0) * aspect) * 180.0 / M_PI;
-    bt_vec3 b1, b2, b3;
-    bt_torus_basis(t, &b1, &b2, &b3);
-
     fprintf(f, "#version 3.7;\n");
     /* ambient_light only matters to the mask, whose finish is pure ambient */
     fprintf(f, "global_settings { assumed_gamma 1.0 ambient_light rgb %d }\n",
-            mode == BT_POV_MASK ? 1 : 0);
+            mode != BT_POV_SHADED ? 1 : 0);
     fprintf(f, "background { color rgb 0 }\n");
     /* POV's primary ray for pixel (i, j) is direction + x0 right + y0 up with
      * x0 = (i + 0.5) / width - 0.5 and y0 = 0.5 - (j + 0.5) / height.  With
@@ -66,28 +79,39 @@ void bt_pov_write_scene(const bt_scene *s, bt_pov_mode mode, FILE *f)
     put_vec(f, s->light);
     fprintf(f, " color rgb 1 shadowless }\n");
 
-    /* POV's torus lies in its XZ plane around the Y axis.  Its local X, Y, Z go
-     * to our b1, b3, b2 (then through the axis swap); the rows of a POV matrix
-     * are the images of X, Y, Z and the translation.  sturm: POV isolates
-     * the roots with Sturm sequences instead of its closed-form solver, so the
-     * reference does not lean on the closed form's precision (on the test
-     * scenes both gave the same masks). */
-    fprintf(f, "torus {\n  %.17g, %.17g\n  sturm\n  matrix <", t->R, t->r);
-    bt_vec3 rows[4] = {b1, b3, b2, t->center};
-    for (int k = 0; k < 4; k++)
-        fprintf(f, "%s%.17g, %.17g, %.17g", k ? ",\n          " : "", rows[k].x, rows[k].z,
-                rows[k].y);
-    fprintf(f, ">\n");
-    if (mode == BT_POV_MASK)
-        fprintf(f, "  pigment { color rgb 1 }\n"
-                   "  finish { ambient 1 diffuse 0 emission 0 specular 0 phong 0 reflection 0 }\n");
-    else
-        fprintf(f,
-                "  pigment { color rgb <%.17g, %.17g, %.17g> }\n"
-                "  finish { ambient 0 emission 0 diffuse 1 brilliance 1 specular 0 phong 0 "
-                "reflection 0 }\n",
-                t->color[0] / 255.0, t->color[1] / 255.0, t->color[2] / 255.0);
-    fprintf(f, "}\n");
+    for (uint32_t k = 0; k < bt_scene_ntori(s); k++) {
+        const bt_torus *t = &s->tori[k];
+        bt_vec3 b1, b2, b3;
+        bt_torus_basis(t, &b1, &b2, &b3);
+        /* POV's torus lies in its XZ plane around the Y axis.  Its local X, Y, Z go
+         * to our b1, b3, b2 (then through the axis swap); the rows of a POV matrix
+         * are the images of X, Y, Z and the translation.  sturm: POV isolates
+         * the roots with Sturm sequences instead of its closed-form solver, so the
+         * reference does not lean on the closed form's precision (on the test
+         * scenes both gave the same masks). */
+        fprintf(f, "torus {\n  %.17g, %.17g\n  sturm\n  matrix <", t->R, t->r);
+        bt_vec3 rows[4] = {b1, b3, b2, t->center};
+        for (int q = 0; q < 4; q++)
+            fprintf(f, "%s%.17g, %.17g, %.17g", q ? ",\n          " : "", rows[q].x, rows[q].z,
+                    rows[q].y);
+        fprintf(f, ">\n");
+        put_finish(f, mode, t->color, k);
+    }
+    for (uint32_t k = 0; k < s->nspheres; k++) {
+        fprintf(f, "sphere {\n  ");
+        put_vec(f, s->spheres[k].center);
+        fprintf(f, ", %.17g\n", s->spheres[k].radius);
+        put_finish(f, mode, s->spheres[k].color, BT_MAX_TORI + k);
+    }
+    for (uint32_t k = 0; k < s->nplanes; k++) {
+        /* POV: plane { normal, d } is the points with p . normal = d */
+        const bt_plane *pl = &s->planes[k];
+        bt_vec3 n = v3_norm(pl->normal);
+        fprintf(f, "plane {\n  ");
+        put_vec(f, n);
+        fprintf(f, ", %.17g\n", v3_dot(n, pl->point));
+        put_finish(f, mode, pl->color, BT_MAX_TORI + s->nspheres + k);
+    }
 }
 
 int bt_pov_available(void)

@@ -1,7 +1,7 @@
 /* pov.h - render a bt_scene with POV-Ray 3.7, as an independent reference.
  *
- * The scene is written as POV-Ray source with the same camera rays, torus,
- * light and Lambert finish as bt_shade, `povray` is run on it in a private
+ * The scene is written as POV-Ray source with the same camera rays, objects
+ * (every torus, sphere and plane), light and Lambert finish as bt_shade, `povray` is run on it in a private
  * temporary directory, and its PPM output (+FP) is read back.  Plain C, no
  * image library: tests must not depend on OpenImageIO.
  *
@@ -25,8 +25,18 @@ typedef struct bt_image {
 
 typedef enum bt_pov_mode {
     BT_POV_SHADED = 0, /* Lambert: colour * max(0, cos), no ambient, black background */
-    BT_POV_MASK = 1,   /* flat white where the torus is hit, black elsewhere */
+    BT_POV_MASK = 1,   /* flat white where an object is hit, black elsewhere */
+    BT_POV_IDS = 2,    /* flat grey BT_POV_ID_LEVEL * (obj + 1) for object obj, its
+                          zbuf.h index (tori, then spheres, then planes) */
 } bt_pov_mode;
+#define BT_POV_ID_LEVEL 7
+
+/* The zbuf.h object index an IDS pixel shows, or -1 for background. */
+static inline int bt_pov_id(const uint8_t *px)
+{
+    int g = px[0];
+    return g == 0 ? -1 : (g + BT_POV_ID_LEVEL / 2) / BT_POV_ID_LEVEL - 1;
+}
 
 /* 1 when a `povray` binary is on PATH. */
 int bt_pov_available(void);

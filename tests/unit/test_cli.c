@@ -261,6 +261,7 @@ Test(cli, flags_that_do_not_go_together_exit_2)
 Test(cli, help_exits_0_and_documents_every_flag)
 {
     static const char *const flags[] = {
+        "--scene",  "--sphere", "--plane", "docs/SCENE.md",
         "--size",   "--eye",   "--target", "--up",   "--fov",     "--torus",  "--center",
         "--axis",   "--light", "--color",  "--method", "--policy", "-o",      "--repeat",
         "--stats",  "--host",  "--timeout", "--depth", "--current", "--watch", "--help",
@@ -401,4 +402,64 @@ Test(cli, unreachable_server_exits_1_with_a_message)
     btclient(&r, "--host", "127.0.0.1:1", "--timeout", "2000", "ping", NULL);
     cr_expect_eq(r.status, 1, "exit %d:\n%s", r.status, r.out);
     cr_expect_not_null(strstr(r.out, "127.0.0.1:1"), "%s", r.out);
+}
+
+/* ---- scenes of several objects ---------------------------------------------- */
+
+Test(cli, scene_file_renders)
+{
+    static run_result r;
+    char path[4096];
+    cr_assert_not_null(realpath("docs/chain.scene", path), "run from the repository root");
+    const char *out = in_work("chain.png");
+    btclient(&r, "--scene", path, "--size", "96x60", "-o", out, NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    int w = 0, h = 0;
+    char ch[256];
+    image_info(out, &w, &h, ch, sizeof ch);
+    cr_expect(w == 96 && h == 60, "%dx%d", w, h);
+}
+
+Test(cli, scene_file_errors_name_the_line)
+{
+    const char *bad = in_work("bad.scene");
+    FILE *f = fopen(bad, "w");
+    cr_assert_not_null(f);
+    fputs("# ok\ntorus 1,0.4\n  sphere 1,2,3 color 1,2,3\n", f);
+    fclose(f);
+    expect_usage("bad.scene:3: sphere: expected X,Y,Z,RADIUS", "--scene", bad);
+    expect_usage("cannot open", "--scene", in_work("missing.scene"));
+    expect_usage("--scene: must come before the other scene flags", "--size", "8x8", "--scene",
+                 bad);
+}
+
+Test(cli, object_flags)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "48x32", "--torus", "3,0.5", "--torus",
+             "1,0.3", "--center", "3,0,0", "--axis", "0,1,0", "--color", "10,20,30", "--sphere",
+             "0,0,2,0.5", "--color", "255,0,0", "--plane", "0,0,-1,0,0,1", "-o",
+             in_work("objs.png"), NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    expect_usage("--sphere: expected X,Y,Z,RADIUS", "--sphere", "1,2,3");
+    expect_usage("--plane: expected X,Y,Z,NX,NY,NZ", "--plane", "1,2,3,4");
+    expect_usage("(--sphere): sphere[0].radius", "--sphere", "1,2,3,-1");
+}
+
+Test(cli, seventeen_tori_refused)
+{
+    const char *argv[40];
+    int n = 0;
+    for (int k = 0; k < 17; k++) {
+        argv[n++] = "--torus";
+        argv[n++] = "1,0.2";
+    }
+    static run_result r;
+    btclient(&r, argv[0], argv[1], argv[2], argv[3], argv[4], argv[5], argv[6], argv[7], argv[8],
+             argv[9], argv[10], argv[11], argv[12], argv[13], argv[14], argv[15], argv[16],
+             argv[17], argv[18], argv[19], argv[20], argv[21], argv[22], argv[23], argv[24],
+             argv[25], argv[26], argv[27], argv[28], argv[29], argv[30], argv[31], argv[32],
+             argv[33], NULL);
+    cr_expect_eq(r.status, 2, "exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "--torus: torus: a scene holds at most 16 tori"), "%s", r.out);
 }

@@ -76,8 +76,8 @@ static uint64_t covered(const bt_zbuf *zb)
 /* The surface point a buffer entry names, from its (theta, phi) bits. */
 static bt_vec3 entry_point(const bt_view *v, uint64_t z)
 {
-    double theta = (double)((uint32_t)(z >> 16) & 0xffffu) / BT_PARAM_SCALE;
-    double phi = (double)((uint32_t)z & 0xffffu) / BT_PARAM_SCALE;
+    double theta = (double)bt_z_theta(z) / BT_THETA_SCALE;
+    double phi = (double)bt_z_phi(z) / BT_PHI_SCALE;
     bt_vec3 u = v3_lin(v->b1, cos(theta), v->b2, sin(theta));
     return v3_add(v->c, v3_lin(u, v->R + v->r * cos(phi), v->b3, v->r * sin(phi)));
 }
@@ -99,21 +99,20 @@ static double centre_dist(const bt_view *v, uint64_t z, uint32_t i, uint32_t j)
 }
 
 /* How far (pixels) the angle quantisation can move that projection: near
- * the eye and at a wide field's edge, 1e-4 rad is more than a pixel. */
+ * the eye and at a wide field's edge, 4e-4 rad is more than a pixel. */
 static double quant_px(const bt_view *v, uint64_t z)
 {
     double sx, sy, worst = 0;
     project(v, entry_point(v, z), &sx, &sy);
-    uint64_t steps[4] = {1u << 16, (uint64_t)0xffffu << 16, 1, 0xffffu};
     for (int k = 0; k < 4; k++) {
-        /* a neighbouring quantised angle, wrapping within its 16 bits */
-        uint64_t t = (z >> 16) & 0xffffu, p = z & 0xffffu;
+        /* a neighbouring quantised angle, wrapping within its bits */
+        uint32_t t = bt_z_theta(z), p = bt_z_phi(z);
         if (k < 2)
-            t = (t + (steps[k] >> 16)) & 0xffffu;
+            t = (t + (k ? BT_THETA_STEPS - 1u : 1u)) & (BT_THETA_STEPS - 1u);
         else
-            p = (p + steps[k]) & 0xffffu;
+            p = (p + (k == 3 ? BT_PHI_STEPS - 1u : 1u)) & (BT_PHI_STEPS - 1u);
         double ax, ay;
-        project(v, entry_point(v, (t << 16) | p), &ax, &ay);
+        project(v, entry_point(v, (t << BT_THETA_SHIFT) | p), &ax, &ay);
         double d = hypot(ax - sx, ay - sy);
         worst = d > worst ? d : worst;
     }
@@ -303,7 +302,7 @@ Test(paper, policies_keep_what_they_say)
 
     /* The three runs see the same samples, so: the same pixels are filled;
      * depth's pick is nearest in depth; center's is nearest the pixel centre
-     * (to within the 1e-4 rad quantisation of the stored angles). */
+     * (to within the 4e-4 rad quantisation of the stored angles). */
     uint64_t n = 0, center_wins = 0, first_differs = 0;
     for (uint32_t j = 0; j < vd.height; j++)
         for (uint32_t i = 0; i < vd.width; i++) {
@@ -432,7 +431,7 @@ Test(paper, eye_close_to_the_tube_with_a_wide_fov)
             bt_vec3 d = v3_sub(entry_point(&v, z), v.eye);
             float dist = bt_z_depth(z);
             cr_assert(isfinite(dist) && dist > 0.0f);
-            /* 1e-3: the stored angles are quantised to 1e-4 rad */
+            /* 1e-3: the stored angles are quantised to 4e-4 rad */
             cr_assert_gt(v3_dot(d, v.fwd), -1e-3, "(%u, %u) holds a point behind the eye", i, j);
             cr_assert_lt(fabs(v3_len(d) - dist), 1e-3 * (1.0 + dist));
             cr_assert_lt(centre_dist(&v, z, i, j), 0.75 + quant_px(&v, z),

@@ -89,7 +89,7 @@ static bt_vec3 bits_point(const bt_torus *t, uint32_t bits)
 {
     bt_vec3 b1, b2, b3;
     bt_torus_basis(t, &b1, &b2, &b3);
-    double th = (double)(bits >> 16) / BT_PARAM_SCALE, ph = (double)(bits & 0xffffu) / BT_PARAM_SCALE;
+    double th = (double)bt_z_theta(bits) / BT_THETA_SCALE, ph = (double)bt_z_phi(bits) / BT_PHI_SCALE;
     bt_vec3 u = v3_lin(b1, cos(th), b2, sin(th));
     return v3_add(t->center, v3_lin(u, t->R + t->r * cos(ph), b3, t->r * sin(ph)));
 }

@@ -1,0 +1,150 @@
+/* gsdf.c - scenes of several objects (paper 1.1 and 3.1): the tori by the
+ * scene's method, spheres and planes by their closed-form intersection per
+ * pixel, all combined by per-pixel depth in the one buffer (zbuf.h carries
+ * each entry's object index).  The domain layout is in render.h. */
+#include "render.h"
+
+#include <stdio.h>
+#include <stdlib.h>
+
+/* One section of the domain: torus k's method domain, or (k == ntori) the
+ * pixels of the spheres and planes. */
+typedef struct section {
+    uint32_t off, nu, nv;
+} section;
+
+/* The sections in domain order; returns how many. */
+static uint32_t sections(const bt_view *v, section *sec)
+{
+    uint32_t n = 0, off = 0;
+    for (uint32_t k = 0; k < bt_scene_ntori(&v->s); k++) {
+        bt_view vk;
+        bt_view_torus(v, k, &vk);
+        bt_method_domain(&vk, &sec[n].nu, &sec[n].nv);
+        sec[n].off = off;
+        off += sec[n++].nu;
+    }
+    if (v->s.nspheres + v->s.nplanes > 0) {
+        sec[n] = (section){off, v->width, v->height};
+        n++;
+    }
+    return n;
+}
+
+void bt_multi_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
+{
+    section sec[BT_MAX_TORI + 1];
+    uint32_t n = sections(v, sec);
+    *nu = sec[n - 1].off + sec[n - 1].nu;
+    *nv = 0;
+    for (uint32_t k = 0; k < n; k++)
+        *nv = sec[k].nv > *nv ? sec[k].nv : *nv;
+}
+
+/* Nearest hit t > 0 of the ray eye + t d (d unit) with sphere k, or -1. */
+static double sphere_hit(const bt_sphere *sp, bt_vec3 eye, bt_vec3 d)
+{
+    bt_vec3 oc = v3_sub(eye, sp->center);
+    double b = v3_dot(d, oc), c = v3_dot(oc, oc) - sp->radius * sp->radius;
+    double disc = b * b - c;
+    if (!(disc >= 0.0))
+        return -1.0;
+    /* the root of larger magnitude first, the other from the product c */
+    double q = b > 0.0 ? -b - sqrt(disc) : -b + sqrt(disc);
+    double t1 = q, t2 = q != 0.0 ? c / q : 0.0;
+    double lo = fmin(t1, t2), hi = fmax(t1, t2);
+    return lo > 0.0 ? lo : hi > 0.0 ? hi : -1.0; /* the far side from inside */
+}
+
+static double plane_hit(const bt_plane *pl, bt_vec3 eye, bt_vec3 d)
+{
+    double den = v3_dot(pl->normal, d);
+    if (den == 0.0)
+        return -1.0;
+    double t = v3_dot(pl->normal, v3_sub(pl->point, eye)) / den;
+    return t > 0.0 ? t : -1.0;
+}
+
+/* Depths beyond this square to +inf in float: such a hit is not kept. */
+#define MAX_DEPTH 1e18
+
+/* Pixels [u0, u1) x [v0, v1) of the sphere-and-plane section. */
+static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st)
+{
+    const bt_scene *s = &v->s;
+    bt_rect bb = bt_rect_empty();
+    uint64_t hits = 0;
+    for (uint32_t j = t->v0; j < t->v1; j++) {
+        uint64_t *row = zb->px + (size_t)j * v->width;
+        for (uint32_t i = t->u0; i < t->u1; i++) {
+            bt_vec3 d = bt_view_ray(v, i, j);
+            uint64_t best = BT_Z_EMPTY;
+            for (uint32_t k = 0; k < s->nspheres + s->nplanes; k++) {
+                double th = k < s->nspheres ? sphere_hit(&s->spheres[k], v->eye, d)
+                                            : plane_hit(&s->planes[k - s->nspheres], v->eye, d);
+                if (th > 0.0 && th < MAX_DEPTH) {
+                    uint64_t z = bt_z_pack((float)th, bt_obj_bits(BT_MAX_TORI + k));
+                    best = z < best ? z : best;
+                }
+            }
+            if (best == BT_Z_EMPTY)
+                continue;
+            bt_z_put(&row[i], best);
+            hits++;
+            bt_rect_add(&bb, (int32_t)i, (int32_t)j);
+        }
+    }
+    st->samples += (uint64_t)(t->u1 - t->u0) * (t->v1 - t->v0);
+    st->written += hits;
+    st->bbox = bt_rect_union(st->bbox, bb);
+}
+
+/* paper with an order-dependent policy fills only the pixels its buffer
+ * does not hold yet (paper.c): across objects depth must decide, so each
+ * torus gets a buffer of its own, min-merged afterwards. */
+static int paper_own_buffer(const bt_view *vk, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
+                            char *err)
+{
+    bt_zbuf own = {malloc((size_t)zb->width * zb->height * sizeof(uint64_t)), zb->width,
+                   zb->height};
+    if (!own.px) {
+        if (err)
+            snprintf(err, BT_ERR_LEN, "out of memory for a %ux%u torus buffer", zb->width,
+                     zb->height);
+        return -1;
+    }
+    bt_zbuf_clear(&own, bt_zbuf_full(&own));
+    bt_stats mine;
+    bt_stats_init(&mine);
+    int rc = bt_method_tile(vk, t, &own, &mine, err);
+    bt_zbuf_merge(zb, &own, mine.bbox);
+    free(own.px);
+    bt_stats_add(st, &mine);
+    return rc;
+}
+
+int bt_multi_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
+{
+    section sec[BT_MAX_TORI + 1];
+    uint32_t n = sections(v, sec), ntori = bt_scene_ntori(&v->s);
+    for (uint32_t k = 0; k < n; k++) {
+        uint32_t a = t->u0 > sec[k].off ? t->u0 : sec[k].off;
+        uint32_t b = t->u1 < sec[k].off + sec[k].nu ? t->u1 : sec[k].off + sec[k].nu;
+        uint32_t v1 = t->v1 < sec[k].nv ? t->v1 : sec[k].nv;
+        if (a >= b || t->v0 >= v1)
+            continue;
+        bt_tile sub = {a - sec[k].off, b - sec[k].off, t->v0, v1};
+        if (k == ntori) {
+            prims_tile(v, &sub, zb, st);
+            continue;
+        }
+        bt_view vk;
+        bt_view_torus(v, k, &vk);
+        int rc = v->s.method == BT_METHOD_PAPER && v->s.policy != BT_POLICY_DEPTH
+                     ? paper_own_buffer(&vk, &sub, zb, st, err)
+                     : bt_method_tile(&vk, &sub, zb, st, err);
+        if (rc != 0)
+            return rc;
+    }
+    return 0;
+}
