@@ -151,17 +151,17 @@ uint32_t bt_msg_max_payload(uint8_t type)
     switch (type) {
     case BT_MSG_HELLO: return BT_HELLO_FIXED_SIZE + BT_MAX_TOKEN;
     case BT_MSG_PING: return 0;
-    case BT_MSG_RENDER: return 4 + BT_SCENE_WIRE_SIZE;
+    case BT_MSG_RENDER: return 4 + BT_SCENE_WIRE_MAX;
     case BT_MSG_RENDER_CURRENT: return 4;
     case BT_MSG_GET_SCENE: return 0;
-    case BT_MSG_SET_SCENE: return BT_SCENE_WIRE_SIZE;
+    case BT_MSG_SET_SCENE: return BT_SCENE_WIRE_MAX;
     case BT_MSG_WAIT_SCENE: return 8;
     case BT_MSG_GET_LAST_FRAME: return 4;
     case BT_MSG_STATS: return 0;
     case BT_MSG_HELLO_OK: return BT_HELLO_OK_SIZE;
     case BT_MSG_PONG: return 0;
     case BT_MSG_FRAME: return BT_MAX_PAYLOAD;
-    case BT_MSG_SCENE: return 4 + BT_SCENE_WIRE_SIZE;
+    case BT_MSG_SCENE: return 4 + BT_SCENE_WIRE_MAX;
     case BT_MSG_STATS_REPLY: return STATS_REPLY_MAX;
     case BT_MSG_ERROR: return BT_ERROR_FIXED_SIZE + BT_MAX_ERROR_MSG;
     default: return BT_MAX_REQUEST;
@@ -373,6 +373,108 @@ int bt_scene_get(const uint8_t in[BT_SCENE_WIRE_SIZE], bt_scene *s, char err[BT_
     return 0;
 }
 
+static void put_rgb(uint8_t *p, const uint8_t c[3])
+{
+    p[0] = c[0];
+    p[1] = c[1];
+    p[2] = c[2];
+    p[3] = 0; /* reserved */
+}
+
+static int get_rgb(const uint8_t *p, uint8_t c[3], const char *what, uint32_t k, char *err)
+{
+    if (p[3])
+        return fail(err, "scene %s[%u] reserved byte is not zero", what, k);
+    memcpy(c, p, 3);
+    return 0;
+}
+
+size_t bt_scene_wire_size(const bt_scene *s)
+{
+    return BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE + s->more_tori * BT_TORUS_WIRE_SIZE +
+           s->nspheres * BT_SPHERE_WIRE_SIZE + s->nplanes * BT_PLANE_WIRE_SIZE;
+}
+
+void bt_scene_put_all(uint8_t *out, const bt_scene *s)
+{
+    bt_scene_put(out, s);
+    uint8_t *p = out + BT_SCENE_WIRE_SIZE;
+    p[0] = (uint8_t)s->more_tori;
+    p[1] = (uint8_t)s->nspheres;
+    p[2] = (uint8_t)s->nplanes;
+    p[3] = 0;
+    p += BT_OBJS_FIXED_SIZE;
+    for (uint32_t k = 1; k <= s->more_tori; k++, p += BT_TORUS_WIRE_SIZE) {
+        const bt_torus *t = &s->tori[k];
+        put_vec(p, t->center);
+        put_vec(p + 24, t->axis);
+        put_f64(p + 48, t->R);
+        put_f64(p + 56, t->r);
+        put_rgb(p + 64, t->color);
+    }
+    for (uint32_t k = 0; k < s->nspheres; k++, p += BT_SPHERE_WIRE_SIZE) {
+        put_vec(p, s->spheres[k].center);
+        put_f64(p + 24, s->spheres[k].radius);
+        put_rgb(p + 32, s->spheres[k].color);
+    }
+    for (uint32_t k = 0; k < s->nplanes; k++, p += BT_PLANE_WIRE_SIZE) {
+        put_vec(p, s->planes[k].point);
+        put_vec(p + 24, s->planes[k].normal);
+        put_rgb(p + 48, s->planes[k].color);
+    }
+}
+
+int bt_scene_get_all(const uint8_t *in, size_t len, bt_scene *s, char err[BT_ERR_LEN])
+{
+    if (len < BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE)
+        return fail(err, "scene is %zu bytes, at least %u needed", len,
+                    BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE);
+    const uint8_t *p = in + BT_SCENE_WIRE_SIZE;
+    /* the counts first: nothing is read or sized from them until they pass */
+    if (bt_scene_check_counts(1u + p[0], p[1], p[2], err) != 0)
+        return -1;
+    if (p[3])
+        return fail(err, "scene object list reserved byte is not zero");
+    if (bt_scene_get(in, s, err) != 0)
+        return -1;
+    s->more_tori = p[0];
+    s->nspheres = p[1];
+    s->nplanes = p[2];
+    size_t want = bt_scene_wire_size(s);
+    if (len != want)
+        return fail(err, "scene with %u tori, %u spheres and %u planes is %zu bytes, got %zu",
+                    bt_scene_ntori(s), s->nspheres, s->nplanes, want, len);
+    p += BT_OBJS_FIXED_SIZE;
+    for (uint32_t k = 1; k <= s->more_tori; k++, p += BT_TORUS_WIRE_SIZE) {
+        bt_torus *t = &s->tori[k];
+        t->center = get_vec(p);
+        t->axis = get_vec(p + 24);
+        t->R = get_f64(p + 48);
+        t->r = get_f64(p + 56);
+        if (get_rgb(p + 64, t->color, "torus", k, err) != 0)
+            return -1;
+    }
+    for (uint32_t k = 0; k < s->nspheres; k++, p += BT_SPHERE_WIRE_SIZE) {
+        s->spheres[k].center = get_vec(p);
+        s->spheres[k].radius = get_f64(p + 24);
+        if (get_rgb(p + 32, s->spheres[k].color, "sphere", k, err) != 0)
+            return -1;
+    }
+    for (uint32_t k = 0; k < s->nplanes; k++, p += BT_PLANE_WIRE_SIZE) {
+        s->planes[k].point = get_vec(p);
+        s->planes[k].normal = get_vec(p + 24);
+        if (get_rgb(p + 48, s->planes[k].color, "plane", k, err) != 0)
+            return -1;
+    }
+    return 0;
+}
+
+/* An encoder writes only counts a decoder accepts. */
+static int scene_counts(const bt_scene *s, char *err)
+{
+    return bt_scene_check_counts(1 + (uint64_t)s->more_tori, s->nspheres, s->nplanes, err);
+}
+
 static int want_size(const char *what, size_t len, size_t want, char *err)
 {
     if (len != want)
@@ -469,22 +571,24 @@ int bt_enc_render(bt_buf *b, uint32_t rid, uint32_t want, const bt_scene *s, cha
 {
     if (check_want(want, err) < 0)
         return -1;
-    uint8_t *p = begin(b, BT_MSG_RENDER, 0, rid, 4 + BT_SCENE_WIRE_SIZE, err);
+    if (scene_counts(s, err) < 0)
+        return -1;
+    uint8_t *p = begin(b, BT_MSG_RENDER, 0, rid, 4 + bt_scene_wire_size(s), err);
     if (!p)
         return -1;
     put_u32(p, want);
-    bt_scene_put(p + 4, s);
+    bt_scene_put_all(p + 4, s);
     return 0;
 }
 
 int bt_dec_render(const uint8_t *p, size_t len, uint32_t *want, bt_scene *s, char err[BT_ERR_LEN])
 {
-    if (want_size("RENDER", len, 4 + BT_SCENE_WIRE_SIZE, err) < 0)
-        return -1;
+    if (len < 4)
+        return fail(err, "RENDER payload is %zu bytes, too short for the want word", len);
     *want = get_u32(p);
     if (check_want(*want, err) < 0)
         return -1;
-    return bt_scene_get(p + 4, s, err);
+    return bt_scene_get_all(p + 4, len - 4, s, err);
 }
 
 int bt_enc_want(bt_buf *b, uint8_t type, uint32_t rid, uint32_t want, char err[BT_ERR_LEN])
@@ -510,18 +614,18 @@ int bt_dec_want(const uint8_t *p, size_t len, uint32_t *want, char err[BT_ERR_LE
 
 int bt_enc_set_scene(bt_buf *b, uint32_t rid, const bt_scene *s, char err[BT_ERR_LEN])
 {
-    uint8_t *p = begin(b, BT_MSG_SET_SCENE, 0, rid, BT_SCENE_WIRE_SIZE, err);
+    if (scene_counts(s, err) < 0)
+        return -1;
+    uint8_t *p = begin(b, BT_MSG_SET_SCENE, 0, rid, bt_scene_wire_size(s), err);
     if (!p)
         return -1;
-    bt_scene_put(p, s);
+    bt_scene_put_all(p, s);
     return 0;
 }
 
 int bt_dec_set_scene(const uint8_t *p, size_t len, bt_scene *s, char err[BT_ERR_LEN])
 {
-    if (want_size("SET_SCENE", len, BT_SCENE_WIRE_SIZE, err) < 0)
-        return -1;
-    return bt_scene_get(p, s, err);
+    return bt_scene_get_all(p, len, s, err);
 }
 
 int bt_enc_wait_scene(bt_buf *b, uint32_t rid, uint32_t known, uint32_t timeout_ms,
@@ -553,21 +657,23 @@ int bt_dec_wait_scene(const uint8_t *p, size_t len, uint32_t *known, uint32_t *t
 int bt_enc_scene_reply(bt_buf *b, uint32_t rid, uint32_t generation, const bt_scene *s,
                        char err[BT_ERR_LEN])
 {
-    uint8_t *p = begin(b, BT_MSG_SCENE, 0, rid, 4 + BT_SCENE_WIRE_SIZE, err);
+    if (scene_counts(s, err) < 0)
+        return -1;
+    uint8_t *p = begin(b, BT_MSG_SCENE, 0, rid, 4 + bt_scene_wire_size(s), err);
     if (!p)
         return -1;
     put_u32(p, generation);
-    bt_scene_put(p + 4, s);
+    bt_scene_put_all(p + 4, s);
     return 0;
 }
 
 int bt_dec_scene_reply(const uint8_t *p, size_t len, uint32_t *generation, bt_scene *s,
                        char err[BT_ERR_LEN])
 {
-    if (want_size("SCENE", len, 4 + BT_SCENE_WIRE_SIZE, err) < 0)
-        return -1;
+    if (len < 4)
+        return fail(err, "SCENE payload is %zu bytes, too short for the generation", len);
     *generation = get_u32(p);
-    return bt_scene_get(p + 4, s, err);
+    return bt_scene_get_all(p + 4, len - 4, s, err);
 }
 
 /* ---- FRAME ------------------------------------------------------------ */

@@ -31,8 +31,12 @@
 #define BT_PROTO_MAGIC 0x42545250u /* "BTRP" as the first four bytes of every message */
 /* The release of btserver and btclient, which both print with --version. */
 #define BT_VERSION "0.1.0"
-#define BT_PROTO_VERSION 1u        /* the version this codec speaks (header byte 4) */
-#define BT_PROTO_MIN_VERSION 1u    /* the oldest version this codec accepts */
+#define BT_PROTO_VERSION 2u        /* the version this codec speaks (header byte 4) */
+/* The oldest version this codec accepts.  Version 2 added the object list
+ * to every scene; a version 1 peer is refused with ERROR BAD_VERSION (whose
+ * layout is frozen, so it can read why) rather than shown a scene cut down
+ * to its first torus. */
+#define BT_PROTO_MIN_VERSION 2u
 #define BT_DEFAULT_PORT 7878       /* TCP port when "HOST" carries none */
 
 #define BT_HDR_SIZE 16u /* bytes of the fixed header on the wire */
@@ -50,7 +54,16 @@
 #define BT_WIRE_MAX_PIXELS (7680u * 4320u) /* FRAME width * height (8K UHD) */
 
 /* Fixed payload sizes (bytes). */
-#define BT_SCENE_WIRE_SIZE 184u      /* one encoded bt_scene */
+#define BT_SCENE_WIRE_SIZE 184u      /* a scene's fixed part: camera, first torus, light */
+/* The object list after it: counts, then the records (PROTOCOL.md). */
+#define BT_OBJS_FIXED_SIZE 4u        /* more_tori, nspheres, nplanes, reserved: u8 each */
+#define BT_TORUS_WIRE_SIZE 68u
+#define BT_SPHERE_WIRE_SIZE 36u
+#define BT_PLANE_WIRE_SIZE 52u
+/* The largest encoded scene: 15 more tori and 16 planes (2040 bytes). */
+#define BT_SCENE_WIRE_MAX                                                                          \
+    (BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE + (BT_MAX_TORI - 1u) * BT_TORUS_WIRE_SIZE +          \
+     BT_MAX_PRIMS * BT_PLANE_WIRE_SIZE)
 #define BT_STATS_WIRE_SIZE 64u       /* the statistics block of a FRAME */
 #define BT_FRAME_FIXED_SIZE 16u      /* FRAME width, height, planes, generation */
 #define BT_HELLO_FIXED_SIZE 4u       /* HELLO version, token length */
@@ -305,9 +318,18 @@ int bt_dec_stats_reply(const uint8_t *p, size_t len, bt_stat_kv *kv, uint32_t ca
 /* Invalid UTF-8 in the message is replaced by '?', so it prints safely. */
 int bt_dec_error(const uint8_t *p, size_t len, bt_error_msg *m, char err[BT_ERR_LEN]);
 
-/* The scene alone, BT_SCENE_WIRE_SIZE bytes (for the Modbus door's tests
- * and anything else that needs the wire form of a scene). */
+/* The scene's fixed part alone, BT_SCENE_WIRE_SIZE bytes (for the Modbus
+ * door's tests and anything else that needs the wire form of a scene);
+ * get leaves a scene of one torus. */
 void bt_scene_put(uint8_t out[BT_SCENE_WIRE_SIZE], const bt_scene *s);
 int bt_scene_get(const uint8_t in[BT_SCENE_WIRE_SIZE], bt_scene *s, char err[BT_ERR_LEN]);
+
+/* The whole scene: fixed part and object list.  size: its length on the
+ * wire (s must hold valid counts); put writes that many bytes; get reads a
+ * scene of exactly len bytes, checking the counts (BT_MAX_TORI,
+ * BT_MAX_PRIMS) before it reads a record. */
+size_t bt_scene_wire_size(const bt_scene *s);
+void bt_scene_put_all(uint8_t *out, const bt_scene *s);
+int bt_scene_get_all(const uint8_t *in, size_t len, bt_scene *s, char err[BT_ERR_LEN]);
 
 #endif

@@ -203,7 +203,10 @@ int bt_fr_plan(bt_fr *f, const bt_view *v, uint32_t id, int workers, char err[BT
                          (uint32_t)((uint64_t)nv * b / tb), (uint32_t)((uint64_t)nv * (b + 1) / tb)};
             f->tiles[k] = t;
             f->slot[k] = -1;
-            if (single || parametric) {
+            if (!bt_scene_single(&v->s)) {
+                /* several objects (render.h): work units, uniformly */
+                f->cost[k] = (double)(t.u1 - t.u0) * (t.v1 - t.v0);
+            } else if (single || parametric) {
                 f->cost[k] = 1; /* parametric costs are filled below, all at once */
             } else {
                 double rows = t.v1 - t.v0;
@@ -214,7 +217,7 @@ int bt_fr_plan(bt_fr *f, const bt_view *v, uint32_t id, int workers, char err[BT
                     f->cost[k] += INSIDE_WEIGHT * iy * ix;
             }
         }
-    if (parametric && !single)
+    if (parametric && !single && bt_scene_single(&v->s))
         param_costs(v, nu, nv, ta, tb, f->cost);
     return 0;
 }

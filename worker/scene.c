@@ -36,7 +36,7 @@ void bt_limits_default(bt_limits *l)
     l->max_pixels = BT_DEFAULT_MAX_PIXELS;
 }
 
-static int fail(char *err, const char *fmt, ...)
+int bt_fail(char *err, const char *fmt, ...)
 {
     if (err) {
         va_list ap;
@@ -51,11 +51,11 @@ static int fail(char *err, const char *fmt, ...)
 static int check_vec(const char *name, bt_vec3 v, int nonzero, char *err)
 {
     if (!v3_finite(v))
-        return fail(err, "%s: every component must be a finite number", name);
+        return bt_fail(err, "%s: every component must be a finite number", name);
     if (fabs(v.x) > BT_MAX_COORD || fabs(v.y) > BT_MAX_COORD || fabs(v.z) > BT_MAX_COORD)
-        return fail(err, "%s: components must lie within +-%g", name, BT_MAX_COORD);
+        return bt_fail(err, "%s: components must lie within +-%g", name, BT_MAX_COORD);
     if (nonzero && v3_len(v) < 1e-12)
-        return fail(err, "%s: must not be the zero vector", name);
+        return bt_fail(err, "%s: must not be the zero vector", name);
     return 0;
 }
 
@@ -72,11 +72,11 @@ static const char *fname(char *buf, const char *pre, const char *field)
 static int check_radius(const char *name, double v, char *err)
 {
     if (!isfinite(v) || !(v > 0.0))
-        return fail(err, "%s: must be a finite number > 0, got %g", name, v);
+        return bt_fail(err, "%s: must be a finite number > 0, got %g", name, v);
     if (v > BT_MAX_COORD)
-        return fail(err, "%s: radii above %g are not supported", name, BT_MAX_COORD);
+        return bt_fail(err, "%s: radii above %g are not supported", name, BT_MAX_COORD);
     if (v < BT_MIN_RADIUS)
-        return fail(err, "%s: radii below %g are not supported", name, BT_MIN_RADIUS);
+        return bt_fail(err, "%s: radii below %g are not supported", name, BT_MIN_RADIUS);
     return 0;
 }
 
@@ -88,28 +88,29 @@ static int check_torus(const bt_torus *t, const char *pre, char *err)
         check_vec(fname(b, pre, "axis"), t->axis, 1, err))
         return -1;
     if (!isfinite(t->R) || !(t->R > 0.0))
-        return fail(err, "%s: the major radius must be a finite number > 0, got %g",
+        return bt_fail(err, "%s: the major radius must be a finite number > 0, got %g",
                     fname(b, pre, "R"), t->R);
     if (!isfinite(t->r) || !(t->r > 0.0))
-        return fail(err, "%s: the minor radius must be a finite number > 0, got %g",
+        return bt_fail(err, "%s: the minor radius must be a finite number > 0, got %g",
                     fname(b, pre, "r"), t->r);
     if (check_radius(fname(b, pre, "R"), t->R, err) || check_radius(fname(b, pre, "r"), t->r, err))
         return -1;
     if (t->r < BT_MIN_RADIUS_RATIO * t->R || t->R < BT_MIN_RADIUS_RATIO * t->r)
-        return fail(err, "%s: R / r must lie within [%g, %g]", fname(b, pre, "r"),
+        return bt_fail(err, "%s: R / r must lie within [%g, %g]", fname(b, pre, "r"),
                     BT_MIN_RADIUS_RATIO, 1.0 / BT_MIN_RADIUS_RATIO);
     return 0;
 }
 
-int bt_scene_check_counts(uint32_t ntori, uint32_t nspheres, uint32_t nplanes,
+int bt_scene_check_counts(uint64_t ntori, uint64_t nspheres, uint64_t nplanes,
                           char err[BT_ERR_LEN])
 {
     if (ntori < 1 || ntori > BT_MAX_TORI)
-        return fail(err, "tori: a scene holds 1..%d tori, got %u", BT_MAX_TORI, ntori);
-    if (nspheres > BT_MAX_PRIMS || nplanes > BT_MAX_PRIMS ||
-        nspheres + nplanes > BT_MAX_PRIMS)
-        return fail(err, "spheres: a scene holds at most %d spheres and planes together, got "
-                    "%u spheres and %u planes", BT_MAX_PRIMS, nspheres, nplanes);
+        return bt_fail(err, "tori: a scene holds 1..%d tori, got %llu", BT_MAX_TORI,
+                    (unsigned long long)ntori);
+    if (nspheres + nplanes > BT_MAX_PRIMS) /* 64 bits: no wrap-around */
+        return bt_fail(err, "spheres: a scene holds at most %d spheres and planes together, got "
+                    "%llu spheres and %llu planes", BT_MAX_PRIMS, (unsigned long long)nspheres,
+                    (unsigned long long)nplanes);
     return 0;
 }
 
@@ -145,8 +146,7 @@ int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_L
     }
     const bt_camera *c = &s->cam;
 
-    if (bt_scene_check_counts(s->more_tori < BT_MAX_TORI ? bt_scene_ntori(s) : BT_MAX_TORI + 1,
-                              s->nspheres, s->nplanes, err))
+    if (bt_scene_check_counts(1 + (uint64_t)s->more_tori, s->nspheres, s->nplanes, err))
         return -1;
     if (check_vec("eye", c->eye, 0, err) || check_vec("target", c->target, 0, err) ||
         check_vec("up", c->up, 1, err) || check_torus(&s->torus, "", err) ||
@@ -156,32 +156,32 @@ int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_L
     bt_vec3 view = v3_sub(c->target, c->eye);
     double vlen = v3_len(view);
     if (vlen < 1e-12)
-        return fail(err, "target: must differ from eye");
+        return bt_fail(err, "target: must differ from eye");
     /* sin of the angle between up and the view direction */
     double s_ang = v3_len(v3_cross(view, c->up)) / (vlen * v3_len(c->up));
     if (s_ang < 1e-6)
-        return fail(err, "up: must not be parallel to the view direction (target - eye)");
+        return bt_fail(err, "up: must not be parallel to the view direction (target - eye)");
 
     if (!isfinite(c->fov_deg) || !(c->fov_deg > 0.0) || !(c->fov_deg < 180.0))
-        return fail(err, "fov: must be a number of degrees in (0, 180), got %g", c->fov_deg);
+        return bt_fail(err, "fov: must be a number of degrees in (0, 180), got %g", c->fov_deg);
     if (c->fov_deg < BT_MIN_FOV || c->fov_deg > 180.0 - BT_MIN_FOV)
-        return fail(err, "fov: must lie within [%g, %g] degrees, got %g", BT_MIN_FOV,
+        return bt_fail(err, "fov: must lie within [%g, %g] degrees, got %g", BT_MIN_FOV,
                     180.0 - BT_MIN_FOV, c->fov_deg);
     if (check_objects(s, err))
         return -1;
 
     if (c->width == 0 || c->width > lim->max_width)
-        return fail(err, "width: must be in 1..%u, got %u", lim->max_width, c->width);
+        return bt_fail(err, "width: must be in 1..%u, got %u", lim->max_width, c->width);
     if (c->height == 0 || c->height > lim->max_height)
-        return fail(err, "height: must be in 1..%u, got %u", lim->max_height, c->height);
+        return bt_fail(err, "height: must be in 1..%u, got %u", lim->max_height, c->height);
     if ((uint64_t)c->width * c->height > lim->max_pixels)
-        return fail(err, "size: %ux%u exceeds the cap of %llu pixels", c->width, c->height,
+        return bt_fail(err, "size: %ux%u exceeds the cap of %llu pixels", c->width, c->height,
                     (unsigned long long)lim->max_pixels);
 
     if ((unsigned)s->method >= BT_METHOD_COUNT)
-        return fail(err, "method: unknown method %d", (int)s->method);
+        return bt_fail(err, "method: unknown method %d", (int)s->method);
     if ((unsigned)s->policy >= BT_POLICY_COUNT)
-        return fail(err, "policy: unknown policy %d", (int)s->policy);
+        return bt_fail(err, "policy: unknown policy %d", (int)s->policy);
     return 0;
 }
 

@@ -16,6 +16,10 @@
 
 #define BT_ERR_LEN 256
 
+/* Formats a message into err (if not NULL) and returns -1: the convention
+ * above in one call. */
+int bt_fail(char *err, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+
 /* Rendering methods.  The numeric values are part of the wire protocol and
  * of the Modbus map (holding register 47): never renumber them. */
 typedef enum bt_method {
@@ -141,7 +145,7 @@ void bt_torus_basis(const bt_torus *t, bt_vec3 *b1, bt_vec3 *b2, bt_vec3 *b3);
 
 /* Checks the object counts only (what a decoder must know before it
  * allocates or reads the objects).  0, or -1 with err naming the count. */
-int bt_scene_check_counts(uint32_t ntori, uint32_t nspheres, uint32_t nplanes,
+int bt_scene_check_counts(uint64_t ntori, uint64_t nspheres, uint64_t nplanes,
                           char err[BT_ERR_LEN]);
 
 const char *bt_method_name(bt_method m);

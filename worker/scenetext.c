@@ -3,21 +3,9 @@
 
 #include <ctype.h>
 #include <errno.h>
-#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-
-static int fail(char *err, const char *fmt, ...)
-{
-    if (err) {
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(err, BT_ERR_LEN, fmt, ap);
-        va_end(ap);
-    }
-    return -1;
-}
 
 /* ---- strict numbers --------------------------------------------------------
  * strtod and strtoul are lenient in ways a command line must not be: they skip
@@ -100,7 +88,7 @@ int bt_parse_size(const char *s, uint32_t *w, uint32_t *h)
 int bt_scene_add_torus(bt_scene *s, double R, double r, char err[BT_ERR_LEN])
 {
     if (bt_scene_ntori(s) >= BT_MAX_TORI)
-        return fail(err, "torus: a scene holds at most %d tori", BT_MAX_TORI);
+        return bt_fail(err, "torus: a scene holds at most %d tori", BT_MAX_TORI);
     bt_torus t = {v3(0, 0, 0), v3(0, 0, 1), R, r, {246, 217, 150}};
     s->tori[++s->more_tori] = t;
     return 0;
@@ -109,7 +97,7 @@ int bt_scene_add_torus(bt_scene *s, double R, double r, char err[BT_ERR_LEN])
 static int prims_full(const bt_scene *s, const char *what, char *err)
 {
     if (s->nspheres + s->nplanes >= BT_MAX_PRIMS)
-        return fail(err, "%s: a scene holds at most %d spheres and planes together", what,
+        return bt_fail(err, "%s: a scene holds at most %d spheres and planes together", what,
                     BT_MAX_PRIMS);
     return 0;
 }
@@ -149,11 +137,11 @@ static int object_line(bt_scene *s, origin *o, unsigned line, char **w, int n, c
     uint8_t *color;
     bt_torus *t = NULL;
     if (n < 2)
-        return fail(msg, "%s: needs a value", kind);
+        return bt_fail(msg, "%s: needs a value", kind);
     if (strcmp(kind, "torus") == 0) {
         double d[2];
         if (bt_parse_doubles(w[1], d, 2) != 0)
-            return fail(msg, "torus: expected %s, got '%s'", BT_SYN_TORUS, w[1]);
+            return bt_fail(msg, "torus: expected %s, got '%s'", BT_SYN_TORUS, w[1]);
         if (!o->tori_seen) { /* the first torus line is the first torus */
             s->torus.R = d[0];
             s->torus.r = d[1];
@@ -167,7 +155,7 @@ static int object_line(bt_scene *s, origin *o, unsigned line, char **w, int n, c
     } else if (strcmp(kind, "sphere") == 0) {
         double d[4];
         if (bt_parse_doubles(w[1], d, 4) != 0)
-            return fail(msg, "sphere: expected %s, got '%s'", BT_SYN_SPHERE, w[1]);
+            return bt_fail(msg, "sphere: expected %s, got '%s'", BT_SYN_SPHERE, w[1]);
         if (bt_scene_add_sphere(s, d, msg) != 0)
             return -1;
         o->sphere[s->nspheres - 1] = line;
@@ -175,7 +163,7 @@ static int object_line(bt_scene *s, origin *o, unsigned line, char **w, int n, c
     } else {
         double d[6];
         if (bt_parse_doubles(w[1], d, 6) != 0)
-            return fail(msg, "plane: expected %s, got '%s'", BT_SYN_PLANE, w[1]);
+            return bt_fail(msg, "plane: expected %s, got '%s'", BT_SYN_PLANE, w[1]);
         if (bt_scene_add_plane(s, d, msg) != 0)
             return -1;
         o->plane[s->nplanes - 1] = line;
@@ -184,17 +172,17 @@ static int object_line(bt_scene *s, origin *o, unsigned line, char **w, int n, c
     for (int i = 2; i < n; i += 2) {
         const char *key = w[i], *val = i + 1 < n ? w[i + 1] : NULL;
         if (!val)
-            return fail(msg, "%s: '%s' needs a value", kind, key);
+            return bt_fail(msg, "%s: '%s' needs a value", kind, key);
         if (strcmp(key, "color") == 0) {
             if (bt_parse_color(val, color) != 0)
-                return fail(msg, "%s: color: expected %s, got '%s'", kind, BT_SYN_COLOR, val);
+                return bt_fail(msg, "%s: color: expected %s, got '%s'", kind, BT_SYN_COLOR, val);
         } else if (t && (strcmp(key, "center") == 0 || strcmp(key, "axis") == 0)) {
             double d[3];
             if (bt_parse_doubles(val, d, 3) != 0)
-                return fail(msg, "%s: %s: expected %s, got '%s'", kind, key, BT_SYN_VEC, val);
+                return bt_fail(msg, "%s: %s: expected %s, got '%s'", kind, key, BT_SYN_VEC, val);
             *(key[0] == 'c' ? &t->center : &t->axis) = v3(d[0], d[1], d[2]);
         } else {
-            return fail(msg, "%s: unknown attribute '%s' (%s)", kind, key,
+            return bt_fail(msg, "%s: unknown attribute '%s' (%s)", kind, key,
                         t ? "center, axis, color" : "color");
         }
     }
@@ -206,7 +194,7 @@ static int setting_line(bt_scene *s, char **w, int n, char *msg)
 {
     const char *k = w[0];
     if (n != 2)
-        return fail(msg, "%s: expected one value, got %d", k, n - 1);
+        return bt_fail(msg, "%s: expected one value, got %d", k, n - 1);
     const char *v = w[1];
     bt_vec3 *vec = strcmp(k, "eye") == 0      ? &s->cam.eye
                    : strcmp(k, "target") == 0 ? &s->cam.target
@@ -216,22 +204,22 @@ static int setting_line(bt_scene *s, char **w, int n, char *msg)
     if (vec) {
         double d[3];
         if (bt_parse_doubles(v, d, 3) != 0)
-            return fail(msg, "%s: expected %s, got '%s'", k, BT_SYN_VEC, v);
+            return bt_fail(msg, "%s: expected %s, got '%s'", k, BT_SYN_VEC, v);
         *vec = v3(d[0], d[1], d[2]);
     } else if (strcmp(k, "size") == 0) {
         if (bt_parse_size(v, &s->cam.width, &s->cam.height) != 0)
-            return fail(msg, "size: expected %s, got '%s'", BT_SYN_SIZE, v);
+            return bt_fail(msg, "size: expected %s, got '%s'", BT_SYN_SIZE, v);
     } else if (strcmp(k, "fov") == 0) {
         if (bt_parse_doubles(v, &s->cam.fov_deg, 1) != 0)
-            return fail(msg, "fov: expected a number of degrees, got '%s'", v);
+            return bt_fail(msg, "fov: expected a number of degrees, got '%s'", v);
     } else if (strcmp(k, "method") == 0) {
         if (bt_method_parse(v, &s->method) != 0)
-            return fail(msg, "method: unknown method '%s' (backtrace, paper, analytic, march)", v);
+            return bt_fail(msg, "method: unknown method '%s' (backtrace, paper, analytic, march)", v);
     } else if (strcmp(k, "policy") == 0) {
         if (bt_policy_parse(v, &s->policy) != 0)
-            return fail(msg, "policy: unknown policy '%s' (depth, center, first)", v);
+            return bt_fail(msg, "policy: unknown policy '%s' (depth, center, first)", v);
     } else {
-        return fail(msg, "unknown keyword '%s' (size, eye, target, up, fov, light, method, "
+        return bt_fail(msg, "unknown keyword '%s' (size, eye, target, up, fov, light, method, "
                          "policy, torus, sphere, plane)", k);
     }
     return 0;
@@ -259,7 +247,7 @@ int bt_scene_text_parse(const char *text, size_t len, const char *name, bt_scene
 {
     bt_scene_default(s);
     if (len > BT_SCENE_TEXT_MAX)
-        return fail(err, "%s: %zu bytes, more than the %u a scene file may have", name, len,
+        return bt_fail(err, "%s: %zu bytes, more than the %u a scene file may have", name, len,
                     BT_SCENE_TEXT_MAX);
     origin o;
     memset(&o, 0, sizeof o);
@@ -270,12 +258,12 @@ int bt_scene_text_parse(const char *text, size_t len, const char *name, bt_scene
         const char *nl = memchr(text + at, '\n', len - at);
         size_t n = nl ? (size_t)(nl - (text + at)) : len - at;
         if (n > BT_SCENE_LINE_MAX)
-            return fail(err, "%s:%u: line longer than %d bytes", name, line, BT_SCENE_LINE_MAX);
+            return bt_fail(err, "%s:%u: line longer than %d bytes", name, line, BT_SCENE_LINE_MAX);
         memcpy(buf, text + at, n);
         buf[n] = '\0';
         at += n + 1;
         if (memchr(buf, '\0', n))
-            return fail(err, "%s:%u: NUL byte in the line", name, line);
+            return bt_fail(err, "%s:%u: NUL byte in the line", name, line);
         char *hash = strchr(buf, '#');
         if (hash)
             *hash = '\0';
@@ -283,7 +271,7 @@ int bt_scene_text_parse(const char *text, size_t len, const char *name, bt_scene
         int nw = 0;
         for (char *tok = strtok(buf, " \t\r\f\v"); tok; tok = strtok(NULL, " \t\r\f\v")) {
             if (nw == MAX_WORDS)
-                return fail(err, "%s:%u: more than %d words", name, line, MAX_WORDS);
+                return bt_fail(err, "%s:%u: more than %d words", name, line, MAX_WORDS);
             w[nw++] = tok;
         }
         if (nw == 0)
@@ -293,17 +281,17 @@ int bt_scene_text_parse(const char *text, size_t len, const char *name, bt_scene
                      ? object_line(s, &o, line, w, nw, msg)
                      : setting_line(s, w, nw, msg);
         if (rc != 0)
-            return fail(err, "%s:%u: %s", name, line, msg);
+            return bt_fail(err, "%s:%u: %s", name, line, msg);
     }
     if (!o.tori_seen)
-        return fail(err, "%s: no torus line (a scene holds 1..%d tori)", name, BT_MAX_TORI);
+        return bt_fail(err, "%s: no torus line (a scene holds 1..%d tori)", name, BT_MAX_TORI);
     /* sizes are the renderer's business (a server sets its own caps) */
     bt_limits open = {UINT32_MAX, UINT32_MAX, UINT64_MAX};
     if (bt_scene_validate(s, &open, msg) != 0) {
         unsigned at = line_of(&o, msg);
         if (at)
-            return fail(err, "%s:%u: %s", name, at, msg);
-        return fail(err, "%s: %s", name, msg);
+            return bt_fail(err, "%s:%u: %s", name, at, msg);
+        return bt_fail(err, "%s: %s", name, msg);
     }
     return 0;
 }

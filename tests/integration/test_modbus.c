@@ -25,6 +25,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/chain.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 
@@ -714,6 +715,36 @@ Test(doors, set_scene_shows_in_registers_and_back, .fini = stop, .timeout = 120)
     cr_expect_eq(f.generation, g2 + 2);
     bt_wire_frame_free(&f);
     w_free(&m);
+    close(p);
+    close(fd);
+}
+
+/* The registers address the first torus of a scene of several objects; a
+ * write changes it and leaves the other objects as they were. */
+Test(doors, registers_address_the_first_torus, .fini = stop, .timeout = 120)
+{
+    start(NULL);
+    int p = proto_conn(), fd = mb_conn();
+    bt_scene s = bt_test_chain(2, 1, 160, 100);
+    uint32_t g = set_scene(p, &s);
+    uint16_t h[4];
+    mb_read_regs(fd, 0x03, 20, 4, h);
+    cr_expect_eq(get_f32(&h[0]), 1.5f, "register 20 is the first torus's R");
+    cr_expect_eq(get_f32(&h[2]), 0.4f);
+    uint16_t v[4];
+    put_f32(&v[0], 2.0f);
+    put_f32(&v[2], 0.5f);
+    cr_assert_eq(mb_write_regs(fd, 20, 4, v), 0);
+    uint16_t red[1] = {9};
+    cr_assert_eq(mb_write_regs(fd, 42, 1, red), 0);
+    bt_scene now;
+    cr_expect_eq(get_scene(p, &now), g + 2);
+    cr_expect(now.torus.R == 2.0 && now.torus.r == 0.5 && now.torus.color[0] == 9);
+    bt_scene want = s;
+    want.torus = now.torus;
+    cr_expect_eq(memcmp(&now, &want, sizeof now), 0, "the other objects are untouched");
+    cr_expect_eq(bt_scene_ntori(&now), 2u);
+    cr_expect_eq(now.nspheres + now.nplanes, 2u);
     close(p);
     close(fd);
 }

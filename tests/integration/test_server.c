@@ -18,6 +18,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/chain.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -63,7 +64,8 @@ static int conn(void)
 
 /* A few scenes that exercise different paths: the default view, a torus
  * cut by the frame's edges, a self-intersecting torus (r > R) on a tilted
- * axis, an eye inside the tube, and an edge-on view. */
+ * axis, an eye inside the tube, an edge-on view, and a chain of three links
+ * with a sphere and a plane. */
 static void scene(int k, bt_method m, bt_policy pol, bt_scene *s)
 {
     bt_scene_default(s);
@@ -88,6 +90,11 @@ static void scene(int k, bt_method m, bt_policy pol, bt_scene *s)
         s->cam.eye = v3(0, -6, 3);
         s->cam.width = 256;
         s->cam.height = 256;
+        break;
+    case 5: /* three interlocked links, a sphere and a plane (worker/gsdf.c) */
+        *s = bt_test_chain(3, 1, 240, 150);
+        s->method = m;
+        s->policy = pol;
         break;
     case 4: /* edge-on: the near and far arcs overlap on screen, so do workers' tiles */
         s->cam.eye = v3(0.5, -9, 0.4);
@@ -141,7 +148,7 @@ static void identical_with(int workers)
         {BT_METHOD_MARCH, BT_POLICY_DEPTH},
     };
     uint32_t rid = 1;
-    for (int k = 0; k < 5; k++)
+    for (int k = 0; k < 6; k++)
         for (size_t m = 0; m < sizeof methods / sizeof methods[0]; m++) {
             bt_scene s;
             bt_frame ref;
@@ -171,7 +178,7 @@ Test(identical, sizes_shrink_and_grow, .fini = stop, .timeout = 300)
     const char *args[] = {"--workers", "2", NULL};
     start(args);
     int fd = conn();
-    int order[] = {0, 3, 2, 1, 0, 2, 3};
+    int order[] = {0, 3, 5, 2, 1, 0, 5, 2, 3};
     for (size_t i = 0; i < sizeof order / sizeof order[0]; i++) {
         bt_scene s;
         bt_frame ref;
@@ -609,6 +616,36 @@ Test(limits, max_clients_and_max_pixels, .fini = stop, .timeout = 120)
     c = conn();
     cr_expect_eq(w_ping(c, 1, IO_MS), 0);
     close(c);
+}
+
+/* Object counts over the caps are refused on the wire, by the counts alone
+ * (the message is far too short for 17 tori), and the connection stays. */
+Test(limits, object_counts_on_the_wire, .fini = stop, .timeout = 120)
+{
+    const char *args[] = {"--workers", "1", NULL};
+    start(args);
+    int fd = conn();
+    bt_scene s;
+    scene(0, BT_METHOD_ANALYTIC, BT_POLICY_DEPTH, &s);
+    static const uint8_t counts[][3] = {{16, 0, 0}, {255, 0, 0}, {0, 9, 8}, {0, 17, 0}};
+    static const char *const want[] = {"tori: a scene holds 1..16 tori, got 17", "tori:",
+                                       "at most 16 spheres and planes", "at most 16 spheres"};
+    for (int k = 0; k < 4; k++) {
+        bt_buf b;
+        w_buf(&b);
+        cr_assert_eq(bt_enc_set_scene(&b, 5, &s, NULL), 0);
+        memcpy(b.data + BT_HDR_SIZE + BT_SCENE_WIRE_SIZE, counts[k], 3);
+        cr_assert_eq(w_flush(fd, &b), 0);
+        bt_buf_free(&b);
+        uint16_t code = 0, flags = 0;
+        char msg[256] = "";
+        cr_assert_eq(w_read_error(fd, &code, &flags, msg, sizeof msg, IO_MS), 0, "no ERROR");
+        cr_expect_eq(code, BT_E_MALFORMED, "case %d: %s", k, bt_err_name(code));
+        cr_expect(strstr(msg, want[k]), "case %d: \"%s\" lacks \"%s\"", k, msg, want[k]);
+        cr_expect_eq(flags & BT_HF_CLOSE, 0, "not fatal");
+    }
+    cr_expect_eq(w_ping(fd, 6, IO_MS), 0, "the connection is still served");
+    close(fd);
 }
 
 /* ---- workers ------------------------------------------------------------- */

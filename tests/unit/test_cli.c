@@ -9,6 +9,7 @@
 #include <criterion/criterion.h>
 
 #include <dirent.h>
+#include <signal.h>
 #include <errno.h>
 #include <fcntl.h>
 #include <stdarg.h>
@@ -18,6 +19,8 @@
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
+
+#include "tests/lib/srvutil.h"
 
 #define OUT_CAP 65536
 #define MAX_ARGS 64
@@ -462,4 +465,33 @@ Test(cli, seventeen_tori_refused)
              argv[33], NULL);
     cr_expect_eq(r.status, 2, "exit %d:\n%s", r.status, r.out);
     cr_expect_not_null(strstr(r.out, "--torus: torus: a scene holds at most 16 tori"), "%s", r.out);
+}
+
+/* The same scene file through a btserver gives the same file, byte for byte
+ * (PNG of identical pixels), and scene set/get carries the object list. */
+Test(cli, scene_file_through_a_server, .timeout = 180)
+{
+    char path[4096], err[BT_SRVUTIL_ERR], hostport[64];
+    cr_assert_not_null(realpath("docs/chain.scene", path), "run from the repository root");
+    static bt_srv srv;
+    const char *args[] = {"--workers", "2", "--no-modbus", NULL};
+    cr_assert_eq(bt_srv_start(&srv, args, 20000, err), 0, "btserver: %s", err);
+    snprintf(hostport, sizeof hostport, "127.0.0.1:%d", srv.port);
+    static run_result r;
+    const char *local = in_work("local.ppm"), *remote = in_work("remote.ppm");
+    btclient(&r, "--scene", path, "--size", "160x100", "-o", local, NULL);
+    cr_expect_eq(r.status, 0, "in-process: exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--host", hostport, "--scene", path, "--size", "160x100", "-o", remote, NULL);
+    cr_expect_eq(r.status, 0, "--host: exit %d:\n%s", r.status, r.out);
+    char cmd[8400];
+    snprintf(cmd, sizeof cmd, "cmp -s '%s' '%s'", local, remote);
+    cr_expect_eq(system(cmd), 0, "the server's image differs from the in-process one");
+    btclient(&r, "--host", hostport, "scene", "set", "--scene", path, NULL);
+    cr_expect_eq(r.status, 0, "scene set: exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--host", hostport, "scene", "get", NULL);
+    cr_expect_eq(r.status, 0);
+    cr_expect_not_null(strstr(r.out, "--torus 1.5,0.4 --center 4,0,0 --axis 0,0,1"), "%s", r.out);
+    cr_expect_not_null(strstr(r.out, "--plane 0,0,-2.6,0,0,1 --color 200,200,200"), "%s", r.out);
+    bt_srv_stop(&srv, SIGTERM, 20000);
+    bt_srv_cleanup(&srv);
 }

@@ -18,43 +18,14 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "tests/lib/chain.h"
 #include "tests/lib/pov.h"
 #include "tests/lib/refcmp.h"
 #include "worker/render.h"
 
 /* ---------------------------------------------------------------- scenes */
 
-static bt_torus link_at(bt_vec3 c, bt_vec3 axis, uint8_t r, uint8_t g, uint8_t b)
-{
-    bt_torus t = {c, axis, 1.5, 0.4, {r, g, b}};
-    return t;
-}
-
-/* Links 2 units apart along x, alternating between the xy and xz planes: each
- * ring passes through its neighbours' holes with 0.2 of clearance. */
-static bt_scene chain(uint32_t links, int prims, uint32_t w, uint32_t h)
-{
-    bt_scene s;
-    bt_scene_default(&s);
-    s.cam.eye = v3(1.0 * (links - 1), -8.5, 4.5);
-    s.cam.target = v3(1.0 * (links - 1), 0, -0.6);
-    s.cam.fov_deg = links > 2 ? 55 : 45;
-    s.cam.width = w;
-    s.cam.height = h;
-    s.light = v3(3, -4, 10);
-    static const uint8_t col[3][3] = {{246, 217, 150}, {120, 200, 240}, {230, 120, 110}};
-    for (uint32_t k = 0; k < links; k++)
-        s.tori[k] = link_at(v3(2.0 * k, 0, 0), k % 2 ? v3(0, 1, 0) : v3(0, 0, 1), col[k % 3][0],
-                            col[k % 3][1], col[k % 3][2]);
-    s.more_tori = links - 1;
-    if (prims) {
-        s.nspheres = 1;
-        s.spheres[0] = (bt_sphere){v3(0.5, -2.3, -1.6), 0.9, {150, 230, 140}};
-        s.nplanes = 1;
-        s.planes[0] = (bt_plane){v3(0, 0, -2.6), v3(0, 0, 1), {200, 200, 200}};
-    }
-    return s;
-}
+#define chain bt_test_chain
 
 /* -------------------------------------------------------------- helpers */
 
@@ -323,10 +294,9 @@ static bt_scene sixteen_tori(void)
     s.cam.target = v3(0, 0, 0);
     for (uint32_t k = 0; k < BT_MAX_TORI; k++) {
         double a = 2 * M_PI * k / BT_MAX_TORI;
-        s.tori[k] = link_at(v3(5 * cos(a), 5 * sin(a), 0),
-                            k % 2 ? v3(-sin(a), cos(a), 0) : v3(0, 0, 1), 100 + 9 * k, 200, 150);
-        s.tori[k].R = 1.2;
-        s.tori[k].r = 0.3;
+        bt_torus t = {v3(5 * cos(a), 5 * sin(a), 0), k % 2 ? v3(-sin(a), cos(a), 0) : v3(0, 0, 1),
+                      1.2, 0.3, {(uint8_t)(100 + 9 * k), 200, 150}};
+        s.tori[k] = t;
     }
     s.more_tori = BT_MAX_TORI - 1;
     return s;
@@ -442,7 +412,11 @@ Test(limits, counts_and_fields_named)
     s.more_tori = BT_MAX_TORI; /* 17 */
     expect_refused(&s, "tori: a scene holds 1..16 tori, got 17");
     s.more_tori = UINT32_MAX; /* no wrap-around to 0 */
-    expect_refused(&s, "tori:");
+    expect_refused(&s, "tori: a scene holds 1..16 tori, got 4294967296");
+    s.more_tori = 0;
+    s.nspheres = UINT32_MAX;
+    s.nplanes = 2; /* the sum must not wrap to 1 */
+    expect_refused(&s, "spheres:");
 
     s = chain(2, 1, 64, 64);
     s.nspheres = 9;

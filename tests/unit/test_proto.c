@@ -24,6 +24,7 @@
 #include <unistd.h>
 
 #include "proto/proto.h"
+#include "tests/lib/chain.h"
 /* The Makefile links client objects into btclient only, so the client
  * under test is compiled into this file. */
 #include "client/net.c"
@@ -57,7 +58,7 @@ static void v_hello_token(bt_buf *b)
 
 static void v_hello_ok(bt_buf *b)
 {
-    bt_hello_ok m = {.version = 1, .min_version = 1,
+    bt_hello_ok m = {.version = BT_PROTO_VERSION, .min_version = BT_PROTO_MIN_VERSION,
                      .flags = BT_SRV_TOKEN_REQUIRED | BT_SRV_AUTHENTICATED,
                      .max_width = 16384, .max_height = 16384, .max_pixels = 7680u * 4320u,
                      .max_request = BT_MAX_REQUEST};
@@ -93,6 +94,15 @@ static void v_set_scene(bt_buf *b)
     s.method = BT_METHOD_PAPER;
     s.policy = BT_POLICY_CENTER;
     cr_assert_eq(bt_enc_set_scene(b, 7, &s, NULL), 0);
+}
+
+/* Two links, a sphere and a plane: every kind of record in the object list. */
+static bt_scene vec_objects(void) { return bt_test_chain(2, 1, 320, 200); }
+
+static void v_set_scene_objects(bt_buf *b)
+{
+    bt_scene s = vec_objects();
+    cr_assert_eq(bt_enc_set_scene(b, 10, &s, NULL), 0);
 }
 
 static void v_wait_scene(bt_buf *b) { cr_assert_eq(bt_enc_wait_scene(b, 8, 41, 30000, NULL), 0); }
@@ -162,6 +172,7 @@ static const vector vectors[] = {
     {"STATS_REPLY", v_stats_reply},
     {"ERROR", v_error},
     {"ERROR fatal", v_error_fatal},
+    {"SET_SCENE with objects", v_set_scene_objects},
 };
 #define NVEC (sizeof vectors / sizeof vectors[0])
 
@@ -498,7 +509,7 @@ Test(header, bad_magic_is_fatal)
 
 Test(header, bad_version_is_fatal_but_readable)
 {
-    const uint8_t versions[] = {0, 2, 255};
+    const uint8_t versions[] = {0, BT_PROTO_MIN_VERSION - 1, BT_PROTO_VERSION + 1, 255};
     for (size_t i = 0; i < sizeof versions; i++) {
         uint8_t b[BT_HDR_SIZE];
         mkhdr(b, BT_MSG_ERROR, BT_HF_CLOSE, 20);
@@ -531,7 +542,7 @@ Test(header, length_over_cap)
         cr_assert_eq(code, BT_E_TOO_BIG);
     }
     /* Over its type's size but skippable: refused, connection kept. */
-    mkhdr(b, BT_MSG_RENDER, 0, 4 + BT_SCENE_WIRE_SIZE + 1);
+    mkhdr(b, BT_MSG_RENDER, 0, 4 + BT_SCENE_WIRE_MAX + 1);
     cr_assert_eq(bt_hdr_parse(b, sizeof b, BT_ROLE_SERVER, &h, &code, NULL), BT_PARSE_SKIP);
     cr_assert_eq(code, BT_E_MALFORMED);
     mkhdr(b, BT_MSG_PING, 0, 5);
@@ -631,17 +642,20 @@ Test(header, names)
 
 /* ---- payload hostility ------------------------------------------------- */
 
-static void scene_payload(uint8_t out[4 + BT_SCENE_WIRE_SIZE])
+/* A scene of one torus on the wire: the fixed part and an empty object list. */
+#define SCENE1 (BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE)
+
+static void scene_payload(uint8_t out[4 + SCENE1])
 {
     bt_buf b = encode(&vectors[5]); /* RENDER */
     cr_assert_eq(b.data[5], BT_MSG_RENDER);
-    memcpy(out, b.data + BT_HDR_SIZE, 4 + BT_SCENE_WIRE_SIZE);
+    memcpy(out, b.data + BT_HDR_SIZE, 4 + SCENE1);
     bt_buf_free(&b);
 }
 
 Test(hostile, enums_out_of_range)
 {
-    uint8_t p[4 + BT_SCENE_WIRE_SIZE];
+    uint8_t p[4 + SCENE1];
     uint32_t want;
     bt_scene s;
     char err[BT_ERR_LEN];
@@ -757,9 +771,9 @@ Test(hostile, string_lengths_past_payload)
     bt_hello_ok ok;
     uint8_t *p = hb.data + BT_HDR_SIZE;
     cr_assert_eq(bt_dec_hello_ok(p, BT_HELLO_OK_SIZE, &ok, err), 0);
-    p[3] = 2;
+    p[3] = BT_PROTO_VERSION + 1;
     cr_assert_eq(bt_dec_hello_ok(p, BT_HELLO_OK_SIZE, &ok, err), -1);
-    p[3] = 1;
+    p[3] = BT_PROTO_MIN_VERSION;
     p[7] |= 0x80;
     cr_assert_eq(bt_dec_hello_ok(p, BT_HELLO_OK_SIZE, &ok, err), -1);
     bt_buf_free(&hb);
@@ -1016,7 +1030,7 @@ static void *fake_main(void *arg)
                 bt_buf_append(&out, "HTTP/1.1 400 Bad Request\r\n\r\n", 28, NULL);
             } else {
                 if (fk->mode == FAKE_UNKNOWN) {
-                    bt_hdr u = {BT_PROTO_MAGIC, 1, 0xC0, 0, h.rid, 3};
+                    bt_hdr u = {BT_PROTO_MAGIC, BT_PROTO_VERSION, 0xC0, 0, h.rid, 3};
                     uint8_t ub[BT_HDR_SIZE + 3] = {0};
                     bt_hdr_write(ub, &u);
                     bt_buf_append(&out, ub, sizeof ub, NULL);
@@ -1068,7 +1082,7 @@ static void *fake_main(void *arg)
             case FAKE_STALL:
                 break;
             case FAKE_HUGE: {
-                bt_hdr big = {BT_PROTO_MAGIC, 1, BT_MSG_FRAME, 0, h.rid, 200u << 20};
+                bt_hdr big = {BT_PROTO_MAGIC, BT_PROTO_VERSION, BT_MSG_FRAME, 0, h.rid, 200u << 20};
                 bt_buf_reserve(&out, BT_HDR_SIZE, NULL);
                 bt_hdr_write(out.data, &big);
                 out.len = BT_HDR_SIZE;
@@ -1336,4 +1350,88 @@ Test(net, ipv6_bracket_form, .timeout = 10)
     cr_assert_null(bt_conn_open(hp, 200, err));
     cr_assert(strstr(err, "timed out"), "%s", err);
     close(s);
+}
+
+/* ---- the object list (version 2) ------------------------------------- */
+
+Test(objects, round_trip)
+{
+    bt_scene s = vec_objects(), back;
+    size_t n = bt_scene_wire_size(&s);
+    cr_assert_eq(n, BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE + BT_TORUS_WIRE_SIZE +
+                        BT_SPHERE_WIRE_SIZE + BT_PLANE_WIRE_SIZE);
+    uint8_t w[BT_SCENE_WIRE_MAX];
+    bt_scene_put_all(w, &s);
+    char err[BT_ERR_LEN] = "";
+    cr_assert_eq(bt_scene_get_all(w, n, &back, err), 0, "%s", err);
+    cr_expect_eq(memcmp(&s, &back, sizeof s), 0, "the scene reads back as it was");
+    /* the largest scene fits the header caps */
+    cr_expect_leq(4 + BT_SCENE_WIRE_MAX, BT_MAX_REQUEST);
+    cr_expect_eq(bt_msg_max_payload(BT_MSG_SET_SCENE), BT_SCENE_WIRE_MAX);
+    s.more_tori = BT_MAX_TORI - 1;
+    s.nspheres = 0;
+    s.nplanes = BT_MAX_PRIMS;
+    cr_expect_eq(bt_scene_wire_size(&s), BT_SCENE_WIRE_MAX);
+}
+
+Test(objects, counts_checked_before_length)
+{
+    bt_scene s = vec_objects(), out;
+    uint8_t w[BT_SCENE_WIRE_MAX];
+    bt_scene_put_all(w, &s);
+    size_t n = bt_scene_wire_size(&s);
+    char err[BT_ERR_LEN];
+    /* 17 tori, announced in a message far too short for them */
+    w[BT_SCENE_WIRE_SIZE] = 16;
+    cr_assert_eq(bt_scene_get_all(w, n, &out, err), -1);
+    cr_expect_str_eq(err, "tori: a scene holds 1..16 tori, got 17");
+    w[BT_SCENE_WIRE_SIZE] = 255;
+    cr_assert_eq(bt_scene_get_all(w, n, &out, err), -1);
+    cr_expect(strncmp(err, "tori:", 5) == 0, "%s", err);
+    w[BT_SCENE_WIRE_SIZE] = 1;
+    w[BT_SCENE_WIRE_SIZE + 1] = 9;
+    w[BT_SCENE_WIRE_SIZE + 2] = 8;
+    cr_assert_eq(bt_scene_get_all(w, n, &out, err), -1);
+    cr_expect(strstr(err, "at most 16 spheres and planes"), "%s", err);
+    /* valid counts, wrong length */
+    w[BT_SCENE_WIRE_SIZE + 1] = 1;
+    w[BT_SCENE_WIRE_SIZE + 2] = 1;
+    cr_assert_eq(bt_scene_get_all(w, n, &out, err), 0, "%s", err);
+    cr_assert_eq(bt_scene_get_all(w, n - 1, &out, err), -1);
+    cr_expect(strstr(err, "is 344 bytes, got 343"), "%s", err);
+    cr_assert_eq(bt_scene_get_all(w, BT_SCENE_WIRE_SIZE + 3, &out, err), -1);
+    /* reserved bytes */
+    w[BT_SCENE_WIRE_SIZE + 3] = 1;
+    cr_assert_eq(bt_scene_get_all(w, n, &out, err), -1);
+    w[BT_SCENE_WIRE_SIZE + 3] = 0;
+    w[n - 1] = 1; /* the plane's reserved colour byte */
+    cr_assert_eq(bt_scene_get_all(w, n, &out, err), -1);
+    cr_expect(strstr(err, "plane[0]"), "%s", err);
+}
+
+Test(objects, encoders_refuse_bad_counts)
+{
+    bt_scene s = vec_objects();
+    s.more_tori = BT_MAX_TORI;
+    bt_buf b;
+    bt_buf_init(&b, BT_HDR_SIZE + BT_MAX_REQUEST);
+    char err[BT_ERR_LEN];
+    cr_expect_eq(bt_enc_set_scene(&b, 1, &s, err), -1);
+    cr_expect_eq(bt_enc_render(&b, 1, 0, &s, err), -1);
+    cr_expect_eq(bt_enc_scene_reply(&b, 1, 1, &s, err), -1);
+    cr_expect_eq(b.len, 0);
+    bt_buf_free(&b);
+}
+
+/* A version 1 peer is refused, readably. */
+Test(objects, version_1_is_refused)
+{
+    uint8_t b[BT_HDR_SIZE];
+    bt_hdr h = {BT_PROTO_MAGIC, 1, BT_MSG_RENDER, 0, 1, 188};
+    bt_hdr_write(b, &h);
+    uint16_t code = 0;
+    char err[BT_ERR_LEN] = "";
+    cr_assert_eq(bt_hdr_parse(b, sizeof b, BT_ROLE_SERVER, &h, &code, err), BT_PARSE_FATAL);
+    cr_expect_eq(code, BT_E_BAD_VERSION);
+    cr_expect(strstr(err, "protocol version 1 not supported"), "%s", err);
 }
