@@ -313,6 +313,7 @@ Test(holes, paper_multi_torus, .timeout = 600)
 {
     holes_on("2 links + prims", chain(2, 1, 400, 250), BT_METHOD_PAPER);
     holes_on("3 links", chain(3, 0, 320, 200), BT_METHOD_PAPER);
+    holes_on("16-link ring", sixteen_tori(), BT_METHOD_PAPER);
 }
 
 /* ------------------------------------------------------------ tiling */
