@@ -235,7 +235,7 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
             fr[j] = (float)(v->R + v->r * c);
             fc[j] = (float)c;
             fg[j] = (float)(sn * k->qb3 + v->r);
-            pbits.u[j] = bt_param_q(p0 + j * dp);
+            pbits.u[j] = bt_param_phi(p0 + j * dp);
             double cn = c * cd - sn * sd;
             sn = sn * cd + c * sd;
             c = cn;
@@ -248,7 +248,7 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
         const v8f Uy = vsplat((float)(k->B1.y * ct + k->B2.y * st));
         const v8f Uz = vsplat((float)(k->B1.z * ct + k->B2.z * st));
         const v8f K = vsplat((float)(k->qb1 * ct + k->qb2 * st + v->R)); /* q.u + R */
-        const v8i tbits = isplat((int32_t)(bt_param_q(t0 + i * dt) << 16));
+        const v8i tbits = isplat((int32_t)(bt_param_theta(t0 + i * dt) | v->zobj));
         for (int b = 0; b < nb; b++) {
             v8f f = sense * (cphi[b] * K + G[b]);
             v8f ax = Px[b] + Ux * rho[b];
