@@ -5,6 +5,7 @@
 #   make test       build and run every test (unit, then integration)
 #   make sanitize   the tests again under ASan + UBSan (objects in build/san)
 #   make bench      the renderer benchmark (one core) and the server benchmark
+#   make figures    the paper's figures 4.1-4.3 and hole maps: figures/*.png + CSVs
 #   make install    btserver, btclient and their man pages (PREFIX, DESTDIR)
 #   make uninstall  removes what install put there (same PREFIX, DESTDIR)
 #   make clean
@@ -65,6 +66,9 @@ PROGRAMS += $(BIN)/btserver
 endif
 ifneq ($(BENCH_SRC),)
 PROGRAMS += $(BIN)/btbench
+endif
+ifneq ($(wildcard tests/figures/*.c),)
+PROGRAMS += $(BIN)/btfigures
 endif
 
 .PHONY: all demo test sanitize bench clean deps
@@ -137,6 +141,17 @@ SRVBENCH_SRC := $(wildcard tests/bench/server/*.c)
 $(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
+
+# The paper's figures: bin/btfigures writes the CSVs (and the two images),
+# gnuplot draws the plots (scripts/figures.sh, scripts/figures.gp).
+FIG_SRC := $(wildcard tests/figures/*.c)
+$(BIN)/btfigures: $(call obj,$(FIG_SRC)) $(BUILD)/client/image.o $(TESTLIB) $(LIBWORKER)
+	@mkdir -p $(dir $@)
+	$(CXX) $(LDFLAGS) $^ -o $@ $(OIIO_LIBS) $(LDLIBS)
+
+.PHONY: figures
+figures: $(BIN)/btfigures
+	BT_BIN=$(abspath $(BIN)) scripts/figures.sh figures
 
 .PHONY: bench-server
 bench-server: all $(BIN)/srvbench

@@ -143,7 +143,8 @@ static int set_color(bt_cli *c, const char *flag, const char *v, char *err)
 static int set_method(bt_cli *c, const char *flag, const char *v, char *err)
 {
     if (bt_method_parse(v, &c->scene.method) != 0)
-        return fail(err, "%s: unknown method '%s' (backtrace, paper, analytic, march)", flag, v);
+        return fail(err, "%s: unknown method '%s' (backtrace, paper, analytic, march, "
+                         "constgrid, iterative, hybrid)", flag, v);
     return 0;
 }
 
@@ -232,7 +233,10 @@ static const opt opts[] = {
     {"--method", NULL, "NAME", set_method, 0, BT_SF_METHOD, WHERE_SCENE, SEC_SCENE,
      "backtrace (diced forward projection), paper (recursive\n"
      "sampling as the paper has it), analytic (ray-torus\n"
-     "quartic per pixel) or march (sphere tracing)"},
+     "quartic per pixel), march (sphere tracing), constgrid\n"
+     "and iterative (paper 2.3, 2.4: only with the camera\n"
+     "aimed along the normal of the nearest torus point) or\n"
+     "hybrid (recursive sampling, then an analytic fill)"},
     {"--policy", NULL, "NAME", set_policy, 0, BT_SF_POLICY, WHERE_SCENE, SEC_SCENE,
      "collision policy of the paper method: depth, center\n"
      "or first"},

@@ -30,6 +30,7 @@
  * bits; shading derives the normal from those (zbuf.h).
  */
 #include "render.h"
+#include "sampling.h"
 
 #include <float.h>
 #include <math.h>
@@ -381,4 +382,19 @@ int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *
     st->written += hits;
     st->bbox = bt_rect_union(st->bbox, bb);
     return 0;
+}
+
+/* One pixel of the loop above, for the hybrid's fill (sampling.h): the same
+ * direction, formed the same way, and the same intersection. */
+int bt_analytic_pixel(const bt_view *v, const bt_local_cam *lc, uint32_t i, uint32_t j,
+                      uint64_t *z)
+{
+    double py = (double)j + 0.5 - v->cy, px = (double)i + 0.5 - v->cx;
+    bt_vec3 row = v3_lin(lc->fwd, v->focal, lc->up, -py);
+    bt_vec3 d = v3_norm(v3_lin(row, 1.0, lc->right, px));
+    double th;
+    if (torus_hit(lc->eye, d, v->R, v->r, &th) != 0)
+        return 0;
+    *z = bt_z_pack((float)th, bt_local_point_bits(v3_lin(lc->eye, 1.0, d, th), v->R, v->r));
+    return 1;
 }

@@ -403,6 +403,47 @@ static int adjacent(const ctx *c, const square *s)
     return xmax - xmin < 1.0 && ymax - ymin < 1.0;
 }
 
+/* The hybrid's hand-over: drains the queue, marking in `pending` every pixel
+ * that a square which may still be visible can project to.  A point of a
+ * square lies within rho of its nearest corner (X, Y, Z); it then projects
+ * within focal rho (Z + |X|) / (Z (Z - rho)) of that corner's projection in
+ * x (likewise in y), so the corners' box grown by the largest such bound
+ * holds the square's image.  A square reaching the eye plane marks all. */
+static void mark_pending(ctx *c, queue *q, uint8_t *pending, double gslack)
+{
+    const bt_view *v = c->v;
+    while (q->len > 0) {
+        square s;
+        queue_pop(q, &s);
+        double dth = c->a_theta * c->inv_pow2[s.level], dph = c->a_phi * c->inv_pow2[s.level];
+        double tau = 0.5 * (c->qlen * dth + (c->qlen + c->R) * dph);
+        double rho = 0.5 * ((c->R + c->r) * dth + c->r * dph);
+        int back = 1;
+        for (int k = 0; k < 4 && back; k++)
+            back = (double)s.k[k].g >= tau + gslack;
+        if (back || outside_view(c, &s, rho))
+            continue;
+        double x0 = INFINITY, x1 = -INFINITY, y0 = INFINITY, y1 = -INFINITY, e = 0.0;
+        int all = 0;
+        for (int k = 0; k < 4; k++) {
+            double X = s.k[k].X, Y = s.k[k].Y, Z = s.k[k].Z;
+            double slack = rho + 1e-6 * (fabs(X) + fabs(Y) + Z);
+            if (!(Z - slack > c->zeps)) {
+                all = 1;
+                break;
+            }
+            double sx = v->cx + v->focal * X / Z, sy = v->cy - v->focal * Y / Z;
+            double ek = v->focal * slack * (Z + fmax(fabs(X), fabs(Y))) / (Z * (Z - slack));
+            x0 = fmin(x0, sx), x1 = fmax(x1, sx), y0 = fmin(y0, sy), y1 = fmax(y1, sy);
+            e = fmax(e, ek);
+        }
+        bt_rect r = all ? bt_zbuf_full(c->zb)
+                        : bt_view_screen_box(v, x0 - e, x1 + e, y0 - e, y1 + e);
+        for (int32_t y = r.y0; y < r.y1; y++)
+            memset(pending + (size_t)y * v->width + (size_t)r.x0, 1, (size_t)(r.x1 - r.x0));
+    }
+}
+
 /* Cuts s into four: evaluates and enters the five new points and pushes the
  * sub-squares at the back of the queue (paper 2.5). */
 static void subdivide(ctx *c, queue *q, const square *s, double tau_child)
@@ -500,9 +541,15 @@ int bt_paper_render_ex(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats
 
     uint64_t pops = 0;
     trace_step(&c, 0, q.len);
+    double stop_drop = opt && opt->pending ? opt->stop_drop : 0.0;
+    uint32_t stop_level = opt && opt->pending ? opt->stop_level : 0;
+    int stopping = stop_drop > 0.0 || stop_level > 0;
+    size_t peak = q.len;
     /* g is stored as float: widen the back-face test by its rounding */
     double gslack = 1e-6 * (c.qlen + c.R + c.r);
     while (q.len > 0 && !q.oom) {
+        if (stop_level && q.head->a[q.hpos].level >= stop_level)
+            break;
         square s;
         queue_pop(&q, &s);
         pops++;
@@ -533,7 +580,13 @@ int bt_paper_render_ex(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats
             subdivide(&c, &q, &s, 0.5 * tau);
         }
         trace_step(&c, pops, q.len);
+        if (q.len > peak)
+            peak = q.len;
+        else if (stop_drop > 0.0 && (double)q.len <= stop_drop * (double)peak && q.len < peak)
+            break;
     }
+    if (stopping)
+        mark_pending(&c, &q, opt->pending, gslack);
     int oom = q.oom;
     queue_free(&q);
 

@@ -33,6 +33,17 @@
 typedef struct bt_paper_opts {
     uint32_t queue_cap; /* entries, 0: BT_PAPER_QUEUE_CAP */
     uint32_t max_level; /* 0: BT_PAPER_MAX_LEVEL; clamped to it */
+    /* The hybrid's early stop (sampling.h).  stop_drop in (0, 1]: stop once
+     * the queue, past its peak, is at most stop_drop times the peak length;
+     * then every square still queued that may be visible marks the pixels
+     * its surface can project to (the bounding box of its corners, grown by
+     * the projection of its bulge) with 1 in `pending` (width * height
+     * bytes, which must be given).  0: run to the end.
+     * stop_level > 0 (instead): stop when the next square to pop is that many
+     * levels below the starting grid, i.e. after whole breadth-first layers. */
+    double stop_drop;
+    uint32_t stop_level;
+    uint8_t *pending;
 } bt_paper_opts;
 
 /* State after pop number `pop` (pop 0: after the starting grid was queued). */

@@ -1,5 +1,6 @@
 /* render.c - method dispatch, statistics, deferred shading, in-process frames. */
 #include "render.h"
+#include "sampling.h"
 
 #include <errno.h>
 #include <stdio.h>
@@ -39,6 +40,11 @@ void bt_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
     case BT_METHOD_PAPER:
         bt_paper_domain(v, nu, nv);
         return;
+    case BT_METHOD_CONSTGRID:
+    case BT_METHOD_ITERATIVE:
+    case BT_METHOD_HYBRID:
+        *nu = *nv = 1; /* one tile: sampling.h */
+        return;
     default:
         *nu = v->width;
         *nv = v->height;
@@ -70,6 +76,9 @@ int bt_render_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st
     case BT_METHOD_PAPER: rc = bt_paper_tile(v, t, zb, st, err); break;
     case BT_METHOD_ANALYTIC: rc = bt_analytic_tile(v, t, zb, st, err); break;
     case BT_METHOD_MARCH: rc = bt_march_tile(v, t, zb, st, err); break;
+    case BT_METHOD_CONSTGRID: rc = bt_constgrid_tile(v, t, zb, st, err); break;
+    case BT_METHOD_ITERATIVE: rc = bt_iterative_tile(v, t, zb, st, err); break;
+    case BT_METHOD_HYBRID: rc = bt_hybrid_tile(v, t, zb, st, err); break;
     default:
         if (err)
             snprintf(err, BT_ERR_LEN, "method: unknown method %d", (int)v->s.method);

@@ -12,6 +12,7 @@
  *     base cell.  The samples a cell produces depend only on the scene and the
  *     cell, so the merged image is bit-identical however the domain is tiled;
  *   - analytic, march: pixels; a unit is one pixel column (u) / row (v).
+ *   - constgrid, iterative, hybrid: one unit, the whole frame (sampling.h).
  * Exception: paper with policy center or first is order-dependent by nature
  * (paper 3.1); it is only deterministic when rendered as one tile.
  */

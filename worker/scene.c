@@ -5,7 +5,8 @@
 #include <stdio.h>
 #include <string.h>
 
-static const char *const method_names[BT_METHOD_COUNT] = {"backtrace", "paper", "analytic", "march"};
+static const char *const method_names[BT_METHOD_COUNT] = {"backtrace", "paper", "analytic", "march",
+                                                               "constgrid", "iterative", "hybrid"};
 static const char *const policy_names[BT_POLICY_COUNT] = {"depth", "center", "first"};
 
 void bt_scene_default(bt_scene *s)

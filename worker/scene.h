@@ -23,6 +23,9 @@ typedef enum bt_method {
     BT_METHOD_PAPER = 1,     /* recursive sampling, literally as the paper has it (2.5) */
     BT_METHOD_ANALYTIC = 2,  /* per-pixel ray-torus quartic: the GSDF reference */
     BT_METHOD_MARCH = 3,     /* per-pixel sphere tracing of the torus SDF */
+    BT_METHOD_CONSTGRID = 4, /* constant grid from the PLC (paper 2.3); only where it is solvable */
+    BT_METHOD_ITERATIVE = 5, /* iterative sampling from the PLC (paper 2.4); a sector only */
+    BT_METHOD_HYBRID = 6,    /* recursive sampling, then a per-pixel analytic fill (paper 4, 5) */
     BT_METHOD_COUNT
 } bt_method;
 

@@ -75,8 +75,10 @@ static void usage(FILE *f)
             "  --runs N        timed runs per method and size (default 5; the median is\n"
             "                  reported; a method slower than %.0f ms a frame gets %d)\n"
             "  --sizes LIST    default 640x480,1920x1080,3840x2160\n"
-            "  --methods LIST  default backtrace,paper,analytic,march (analytic is always\n"
-            "                  rendered: it is the reference for holes and ratios)\n"
+            "  --methods LIST  default backtrace,paper,analytic,march,hybrid,constgrid\n"
+            "                  (analytic is always rendered: it is the reference for holes\n"
+            "                  and ratios; constgrid and iterative refuse the figure 4.3\n"
+            "                  scene, whose camera is not aimed at the PLC, and say so)\n"
             "  --strict        exit 1 if a target is missed\n",
             SLOW_MS, SLOW_RUNS);
 }
@@ -124,7 +126,8 @@ static int parse_methods(const char *v, opts *o)
     for (char *save = NULL, *t = strtok_r(buf, ",", &save); t; t = strtok_r(NULL, ",", &save)) {
         bt_method m;
         if (bt_method_parse(t, &m) != 0)
-            return bad("--methods: unknown method in '%s' (backtrace, paper, analytic, march)", v);
+            return bad("--methods: unknown method in '%s' (backtrace, paper, analytic, march, "
+                       "constgrid, iterative, hybrid)", v);
         int dup = 0;
         for (int i = 0; i < o->nmethods; i++)
             dup |= o->methods[i] == m;
@@ -139,7 +142,7 @@ static int parse_args(int argc, char **argv, opts *o)
     o->runs = 5;
     o->strict = 0;
     parse_sizes("640x480,1920x1080,3840x2160", o);
-    parse_methods("backtrace,paper,analytic,march", o);
+    parse_methods("backtrace,paper,analytic,march,hybrid,constgrid", o);
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;

@@ -34,6 +34,7 @@
 #include "proto/proto.h"
 #include "worker/paper.h"
 #include "worker/render.h"
+#include "worker/sampling.h"
 
 #ifndef BT_FUZZ_CHECK
 #define BT_FUZZ_CHECK
@@ -229,9 +230,20 @@ int bt_fuzz_scene_one(const uint8_t *data, size_t size)
     /* 3: every method renders it (paper for one input in FS_PAPER_EVERY) */
     int paper = fs_hash(data, size) % FS_PAPER_EVERY == 0;
     for (int m = 0; m < BT_METHOD_COUNT; m++) {
-        if (m == BT_METHOD_PAPER && !paper)
+        if ((m == BT_METHOD_PAPER || m == BT_METHOD_HYBRID) && !paper)
             continue;
         t.method = (bt_method)m;
+        if (m == BT_METHOD_CONSTGRID || m == BT_METHOD_ITERATIVE) {
+            /* these refuse scenes outside the paper's PLC case, with a reason */
+            bt_view pv;
+            bt_plc plc;
+            CHECK(bt_view_init(&pv, &t, &lim, err) == 0);
+            err[0] = '\0';
+            if (bt_plc_find(&pv, &plc, err) != 0) {
+                CHECK(strncmp(err, "constgrid: ", 11) == 0);
+                continue;
+            }
+        }
         fs_render(&t, &lim, ctl, nctl);
     }
     return 0;

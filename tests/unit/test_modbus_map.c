@@ -319,7 +319,7 @@ Test(modbus_map, invalid_values_get_03_and_change_nothing)
     cr_assert_eq(write_reg(45, 16385), 3, "width over the cap");
     cr_assert_eq(write_reg(45, 0), 3, "width 0");
     cr_assert_eq(write_reg(42, 256), 3, "red 256");
-    cr_assert_eq(write_reg(47, 4), 3, "method 4");
+    cr_assert_eq(write_reg(47, BT_METHOD_COUNT), 3, "method past the last (hybrid, 6)");
     cr_assert_eq(write_reg(48, 3), 3, "policy 3");
     /* 16384 x 16384 passes each side but not the pixel cap */
     uint16_t wh[2] = {16384, 16384};
