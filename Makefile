@@ -133,8 +133,12 @@ sanitize:
 	$(MAKE) BUILD=build/san BIN=build/san/bin OPT=-O1 \
 	    SAN="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" test
 
+# The second run aims the camera at the near tube's centre, the case where
+# constgrid and iterative apply (worker/sampling.h).
 bench: all bench-server
 	$(BIN)/btbench
+	$(BIN)/btbench --target 0,-3,0 --sizes 640x480,1920x1080 \
+	    --methods backtrace,paper,hybrid,constgrid,iterative
 
 # The server benchmark: real btservers on loopback (tests/bench/server/).
 SRVBENCH_SRC := $(wildcard tests/bench/server/*.c)

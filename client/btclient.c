@@ -8,6 +8,7 @@
 #include <malloc.h>
 #include <errno.h>
 #include <limits.h>
+#include <math.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -221,6 +222,93 @@ static int cmd_render(const bt_cli *cli, const source *src)
     return rc;
 }
 
+/* ---- --orbit ---------------------------------------------------------------
+ * Frame k of n has the eye turned by 2 pi k / n about the line through the
+ * target along the up vector (Rodrigues' rotation); target and up stay, so
+ * the camera keeps looking at the target from the same height and distance.
+ * Frames are rendered one at a time (on the server with --host). */
+
+static bt_vec3 orbit_eye(const bt_scene *s, unsigned k, unsigned n)
+{
+    bt_vec3 a = v3_norm(s->cam.up), p = v3_sub(s->cam.eye, s->cam.target);
+    double t = 2.0 * M_PI * (double)k / (double)n, c = cos(t), sn = sin(t);
+    bt_vec3 rot = v3_add(v3_lin(p, c, v3_cross(a, p), sn), v3_scale(a, v3_dot(a, p) * (1.0 - c)));
+    return v3_add(s->cam.target, rot);
+}
+
+/* path "dir/x.png", frame 7 of 100 -> "dir/x_007.png" (at least 3 digits) */
+static int frame_path(char *buf, size_t cap, const char *path, unsigned k, unsigned n)
+{
+    const char *slash = strrchr(path, '/');
+    const char *base = slash ? slash + 1 : path;
+    const char *dot = strrchr(base, '.');
+    if (!dot || dot == base)
+        dot = base + strlen(base);
+    int digits = 3;
+    for (unsigned m = n - 1; m >= 1000; m /= 10)
+        digits++;
+    int w = snprintf(buf, cap, "%.*s_%0*u%s", (int)(dot - path), path, digits, k, dot);
+    return w > 0 && (size_t)w < cap ? 0 : -1;
+}
+
+static int cmd_orbit(const bt_cli *cli, const source *src)
+{
+    char err[BT_ERR_LEN];
+    if (check_scene(&cli->scene, src->conn != NULL) != 0)
+        return BT_EXIT_USAGE;
+    bt_anim *anim = NULL;
+    if (bt_image_is_gif(cli->out)) {
+        anim = bt_anim_open(cli->out, cli->scene.cam.width, cli->scene.cam.height,
+                            BT_CLI_ORBIT_FPS, err);
+        if (!anim) {
+            say("%s", err);
+            return BT_EXIT_RUNTIME;
+        }
+    }
+    int progress = isatty(STDERR_FILENO);
+    double t0 = bt_now_ms();
+    int rc = BT_EXIT_OK;
+    for (unsigned k = 0; k < cli->orbit && rc == BT_EXIT_OK; k++) {
+        bt_scene s = cli->scene;
+        s.cam.eye = orbit_eye(&cli->scene, k, cli->orbit);
+        bt_frame f = {0};
+        render_info info;
+        if (render_one(src, &s, &f, &info, err) != 0) {
+            say("orbit: render failed: %s", err);
+            rc = BT_EXIT_RUNTIME;
+        } else if (anim) {
+            if (bt_anim_frame(anim, f.rgb, err) != 0) {
+                say("%s", err);
+                rc = BT_EXIT_RUNTIME;
+            }
+        } else {
+            char path[PATH_MAX];
+            if (frame_path(path, sizeof path, cli->out, k, cli->orbit) != 0) {
+                say("%s: path too long", cli->out);
+                rc = BT_EXIT_RUNTIME;
+            } else if (write_frame(path, &f, err) != 0) {
+                say("%s", err);
+                rc = BT_EXIT_RUNTIME;
+            }
+        }
+        bt_frame_free(&f);
+        if (progress)
+            fprintf(stderr, "\rorbit: %u/%u frames", k + 1, cli->orbit);
+    }
+    if (progress)
+        fputc('\n', stderr);
+    if (anim && bt_anim_close(anim, err) != 0 && rc == BT_EXIT_OK) {
+        say("%s", err);
+        rc = BT_EXIT_RUNTIME;
+    }
+    if (anim && rc != BT_EXIT_OK)
+        unlink(cli->out); /* no half animation left behind */
+    if (rc == BT_EXIT_OK)
+        printf("orbit: %u frames to %s%s in %.1f ms\n", cli->orbit, cli->out,
+               anim ? "" : " (numbered)", bt_now_ms() - t0);
+    return rc;
+}
+
 static volatile sig_atomic_t stop_requested;
 
 static void on_stop(int sig)
@@ -394,6 +482,8 @@ int main(int argc, char **argv)
         rc = cmd_server(&cli, src.conn);
     else if (cli.watch)
         rc = cmd_watch(&cli, &src);
+    else if (cli.orbit)
+        rc = cmd_orbit(&cli, &src);
     else
         rc = cmd_render(&cli, &src);
     if (src.conn)

@@ -155,9 +155,41 @@ static int set_policy(bt_cli *c, const char *flag, const char *v, char *err)
     return 0;
 }
 
+/* ---- --orbit (an animation: frames with the eye orbiting the target) ---- */
+
+static int set_orbit(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    unsigned long u;
+    const char *e;
+    if (take_uint(v, BT_CLI_MAX_ORBIT, &u, &e) != 0 || *e || u == 0)
+        return fail(err, "%s: expected a frame count in 1..%u, got '%s'", flag, BT_CLI_MAX_ORBIT,
+                    v);
+    c->orbit = (unsigned)u;
+    return 0;
+}
+
+/* What goes with --orbit, checked after parsing; a .gif is only an orbit. */
+static int check_orbit(const bt_cli *c, char *err)
+{
+    if (!c->orbit)
+        return bt_image_is_gif(c->out)
+                   ? fail(err, "--out: a .gif is written only as an --orbit animation")
+                   : 0;
+    if (c->current || c->watch)
+        return fail(err, "--orbit: orbits the scene given by flags; it does not go with "
+                         "--current or --watch");
+    if (c->repeat > 1)
+        return fail(err, "--orbit: does not go with --repeat");
+    return 0;
+}
+
 static int set_out(bt_cli *c, const char *flag, const char *v, char *err)
 {
     char msg[BT_ERR_LEN];
+    if (bt_image_is_gif(v)) { /* --orbit's format; check_orbit refuses it otherwise */
+        c->out = v;
+        return 0;
+    }
     if (bt_image_check_path(v, msg) != 0)
         return fail(err, "%s: %s", flag, msg);
     c->out = v;
@@ -247,6 +279,11 @@ static const opt opts[] = {
     {"--repeat", NULL, "N", set_repeat, 0, 0, WHERE_RENDER, SEC_OUTPUT,
      "render N times, write the file once, print min/median/\n"
      "max time (--host: also p50/p99 latency and frames/s)"},
+    {"--orbit", NULL, "N", set_orbit, 0, 0, WHERE_RENDER, SEC_OUTPUT,
+     "render N frames with the eye orbiting the target about\n"
+     "the up axis (360/N degrees a frame, starting at --eye);\n"
+     "-o X.gif writes one animated GIF (20 frames/s), any\n"
+     "other extension numbered files X_000.png, X_001.png..."},
     {"--stats", NULL, NULL, SW(stats), 0, WHERE_RENDER, SEC_OUTPUT,
      "print samples, covered pixels and stage times of the\n"
      "(last) frame"},
@@ -389,7 +426,7 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         return fail(err, "scene set: give at least one scene flag (see --help)");
     if (c->watch && c->repeat > 1)
         return fail(err, "--watch: does not go with --repeat");
-    return 0;
+    return check_orbit(c, err);
 }
 
 /* ---- printing scenes ------------------------------------------------------ */

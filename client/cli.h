@@ -61,7 +61,12 @@ typedef struct bt_cli {
     int watch;           /* --watch */
     int help;            /* --help: print help, do nothing else */
     int version;         /* --version */
+    unsigned orbit;      /* --orbit N: frames of an orbit animation, 0: none */
 } bt_cli;
+
+/* --orbit: at most this many frames, shown at this rate in a .gif. */
+#define BT_CLI_MAX_ORBIT 3600u
+#define BT_CLI_ORBIT_FPS 20u
 
 /* Parses argv (argv[0] is the program) into *cli.  Checks the syntax of every
  * value and which flags go together; does not validate the scene's semantics

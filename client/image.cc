@@ -11,6 +11,7 @@
 #include <cstdio>
 #include <cstring>
 #include <exception>
+#include <memory>
 #include <new>
 #include <string>
 #include <strings.h>
@@ -177,6 +178,93 @@ extern "C" int bt_image_write(const char *path, uint32_t width, uint32_t height,
         set_err(err, std::string(path ? path : "image") + ": unexpected exception");
     }
     return -1;
+}
+
+struct bt_anim {
+    std::string path;
+    std::unique_ptr<OIIO::ImageOutput> out;
+    OIIO::ImageSpec spec;
+    unsigned frames = 0;
+};
+
+extern "C" int bt_image_is_gif(const char *path)
+{
+    return path && strcasecmp(extension_of(path), ".gif") == 0;
+}
+
+extern "C" bt_anim *bt_anim_open(const char *path, uint32_t width, uint32_t height, unsigned fps,
+                                 char err[BT_ERR_LEN])
+{
+    try {
+        using namespace OIIO;
+        if (!bt_image_is_gif(path)) {
+            set_err(err, std::string(path ? path : "") + ": an animation is written as .gif");
+            return nullptr;
+        }
+        if (width == 0 || height == 0 || width > INT32_MAX || height > INT32_MAX || fps == 0) {
+            set_err(err, std::string(path) + ": no frames to write");
+            return nullptr;
+        }
+        auto a = std::make_unique<bt_anim>();
+        a->path = path;
+        a->out = ImageOutput::create(path);
+        if (!a->out) {
+            set_err(err, std::string(path) + ": " + one_line(OIIO::geterror()));
+            return nullptr;
+        }
+        if (!a->out->supports("multiimage") || !a->out->supports("appendsubimage")) {
+            set_err(err, std::string(path) + ": this OpenImageIO's " + a->out->format_name() +
+                             " writer cannot append subimages");
+            return nullptr;
+        }
+        a->spec = ImageSpec(int(width), int(height), 3, TypeDesc::UINT8);
+        int rate[2] = {int(fps), 1};
+        a->spec.attribute("FramesPerSecond", TypeRational, rate);
+        a->spec.attribute("gif:LoopCount", 0); // 0: loop forever
+        a->spec.attribute("Software", "backtrace btclient");
+        return a.release();
+    } catch (const std::exception &e) {
+        set_err(err, std::string("image: ") + e.what());
+    } catch (...) {
+        set_err(err, "image: unexpected exception");
+    }
+    return nullptr;
+}
+
+extern "C" int bt_anim_frame(bt_anim *a, const uint8_t *rgb, char err[BT_ERR_LEN])
+{
+    try {
+        using namespace OIIO;
+        auto mode = a->frames == 0 ? ImageOutput::Create : ImageOutput::AppendSubimage;
+        if (!a->out->open(a->path, a->spec, mode) || !a->out->write_image(TypeDesc::UINT8, rgb)) {
+            set_err(err, a->path + ": frame " + std::to_string(a->frames) + ": " +
+                             one_line(a->out->geterror()));
+            return -1;
+        }
+        a->frames++;
+        return 0;
+    } catch (const std::exception &e) {
+        set_err(err, a->path + ": " + e.what());
+    } catch (...) {
+        set_err(err, a->path + ": unexpected exception");
+    }
+    return -1;
+}
+
+extern "C" int bt_anim_close(bt_anim *a, char err[BT_ERR_LEN])
+{
+    int rc = 0;
+    try {
+        if (a && a->frames > 0 && !a->out->close()) {
+            set_err(err, a->path + ": " + one_line(a->out->geterror()));
+            rc = -1;
+        }
+    } catch (...) {
+        set_err(err, "image: unexpected exception closing the animation");
+        rc = -1;
+    }
+    delete a;
+    return rc;
 }
 
 extern "C" const char *bt_image_library_version(void)

@@ -41,6 +41,22 @@ int bt_image_is_exr(const char *path);
 int bt_image_write(const char *path, uint32_t width, uint32_t height, const uint8_t *rgb,
                    const float *depth, char err[BT_ERR_LEN]);
 
+/* Animations (btclient --orbit): a .gif file holds the frames as
+ * subimages, written one at a time (OpenImageIO's AppendSubimage), at fps
+ * frames per second, looping forever. */
+int bt_image_is_gif(const char *path);
+
+typedef struct bt_anim bt_anim;
+/* Opens nothing yet: the file is created with the first frame.  Returns
+ * NULL with err set if path is not a .gif or the writer cannot append
+ * subimages. */
+bt_anim *bt_anim_open(const char *path, uint32_t width, uint32_t height, unsigned fps,
+                      char err[BT_ERR_LEN]);
+/* Appends one frame of width x height RGB8 pixels.  0, or -1 with err set. */
+int bt_anim_frame(bt_anim *a, const uint8_t *rgb, char err[BT_ERR_LEN]);
+/* Finishes the file and frees a (also after an error).  0, or -1 with err set. */
+int bt_anim_close(bt_anim *a, char err[BT_ERR_LEN]);
+
 /* The OpenImageIO version the writer runs with, e.g. "2.4.7" (static storage). */
 const char *bt_image_library_version(void);
 

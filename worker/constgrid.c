@@ -15,6 +15,7 @@
 #include "sampling.h"
 
 #include <math.h>
+#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 
@@ -30,10 +31,14 @@ void bt_constgrid_set_step_scale(double k)
     step_scale = k > 0.0 && k <= 1.0 ? k : 1.0;
 }
 
-static int fail(char *err, const char *fmt, double a, double b)
+static int fail(char *err, const char *fmt, ...)
 {
-    if (err)
-        snprintf(err, BT_ERR_LEN, fmt, a, b);
+    if (err) {
+        va_list ap;
+        va_start(ap, fmt);
+        vsnprintf(err, BT_ERR_LEN, fmt, ap);
+        va_end(ap);
+    }
     return -1;
 }
 
@@ -41,7 +46,7 @@ int bt_plc_find(const bt_view *v, bt_plc *out, char err[BT_ERR_LEN])
 {
     if (v->inside)
         return fail(err, "constgrid: condition 2 fails: the focus is inside the torus, so no "
-                         "surface point faces it along the screen normal%.0s%.0s", 0, 0);
+                         "surface point faces it along the screen normal");
     /* The screen normal, oriented towards the focus: the torus normal at
      * the PLC (paper 2.3, first condition) points back at the eye. */
     bt_vec3 ns = v3_neg(v->fwd);
@@ -54,7 +59,7 @@ int bt_plc_find(const bt_view *v, bt_plc *out, char err[BT_ERR_LEN])
     if (cp < PLC_TOL)
         return fail(err, "constgrid: condition 1 fails: the screen normal is parallel to the "
                          "torus axis (|cos phi| = %.2g), so the point with that normal is a "
-                         "whole circle, not one PLC%.0s", cp, 0);
+                         "whole circle, not one PLC", cp);
     double phi = atan2(c3, cp), theta = atan2(c2, c1);
     bt_vec3 u = v3_lin(v->b1, cos(theta), v->b2, sin(theta));
     bt_vec3 p = v3_add(v->c, v3_lin(u, v->R + v->r * cos(phi), v->b3, v->r * sin(phi)));

@@ -66,6 +66,8 @@ typedef struct opts {
     int nmethods;
     bt_method methods[BT_METHOD_COUNT];
     int strict;
+    int aimed;       /* --target given: the camera looks at target instead of the origin */
+    bt_vec3 target;
 } opts;
 
 static void usage(FILE *f)
@@ -79,6 +81,8 @@ static void usage(FILE *f)
             "                  (analytic is always rendered: it is the reference for holes\n"
             "                  and ratios; constgrid and iterative refuse the figure 4.3\n"
             "                  scene, whose camera is not aimed at the PLC, and say so)\n"
+            "  --target X,Y,Z  aim the camera there instead of the origin (0,-3,0, the near\n"
+            "                  tube's centre, is the PLC case of constgrid and iterative)\n"
             "  --strict        exit 1 if a target is missed\n",
             SLOW_MS, SLOW_RUNS);
 }
@@ -157,6 +161,17 @@ static int parse_args(int argc, char **argv, opts *o)
             if (*v < '0' || *v > '9' || *e || n < 1 || n > MAX_RUNS)
                 return bad("--runs: expected a count in 1..1000, got '%s'", v);
             o->runs = (int)n;
+            i++;
+        } else if (strcmp(a, "--target") == 0 && v) {
+            char *e;
+            o->target.x = strtod(v, &e);
+            if (*e == ',')
+                o->target.y = strtod(e + 1, &e);
+            if (*e == ',')
+                o->target.z = strtod(e + 1, &e);
+            if (*e || !v3_finite(o->target))
+                return bad("--target: expected X,Y,Z, got '%s'", v);
+            o->aimed = 1;
             i++;
         } else if (strcmp(a, "--sizes") == 0 && v) {
             if (parse_sizes(v, o) != 0)
@@ -303,6 +318,8 @@ static void bench_size(const opts *o, size2 sz, cell row[BT_METHOD_COUNT])
         s.cam.width = sz.w;
         s.cam.height = sz.h;
         s.method = m;
+        if (o->aimed)
+            s.cam.target = o->target;
         bt_stats st;
         if (bt_view_init(&views[m], &s, NULL, c->err) != 0 ||
             render(&views[m], &b, &st, &c->warm_ms, c->err) != 0)
@@ -409,7 +426,8 @@ int main(int argc, char **argv)
     memset(rows, 0, sizeof rows);
 
     int cpu = pin_one_cpu();
-    printf("btbench: figure 4.3 scene (R=3 r=0.5, eye 0,-8,6, fov 50), ");
+    printf("btbench: figure 4.3 scene (R=3 r=0.5, eye 0,-8,6, fov 50%s), ",
+           o.aimed ? ", aimed at --target" : "");
     if (cpu >= 0)
         printf("pinned to CPU %d\n", cpu);
     else

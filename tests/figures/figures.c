@@ -51,15 +51,8 @@ static void die(const char *what, const char *err)
     exit(1);
 }
 
-static bt_scene fig43(uint32_t w, uint32_t h, bt_method m)
-{
-    bt_scene s;
-    bt_scene_default(&s);
-    s.cam.width = w;
-    s.cam.height = h;
-    s.method = m;
-    return s;
-}
+/* the figure 4.3 scene at w x h, method m */
+#define fig43 bt_cmp_fig43
 
 /* h for a screen at l_f = 1 in front of the focus */
 static double pixel_h(const bt_scene *s)

@@ -64,6 +64,16 @@ void bt_cmp_frames(const bt_frame *f, const bt_frame *ref, bt_cmp *out)
     out->depth_rel_mean = out->depth_checked ? sum / (double)out->depth_checked : 0.0;
 }
 
+bt_scene bt_cmp_fig43(uint32_t w, uint32_t h, bt_method m)
+{
+    bt_scene s;
+    bt_scene_default(&s);
+    s.cam.width = w;
+    s.cam.height = h;
+    s.method = m;
+    return s;
+}
+
 int bt_cmp_scene(const bt_scene *s, bt_method m, bt_cmp *out, bt_frame *frame_out,
                  bt_frame *ref_out, char err[BT_ERR_LEN])
 {

@@ -28,6 +28,9 @@ typedef struct bt_cmp {
     double depth_rel_mean;
 } bt_cmp;
 
+/* The paper's figure 4.3 scene (bt_scene_default) at w x h, rendered by m. */
+bt_scene bt_cmp_fig43(uint32_t w, uint32_t h, bt_method m);
+
 /* Compares frame f (of scene s) with the reference frame ref (same scene,
  * analytic).  Both must carry depth. */
 void bt_cmp_frames(const bt_frame *f, const bt_frame *ref, bt_cmp *out);

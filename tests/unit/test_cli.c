@@ -11,6 +11,7 @@
 #include <dirent.h>
 #include <errno.h>
 #include <fcntl.h>
+#include <signal.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -18,6 +19,8 @@
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
+
+#include "tests/lib/srvutil.h"
 
 #define OUT_CAP 65536
 #define MAX_ARGS 64
@@ -266,6 +269,7 @@ Test(cli, help_exits_0_and_documents_every_flag)
         "--stats",  "--host",  "--timeout", "--depth", "--current", "--watch", "--help",
         "--version", "ping",   "stats",    "scene get", "scene set", "backtrace", "paper",
         "analytic", "march",   ".png",     ".tif",   ".jpg",      ".ppm",     ".exr",
+        "constgrid", "iterative", "hybrid", "--orbit", ".gif",
         "Exit status",
     };
     static run_result r;
@@ -401,4 +405,112 @@ Test(cli, unreachable_server_exits_1_with_a_message)
     btclient(&r, "--host", "127.0.0.1:1", "--timeout", "2000", "ping", NULL);
     cr_expect_eq(r.status, 1, "exit %d:\n%s", r.status, r.out);
     cr_expect_not_null(strstr(r.out, "127.0.0.1:1"), "%s", r.out);
+}
+
+/* ---- --orbit ----------------------------------------------------------------- */
+
+/* The bytes of a file (NULL if unreadable); *n its size.  Caller frees. */
+static unsigned char *slurp(const char *path, size_t *n)
+{
+    FILE *f = fopen(path, "rb");
+    if (!f)
+        return NULL;
+    unsigned char *b = malloc(1 << 22);
+    *n = b ? fread(b, 1, 1 << 22, f) : 0;
+    fclose(f);
+    return b;
+}
+
+static int same_file(const char *a, const char *b)
+{
+    size_t na = 0, nb = 0;
+    unsigned char *x = slurp(a, &na), *y = slurp(b, &nb);
+    int same = x && y && na == nb && memcmp(x, y, na) == 0;
+    free(x);
+    free(y);
+    return same;
+}
+
+static int exists(const char *path)
+{
+    struct stat st;
+    return stat(path, &st) == 0;
+}
+
+Test(cli, orbit_writes_an_animated_gif)
+{
+    static run_result r;
+    const char *path = in_work("o.gif");
+    btclient(&r, "--method", "analytic", "--size", "48x32", "--orbit", "5", "-o", path, NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "orbit: 5 frames"), "%s", r.out);
+    char *argv[] = {"iinfo", "-v", (char *)path, NULL};
+    run_argv(&r, NULL, argv);
+    cr_assert_eq(r.status, 0, "iinfo: %s", r.out);
+    cr_expect_not_null(strstr(r.out, "48 x   32"), "size: %s", r.out);
+    cr_expect_not_null(strstr(r.out, "5 subimages"), "one subimage a frame: %s", r.out);
+    cr_expect_not_null(strstr(r.out, "(20)"), "20 frames a second: %s", r.out);
+}
+
+/* Frame 0 is the scene as given; the eye then turns about the up axis, so a
+ * torus tilted off that axis looks different in frame 1. */
+Test(cli, orbit_writes_a_numbered_sequence)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "40x30", "--axis", "1,0,2", "--orbit", "3",
+             "-o", in_work("s.png"), NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    cr_expect(exists(in_work("s_000.png")) && exists(in_work("s_001.png")) &&
+              exists(in_work("s_002.png")), "three numbered frames");
+    cr_expect(!exists(in_work("s_003.png")) && !exists(in_work("s.png")));
+    btclient(&r, "--method", "analytic", "--size", "40x30", "--axis", "1,0,2", "-o",
+             in_work("plain.png"), NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    cr_expect(same_file(in_work("s_000.png"), in_work("plain.png")), "frame 0 is the scene");
+    cr_expect(!same_file(in_work("s_000.png"), in_work("s_001.png")), "frame 1 has moved");
+    /* half a turn puts the eye at the mirror point through the target */
+    btclient(&r, "--method", "analytic", "--size", "40x30", "--axis", "1,0,2", "--orbit", "2",
+             "-o", in_work("h.png"), NULL);
+    btclient(&r, "--method", "analytic", "--size", "40x30", "--axis", "1,0,2", "--eye", "0,8,6",
+             "-o", in_work("mirror.png"), NULL);
+    cr_expect(same_file(in_work("h_001.png"), in_work("mirror.png")),
+              "frame 1 of 2 looks from (0,8,6)");
+}
+
+Test(cli, orbit_usage_errors_exit_2)
+{
+    expect_usage("--orbit", "--orbit", "0");
+    expect_usage("--orbit", "--orbit", "2", "--repeat", "2");
+    expect_usage("--orbit", "-o", "x.gif");
+    expect_usage("--orbit", "--host", "127.0.0.1:1", "--current", "--orbit", "2");
+}
+
+/* Through a server: one frame at a time, the same frames as in-process (the
+ * analytic method is per pixel, so tiling changes nothing); and a method
+ * that refuses the scene comes back as the server's error, exit 1. */
+Test(cli, orbit_through_a_server_and_method_errors)
+{
+    static bt_srv srv;
+    char err[BT_SRVUTIL_ERR];
+    cr_assert_eq(bt_srv_start(&srv, NULL, 20000, err), 0, "cannot start btserver: %s", err);
+    char host[32];
+    snprintf(host, sizeof host, "127.0.0.1:%d", srv.port);
+    static run_result r;
+    btclient(&r, "--host", host, "--method", "analytic", "--size", "40x30", "--axis", "1,0,2",
+             "--orbit", "2", "-o", in_work("n.png"), NULL);
+    cr_expect_eq(r.status, 0, "remote orbit: exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--method", "analytic", "--size", "40x30", "--axis", "1,0,2", "--orbit", "2",
+             "-o", in_work("l.png"), NULL);
+    cr_expect_eq(r.status, 0, "local orbit: exit %d:\n%s", r.status, r.out);
+    cr_expect(same_file(in_work("n_000.png"), in_work("l_000.png")), "frame 0 as in-process");
+    cr_expect(same_file(in_work("n_001.png"), in_work("l_001.png")), "frame 1 as in-process");
+    btclient(&r, "--host", host, "--method", "constgrid", "--size", "40x30", "-o",
+             in_work("c.png"), NULL);
+    cr_expect_eq(r.status, 1, "constgrid off its case: exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "condition 2"), "the server's error names it:\n%s", r.out);
+    btclient(&r, "--host", host, "--method", "constgrid", "--target", "0,-3,0", "--size",
+             "40x30", "-o", in_work("c.png"), NULL);
+    cr_expect_eq(r.status, 0, "constgrid in its case: exit %d:\n%s", r.status, r.out);
+    cr_expect_eq(bt_srv_stop(&srv, SIGTERM, 20000), 0, "btserver did not stop");
+    bt_srv_cleanup(&srv);
 }

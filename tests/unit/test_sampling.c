@@ -18,15 +18,8 @@
 #include "worker/sampling.h"
 #include "worker/view.h"
 
-static bt_scene scene(uint32_t w, uint32_t h, bt_method m)
-{
-    bt_scene s;
-    bt_scene_default(&s);
-    s.cam.width = w;
-    s.cam.height = h;
-    s.method = m;
-    return s;
-}
+/* the figure 4.3 scene at w x h, method m */
+#define scene bt_cmp_fig43
 
 /* Figure 4.3's torus and eye, the camera aimed at the near tube's centre:
  * the PLC conditions hold (sampling.h). */
@@ -318,4 +311,63 @@ Test(iterative, breaks_on_the_whole_torus, .timeout = 60)
         cr_expect_gt(info.stops_back + info.stops_condition, 0);
         bt_iter_info_free(&info);
     }
+}
+
+/* Inside the sector its walks cover (a row of margin each side in phi, 0.02
+ * rad in theta), measured against analytic: the rows are spaced for the
+ * PLC's column only, so away from it they drift apart and leave holes even
+ * where the method's condition holds. */
+Test(iterative, holes_inside_its_own_sector, .timeout = 60)
+{
+    bt_scene s = plc_scene(1280, 720, BT_METHOD_ITERATIVE);
+    bt_view v, va;
+    char err[BT_ERR_LEN] = "";
+    cr_assert_eq(bt_view_init(&v, &s, NULL, err), 0, "%s", err);
+    bt_scene a = s;
+    a.method = BT_METHOD_ANALYTIC;
+    cr_assert_eq(bt_view_init(&va, &a, NULL, err), 0, "%s", err);
+    size_t n = (size_t)v.width * v.height;
+    bt_zbuf zi = {malloc(n * 8), v.width, v.height}, zr = {malloc(n * 8), v.width, v.height};
+    cr_assert(zi.px && zr.px);
+    bt_zbuf_clear(&zi, bt_zbuf_full(&zi));
+    bt_zbuf_clear(&zr, bt_zbuf_full(&zr));
+    bt_stats st;
+    bt_stats_init(&st);
+    bt_iter_info info;
+    cr_assert_eq(bt_iterative_render(&v, &zi, &st, &info, err), 0, "%s", err);
+    bt_tile t = {0, v.width, 0, v.height};
+    cr_assert_eq(bt_render_tile(&va, &t, &zr, &st, err), 0, "%s", err);
+    bt_plc p;
+    cr_assert_eq(bt_plc_find(&v, &p, err), 0, "%s", err);
+    const double m = 0.02;
+    uint64_t inside = 0, holes = 0;
+    for (size_t k = 0; k < n; k++) {
+        if (zr.px[k] == BT_Z_EMPTY)
+            continue;
+        double th = (double)((uint32_t)(zr.px[k] >> 16) & 0xffffu) / BT_PARAM_SCALE;
+        double ph = (double)((uint32_t)zr.px[k] & 0xffffu) / BT_PARAM_SCALE;
+        double dth = remainder(th - p.theta, 2 * M_PI), dph = remainder(ph - p.phi, 2 * M_PI);
+        for (uint32_t q = 1; q + 2 < info.nrows; q++) {
+            const bt_iter_row *r0 = &info.rows[q], *r1 = &info.rows[q + 1];
+            if (!(dph >= r0->phi - p.phi && dph < r1->phi - p.phi))
+                continue;
+            double lo = fmax(r0->theta_lo, r1->theta_lo) - p.theta + m;
+            double hi = fmin(r0->theta_hi, r1->theta_hi) - p.theta - m;
+            if (dth >= lo && dth <= hi) {
+                inside++;
+                holes += zi.px[k] == BT_Z_EMPTY;
+            }
+            break;
+        }
+    }
+    cr_log_info("iterative: %llu reference pixels inside its sector, %llu holes there (%.2f%%)\n",
+                (unsigned long long)inside, (unsigned long long)holes,
+                100.0 * holes / (double)inside);
+    cr_expect_gt(inside, 20000, "the sector is a good part of the image");
+    /* measured: 5976 of 66256 (9.0%) */
+    cr_expect_gt(holes, inside / 50, "rows drift apart away from the PLC's column: %llu holes",
+                 (unsigned long long)holes);
+    bt_iter_info_free(&info);
+    free(zi.px);
+    free(zr.px);
 }
