@@ -5,6 +5,7 @@
 #   make test       build and run every test (unit, then integration)
 #   make sanitize   the tests again under ASan + UBSan (objects in build/san)
 #   make bench      the renderer benchmark (one core) and the server benchmark
+#   make figures    the paper's figures 4.1-4.3 and hole maps: figures/*.png + CSVs
 #   make install    btserver, btclient and their man pages (PREFIX, DESTDIR)
 #   make uninstall  removes what install put there (same PREFIX, DESTDIR)
 #   make clean
@@ -65,6 +66,9 @@ PROGRAMS += $(BIN)/btserver
 endif
 ifneq ($(BENCH_SRC),)
 PROGRAMS += $(BIN)/btbench
+endif
+ifneq ($(wildcard tests/figures/*.c),)
+PROGRAMS += $(BIN)/btfigures
 endif
 
 .PHONY: all demo test sanitize bench clean deps
@@ -129,14 +133,29 @@ sanitize:
 	$(MAKE) BUILD=build/san BIN=build/san/bin OPT=-O1 \
 	    SAN="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" test
 
+# The second run aims the camera at the near tube's centre, the case where
+# constgrid and iterative apply (worker/sampling.h).
 bench: all bench-server
 	$(BIN)/btbench
+	$(BIN)/btbench --target 0,-3,0 --sizes 640x480,1920x1080 \
+	    --methods backtrace,paper,hybrid,constgrid,iterative
 
 # The server benchmark: real btservers on loopback (tests/bench/server/).
 SRVBENCH_SRC := $(wildcard tests/bench/server/*.c)
 $(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
+
+# The paper's figures: bin/btfigures writes the CSVs (and the two images),
+# gnuplot draws the plots (scripts/figures.sh, scripts/figures.gp).
+FIG_SRC := $(wildcard tests/figures/*.c)
+$(BIN)/btfigures: $(call obj,$(FIG_SRC)) $(BUILD)/client/image.o $(TESTLIB) $(LIBWORKER)
+	@mkdir -p $(dir $@)
+	$(CXX) $(LDFLAGS) $^ -o $@ $(OIIO_LIBS) $(LDLIBS)
+
+.PHONY: figures
+figures: $(BIN)/btfigures
+	BT_BIN=$(abspath $(BIN)) scripts/figures.sh figures
 
 .PHONY: bench-server
 bench-server: all $(BIN)/srvbench

@@ -149,7 +149,8 @@ static int set_color(bt_cli *c, const char *flag, const char *v, char *err)
 static int set_method(bt_cli *c, const char *flag, const char *v, char *err)
 {
     if (bt_method_parse(v, &c->scene.method) != 0)
-        return fail(err, "%s: unknown method '%s' (backtrace, paper, analytic, march)", flag, v);
+        return fail(err, "%s: unknown method '%s' (backtrace, paper, analytic, march, "
+                         "constgrid, iterative, hybrid)", flag, v);
     return 0;
 }
 
@@ -160,9 +161,41 @@ static int set_policy(bt_cli *c, const char *flag, const char *v, char *err)
     return 0;
 }
 
+/* ---- --orbit (an animation: frames with the eye orbiting the target) ---- */
+
+static int set_orbit(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    unsigned long u;
+    const char *e;
+    if (take_uint(v, BT_CLI_MAX_ORBIT, &u, &e) != 0 || *e || u == 0)
+        return fail(err, "%s: expected a frame count in 1..%u, got '%s'", flag, BT_CLI_MAX_ORBIT,
+                    v);
+    c->orbit = (unsigned)u;
+    return 0;
+}
+
+/* What goes with --orbit, checked after parsing; a .gif is only an orbit. */
+static int check_orbit(const bt_cli *c, char *err)
+{
+    if (!c->orbit)
+        return bt_image_is_gif(c->out)
+                   ? fail(err, "--out: a .gif is written only as an --orbit animation")
+                   : 0;
+    if (c->current || c->watch)
+        return fail(err, "--orbit: orbits the scene given by flags; it does not go with "
+                         "--current or --watch");
+    if (c->repeat > 1)
+        return fail(err, "--orbit: does not go with --repeat");
+    return 0;
+}
+
 static int set_out(bt_cli *c, const char *flag, const char *v, char *err)
 {
     char msg[BT_ERR_LEN];
+    if (bt_image_is_gif(v)) { /* --orbit's format; check_orbit refuses it otherwise */
+        c->out = v;
+        return 0;
+    }
     if (bt_image_check_path(v, msg) != 0)
         return fail(err, "%s: %s", flag, msg);
     c->out = v;
@@ -253,7 +286,10 @@ static const opt opts[] = {
     {"--method", NULL, "NAME", set_method, 0, BT_SF_METHOD, WHERE_SCENE, SEC_SCENE,
      "backtrace (diced forward projection), paper (recursive\n"
      "sampling as the paper has it), analytic (ray-torus\n"
-     "quartic per pixel) or march (sphere tracing)"},
+     "quartic per pixel), march (sphere tracing), constgrid\n"
+     "and iterative (paper 2.3, 2.4: only with the camera\n"
+     "aimed along the normal of the nearest torus point) or\n"
+     "hybrid (recursive sampling, then an analytic fill)"},
     {"--policy", NULL, "NAME", set_policy, 0, BT_SF_POLICY, WHERE_SCENE, SEC_SCENE,
      "collision policy of the paper method: depth, center\n"
      "or first"},
@@ -264,6 +300,11 @@ static const opt opts[] = {
     {"--repeat", NULL, "N", set_repeat, 0, 0, WHERE_RENDER, SEC_OUTPUT,
      "render N times, write the file once, print min/median/\n"
      "max time (--host: also p50/p99 latency and frames/s)"},
+    {"--orbit", NULL, "N", set_orbit, 0, 0, WHERE_RENDER, SEC_OUTPUT,
+     "render N frames with the eye orbiting the target about\n"
+     "the up axis (360/N degrees a frame, starting at --eye);\n"
+     "-o X.gif writes one animated GIF (20 frames/s), any\n"
+     "other extension numbered files X_000.png, X_001.png..."},
     {"--stats", NULL, NULL, SW(stats), 0, WHERE_RENDER, SEC_OUTPUT,
      "print samples, covered pixels and stage times of the\n"
      "(last) frame"},
@@ -408,7 +449,7 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         return fail(err, "scene set: give at least one scene flag (see --help)");
     if (c->watch && c->repeat > 1)
         return fail(err, "--watch: does not go with --repeat");
-    return 0;
+    return check_orbit(c, err);
 }
 
 /* ---- printing scenes ------------------------------------------------------ */

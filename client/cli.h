@@ -71,7 +71,12 @@ typedef struct bt_cli {
     uint32_t color_idx;
     unsigned torus_flags; /* --torus flags so far: the first sets torus 0 */
     int other_object;    /* set by a handler: it changed an object other than torus 0 */
+    unsigned orbit;      /* --orbit N: frames of an orbit animation, 0: none */
 } bt_cli;
+
+/* --orbit: at most this many frames, shown at this rate in a .gif. */
+#define BT_CLI_MAX_ORBIT 3600u
+#define BT_CLI_ORBIT_FPS 20u
 
 /* Parses argv (argv[0] is the program) into *cli.  Checks the syntax of every
  * value and which flags go together; does not validate the scene's semantics

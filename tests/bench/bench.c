@@ -66,6 +66,8 @@ typedef struct opts {
     int nmethods;
     bt_method methods[BT_METHOD_COUNT];
     int strict;
+    int aimed;       /* --target given: the camera looks at target instead of the origin */
+    bt_vec3 target;
 } opts;
 
 static void usage(FILE *f)
@@ -75,8 +77,12 @@ static void usage(FILE *f)
             "  --runs N        timed runs per method and size (default 5; the median is\n"
             "                  reported; a method slower than %.0f ms a frame gets %d)\n"
             "  --sizes LIST    default 640x480,1920x1080,3840x2160\n"
-            "  --methods LIST  default backtrace,paper,analytic,march (analytic is always\n"
-            "                  rendered: it is the reference for holes and ratios)\n"
+            "  --methods LIST  default backtrace,paper,analytic,march,hybrid,constgrid\n"
+            "                  (analytic is always rendered: it is the reference for holes\n"
+            "                  and ratios; constgrid and iterative refuse the figure 4.3\n"
+            "                  scene, whose camera is not aimed at the PLC, and say so)\n"
+            "  --target X,Y,Z  aim the camera there instead of the origin (0,-3,0, the near\n"
+            "                  tube's centre, is the PLC case of constgrid and iterative)\n"
             "  --strict        exit 1 if a target is missed\n",
             SLOW_MS, SLOW_RUNS);
 }
@@ -124,7 +130,8 @@ static int parse_methods(const char *v, opts *o)
     for (char *save = NULL, *t = strtok_r(buf, ",", &save); t; t = strtok_r(NULL, ",", &save)) {
         bt_method m;
         if (bt_method_parse(t, &m) != 0)
-            return bad("--methods: unknown method in '%s' (backtrace, paper, analytic, march)", v);
+            return bad("--methods: unknown method in '%s' (backtrace, paper, analytic, march, "
+                       "constgrid, iterative, hybrid)", v);
         int dup = 0;
         for (int i = 0; i < o->nmethods; i++)
             dup |= o->methods[i] == m;
@@ -139,7 +146,7 @@ static int parse_args(int argc, char **argv, opts *o)
     o->runs = 5;
     o->strict = 0;
     parse_sizes("640x480,1920x1080,3840x2160", o);
-    parse_methods("backtrace,paper,analytic,march", o);
+    parse_methods("backtrace,paper,analytic,march,hybrid,constgrid", o);
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;
@@ -154,6 +161,17 @@ static int parse_args(int argc, char **argv, opts *o)
             if (*v < '0' || *v > '9' || *e || n < 1 || n > MAX_RUNS)
                 return bad("--runs: expected a count in 1..1000, got '%s'", v);
             o->runs = (int)n;
+            i++;
+        } else if (strcmp(a, "--target") == 0 && v) {
+            char *e;
+            o->target.x = strtod(v, &e);
+            if (*e == ',')
+                o->target.y = strtod(e + 1, &e);
+            if (*e == ',')
+                o->target.z = strtod(e + 1, &e);
+            if (*e || !v3_finite(o->target))
+                return bad("--target: expected X,Y,Z, got '%s'", v);
+            o->aimed = 1;
             i++;
         } else if (strcmp(a, "--sizes") == 0 && v) {
             if (parse_sizes(v, o) != 0)
@@ -300,6 +318,8 @@ static void bench_size(const opts *o, size2 sz, cell row[BT_METHOD_COUNT])
         s.cam.width = sz.w;
         s.cam.height = sz.h;
         s.method = m;
+        if (o->aimed)
+            s.cam.target = o->target;
         bt_stats st;
         if (bt_view_init(&views[m], &s, NULL, c->err) != 0 ||
             render(&views[m], &b, &st, &c->warm_ms, c->err) != 0)
@@ -406,7 +426,8 @@ int main(int argc, char **argv)
     memset(rows, 0, sizeof rows);
 
     int cpu = pin_one_cpu();
-    printf("btbench: figure 4.3 scene (R=3 r=0.5, eye 0,-8,6, fov 50), ");
+    printf("btbench: figure 4.3 scene (R=3 r=0.5, eye 0,-8,6, fov 50%s), ",
+           o.aimed ? ", aimed at --target" : "");
     if (cpu >= 0)
         printf("pinned to CPU %d\n", cpu);
     else
