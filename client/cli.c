@@ -167,7 +167,7 @@ static int set_orbit(bt_cli *c, const char *flag, const char *v, char *err)
 {
     unsigned long u;
     const char *e;
-    if (take_uint(v, BT_CLI_MAX_ORBIT, &u, &e) != 0 || *e || u == 0)
+    if (bt_take_uint(v, BT_CLI_MAX_ORBIT, &u, &e) != 0 || *e || u == 0)
         return fail(err, "%s: expected a frame count in 1..%u, got '%s'", flag, BT_CLI_MAX_ORBIT,
                     v);
     c->orbit = (unsigned)u;
