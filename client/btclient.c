@@ -17,6 +17,7 @@
 #include "client/cli.h"
 #include "client/image.h"
 #include "client/net.h"
+#include "proto/token.h"
 #include "worker/render.h"
 
 static const char *prog = "btclient";
@@ -377,6 +378,24 @@ int main(int argc, char **argv)
     }
 
     source src = {NULL, 0};
+    if (cli.host && cli.token_file) { /* the connection takes it from BT_TOKEN */
+        uint8_t tok[BT_MAX_TOKEN];
+        char text[BT_MAX_TOKEN + 1];
+        size_t n;
+        if (bt_token_read(cli.token_file, tok, &n, NULL, err) != 0) {
+            fprintf(stderr, "%s: --token-file: %s\n", prog, err);
+            return BT_EXIT_USAGE;
+        }
+        memcpy(text, tok, n);
+        text[n] = '\0';
+        int set = setenv("BT_TOKEN", text, 1);
+        explicit_bzero(tok, sizeof tok);
+        explicit_bzero(text, sizeof text);
+        if (set != 0) {
+            fprintf(stderr, "%s: --token-file: setenv: %s\n", prog, strerror(errno));
+            return BT_EXIT_RUNTIME;
+        }
+    }
     if (cli.host) {
         src.conn = bt_conn_open(cli.host, cli.timeout_ms, err);
         if (!src.conn) {

@@ -192,6 +192,14 @@ static int set_host(bt_cli *c, const char *flag, const char *v, char *err)
     return 0;
 }
 
+static int set_token_file(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    if (!*v)
+        return fail(err, "%s: expected the path of a file holding the token", flag);
+    c->token_file = v; /* read by btclient before it connects */
+    return 0;
+}
+
 /* ---- the table ------------------------------------------------------------ */
 
 /* Where a flag may appear. */
@@ -251,6 +259,9 @@ static const opt opts[] = {
     {"--timeout", NULL, "MS", set_timeout, 0, 0, WHERE_ANY, SEC_SERVER,
      "bound on connecting and on each reply in milliseconds\n"
      "(default 30000; 0: none)"},
+    {"--token-file", NULL, "PATH", set_token_file, 0, 0, WHERE_ANY | WHERE_HOST, SEC_SERVER,
+     "send the token in PATH (one trailing newline ignored)\n"
+     "to a token-protected server; overrides $BT_TOKEN"},
     {"--depth", NULL, NULL, SW(depth), 0, WHERE_RENDER, SEC_SERVER,
      "also fetch the depth plane, so an .exr carries Z\n"
      "(in-process the depth is always there)"},

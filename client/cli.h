@@ -55,6 +55,7 @@ typedef struct bt_cli {
     const char *out;     /* -o; BT_CLI_DEFAULT_OUT when not given */
     unsigned repeat;     /* --repeat, >= 1 */
     int timeout_ms;      /* --timeout, 0: unbounded */
+    const char *token_file; /* --token-file; NULL: $BT_TOKEN, if set */
     int stats;           /* --stats */
     int depth;           /* --depth */
     int current;         /* --current */

@@ -131,7 +131,7 @@ const char *bt_err_name(uint16_t code)
         [BT_E_INVALID_SCENE] = "INVALID_SCENE", [BT_E_AUTH_REQUIRED] = "AUTH_REQUIRED",
         [BT_E_AUTH_FAILED] = "AUTH_FAILED",     [BT_E_BUSY] = "BUSY",
         [BT_E_NO_FRAME] = "NO_FRAME",           [BT_E_INTERNAL] = "INTERNAL",
-        [BT_E_SHUTDOWN] = "SHUTDOWN",
+        [BT_E_SHUTDOWN] = "SHUTDOWN",           [BT_E_TIMEOUT] = "TIMEOUT",
     };
     if (code < BT_E_COUNT && names[code])
         return names[code];

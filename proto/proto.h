@@ -126,6 +126,7 @@ typedef enum bt_errcode {
     BT_E_NO_FRAME = 11,     /* GET_LAST_FRAME before any frame was rendered */
     BT_E_INTERNAL = 12,     /* render failed, out of memory, worker lost */
     BT_E_SHUTDOWN = 13,     /* fatal: server is stopping */
+    BT_E_TIMEOUT = 14,      /* the frame missed the server's deadline (--frame-timeout) */
     BT_E_COUNT
 } bt_errcode;
 

@@ -21,6 +21,8 @@
 #include <sys/socket.h>
 #include <unistd.h>
 
+#include "proto/token.h"
+
 size_t bt_client_pending(const bt_client *c) { return c->out.len - c->out_off; }
 
 bt_client *bt_client_new(bt_server *s, int fd, const char *peer)
@@ -32,7 +34,7 @@ bt_client *bt_client_new(bt_server *s, int fd, const char *peer)
     c->id = ++s->next_id;
     snprintf(c->peer, sizeof c->peer, "%s", peer);
     bt_buf_init(&c->out, s->max_frame_bytes + BT_SRV_OUT_LOW + 65536);
-    c->last_progress = bt_now_ms();
+    c->last_progress = c->last_active = bt_now_ms();
     c->next = s->clients;
     if (s->clients)
         s->clients->prev = c;
@@ -60,6 +62,8 @@ void bt_client_free(bt_server *s, bt_client *c)
     if (c->next)
         c->next->prev = c->prev;
     s->nclients--;
+    if (c->refused)
+        s->nrefused--;
     close(c->fd);
     c->out.len = c->out_off = 0;
     bt_client_shed(s, c);
@@ -139,6 +143,11 @@ static void send_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, 
         c->state = BT_CS_CLOSING; /* what else is buffered is never read */
 }
 
+void bt_client_refuse(bt_server *s, bt_client *c, const char *why)
+{
+    send_error(s, c, 0, BT_E_BUSY, 1, why);
+}
+
 void bt_client_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, const char *fmt, ...)
 {
     char msg[BT_ERR_LEN];
@@ -214,6 +223,14 @@ static void serve(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p)
     s->c.requests++;
     bt_debug("client %llu: %s rid %u len %u", (unsigned long long)c->id, bt_msg_name(h->type),
              h->rid, h->len);
+    if (s->o.token_len > 0 && !c->authed &&
+        (h->type == BT_MSG_RENDER || h->type == BT_MSG_RENDER_CURRENT ||
+         h->type == BT_MSG_SET_SCENE)) { /* what renders or changes state */
+        s->c.auth_refused++;
+        send_error(s, c, h->rid, BT_E_AUTH_REQUIRED, 0,
+                   "this server needs a token: send HELLO with it first (btclient --token-file)");
+        return;
+    }
     switch (h->type) {
     case BT_MSG_HELLO: {
         bt_hello m;
@@ -223,11 +240,27 @@ static void serve(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p)
             send_error(s, c, h->rid, BT_E_BAD_VERSION, 1, "client version is older than ours");
             return;
         }
+        if (s->o.token_len > 0) { /* a server without a token ignores one */
+            uint8_t given[BT_MAX_TOKEN] = {0};
+            size_t glen = m.token_len <= BT_MAX_TOKEN ? m.token_len : 0;
+            memcpy(given, m.token, glen);
+            c->authed = bt_token_equal(given, m.token_len, s->o.token, s->o.token_len);
+            explicit_bzero(given, sizeof given);
+            explicit_bzero(m.token, sizeof m.token);
+            if (m.token_len > 0 && !c->authed) {
+                s->c.auth_refused++;
+                bt_warn("client %llu (%s): HELLO with a wrong token; closing",
+                        (unsigned long long)c->id, c->peer);
+                send_error(s, c, h->rid, BT_E_AUTH_FAILED, 1, "wrong token");
+                return;
+            }
+        }
         bt_hello_ok ok;
         memset(&ok, 0, sizeof ok);
         ok.version = BT_PROTO_VERSION;
         ok.min_version = BT_PROTO_MIN_VERSION;
-        ok.flags = 0;
+        ok.flags = (s->o.token_len ? BT_SRV_TOKEN_REQUIRED : 0u) |
+                   (c->authed ? BT_SRV_AUTHENTICATED : 0u);
         ok.max_width = s->lim.max_width;
         ok.max_height = s->lim.max_height;
         ok.max_pixels = s->lim.max_pixels;
@@ -427,6 +460,7 @@ void bt_client_on_read(bt_server *s, bt_client *c)
         if (n > 0) {
             c->in_len += (size_t)n;
             s->c.bytes_in += (uint64_t)n;
+            c->last_active = bt_now_ms();
             continue;
         }
         if (n == 0) {
@@ -465,6 +499,7 @@ void bt_client_on_write(bt_server *s, bt_client *c)
     /* drained: reuse the buffer from the start */
     c->out.len = 0;
     c->out_off = 0;
+    c->last_active = bt_now_ms();
     bt_client_shed(s, c);
     if (c->send_t0 > 0) {
         s->stage_ms[4] = bt_now_ms() - c->send_t0;

@@ -2,6 +2,7 @@
  * client sockets; the frame queue and the frame in the pool; shutdown. */
 #define _GNU_SOURCE
 #include "server/server.h"
+#include "server/priv.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -18,6 +19,8 @@
 #include <sys/mman.h>
 #include <sys/socket.h>
 #include <unistd.h>
+
+static double min_deadline(double a, double b) { return a < 0 ? b : (b < 0 ? a : (a < b ? a : b)); }
 
 /* ---- signals: a flag and a byte into the self-pipe, nothing else ------- */
 
@@ -227,21 +230,6 @@ static int serve_client(bt_server *s, bt_client *c)
 
 /* ---- the frame in the pool ------------------------------------------- */
 
-/* 1 while the frame's current round may still change a slot: a tile is
- * not taken yet, or one was taken by a worker that has not answered.  A
- * worker that took nothing is not waited for. */
-static int round_open(const bt_server *s)
-{
-    if (s->fr.round == 0)
-        return 0;
-    for (uint32_t j = 0; j < s->fr.nmap; j++) {
-        int o = bt_pool_owner(&s->pool, j);
-        if (o < 0 || bt_pool_owes(&s->pool, o, s->fr.id, s->fr.round))
-            return 1;
-    }
-    return 0;
-}
-
 /* 1 while some worker owes an answer to the current round at all (for a
  * failed or cancelled frame, whose tiles are not all taken). */
 static int round_owed(const bt_server *s)
@@ -249,6 +237,24 @@ static int round_owed(const bt_server *s)
     for (int i = 0; i < s->pool.n; i++)
         if (bt_pool_owes(&s->pool, i, s->fr.id, s->fr.round))
             return 1;
+    return 0;
+}
+
+/* 1 while the frame's current round may still change a slot: a tile was
+ * taken by a worker that has not answered, or one is not taken yet and
+ * some worker of the round could still take it.  A worker that took
+ * nothing is not waited for; when every worker of the round died, the
+ * tiles nobody took go into the next round. */
+static int round_open(const bt_server *s)
+{
+    if (s->fr.round == 0)
+        return 0;
+    int owed = round_owed(s);
+    for (uint32_t j = 0; j < s->fr.nmap; j++) {
+        int o = bt_pool_owner(&s->pool, j);
+        if (o < 0 ? owed : bt_pool_owes(&s->pool, o, s->fr.id, s->fr.round))
+            return 1;
+    }
     return 0;
 }
 
@@ -267,7 +273,7 @@ static void start_round(bt_server *s)
     if (nup == 0)
         return;
     uint32_t n = bt_fr_round(&s->fr, tiles, cost);
-    bt_pool_publish(&s->pool, s->fr.id, s->fr.round, tiles, cost, n, up);
+    bt_pool_publish(&s->pool, s->fr.id, s->fr.round, tiles, cost, s->fr.map, n, up);
     s->fr_t_round = bt_now_ms();
     if (s->fr.round == 1)
         s->fr_t_disp = s->fr_t_round; /* the render stage starts with the first job */
@@ -296,6 +302,8 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
     s->fr_client = NULL;
     s->fr_modbus = 0;
     s->fr_cancelled = 0;
+    s->fr_timed_out = 0;
+    s->fr_deadline = s->o.frame_timeout_ms > 0 ? t0 + s->o.frame_timeout_ms : 0;
     s->fr_t0 = t0;
     s->fr_t_req = t_req;
     s->fr_generation = generation;
@@ -407,12 +415,13 @@ static void finish_frame(bt_server *s)
                  f->id, s->stage_ms[0], s->stage_ms[1], f->st.sample_ms, merge_ms, shade_ms);
     } else if (!s->fr_cancelled) {
         bt_warn("frame %u failed: %s", f->id, f->err);
-        s->last_error = BT_E_INTERNAL;
+        s->last_error = s->fr_timed_out ? BT_E_TIMEOUT : BT_E_INTERNAL;
     }
     /* every slot back to all-EMPTY, in the workers, while we go on */
     for (int i = 0; i < s->pool.n; i++)
         bt_pool_clear(&s->pool, i);
     snprintf(err, sizeof err, "%s", f->err);
+    int timed_out = s->fr_timed_out;
     bt_fr_free(f);
     s->busy = 0;
     s->fr_client = NULL;
@@ -429,6 +438,8 @@ static void finish_frame(bt_server *s)
             bt_server_reply_frame(s, c, c->rid, c->want);
         else if (s->stopping && !s->fr_cancelled)
             bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping");
+        else if (timed_out)
+            bt_client_error(s, c, c->rid, BT_E_TIMEOUT, "%s", err);
         else
             bt_client_error(s, c, c->rid, BT_E_INTERNAL, "render failed: %s", err);
         if (serve_client(s, c))
@@ -482,6 +493,41 @@ static int frame_settled(const bt_server *s)
     return s->fr.ndone == s->fr.ntiles && !round_open(s);
 }
 
+/* The frame in the pool missed --frame-timeout: it fails with
+ * BT_E_TIMEOUT, no more tiles are handed out, and every worker that still
+ * owes its round is killed (it may be stuck; the reap requeues nothing, the
+ * frame being failed, and respawns it).  Nothing here waits. */
+static void frame_timeout(bt_server *s, double now)
+{
+    if (!s->busy || s->fr.failed || s->fr_deadline <= 0 || now < s->fr_deadline)
+        return;
+    s->fr.failed = 1;
+    s->fr_timed_out = 1;
+    s->c.frame_timeouts++;
+    snprintf(s->fr.err, sizeof s->fr.err,
+             "frame %u not done within %d ms (--frame-timeout); its workers were restarted",
+             s->fr.id, s->o.frame_timeout_ms);
+    bt_pool_cancel(&s->pool);
+    for (int i = 0; i < s->pool.n; i++) {
+        bt_worker *w = &s->pool.w[i];
+        if (w->pid > 0 && bt_pool_owes(&s->pool, i, s->fr.id, s->fr.round)) {
+            bt_warn("frame %u: deadline of %d ms passed; killing worker %d (pid %d)", s->fr.id,
+                    s->o.frame_timeout_ms, i, (int)w->pid);
+            kill(w->pid, SIGKILL);
+        }
+    }
+}
+
+/* When c counts as idle (--idle-timeout): nothing asked, nothing owed, no
+ * byte read since last_active.  -1: it is not idle, or no timeout. */
+static double idle_due(const bt_server *s, const bt_client *c)
+{
+    if (s->o.idle_timeout_ms <= 0 || c->state != BT_CS_READY || c->queued ||
+        bt_client_pending(c) > 0)
+        return -1;
+    return c->last_active + s->o.idle_timeout_ms;
+}
+
 /* ---- STATS ----------------------------------------------------------- */
 
 uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
@@ -503,10 +549,13 @@ uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
     KV("frames", s->c.frames);
     KV("errors", s->c.errors);
     KV("requests", s->c.requests);
-    KV("clients_connected", s->nclients);
+    KV("clients_connected", s->nclients - s->nrefused);
     KV("clients_total", s->c.clients_total);
     KV("clients_rejected", s->c.rejected);
     KV("clients_dropped_slow", s->c.dropped_slow);
+    KV("clients_idle_closed", s->c.idle_closed);
+    KV("auth_refused", s->c.auth_refused);
+    KV("frame_timeouts", s->c.frame_timeouts);
     KV("bytes_in", s->c.bytes_in);
     KV("bytes_out", s->c.bytes_out);
     KV("workers", s->pool.n);
@@ -576,9 +625,24 @@ static void on_accept(bt_server *s)
         }
         char peer[64];
         fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
-        if (s->nclients >= s->o.max_clients) {
-            bt_warn("client %s rejected: %d clients connected (--max-clients)", peer, s->nclients);
-            reject(s, fd, "too many clients");
+        int live = s->nclients - s->nrefused;
+        if (live >= s->o.max_clients) {
+            char why[128];
+            snprintf(why, sizeof why, "too many clients: %d connected (--max-clients %d); try later",
+                     live, s->o.max_clients);
+            bt_warn("client %s rejected: %s", peer, why);
+            /* as a connection of its own it flushes the ERROR and drains the peer's
+             * first request, so no reset destroys the ERROR; a few at a time */
+            bt_client *r = s->nrefused < BT_SRV_MAX_REJECTING ? bt_client_new(s, fd, peer) : NULL;
+            if (r) {
+                r->refused = 1;
+                s->nrefused++;
+                s->c.rejected++;
+                s->c.clients_total--; /* not served */
+                bt_client_refuse(s, r, why);
+            } else {
+                reject(s, fd, why);
+            }
             continue;
         }
         int one = 1;
@@ -679,7 +743,6 @@ static int open_modbus(bt_server *s, char err[BT_ERR_LEN])
 
 enum { K_SIG, K_LISTEN, K_WORKER, K_CLIENT, K_MODBUS };
 
-static double min_deadline(double a, double b) { return a < 0 ? b : (b < 0 ? a : (a < b ? a : b)); }
 
 static int loop(bt_server *s)
 {
@@ -719,8 +782,11 @@ static int loop(bt_server *s)
                 kind[n] = K_WORKER;
                 ref[n++] = &s->pool.w[i];
             }
+        if (s->busy && !s->fr.failed && s->fr_deadline > 0)
+            deadline = min_deadline(deadline, s->fr_deadline);
         for (bt_client *c = s->clients; c; c = c->next) {
             short ev = bt_client_events(s, c);
+            deadline = min_deadline(deadline, idle_due(s, c));
             if (c->state == BT_CS_WAIT || c->state == BT_CS_LINGER)
                 deadline = min_deadline(deadline, c->deadline);
             if (bt_client_pending(c))
@@ -814,6 +880,13 @@ static int loop(bt_server *s)
                 s->more = 1; /* its turn is over; poll without sleeping */
             if (c->state == BT_CS_LINGER && now >= c->deadline)
                 c->state = BT_CS_DEAD;
+            double idle = idle_due(s, c);
+            if (idle >= 0 && now >= idle) {
+                bt_info("client %llu (%s) silent for %d ms (--idle-timeout); closing",
+                        (unsigned long long)c->id, c->peer, s->o.idle_timeout_ms);
+                s->c.idle_closed++;
+                c->state = BT_CS_DEAD;
+            }
             if (bt_client_pending(c) && c->state != BT_CS_DEAD) {
                 if (bt_client_pending(c) && now - c->last_progress >= BT_SRV_SEND_STALL_MS) {
                     bt_warn("client %llu (%s) took no output for %.0f s; dropping it",
@@ -834,6 +907,7 @@ static int loop(bt_server *s)
                 w->owed_since = now; /* once per timeout; the reap does the rest */
             }
         }
+        frame_timeout(s, now);
         if (s->busy && !s->fr.failed && !round_owed(s) && !bt_pool_viable(&s->pool)) {
             s->fr.failed = 1;
             snprintf(s->fr.err, sizeof s->fr.err, "no worker left (they exit with code %d)",
@@ -907,6 +981,21 @@ int bt_server_run(const bt_srv_opts *o)
         bt_error("%s", err);
         goto out;
     }
+    /* both ports are bound: root is no longer needed, and no worker exists yet */
+    if (geteuid() == 0 && o->user) {
+        if (bt_priv_drop(o->user, err) != 0) {
+            bt_error("%s", err);
+            goto out;
+        }
+        bt_info("dropped root: running as %s (uid %u, gid %u)", o->user, (unsigned)getuid(),
+                (unsigned)getgid());
+    } else if (geteuid() == 0) {
+        bt_warn("RUNNING AS ROOT: the server and every worker keep full privileges; "
+                "start it with --user NAME to drop them after binding");
+    } else if (o->user) {
+        bt_warn("--user %s ignored: not started as root (running as uid %u)", o->user,
+                (unsigned)geteuid());
+    }
     s->scratch_bytes = (size_t)o->max_pixels * sizeof(uint64_t);
     void *a = mmap(NULL, s->scratch_bytes, PROT_READ | PROT_WRITE,
                    MAP_PRIVATE | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
@@ -924,9 +1013,11 @@ int bt_server_run(const bt_srv_opts *o)
         bt_error("%s", err);
         goto out;
     }
-    bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d",
+    bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d "
+            "frame-timeout=%d idle-timeout=%d token=%s",
             s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off", o->workers,
-            (unsigned long long)o->max_pixels, o->max_clients);
+            (unsigned long long)o->max_pixels, o->max_clients, o->frame_timeout_ms,
+            o->idle_timeout_ms, o->token_len ? "required" : "none");
     rc = loop(s);
     bt_info("stopped: %llu frames, %llu clients served", (unsigned long long)s->c.frames,
             (unsigned long long)s->c.clients_total);

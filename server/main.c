@@ -6,6 +6,8 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "proto/token.h"
+#include "server/priv.h"
 #include "server/server.h"
 
 static void usage(FILE *f)
@@ -20,7 +22,17 @@ static void usage(FILE *f)
             "                     there (temp + rename)\n"
             "  --workers N        worker processes (default: online cores, here %ld; 1..%d)\n"
             "  --max-pixels N     largest frame, width * height (default %llu, at most %llu)\n"
-            "  --max-clients N    simultaneous connections (default %d)\n"
+            "  --max-clients N    simultaneous connections (default %d); one more gets\n"
+            "                     ERROR BUSY and is closed\n"
+            "  --frame-timeout MS a frame not done MS after it entered the pool fails with\n"
+            "                     ERROR TIMEOUT and its workers are restarted (default %d;\n"
+            "                     0 none)\n"
+            "  --idle-timeout MS  close a connection that sent nothing and is owed nothing\n"
+            "                     for MS (default %d; 0 never)\n"
+            "  --token-file PATH  shared secret (1..%u bytes, one trailing newline ignored):\n"
+            "                     RENDER, RENDER_CURRENT and SET_SCENE need a HELLO with it\n"
+            "  --user NAME        started as root: bind the ports, then run as NAME (server\n"
+            "                     and workers); without it a root server logs a warning\n"
             "  --log-level L      debug, info, warn or error (default info)\n"
             "\n"
             "Modbus TCP (proto/MODBUS.md).  Modbus has no authentication: anyone who can\n"
@@ -36,10 +48,14 @@ static void usage(FILE *f)
             "  --help             this text\n"
             "\n"
             "SIGINT / SIGTERM: stop accepting, finish the frame in flight (%.0f s at most),\n"
-            "stop the workers, exit 0.\n",
+            "stop the workers, exit 0.\n"
+            "\n"
+            "BT_FAULT=ACTION:tile=N[,frame=F][,width=W] (tests only; server/SERVER.md): a\n"
+            "worker crashes (crash, abort, exit) or hangs (hang) on that tile.\n",
             BT_DEFAULT_PORT, sysconf(_SC_NPROCESSORS_ONLN), BT_POOL_MAX_WORKERS,
             (unsigned long long)BT_WIRE_MAX_PIXELS, (unsigned long long)BT_WIRE_MAX_PIXELS,
-            BT_SRV_DEFAULT_MAX_CLIENTS, BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS,
+            BT_SRV_DEFAULT_MAX_CLIENTS, BT_SRV_DEFAULT_FRAME_TIMEOUT_MS,
+            BT_SRV_DEFAULT_IDLE_TIMEOUT_MS, BT_MAX_TOKEN, BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS,
             BT_MB_DEFAULT_IDLE_MS, BT_SRV_SHUTDOWN_MS / 1000);
 }
 
@@ -76,12 +92,15 @@ int main(int argc, char **argv)
     o.workers = cores < 1 ? 1 : cores > BT_POOL_MAX_WORKERS ? BT_POOL_MAX_WORKERS : (int)cores;
     o.max_pixels = BT_WIRE_MAX_PIXELS;
     o.max_clients = BT_SRV_DEFAULT_MAX_CLIENTS;
+    o.frame_timeout_ms = BT_SRV_DEFAULT_FRAME_TIMEOUT_MS;
+    o.idle_timeout_ms = BT_SRV_DEFAULT_IDLE_TIMEOUT_MS;
     o.modbus = 1;
     bt_mb_opts_default(&o.mb);
 
     enum {
         O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
-        O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION
+        O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION,
+        O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER
     };
     static const struct option opts[] = {
         {"bind", required_argument, NULL, O_BIND},
@@ -90,6 +109,10 @@ int main(int argc, char **argv)
         {"workers", required_argument, NULL, O_WORKERS},
         {"max-pixels", required_argument, NULL, O_MAX_PIXELS},
         {"max-clients", required_argument, NULL, O_MAX_CLIENTS},
+        {"frame-timeout", required_argument, NULL, O_FRAME_TIMEOUT},
+        {"idle-timeout", required_argument, NULL, O_IDLE_TIMEOUT},
+        {"token-file", required_argument, NULL, O_TOKEN_FILE},
+        {"user", required_argument, NULL, O_USER},
         {"log-level", required_argument, NULL, O_LOG},
         {"help", no_argument, NULL, O_HELP},
         {"version", no_argument, NULL, O_VERSION},
@@ -136,6 +159,39 @@ int main(int argc, char **argv)
                 return 2;
             o.max_clients = (int)v;
             break;
+        case O_FRAME_TIMEOUT:
+            if (parse_u64("--frame-timeout", optarg, 0, 86400000, &v) != 0)
+                return 2;
+            o.frame_timeout_ms = (int)v;
+            break;
+        case O_IDLE_TIMEOUT:
+            if (parse_u64("--idle-timeout", optarg, 0, 86400000, &v) != 0)
+                return 2;
+            o.idle_timeout_ms = (int)v;
+            break;
+        case O_TOKEN_FILE: {
+            char err[BT_ERR_LEN];
+            int loose = 0;
+            if (bt_token_read(optarg, o.token, &o.token_len, &loose, err) != 0) {
+                fprintf(stderr, "btserver: --token-file: %s\n", err);
+                return 2;
+            }
+            if (loose)
+                fprintf(stderr, "btserver: warning: token file %s is readable by others "
+                                "(chmod 600 it)\n", optarg);
+            break;
+        }
+        case O_USER: {
+            char err[BT_ERR_LEN];
+            uid_t uid;
+            gid_t gid;
+            if (bt_priv_lookup(optarg, &uid, &gid, err) != 0) {
+                fprintf(stderr, "btserver: %s\n", err);
+                return 2;
+            }
+            o.user = optarg;
+            break;
+        }
         case O_LOG: {
             bt_log_level l;
             if (bt_log_parse_level(optarg, &l) != 0) {

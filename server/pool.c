@@ -116,6 +116,95 @@ static int take(bt_board *b, int slot, uint32_t epoch)
     }
 }
 
+/* ---- fault injection (tests only; inert unless BT_FAULT is set) -------- */
+
+int bt_fault_parse(const char *spec, bt_fault *f, char err[BT_ERR_LEN])
+{
+    memset(f, 0, sizeof *f);
+    if (!spec || !*spec)
+        return 0;
+    static const struct { const char *name; bt_fault_act act; } acts[] = {
+        {"crash", BT_FAULT_SEGV}, {"segv", BT_FAULT_SEGV}, {"abort", BT_FAULT_ABORT},
+        {"exit", BT_FAULT_EXIT},  {"hang", BT_FAULT_HANG},  {"stall", BT_FAULT_STALL},
+    };
+    const char *colon = strchr(spec, ':');
+    size_t alen = colon ? (size_t)(colon - spec) : strlen(spec);
+    for (size_t i = 0; i < sizeof acts / sizeof acts[0]; i++)
+        if (strlen(acts[i].name) == alen && strncmp(spec, acts[i].name, alen) == 0)
+            f->act = acts[i].act;
+    int have_tile = 0, have_ms = 0;
+    const char *q = colon ? colon + 1 : "";
+    while (f->act != BT_FAULT_NONE && *q) {
+        char key[8];
+        unsigned long v;
+        int used = 0;
+        if (sscanf(q, "%7[a-z]=%lu%n", key, &v, &used) != 2 || v > UINT32_MAX ||
+            (q[used] != ',' && q[used] != '\0'))
+            break;
+        if (strcmp(key, "tile") == 0)
+            f->tile = (uint32_t)v, have_tile = 1;
+        else if (strcmp(key, "frame") == 0 && v > 0)
+            f->frame = (uint32_t)v;
+        else if (strcmp(key, "width") == 0 && v > 0)
+            f->width = (uint32_t)v;
+        else if (strcmp(key, "ms") == 0 && f->act == BT_FAULT_STALL && v <= 3600000)
+            f->ms = (uint32_t)v, have_ms = 1;
+        else
+            break;
+        q += used + (q[used] == ',');
+    }
+    if (f->act == BT_FAULT_NONE || *q || !have_tile) {
+        snprintf(err, BT_ERR_LEN,
+                 "BT_FAULT=\"%.100s\": expected ACTION:tile=N[,frame=F][,width=W][,ms=M] with "
+                 "ACTION crash, segv, abort, exit, hang or stall",
+                 spec);
+        memset(f, 0, sizeof *f);
+        return -1;
+    }
+    if (f->act == BT_FAULT_STALL && !have_ms)
+        f->ms = 1000;
+    return 0;
+}
+
+/* Called by a worker before it renders frame tile `id`: does what BT_FAULT
+ * says if it names this tile. */
+static void fault_point(const bt_fault *f, uint32_t id, uint32_t frame_id, uint32_t width)
+{
+    if (f->act == BT_FAULT_NONE || id != f->tile || (f->frame && f->frame != frame_id) ||
+        (f->width && f->width != width))
+        return;
+    bt_warn("BT_FAULT: %s on tile %u of frame %u (pid %d)",
+            f->act == BT_FAULT_HANG ? "hanging" : f->act == BT_FAULT_STALL ? "stalling" : "crashing",
+            id, frame_id, (int)getpid());
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = SIG_DFL; /* no sanitizer handler: die as an unguarded crash would */
+    switch (f->act) {
+    case BT_FAULT_SEGV:
+        sigaction(SIGSEGV, &sa, NULL);
+        raise(SIGSEGV);
+        break;
+    case BT_FAULT_ABORT:
+        sigaction(SIGABRT, &sa, NULL);
+        raise(SIGABRT);
+        break;
+    case BT_FAULT_EXIT:
+        _exit(1);
+    case BT_FAULT_HANG:
+        for (;;)
+            pause(); /* SIGTERM and SIGKILL still end it */
+    case BT_FAULT_STALL: {
+        struct timespec ts = {f->ms / 1000, (long)(f->ms % 1000) * 1000000L};
+        while (nanosleep(&ts, &ts) != 0 && errno == EINTR)
+            ;
+        return;
+    }
+    case BT_FAULT_NONE:
+        break;
+    }
+    _exit(1);
+}
+
 static void worker_main(bt_pool *p, int slot, int chan)
 {
     char tag[32];
@@ -198,6 +287,7 @@ static void worker_main(bt_pool *p, int slot, int chan)
         int k;
         while (!atomic_load(&b->cancel) && (k = take(b, slot, job.epoch)) >= 0) {
             atomic_store(&b->owner[k], (int16_t)slot);
+            fault_point(&p->fault, b->id[k], job.frame_id, view.width);
             bt_stats st;
             bt_stats_init(&st);
             int rc = bt_render_tile(&view, &b->tiles[k], &zb, &st, done.err);
@@ -272,6 +362,14 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, char err[BT_ERR_LEN])
             snprintf(err, BT_ERR_LEN, "workers: %d is not in 1..%d", n, BT_POOL_MAX_WORKERS);
         return -1;
     }
+    char ferr[BT_ERR_LEN];
+    if (bt_fault_parse(getenv("BT_FAULT"), &p->fault, ferr) != 0) {
+        if (err)
+            snprintf(err, BT_ERR_LEN, "%s", ferr);
+        return -1;
+    }
+    if (p->fault.act != BT_FAULT_NONE)
+        bt_warn("fault injection is on (BT_FAULT=%s): for tests only", getenv("BT_FAULT"));
     p->n = n;
     p->lim = *lim;
     p->parent = getpid();
@@ -345,7 +443,7 @@ static int send_job(bt_pool *p, int i, const bt_job *job)
 }
 
 void bt_pool_publish(bt_pool *p, uint32_t frame_id, uint32_t round, const bt_tile *tiles,
-                     const double *cost, uint32_t n, const int *up)
+                     const double *cost, const uint32_t *ids, uint32_t n, const int *up)
 {
     bt_board *b = p->shm.board;
     if (n > BT_BOARD_MAX_TILES)
@@ -359,6 +457,7 @@ void bt_pool_publish(bt_pool *p, uint32_t frame_id, uint32_t round, const bt_til
     b->prefix[0] = 0;
     for (uint32_t k = 0; k < n; k++) {
         b->tiles[k] = tiles[k];
+        b->id[k] = ids ? ids[k] : k;
         b->prefix[k + 1] = b->prefix[k] + (cost[k] > 0 ? cost[k] : 0);
         atomic_store(&b->owner[k], (int16_t)-1);
     }

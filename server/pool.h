@@ -94,6 +94,8 @@ typedef struct bt_board {
                                                     the slot has left; a worker holding an older
                                                     epoch can neither read nor take from it */
     _Atomic int16_t owner[BT_BOARD_MAX_TILES];   /* slot that took the tile, or -1 */
+    uint32_t id[BT_BOARD_MAX_TILES];             /* the tile's index in its frame (stable
+                                                    across rounds; the fault switch names it) */
 } bt_board;
 
 /* The shared regions: one struct says where they are and whose. */
@@ -122,6 +124,33 @@ typedef struct bt_worker {
     uint64_t tiles_done;
 } bt_worker;
 
+/* Fault injection for tests (BT_FAULT, SERVER.md): a worker that reaches
+ * frame tile `tile` (of a frame whose id and width match, when given)
+ * crashes or hangs instead of rendering it, or stalls a while first.
+ * Parsed once by bt_pool_init; the workers inherit it.  Inert unless
+ * BT_FAULT is set. */
+typedef enum bt_fault_act {
+    BT_FAULT_NONE = 0,
+    BT_FAULT_SEGV,  /* "crash" / "segv": SIGSEGV (default action, no handler) */
+    BT_FAULT_ABORT, /* "abort": SIGABRT */
+    BT_FAULT_EXIT,  /* "exit": _exit(1) */
+    BT_FAULT_HANG,  /* "hang": sleep forever without answering */
+    BT_FAULT_STALL, /* "stall": sleep `ms`, then render the tile as usual */
+} bt_fault_act;
+
+typedef struct bt_fault {
+    bt_fault_act act;
+    uint32_t tile;
+    uint32_t frame;  /* 0: any frame */
+    uint32_t width;  /* 0: any width */
+    uint32_t ms;     /* stall: how long (default 1000) */
+} bt_fault;
+
+/* Parses "ACTION:tile=N[,frame=F][,width=W][,ms=M]" (ACTION crash, segv,
+ * abort, exit, hang, stall).  NULL or "" leaves *f inert.  0, or -1 with
+ * err. */
+int bt_fault_parse(const char *spec, bt_fault *f, char err[BT_ERR_LEN]);
+
 typedef struct bt_pool {
     int n;
     bt_worker w[BT_POOL_MAX_WORKERS];
@@ -129,6 +158,7 @@ typedef struct bt_pool {
     bt_limits lim;          /* what workers validate scenes against */
     pid_t parent;
     uint64_t spawned, died; /* counters for STATS */
+    bt_fault fault;         /* BT_FAULT, inert unless set */
 } bt_pool;
 
 /* Called by bt_pool_reap for each worker that exited, after its slot was
@@ -136,8 +166,8 @@ typedef struct bt_pool {
  * (w->owed and w->frame_id/round still say what it owed). */
 typedef void (*bt_pool_death_fn)(void *ctx, int slot);
 
-/* Maps the slots and the board and forks n workers.  0, or -1 with err
- * (nothing left behind). */
+/* Parses BT_FAULT (a bad one is an error), maps the slots and the board and
+ * forks n workers.  0, or -1 with err (nothing left behind). */
 int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, char err[BT_ERR_LEN]);
 /* Workers alive (forked, not yet reaped, channel open). */
 int bt_pool_alive(const bt_pool *p);
@@ -148,11 +178,12 @@ int bt_pool_viable(const bt_pool *p);
 /* Slot i as a width x height buffer. */
 bt_zbuf bt_pool_zbuf(const bt_pool *p, int i, uint32_t width, uint32_t height);
 
-/* Publishes a round: tiles[k] with expected cost cost[k] (k < n <=
- * BT_BOARD_MAX_TILES), cut into runs of equal cost over the slots for
- * which up[slot] is nonzero.  Only call while no worker is busy. */
+/* Publishes a round: tiles[k] with expected cost cost[k] and frame tile
+ * index ids[k] (NULL: k) (k < n <= BT_BOARD_MAX_TILES), cut into runs of
+ * equal cost over the slots for which up[slot] is nonzero.  Only call while
+ * no worker is busy. */
 void bt_pool_publish(bt_pool *p, uint32_t frame_id, uint32_t round, const bt_tile *tiles,
-                     const double *cost, uint32_t n, const int *up);
+                     const double *cost, const uint32_t *ids, uint32_t n, const int *up);
 /* Asks the workers to stop taking tiles of the current round. */
 void bt_pool_cancel(bt_pool *p);
 /* Slot that took board tile k of the current round, or -1. */

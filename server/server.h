@@ -42,6 +42,9 @@
 #define BT_SRV_WORKER_GRACE_MS 2000        /* SIGTERM to the workers, then SIGKILL after this */
 #define BT_SRV_ROUND_TIMEOUT_MS 60000.0    /* a worker that has not answered a round for this long
                                               is killed (its tiles are retried, BT_TILE_MAX_TRIES) */
+#define BT_SRV_DEFAULT_FRAME_TIMEOUT_MS 60000  /* --frame-timeout: a frame in the pool this long fails */
+#define BT_SRV_DEFAULT_IDLE_TIMEOUT_MS 300000  /* --idle-timeout: a silent connection is closed */
+#define BT_SRV_MAX_REJECTING 64            /* refused connections kept flushing their ERROR at once */
 
 typedef struct bt_srv_opts {
     const char *bind;          /* --bind, default 127.0.0.1 */
@@ -50,6 +53,11 @@ typedef struct bt_srv_opts {
     int workers;               /* --workers, default: online cores */
     uint64_t max_pixels;       /* --max-pixels */
     int max_clients;           /* --max-clients */
+    int frame_timeout_ms;      /* --frame-timeout: deadline of a frame in the pool; 0 none */
+    int idle_timeout_ms;       /* --idle-timeout: close a connection silent this long; 0 never */
+    size_t token_len;          /* --token-file: 0 = no token; else RENDER, RENDER_CURRENT and */
+    uint8_t token[BT_MAX_TOKEN]; /* SET_SCENE need a HELLO carrying these bytes (zero-padded) */
+    const char *user;          /* --user: drop to this user after binding (when root) */
     int modbus;                /* the Modbus door (modbus.h); 0 with --no-modbus */
     int modbus_port_set;       /* --modbus-port given: failing to bind it is fatal */
     bt_mb_opts mb;             /* --modbus-bind, --modbus-port, --modbus-allow, ... */
@@ -74,6 +82,9 @@ typedef struct bt_client {
     bt_cstate state;
     int read_eof;                    /* the peer shut down its side */
     int queued;                      /* in the frame queue */
+    int authed;                      /* its HELLO carried the server's token */
+    int refused;                     /* over --max-clients: only flushes its ERROR BUSY */
+    double last_active;              /* last byte read, or last reply fully sent (idle clock) */
 
     uint8_t in[BT_HDR_SIZE + BT_MAX_REQUEST]; /* one whole request always fits */
     size_t in_len;
@@ -93,6 +104,7 @@ typedef struct bt_client {
 typedef struct bt_counters {
     uint64_t frames, errors, requests, clients_total, bytes_in, bytes_out, tiles;
     uint64_t rejected, dropped_slow;
+    uint64_t idle_closed, frame_timeouts, auth_refused;
 } bt_counters;
 
 typedef struct bt_server {
@@ -108,7 +120,8 @@ typedef struct bt_server {
     bt_state state;
 
     bt_client *clients;
-    int nclients;
+    int nclients;                    /* in the list, the refused ones included */
+    int nrefused;                    /* of them, refused (over --max-clients), flushing */
     uint64_t next_id;
     bt_client *qhead, *qtail;        /* frame queue, round-robin over connections */
 
@@ -117,6 +130,8 @@ typedef struct bt_server {
     bt_fr fr;
     bt_client *fr_client;            /* NULL once its client left (the frame is cancelled) */
     int fr_cancelled;
+    int fr_timed_out;                /* missed --frame-timeout: answered BT_E_TIMEOUT */
+    double fr_deadline;              /* > 0: when the frame times out */
     double fr_t0, fr_t_disp, fr_t_done;
     double fr_t_req;                 /* when its request was parsed */
     double fr_t_round;               /* when the current round was published */
@@ -159,6 +174,8 @@ void bt_client_process(bt_server *s, bt_client *c);
 /* Appends an ERROR; a fatal code moves the client to BT_CS_CLOSING. */
 void bt_client_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, const char *fmt, ...)
     __attribute__((format(printf, 5, 6)));
+/* Queues ERROR BUSY (why) with CLOSE: c is flushed, drained briefly, closed. */
+void bt_client_refuse(bt_server *s, bt_client *c, const char *why);
 /* Replies to a held WAIT_SCENE with the current scene. */
 void bt_client_wake(bt_server *s, bt_client *c);
 /* Hands c's drained output buffer to the spares if it is big (else frees
