@@ -189,6 +189,11 @@ int main(int argc, char **argv)
                 fprintf(stderr, "btserver: %s\n", err);
                 return 2;
             }
+            if (uid == 0) {
+                fprintf(stderr, "btserver: --user %s: that user is root; name an unprivileged "
+                                "one\n", optarg);
+                return 2;
+            }
             o.user = optarg;
             break;
         }

@@ -81,10 +81,20 @@ void bt_srv_dump_log(const bt_srv *s)
 
 int bt_srv_start(bt_srv *s, const char *const *args, int timeout_ms, char err[BT_SRVUTIL_ERR])
 {
+    return bt_srv_start_owned(s, args, (uid_t)-1, (gid_t)-1, timeout_ms, err);
+}
+
+int bt_srv_start_owned(bt_srv *s, const char *const *args, uid_t uid, gid_t gid, int timeout_ms,
+                       char err[BT_SRVUTIL_ERR])
+{
     memset(s, 0, sizeof *s);
     snprintf(s->dir, sizeof s->dir, "/tmp/bt-srv-XXXXXX");
     if (!mkdtemp(s->dir)) {
         snprintf(err, BT_SRVUTIL_ERR, "mkdtemp: %s", strerror(errno));
+        return -1;
+    }
+    if (uid != (uid_t)-1 && chown(s->dir, uid, gid) != 0) {
+        snprintf(err, BT_SRVUTIL_ERR, "chown %s: %s", s->dir, strerror(errno));
         return -1;
     }
     snprintf(s->port_file, sizeof s->port_file, "%s/port", s->dir);

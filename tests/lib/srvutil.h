@@ -35,6 +35,11 @@ typedef struct bt_srv {
 /* Starts a server; args is NULL-terminated (may be NULL).  Waits up to
  * timeout_ms for the port file.  0, or -1 with err (and the log's tail). */
 int bt_srv_start(bt_srv *s, const char *const *args, int timeout_ms, char err[BT_SRVUTIL_ERR]);
+/* The same with the temp directory chowned to uid:gid first, so a server
+ * that drops to that user (--user) can still write and remove its port
+ * file there. */
+int bt_srv_start_owned(bt_srv *s, const char *const *args, uid_t uid, gid_t gid, int timeout_ms,
+                       char err[BT_SRVUTIL_ERR]);
 /* Sends sig and waits up to timeout_ms for the exit (then SIGKILL and reap).
  * Returns 0 if it exited by itself (s->status holds the wait status), -1 if
  * it had to be killed. */
