@@ -18,6 +18,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/srvcheck.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -38,21 +39,7 @@ static void start(const char *const *args)
     cr_assert_eq(rc, 0, "cannot start btserver: %s", err);
 }
 
-static void stop(void)
-{
-    if (srv.pid > 0) { /* every test ends with a clean stop, so leaks show too */
-        int self = bt_srv_stop(&srv, SIGTERM, 20000);
-        cr_expect_eq(self, 0, "btserver did not stop on SIGTERM");
-        cr_expect(WIFEXITED(srv.status) && WEXITSTATUS(srv.status) == 0,
-                  "btserver exit status 0x%x", srv.status);
-    }
-    int bad = bt_srv_log_has(&srv, "AddressSanitizer") || bt_srv_log_has(&srv, "runtime error") ||
-              bt_srv_log_has(&srv, "LeakSanitizer");
-    if (bad)
-        bt_srv_dump_log(&srv);
-    cr_expect(!bad, "the server's log has a sanitizer report");
-    bt_srv_cleanup(&srv);
-}
+static void stop(void) { bt_srv_stop_checked(&srv); } /* a clean stop, so leaks show too */
 
 static int conn(void)
 {
@@ -727,33 +714,7 @@ Test(signals, sigint_frame_in_flight, .fini = stop, .timeout = 120) { stops_clea
 
 static int run_server(const char *const *args, char *out, size_t cap)
 {
-    int p[2];
-    if (pipe(p) != 0)
-        return -1;
-    pid_t pid = fork();
-    if (pid == 0) {
-        dup2(p[1], 1);
-        dup2(p[1], 2);
-        close(p[0]);
-        const char *bin = getenv("BT_BIN");
-        char exe[512];
-        snprintf(exe, sizeof exe, "%s/btserver", bin && *bin ? bin : "bin");
-        const char *argv[16] = {exe};
-        for (int i = 0; args[i] && i < 14; i++)
-            argv[i + 1] = args[i];
-        execv(exe, (char *const *)argv);
-        _exit(127);
-    }
-    close(p[1]);
-    size_t len = 0;
-    ssize_t r;
-    while (len + 1 < cap && (r = read(p[0], out + len, cap - 1 - len)) > 0)
-        len += (size_t)r;
-    out[len] = '\0';
-    close(p[0]);
-    int st;
-    waitpid(pid, &st, 0);
-    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+    return bt_run_prog("btserver", args, out, cap);
 }
 
 Test(flags, help_and_bad_values, .timeout = 60)

@@ -17,6 +17,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/srvcheck.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -39,21 +40,7 @@ static void start_with(const char *fault, const char *const *args)
     cr_assert_eq(rc, 0, "cannot start btserver: %s", err);
 }
 
-static void stop(void)
-{
-    if (srv.pid > 0) {
-        int self = bt_srv_stop(&srv, SIGTERM, 20000);
-        cr_expect_eq(self, 0, "btserver did not stop on SIGTERM");
-        cr_expect(WIFEXITED(srv.status) && WEXITSTATUS(srv.status) == 0,
-                  "btserver exit status 0x%x", srv.status);
-    }
-    int bad = bt_srv_log_has(&srv, "AddressSanitizer") || bt_srv_log_has(&srv, "runtime error") ||
-              bt_srv_log_has(&srv, "LeakSanitizer");
-    if (bad)
-        bt_srv_dump_log(&srv);
-    cr_expect(!bad, "the server's log has a sanitizer report");
-    bt_srv_cleanup(&srv);
-}
+static void stop(void) { bt_srv_stop_checked(&srv); }
 
 static int conn(void)
 {
@@ -163,15 +150,18 @@ static void render_ok(int fd, uint32_t rid, const bt_scene *s, bt_wire_frame *f,
     read_frame(fd, rid, f, what);
 }
 
-/* The same scene rendered in this process. */
-static void expect_reference(const bt_wire_frame *f, const bt_scene *s, const char *what)
+/* RENDER of s on fd; asserts a FRAME identical to the in-process render. */
+static void render_right(int fd, uint32_t rid, const bt_scene *s, const char *what)
 {
+    bt_wire_frame f;
+    render_ok(fd, rid, s, &f, what);
     bt_frame ref;
     char err[BT_ERR_LEN];
     cr_assert_eq(bt_render_frame(s, NULL, &ref, err), 0, "%s", err);
     char why[256];
-    int same = w_frame_equal(f, &ref, why, sizeof why);
+    int same = w_frame_equal(&f, &ref, why, sizeof why);
     bt_frame_free(&ref);
+    bt_wire_frame_free(&f);
     cr_expect(same, "%s: %s", what, why);
 }
 
@@ -245,13 +235,8 @@ static void crash_on_tile(const char *fault)
     cr_expect(strstr(msg, "killed 3 workers") != NULL, "unclear message: %s", msg);
     cr_expect_geq(w_stat(other, "worker_deaths", IO_MS), 3);
 
-    bt_wire_frame f;
-    render_ok(fd, 2, &good, &f, "next frame on the same connection");
-    expect_reference(&f, &good, "next frame on the same connection");
-    bt_wire_frame_free(&f);
-    render_ok(other, 1, &good, &f, "a frame on another connection");
-    expect_reference(&f, &good, "a frame on another connection");
-    bt_wire_frame_free(&f);
+    render_right(fd, 2, &good, "next frame on the same connection");
+    render_right(other, 1, &good, "a frame on another connection");
     cr_expect(wait_workers(2, NULL, 0, 10000), "the workers were not all replaced");
     cr_expect_eq(w_stat(other, "workers_alive", IO_MS), 2);
     close(fd);
@@ -303,12 +288,8 @@ Test(hang, frame_timeout_kills_and_respawns, .fini = stop, .timeout = 120)
     cr_expect(bt_pid_gone(hung), "the hung worker still exists");
     cr_expect_eq(w_stat(other, "frame_timeouts", IO_MS), 1);
 
-    bt_wire_frame f;
-    render_ok(fd, 2, &good, &f, "the frame after the timeout");
-    expect_reference(&f, &good, "the frame after the timeout");
-    bt_wire_frame_free(&f);
-    render_ok(other, 10, &good, &f, "a frame on another connection");
-    bt_wire_frame_free(&f);
+    render_right(fd, 2, &good, "the frame after the timeout");
+    render_right(other, 10, &good, "a frame on another connection");
     close(fd);
     close(other);
 }

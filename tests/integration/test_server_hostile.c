@@ -17,6 +17,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/srvcheck.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -45,18 +46,7 @@ static void teardown(void)
 {
     if (healthy >= 0)
         close(healthy);
-    if (srv.pid > 0) { /* every test ends with a clean stop, so leaks show too */
-        int self = bt_srv_stop(&srv, SIGTERM, 20000);
-        cr_expect_eq(self, 0, "btserver did not stop on SIGTERM");
-        cr_expect(WIFEXITED(srv.status) && WEXITSTATUS(srv.status) == 0,
-                  "btserver exit status 0x%x", srv.status);
-    }
-    int bad = bt_srv_log_has(&srv, "AddressSanitizer") || bt_srv_log_has(&srv, "runtime error") ||
-              bt_srv_log_has(&srv, "LeakSanitizer");
-    if (bad)
-        bt_srv_dump_log(&srv);
-    cr_expect(!bad, "the server's log has a sanitizer report");
-    bt_srv_cleanup(&srv);
+    bt_srv_stop_checked(&srv); /* a clean stop, so leaks show too */
 }
 
 static int conn(void)

@@ -20,6 +20,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/srvcheck.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -35,18 +36,7 @@ static char tmpdir[64];
 
 static void stop(void)
 {
-    if (srv.pid > 0) {
-        int self = bt_srv_stop(&srv, SIGTERM, 20000);
-        cr_expect_eq(self, 0, "btserver did not stop on SIGTERM");
-        cr_expect(WIFEXITED(srv.status) && WEXITSTATUS(srv.status) == 0,
-                  "btserver exit status 0x%x", srv.status);
-    }
-    int bad = bt_srv_log_has(&srv, "AddressSanitizer") || bt_srv_log_has(&srv, "runtime error") ||
-              bt_srv_log_has(&srv, "LeakSanitizer");
-    if (bad)
-        bt_srv_dump_log(&srv);
-    cr_expect(!bad, "the server's log has a sanitizer report");
-    bt_srv_cleanup(&srv);
+    bt_srv_stop_checked(&srv);
     if (tmpdir[0]) {
         char cmd[128];
         snprintf(cmd, sizeof cmd, "rm -rf '%s'", tmpdir);
@@ -213,39 +203,6 @@ Test(token, refused_without_it_open_with_it, .fini = stop, .timeout = 120)
     bt_buf_free(&b);
 }
 
-/* Runs $BT_BIN/prog with args; its stdout and stderr into out.  Returns
- * the exit code. */
-static int run(const char *prog, const char *const *args, char *out, size_t cap)
-{
-    int p[2];
-    cr_assert_eq(pipe(p), 0);
-    pid_t pid = fork();
-    if (pid == 0) {
-        dup2(p[1], 1);
-        dup2(p[1], 2);
-        close(p[0]);
-        unsetenv("BT_TOKEN");
-        const char *bin = getenv("BT_BIN");
-        char exe[512];
-        snprintf(exe, sizeof exe, "%s/%s", bin && *bin ? bin : "bin", prog);
-        const char *argv[24] = {exe};
-        for (int i = 0; args[i] && i < 22; i++)
-            argv[i + 1] = args[i];
-        execv(exe, (char *const *)argv);
-        _exit(127);
-    }
-    close(p[1]);
-    size_t len = 0;
-    ssize_t r;
-    while (len + 1 < cap && (r = read(p[0], out + len, cap - 1 - len)) > 0)
-        len += (size_t)r;
-    out[len] = '\0';
-    close(p[0]);
-    int st;
-    waitpid(pid, &st, 0);
-    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
-}
-
 Test(token, btclient_token_file, .fini = stop, .timeout = 120)
 {
     start_with_token();
@@ -258,22 +215,22 @@ Test(token, btclient_token_file, .fini = stop, .timeout = 120)
     const char *bad = write_file("bad", "guess\n", 6, 0600);
 
     const char *none[] = {"--host", host, "--size", "64x48", "-o", out, NULL};
-    cr_expect_eq(run("btclient", none, err, sizeof err), 1, "render without a token: %s", err);
+    cr_expect_eq(bt_run_prog("btclient", none, err, sizeof err), 1, "render without a token: %s", err);
     cr_expect(strstr(err, "AUTH_REQUIRED") != NULL, "message: %s", err);
     const char *wrong[] = {"--host", host, "--token-file", bad, "--size", "64x48", "-o", out, NULL};
-    cr_expect_eq(run("btclient", wrong, err, sizeof err), 1, "render with a wrong token: %s", err);
+    cr_expect_eq(bt_run_prog("btclient", wrong, err, sizeof err), 1, "render with a wrong token: %s", err);
     cr_expect(strstr(err, "AUTH_FAILED") != NULL, "message: %s", err);
     const char *right[] = {"--host", host, "--token-file", goodp, "--size", "64x48", "-o", out,
                            NULL};
-    cr_expect_eq(run("btclient", right, err, sizeof err), 0, "render with the token: %s", err);
+    cr_expect_eq(bt_run_prog("btclient", right, err, sizeof err), 0, "render with the token: %s", err);
     cr_expect_eq(access(out, F_OK), 0, "no image written");
     const char *set[] = {"--host", host, "--token-file", goodp, "scene", "set", "--fov", "35",
                          NULL};
-    cr_expect_eq(run("btclient", set, err, sizeof err), 0, "scene set with the token: %s", err);
+    cr_expect_eq(bt_run_prog("btclient", set, err, sizeof err), 0, "scene set with the token: %s", err);
     const char *missing[] = {"--host", host, "--token-file", "/nonexistent/token", "ping", NULL};
-    cr_expect_eq(run("btclient", missing, err, sizeof err), 2, "a missing token file: %s", err);
+    cr_expect_eq(bt_run_prog("btclient", missing, err, sizeof err), 2, "a missing token file: %s", err);
     const char *ping[] = {"--host", host, "ping", NULL};
-    cr_expect_eq(run("btclient", ping, err, sizeof err), 0, "ping needs no token: %s", err);
+    cr_expect_eq(bt_run_prog("btclient", ping, err, sizeof err), 0, "ping needs no token: %s", err);
 }
 
 /* A token file that cannot serve is refused at start: exit 2 and a message. */
@@ -572,7 +529,7 @@ Test(flags, new_flags_in_help_and_checked, .timeout = 60)
 {
     char out[8192];
     const char *help[] = {"--help", NULL};
-    cr_expect_eq(run("btserver", help, out, sizeof out), 0);
+    cr_expect_eq(bt_run_prog("btserver", help, out, sizeof out), 0);
     const char *names[] = {"--frame-timeout", "--idle-timeout", "--token-file", "--user",
                            "BT_FAULT"};
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
@@ -581,11 +538,11 @@ Test(flags, new_flags_in_help_and_checked, .timeout = 60)
                             {"--idle-timeout", "", NULL},   {"--idle-timeout", "99999999999", NULL},
                             {"--token-file", NULL, NULL},   {"--user", NULL, NULL}};
     for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++)
-        cr_expect_eq(run("btserver", bad[i], out, sizeof out), 2, "%s %s: not refused", bad[i][0],
+        cr_expect_eq(bt_run_prog("btserver", bad[i], out, sizeof out), 2, "%s %s: not refused", bad[i][0],
                      bad[i][1] ? bad[i][1] : "");
     const char *chelp[] = {"--help", NULL};
-    cr_expect_eq(run("btclient", chelp, out, sizeof out), 0);
+    cr_expect_eq(bt_run_prog("btclient", chelp, out, sizeof out), 0);
     cr_expect(strstr(out, "--token-file") != NULL, "btclient --help lacks --token-file");
     const char *nohost[] = {"--token-file", "/dev/null", NULL};
-    cr_expect_eq(run("btclient", nohost, out, sizeof out), 2, "--token-file without --host");
+    cr_expect_eq(bt_run_prog("btclient", nohost, out, sizeof out), 2, "--token-file without --host");
 }

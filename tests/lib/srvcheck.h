@@ -1,0 +1,74 @@
+/* srvcheck.h - Criterion-side helpers shared by the server's integration
+ * tests: the checked stop every test ends with, and running one of the
+ * programs to look at its exit code and output.
+ *
+ * Header-only (static functions) because it uses Criterion's assertions,
+ * which tests/lib/srvutil.c (linked into the benchmark too) must not.
+ */
+#ifndef BT_TESTS_SRVCHECK_H
+#define BT_TESTS_SRVCHECK_H
+
+#include <criterion/criterion.h>
+
+#include <signal.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include "tests/lib/srvutil.h"
+
+/* Stops s with SIGTERM, expects a clean exit 0 (so leaks show too) and a
+ * log free of sanitizer reports, then removes its temp directory. */
+static inline void bt_srv_stop_checked(bt_srv *s)
+{
+    if (s->pid > 0) {
+        int self = bt_srv_stop(s, SIGTERM, 20000);
+        cr_expect_eq(self, 0, "btserver did not stop on SIGTERM");
+        cr_expect(WIFEXITED(s->status) && WEXITSTATUS(s->status) == 0,
+                  "btserver exit status 0x%x", s->status);
+    }
+    int bad = bt_srv_log_has(s, "AddressSanitizer") || bt_srv_log_has(s, "runtime error") ||
+              bt_srv_log_has(s, "LeakSanitizer");
+    if (bad)
+        bt_srv_dump_log(s);
+    cr_expect(!bad, "the server's log has a sanitizer report");
+    bt_srv_cleanup(s);
+}
+
+/* Runs $BT_BIN/prog (else bin/prog) with args (NULL-terminated, at most
+ * 22), without $BT_TOKEN; its stdout and stderr into out.  Returns the
+ * exit code, -1 if it did not exit. */
+static inline int bt_run_prog(const char *prog, const char *const *args, char *out, size_t cap)
+{
+    int p[2];
+    if (pipe(p) != 0)
+        return -1;
+    pid_t pid = fork();
+    if (pid == 0) {
+        dup2(p[1], 1);
+        dup2(p[1], 2);
+        close(p[0]);
+        unsetenv("BT_TOKEN");
+        const char *bin = getenv("BT_BIN");
+        char exe[512];
+        snprintf(exe, sizeof exe, "%s/%s", bin && *bin ? bin : "bin", prog);
+        const char *argv[24] = {exe};
+        for (int i = 0; args[i] && i < 22; i++)
+            argv[i + 1] = args[i];
+        execv(exe, (char *const *)argv);
+        _exit(127);
+    }
+    close(p[1]);
+    size_t len = 0;
+    ssize_t r;
+    while (len + 1 < cap && (r = read(p[0], out + len, cap - 1 - len)) > 0)
+        len += (size_t)r;
+    out[len] = '\0';
+    close(p[0]);
+    int st;
+    waitpid(pid, &st, 0);
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+#endif
