@@ -327,6 +327,19 @@ Test(user, drops_to_nobody_server_and_workers, .fini = stop, .timeout = 120)
     cr_assert_eq(bt_srv_start_owned(&srv, args, uid, gid, 20000, err), 0,
                  "cannot start btserver --user nobody: %s", err);
     cr_expect(bt_srv_log_has(&srv, "dropped root: running as nobody"));
+    /* the Modbus door was bound before the drop and still accepts */
+    FILE *pf = fopen(srv.port_file, "r");
+    cr_assert_not_null(pf, "no port file written as nobody");
+    char line[64];
+    int mport = 0;
+    while (fgets(line, sizeof line, pf))
+        sscanf(line, "modbus=%d", &mport);
+    fclose(pf);
+    cr_assert_gt(mport, 0, "no modbus= line in the port file");
+    int mfd = bt_tcp_connect(mport, IO_MS);
+    cr_expect_geq(mfd, 0, "the Modbus door does not accept");
+    if (mfd >= 0)
+        close(mfd);
     cr_expect(!bt_srv_log_has(&srv, "RUNNING AS ROOT"));
     char why[256] = "";
     cr_expect(runs_as(srv.pid, uid, gid, why, sizeof why), "server: %s", why);
@@ -362,6 +375,10 @@ Test(user, drops_to_nobody_server_and_workers, .fini = stop, .timeout = 120)
     cr_assert_gt(fresh, 0, "the killed worker was not replaced");
     cr_expect(runs_as(fresh, uid, gid, why, sizeof why), "respawned worker: %s", why);
     close(fd);
+    /* a clean stop as nobody: exit 0, the port file removed */
+    cr_expect_eq(bt_srv_stop(&srv, SIGTERM, 20000), 0);
+    cr_expect(WIFEXITED(srv.status) && WEXITSTATUS(srv.status) == 0, "status 0x%x", srv.status);
+    cr_expect_neq(access(srv.port_file, F_OK), 0, "the port file was left behind");
 }
 
 Test(user, unknown_user_and_root_warning, .fini = stop, .timeout = 120)

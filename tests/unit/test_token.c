@@ -7,6 +7,7 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/stat.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "proto/token.h"
@@ -98,4 +99,45 @@ Test(token, equal)
     /* padding past the length takes part too: garbage there is a mismatch */
     b[100] = 1;
     cr_expect(!bt_token_equal(a, 6, b, 6));
+}
+
+/* Best of many batches, in ns per call. */
+static double ns_per_call(const uint8_t *a, size_t alen, const uint8_t *b, size_t blen)
+{
+    double best = 1e30;
+    for (int r = 0; r < 200; r++) {
+        struct timespec t0, t1;
+        int sink = 0;
+        clock_gettime(CLOCK_MONOTONIC, &t0);
+        for (int i = 0; i < 2000; i++)
+            sink += bt_token_equal(a, alen, b, blen);
+        clock_gettime(CLOCK_MONOTONIC, &t1);
+        double ns = ((double)(t1.tv_sec - t0.tv_sec) * 1e9 + (double)(t1.tv_nsec - t0.tv_nsec)) /
+                    2000.0;
+        if (ns < best)
+            best = ns;
+        cr_assert_geq(sink, 0);
+    }
+    return best;
+}
+
+/* An early exit would make a mismatch in the first byte, or a short token,
+ * many times cheaper than a full match; here all cost the same within the
+ * noise of a shared machine (a loose factor of 2). */
+Test(token, time_does_not_depend_on_the_data)
+{
+    uint8_t a[BT_MAX_TOKEN], b[BT_MAX_TOKEN], c[BT_MAX_TOKEN];
+    memset(a, 'k', sizeof a);
+    memset(b, 'k', sizeof b);
+    memset(c, 'k', sizeof c);
+    c[0] = 'x';
+    double same = ns_per_call(a, BT_MAX_TOKEN, b, BT_MAX_TOKEN);
+    double first = ns_per_call(a, BT_MAX_TOKEN, c, BT_MAX_TOKEN);
+    double shortlen = ns_per_call(a, 1, b, BT_MAX_TOKEN);
+    cr_log_info("bt_token_equal: match %.1f ns, first byte differs %.1f ns, lengths 1/256 %.1f ns",
+                same, first, shortlen);
+    cr_expect(first > same / 2 && first < same * 2, "match %.1f ns, first byte differs %.1f ns",
+              same, first);
+    cr_expect(shortlen > same / 2 && shortlen < same * 2, "match %.1f ns, lengths differ %.1f ns",
+              same, shortlen);
 }
