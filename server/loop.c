@@ -743,7 +743,6 @@ static int open_modbus(bt_server *s, char err[BT_ERR_LEN])
 
 enum { K_SIG, K_LISTEN, K_WORKER, K_CLIENT, K_MODBUS };
 
-
 static int loop(bt_server *s)
 {
     size_t cap = 0;
