@@ -4,6 +4,8 @@
 #   make demo       install missing dependencies, build, render torus.png
 #   make test       build and run every test (unit, then integration)
 #   make sanitize   the tests again under ASan + UBSan (objects in build/san)
+#   make check      the full check, what CI runs: test, sanitize, fuzz-short
+#   make soak       the full soak: 10,000 frames (make test runs 2,000)
 #   make bench      the renderer benchmark (one core) and the server benchmark
 #   make install    btserver, btclient and their man pages (PREFIX, DESTDIR)
 #   make uninstall  removes what install put there (same PREFIX, DESTDIR)
@@ -67,7 +69,7 @@ ifneq ($(BENCH_SRC),)
 PROGRAMS += $(BIN)/btbench
 endif
 
-.PHONY: all demo test sanitize bench clean deps
+.PHONY: all demo test sanitize check soak bench clean deps
 # keep object files of test binaries (they are intermediate to make)
 .SECONDARY:
 all: $(PROGRAMS)
@@ -128,6 +130,15 @@ sanitize:
 	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	$(MAKE) BUILD=build/san BIN=build/san/bin OPT=-O1 \
 	    SAN="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" test
+
+# Everything CI runs (.ci/run), one after the other: a failure stops it.
+check:
+	$(MAKE) test
+	$(MAKE) sanitize
+	$(MAKE) fuzz-short
+
+soak: all $(BIN)/tests/test_soak
+	@BT_BIN=$(abspath $(BIN)) BT_SOAK_FRAMES=10000 scripts/run-tests.sh $(BIN)/tests/test_soak
 
 bench: all bench-server
 	$(BIN)/btbench

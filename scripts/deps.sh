@@ -3,7 +3,7 @@
 # benchmark.  As root it runs apt-get; otherwise it prints the command to run.
 set -eu
 PKGS="build-essential pkg-config libopenimageio-dev openimageio-tools libmodbus-dev
-libcriterion-dev povray mbpoll python3 python3-pymodbus haproxy gnuplot-nox
+libcriterion-dev povray mbpoll python3 python3-pymodbus python3-serial-asyncio haproxy gnuplot-nox
 clang libclang-rt-14-dev valgrind procps"
 missing=""
 for p in $PKGS; do

@@ -114,7 +114,9 @@ static int open_listener(bt_server *s, char err[BT_ERR_LEN])
             fd = -1;
             continue;
         }
-        if (listen(fd, 128) != 0) {
+        /* the kernel's cap (somaxconn): a burst of connects that overflows
+         * the queue has its SYNs dropped, and each costs its client 1 s */
+        if (listen(fd, SOMAXCONN) != 0) {
             snprintf(err, BT_ERR_LEN, "listen: %s", strerror(errno));
             close(fd);
             fd = -1;

@@ -4,6 +4,7 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/resource.h>
 #include <unistd.h>
 
 #include "server/server.h"
@@ -41,6 +42,28 @@ static void usage(FILE *f)
             (unsigned long long)BT_WIRE_MAX_PIXELS, (unsigned long long)BT_WIRE_MAX_PIXELS,
             BT_SRV_DEFAULT_MAX_CLIENTS, BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS,
             BT_MB_DEFAULT_IDLE_MS, BT_SRV_SHUTDOWN_MS / 1000);
+}
+
+/* Every client is a descriptor: lift the soft limit of open files to the
+ * hard one (the usual soft 1024 would refuse clients far below
+ * --max-clients), and say so when even that is too few. */
+static void raise_nofile(const bt_srv_opts *o)
+{
+    struct rlimit rl;
+    if (getrlimit(RLIMIT_NOFILE, &rl) != 0)
+        return;
+    if (rl.rlim_cur < rl.rlim_max) {
+        rlim_t soft = rl.rlim_cur;
+        rl.rlim_cur = rl.rlim_max;
+        if (setrlimit(RLIMIT_NOFILE, &rl) != 0)
+            rl.rlim_cur = soft;
+    }
+    /* the rest: listeners, self-pipe, worker channels, Modbus clients, log */
+    rlim_t need = (rlim_t)o->max_clients + 64 + (o->modbus ? (rlim_t)o->mb.max_clients : 0);
+    if (rl.rlim_cur != RLIM_INFINITY && rl.rlim_cur < need)
+        bt_warn("open-file limit %llu is below what --max-clients %d needs (about %llu): "
+                "clients past it wait until others leave",
+                (unsigned long long)rl.rlim_cur, o->max_clients, (unsigned long long)need);
 }
 
 /* Whole decimal number in [lo, hi]. */
@@ -200,5 +223,6 @@ int main(int argc, char **argv)
         fprintf(stderr, "btserver: unexpected argument \"%s\"\n", argv[optind]);
         return 2;
     }
+    raise_nofile(&o);
     return bt_server_run(&o);
 }

@@ -51,6 +51,11 @@ int bt_children(pid_t pid, pid_t *out, int cap);
 /* 1 if no such process exists any more (or it is a zombie not ours to reap). */
 int bt_pid_gone(pid_t pid);
 
+/* VmRSS of pid in KiB, from /proc/pid/status; -1 if unreadable. */
+long bt_rss_kb(pid_t pid);
+/* Open descriptors of pid (entries of /proc/pid/fd); -1 if unreadable. */
+int bt_fd_count(pid_t pid);
+
 /* /dev/shm snapshot: names, newline-separated. */
 typedef struct bt_shm_snap {
     char names[8192];
