@@ -4,6 +4,8 @@
 #   make demo       install missing dependencies, build, render torus.png
 #   make test       build and run every test (unit, then integration)
 #   make sanitize   the tests again under ASan + UBSan (objects in build/san)
+#   make check      the full check, what CI runs: test, sanitize, fuzz-short
+#   make soak       the full soak: 10,000 frames (make test runs 2,000)
 #   make bench      the renderer benchmark (one core) and the server benchmark
 #   make figures    the paper's figures 4.1-4.3 and hole maps: figures/*.png + CSVs
 #   make install    btserver, btclient and their man pages (PREFIX, DESTDIR)
@@ -71,7 +73,7 @@ ifneq ($(wildcard tests/figures/*.c),)
 PROGRAMS += $(BIN)/btfigures
 endif
 
-.PHONY: all demo test sanitize bench clean deps
+.PHONY: all demo test sanitize check soak bench clean deps
 # keep object files of test binaries (they are intermediate to make)
 .SECONDARY:
 all: $(PROGRAMS)
@@ -132,6 +134,15 @@ sanitize:
 	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	$(MAKE) BUILD=build/san BIN=build/san/bin OPT=-O1 \
 	    SAN="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" test
+
+# Everything CI runs (.ci/run), one after the other: a failure stops it.
+check:
+	$(MAKE) test
+	$(MAKE) sanitize
+	$(MAKE) fuzz-short
+
+soak: all $(BIN)/tests/test_soak
+	@BT_BIN=$(abspath $(BIN)) BT_SOAK_FRAMES=10000 scripts/run-tests.sh $(BIN)/tests/test_soak
 
 # The second run aims the camera at the near tube's centre, the case where
 # constgrid and iterative apply (worker/sampling.h).
