@@ -344,8 +344,8 @@ Test(iterative, holes_inside_its_own_sector, .timeout = 60)
     for (size_t k = 0; k < n; k++) {
         if (zr.px[k] == BT_Z_EMPTY)
             continue;
-        double th = (double)((uint32_t)(zr.px[k] >> 16) & 0xffffu) / BT_PARAM_SCALE;
-        double ph = (double)((uint32_t)zr.px[k] & 0xffffu) / BT_PARAM_SCALE;
+        double th = (double)bt_z_theta(zr.px[k]) / BT_THETA_SCALE;
+        double ph = (double)bt_z_phi(zr.px[k]) / BT_PHI_SCALE;
         double dth = remainder(th - p.theta, 2 * M_PI), dph = remainder(ph - p.phi, 2 * M_PI);
         for (uint32_t q = 1; q + 2 < info.nrows; q++) {
             const bt_iter_row *r0 = &info.rows[q], *r1 = &info.rows[q + 1];
