@@ -82,29 +82,15 @@ static int set_torus(bt_cli *c, const char *flag, const char *v, char *err)
     return 0;
 }
 
-static int set_sphere(bt_cli *c, const char *flag, const char *v, char *err)
+/* --sphere and --plane: the flag's name says which. */
+static int set_prim(bt_cli *c, const char *flag, const char *v, char *err)
 {
-    double d[4];
     char msg[BT_ERR_LEN];
-    if (bt_parse_doubles(v, d, 4) != 0)
-        return fail(err, "%s: expected " BT_SYN_SPHERE ", got '%s'", flag, v);
-    if (bt_scene_add_sphere(&c->scene, d, msg) != 0)
+    int plane = strcmp(flag, "--plane") == 0;
+    if (bt_scene_add_prim(&c->scene, plane, v, NULL, msg) != 0)
         return fail(err, "%s: %s", flag, msg);
-    c->color_kind = 1;
-    c->color_idx = c->scene.nspheres - 1;
-    return 0;
-}
-
-static int set_plane(bt_cli *c, const char *flag, const char *v, char *err)
-{
-    double d[6];
-    char msg[BT_ERR_LEN];
-    if (bt_parse_doubles(v, d, 6) != 0)
-        return fail(err, "%s: expected " BT_SYN_PLANE ", got '%s'", flag, v);
-    if (bt_scene_add_plane(&c->scene, d, msg) != 0)
-        return fail(err, "%s: %s", flag, msg);
-    c->color_kind = 2;
-    c->color_idx = c->scene.nplanes - 1;
+    c->color_kind = plane ? 2 : 1;
+    c->color_idx = (plane ? c->scene.nplanes : c->scene.nspheres) - 1;
     return 0;
 }
 
@@ -240,10 +226,10 @@ static const opt opts[] = {
      "most 16), centred at 0 with axis z"},
     {"--center", NULL, "X,Y,Z", set_center, 0, BT_SF_CENTER, WHERE_SCENE, SEC_SCENE, "centre of the latest --torus (the first before any)"},
     {"--axis", NULL, "X,Y,Z", set_axis, 0, BT_SF_AXIS, WHERE_SCENE, SEC_SCENE, "axis of the latest --torus (any length but zero)"},
-    {"--sphere", NULL, "X,Y,Z,RADIUS", set_sphere, 0, BT_SF_OBJECTS, WHERE_SCENE, SEC_SCENE,
+    {"--sphere", NULL, "X,Y,Z,RADIUS", set_prim, 0, BT_SF_OBJECTS, WHERE_SCENE, SEC_SCENE,
      "add a sphere (repeatable; spheres and planes: at\n"
      "most 16 together)"},
-    {"--plane", NULL, "X,Y,Z,NX,NY,NZ", set_plane, 0, BT_SF_OBJECTS, WHERE_SCENE, SEC_SCENE,
+    {"--plane", NULL, "X,Y,Z,NX,NY,NZ", set_prim, 0, BT_SF_OBJECTS, WHERE_SCENE, SEC_SCENE,
      "add a plane through X,Y,Z with normal NX,NY,NZ\n"
      "(repeatable)"},
     {"--light", NULL, "X,Y,Z", set_light, 0, BT_SF_LIGHT, WHERE_SCENE, SEC_SCENE, "point light position (Lambert shading)"},

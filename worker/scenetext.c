@@ -94,28 +94,26 @@ int bt_scene_add_torus(bt_scene *s, double R, double r, char err[BT_ERR_LEN])
     return 0;
 }
 
-static int prims_full(const bt_scene *s, const char *what, char *err)
+int bt_scene_add_prim(bt_scene *s, int plane, const char *value, uint8_t **color,
+                      char err[BT_ERR_LEN])
 {
+    double d[6];
+    if (bt_parse_doubles(value, d, plane ? 6 : 4) != 0)
+        return bt_fail(err, "expected %s, got '%s'", plane ? BT_SYN_PLANE : BT_SYN_SPHERE, value);
     if (s->nspheres + s->nplanes >= BT_MAX_PRIMS)
-        return bt_fail(err, "%s: a scene holds at most %d spheres and planes together", what,
-                    BT_MAX_PRIMS);
-    return 0;
-}
-
-int bt_scene_add_sphere(bt_scene *s, const double v[4], char err[BT_ERR_LEN])
-{
-    if (prims_full(s, "sphere", err))
-        return -1;
-    s->spheres[s->nspheres++] = (bt_sphere){v3(v[0], v[1], v[2]), v[3], BT_SPHERE_COLOR};
-    return 0;
-}
-
-int bt_scene_add_plane(bt_scene *s, const double v[6], char err[BT_ERR_LEN])
-{
-    if (prims_full(s, "plane", err))
-        return -1;
-    s->planes[s->nplanes++] = (bt_plane){v3(v[0], v[1], v[2]), v3(v[3], v[4], v[5]),
-                                         BT_PLANE_COLOR};
+        return bt_fail(err, "a scene holds at most %d spheres and planes together", BT_MAX_PRIMS);
+    uint8_t *c;
+    if (plane) {
+        bt_plane p = {v3(d[0], d[1], d[2]), v3(d[3], d[4], d[5]), BT_PLANE_COLOR};
+        s->planes[s->nplanes] = p;
+        c = s->planes[s->nplanes++].color;
+    } else {
+        bt_sphere q = {v3(d[0], d[1], d[2]), d[3], BT_SPHERE_COLOR};
+        s->spheres[s->nspheres] = q;
+        c = s->spheres[s->nspheres++].color;
+    }
+    if (color)
+        *color = c;
     return 0;
 }
 
@@ -152,22 +150,15 @@ static int object_line(bt_scene *s, origin *o, unsigned line, char **w, int n, c
         t = &s->tori[s->more_tori];
         o->torus[s->more_tori] = line;
         color = t->color;
-    } else if (strcmp(kind, "sphere") == 0) {
-        double d[4];
-        if (bt_parse_doubles(w[1], d, 4) != 0)
-            return bt_fail(msg, "sphere: expected %s, got '%s'", BT_SYN_SPHERE, w[1]);
-        if (bt_scene_add_sphere(s, d, msg) != 0)
-            return -1;
-        o->sphere[s->nspheres - 1] = line;
-        color = s->spheres[s->nspheres - 1].color;
     } else {
-        double d[6];
-        if (bt_parse_doubles(w[1], d, 6) != 0)
-            return bt_fail(msg, "plane: expected %s, got '%s'", BT_SYN_PLANE, w[1]);
-        if (bt_scene_add_plane(s, d, msg) != 0)
-            return -1;
-        o->plane[s->nplanes - 1] = line;
-        color = s->planes[s->nplanes - 1].color;
+        char why[BT_ERR_LEN];
+        int plane = kind[0] == 'p';
+        if (bt_scene_add_prim(s, plane, w[1], &color, why) != 0)
+            return bt_fail(msg, "%s: %s", kind, why);
+        if (plane)
+            o->plane[s->nplanes - 1] = line;
+        else
+            o->sphere[s->nspheres - 1] = line;
     }
     for (int i = 2; i < n; i += 2) {
         const char *key = w[i], *val = i + 1 < n ? w[i + 1] : NULL;

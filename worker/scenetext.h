@@ -36,11 +36,15 @@ int bt_parse_size(const char *s, uint32_t *w, uint32_t *h);
 #define BT_SPHERE_COLOR {200, 200, 200}
 #define BT_PLANE_COLOR {160, 160, 160}
 
-/* Appends a torus (R, r; centre 0, axis z, the paper's colour), sphere or
- * plane to s, or -1 with err when the count is full. */
+/* Appends a torus (R, r; centre 0, axis z, the paper's colour) to s, or -1
+ * with err when the count is full. */
 int bt_scene_add_torus(bt_scene *s, double R, double r, char err[BT_ERR_LEN]);
-int bt_scene_add_sphere(bt_scene *s, const double v[4], char err[BT_ERR_LEN]);
-int bt_scene_add_plane(bt_scene *s, const double v[6], char err[BT_ERR_LEN]);
+/* Parses value (BT_SYN_SPHERE, or BT_SYN_PLANE when plane) and appends the
+ * sphere or plane to s with its default colour; *color (may be NULL) gets
+ * where the colour is.  0, or -1 with err saying what was wrong ("expected
+ * ...", "a scene holds at most ..."), for the caller to prefix. */
+int bt_scene_add_prim(bt_scene *s, int plane, const char *value, uint8_t **color,
+                      char err[BT_ERR_LEN]);
 
 /* Parses text (len bytes; need not end in NUL) named `name` into *s:
  * defaults first (bt_scene_default), then every line.  The scene must hold

@@ -7,7 +7,12 @@
  * the default scene.  The method and policy bytes are taken raw (out of
  * range included) and the reserved bytes ignored, so the validator, not the
  * codec, sees every value.  4 further bytes place a tile of 1..4 x 1..4
- * work units (without them, one on the side facing the default eye).
+ * work units (without them, one on the side facing the default eye).  Any
+ * bytes after those are an object list (PROTOCOL.md 6.4, offset 184 on): its
+ * three counts are folded into range (more tori mod 16, spheres mod 17,
+ * planes within what is left), the records are the bytes that follow,
+ * zero-padded, so every input past 188 bytes is a scene of several objects
+ * (worker/gsdf.c).  paper renders only one-torus scenes here.
  *
  * Steps and invariants (abort, so libFuzzer reports them):
  *   1. validate the raw scene with the default limits (huge sizes included);
@@ -207,6 +212,35 @@ int bt_fuzz_scene_one(const uint8_t *data, size_t size)
     int method = (int8_t)w[179], policy = (int8_t)w[180]; /* negatives too */
     w[179] = w[180] = w[181] = w[182] = w[183] = 0;
     CHECK(bt_scene_get(w, &s, err) == 0);
+    if (nctl > 4) {
+        /* the object list after the tile bytes, folded into range */
+        static uint8_t all[BT_SCENE_WIRE_MAX];
+        const uint8_t *ob = ctl + 4;
+        size_t nob = nctl - 4;
+        memset(all, 0, sizeof all);
+        memcpy(all, w, sizeof w);
+        uint8_t *cnt = all + BT_SCENE_WIRE_SIZE;
+        cnt[0] = (uint8_t)(ob[0] % BT_MAX_TORI);
+        cnt[1] = (uint8_t)(nob > 1 ? ob[1] % (BT_MAX_PRIMS + 1) : 0);
+        cnt[2] = (uint8_t)(nob > 2 ? ob[2] % (BT_MAX_PRIMS + 1 - cnt[1]) : 0);
+        bt_scene objs = s;
+        objs.more_tori = cnt[0];
+        objs.nspheres = cnt[1];
+        objs.nplanes = cnt[2];
+        size_t len = bt_scene_wire_size(&objs), rec = BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE;
+        if (nob > 3)
+            memcpy(all + rec, ob + 3, nob - 3 < len - rec ? nob - 3 : len - rec);
+        /* the records' reserved bytes are the codec's business, not ours */
+        for (size_t k = 0; k < cnt[0]; k++)
+            all[rec + k * BT_TORUS_WIRE_SIZE + 67] = 0;
+        rec += cnt[0] * (size_t)BT_TORUS_WIRE_SIZE;
+        for (size_t k = 0; k < cnt[1]; k++)
+            all[rec + k * BT_SPHERE_WIRE_SIZE + 35] = 0;
+        rec += cnt[1] * (size_t)BT_SPHERE_WIRE_SIZE;
+        for (size_t k = 0; k < cnt[2]; k++)
+            all[rec + k * BT_PLANE_WIRE_SIZE + 51] = 0;
+        CHECK(bt_scene_get_all(all, len, &s, err) == 0);
+    }
     s.method = (bt_method)method;
     s.policy = (bt_policy)policy;
 
@@ -229,7 +263,7 @@ int bt_fuzz_scene_one(const uint8_t *data, size_t size)
     /* 3: every method renders it (paper for one input in FS_PAPER_EVERY) */
     int paper = fs_hash(data, size) % FS_PAPER_EVERY == 0;
     for (int m = 0; m < BT_METHOD_COUNT; m++) {
-        if (m == BT_METHOD_PAPER && !paper)
+        if (m == BT_METHOD_PAPER && (!paper || !bt_scene_single(&t)))
             continue;
         t.method = (bt_method)m;
         fs_render(&t, &lim, ctl, nctl);

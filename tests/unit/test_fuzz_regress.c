@@ -43,6 +43,7 @@
 #define BT_FUZZ_CHECK
 #define CHECK(c) cr_assert((c), "fuzz invariant failed: %s", #c)
 #define BT_FUZZ_NO_MAIN
+#include "tests/lib/chain.h"
 #include "tests/fuzz/fuzz_modbus.c"
 #include "tests/fuzz/fuzz_proto.c"
 #include "tests/fuzz/fuzz_scene.c"
@@ -388,6 +389,23 @@ Test(fuzz_regress, scene_all_methods_with_paper, .timeout = 60)
         papered++;
     }
     cr_assert_eq(papered, 4);
+}
+
+/* A chain of links with a sphere and a plane through the harness: the object
+ * list after the tile bytes (fuzz_scene.c), at 16 x 16, every tile corner. */
+Test(fuzz_regress, scene_of_several_objects, .timeout = 60)
+{
+    bt_scene s = bt_test_chain(3, 1, 16, 16);
+    static uint8_t w[BT_SCENE_WIRE_MAX], b[BT_SCENE_WIRE_MAX + 4];
+    bt_scene_put_all(w, &s);
+    size_t n = bt_scene_wire_size(&s);
+    memcpy(b, w, BT_SCENE_WIRE_SIZE);
+    memcpy(b + BT_SCENE_WIRE_SIZE + 4, w + BT_SCENE_WIRE_SIZE, n - BT_SCENE_WIRE_SIZE);
+    for (unsigned k = 0; k < 16; k++) {
+        uint8_t ctl[4] = {(uint8_t)(k * 16), 3, (uint8_t)(k * 16), 3};
+        memcpy(b + BT_SCENE_WIRE_SIZE, ctl, 4);
+        bt_fuzz_scene_one(b, n + 4);
+    }
 }
 
 /* ---- Modbus --------------------------------------------------------------- */

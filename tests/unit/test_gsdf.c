@@ -10,7 +10,8 @@
  *   holes:   backtrace and paper against analytic on multi-torus scenes: no
  *            pixel where analytic's nearest object is missing and something
  *            farther shows through;
- *   tiling:  any tiling of the combined domain gives identical entries;
+ *   tiling:  any tiling of the combined domain gives identical entries, also
+ *            on random scenes of up to 16 + 16 objects for every method;
  *   limits:  counts and per-object fields are refused with their names.
  */
 #include <criterion/criterion.h>
@@ -328,7 +329,8 @@ static void check_tiling(bt_scene s, bt_method m)
     bt_view v0;
     bt_view_torus(&whole.v, 0, &v0);
     bt_method_domain(&v0, &one_nu, &one_nv);
-    cr_assert_gt(nu, one_nu, "the domain holds more than the first torus");
+    if (!bt_scene_single(&s))
+        cr_assert_gt(nu, one_nu, "the domain holds more than the first torus");
     size_t n = (size_t)whole.v.width * whole.v.height;
     bt_zbuf part = {malloc(n * sizeof(uint64_t)), whole.v.width, whole.v.height};
     bt_zbuf tmp = {malloc(n * sizeof(uint64_t)), whole.v.width, whole.v.height};
@@ -471,4 +473,84 @@ Test(limits, single_torus_unchanged)
     bt_method_domain(&v, &c, &d);
     cr_expect(a == c && b == d);
     cr_expect_eq(v.zobj, 0u);
+}
+
+/* ------------------------------------------------------- random scenes */
+
+static uint64_t rs_seed = 0x2545f4914f6cdd1dull;
+static double rs_u(double lo, double hi)
+{
+    rs_seed = rs_seed * 6364136223846793005ull + 1442695040888963407ull;
+    return lo + (hi - lo) * (double)(rs_seed >> 11) / 9007199254740992.0;
+}
+static bt_vec3 rs_vec(double a) { return v3(rs_u(-a, a), rs_u(-a, a), rs_u(-a, a)); }
+
+/* Up to 16 tori and 16 spheres and planes anywhere within 7.5 of the origin,
+ * seen from 12..20 away: every method, any tiling the same entries, and a
+ * shading without NaN that bt_shade and bt_shade_region agree on. */
+Test(tiling, random_scenes_every_method, .timeout = 300)
+{
+    int busy = 0, seen[32] = {0}; /* scenes that show something; objects shown */
+    for (int q = 0; q < 24; q++) {
+        bt_scene s;
+        bt_scene_default(&s);
+        s.cam.width = 36;
+        s.cam.height = 24;
+        bt_vec3 dir = rs_vec(1);
+        if (v3_len(dir) < 0.1)
+            dir = v3(0, -1, 0.3);
+        s.cam.eye = v3_scale(v3_norm(dir), rs_u(12, 20));
+        s.cam.target = rs_vec(1);
+        s.cam.up = v3(0.1, 0.2, 1);
+        s.cam.fov_deg = rs_u(20, 80);
+        s.light = rs_vec(15);
+        s.more_tori = (uint32_t)rs_u(0, BT_MAX_TORI - 0.01);
+        for (uint32_t k = 0; k <= s.more_tori; k++) {
+            bt_torus t = {rs_vec(4), rs_vec(1), rs_u(0.2, 2), rs_u(0.05, 1.5), {(uint8_t)(k * 15), 90, 200}};
+            if (v3_len(t.axis) < 0.05)
+                t.axis = v3(0, 0, 1);
+            s.tori[k] = t;
+        }
+        s.nspheres = (uint32_t)rs_u(0, 8.99);
+        s.nplanes = (uint32_t)rs_u(0, BT_MAX_PRIMS - s.nspheres + 0.99);
+        for (uint32_t k = 0; k < s.nspheres; k++)
+            s.spheres[k] = (bt_sphere){rs_vec(5), rs_u(0.1, 2.5), {200, (uint8_t)(k * 20), 40}};
+        for (uint32_t k = 0; k < s.nplanes; k++) {
+            bt_vec3 n = rs_vec(1);
+            s.planes[k] = (bt_plane){rs_vec(6), v3_len(n) < 0.05 ? v3(0, 0, 1) : n, {60, 60, (uint8_t)(k * 12)}};
+        }
+        char err[BT_ERR_LEN] = "";
+        cr_assert_eq(bt_scene_validate(&s, NULL, err), 0, "scene %d: %s", q, err);
+        for (int m = 0; m < BT_METHOD_COUNT; m++) {
+            s.method = (bt_method)m;
+            rendered r = render(&s);
+            size_t n = (size_t)r.v.width * r.v.height, cov = 0;
+            for (size_t k = 0; k < n && m == BT_METHOD_ANALYTIC; k++)
+                if (obj_at(&r, k) >= 0) {
+                    cov++;
+                    seen[obj_at(&r, k)] = 1;
+                }
+            busy += cov > n / 10;
+            for (size_t k = 0; k < n; k++)
+                cr_assert(!isnan(r.depth[k]) && (isinf(r.depth[k]) || r.depth[k] > 0),
+                          "scene %d/%s: depth %g", q, bt_method_name(s.method), r.depth[k]);
+            uint8_t *rgb2 = malloc(3 * n);
+            float *d2 = malloc(n * sizeof(float));
+            cr_assert(rgb2 && d2);
+            bt_rect all = bt_zbuf_full(&r.zb);
+            bt_shade_region(&r.v, &r.zb, all, all, rgb2, d2);
+            cr_assert_eq(memcmp(rgb2, r.rgb, 3 * n), 0, "scene %d: shade_region differs", q);
+            free(rgb2);
+            free(d2);
+            rendered_free(&r);
+            check_tiling(s, s.method);
+        }
+    }
+    int objs = 0;
+    for (int k = 0; k < 32; k++)
+        objs += seen[k];
+    cr_log_info("random scenes: %d of 24 cover a tenth of the frame; %d object indices seen",
+                busy, objs);
+    cr_expect_geq(busy, 12, "the random scenes mostly miss the view");
+    cr_expect_geq(objs, 24, "few objects ever show");
 }
