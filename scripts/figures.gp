@@ -29,7 +29,8 @@ plot "fig4_2_iter.csv" using ($4):(strcol(1) eq "paper" ? $6 : 1/0) with points 
 
 set output "fig4_2_time.png"
 set ylabel "frame time (ms)"
-set title "Frame time vs pixel count, every method (figure 4.3 scene, one process)" font ",11"
+set termoption noenhanced
+set title "Frame time vs pixel count, every method (figure 4.3 scene; *_aimed: aimed at 0,-3,0)" font ",11"
 methods = system("awk -F, 'NR>2 && !seen[$1]++ {printf \"%s \", $1}' fig4_2_time.csv")
 plot for [m in methods] "fig4_2_time.csv" using ($4):(strcol(1) eq m ? $5 : 1/0) with linespoints lw 2 title sprintf("%s (slope %.3f)", m, value("slope_time_".m))
 unset logscale

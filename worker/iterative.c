@@ -30,7 +30,7 @@
 #include <string.h>
 
 #define MAX_STEP 0.1            /* radians: a step never exceeds this */
-#define MAX_STEPS (1u << 20)    /* per walk */
+#define MAX_STEPS (1u << 18)    /* per walk: a step moves about a pixel, and no image is 2^18 wide */
 
 typedef struct walker {
     const bt_view *v;

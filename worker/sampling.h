@@ -89,7 +89,7 @@ int bt_iterative_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
  * fallen to drop times the peak (the paper's suggestion is the peak itself).
  * The method uses BT_HYBRID_LEVEL, chosen by measurement (docs/RESULTS.md,
  * figures/hybrid_switch.csv). */
-#define BT_HYBRID_LEVEL 3
+#define BT_HYBRID_LEVEL 2
 int bt_hybrid_render(const bt_view *v, bt_zbuf *zb, bt_stats *st, uint32_t level, double drop,
                      char err[BT_ERR_LEN]);
 int bt_hybrid_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);

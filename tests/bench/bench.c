@@ -77,10 +77,10 @@ static void usage(FILE *f)
             "  --runs N        timed runs per method and size (default 5; the median is\n"
             "                  reported; a method slower than %.0f ms a frame gets %d)\n"
             "  --sizes LIST    default 640x480,1920x1080,3840x2160\n"
-            "  --methods LIST  default backtrace,paper,analytic,march,hybrid,constgrid\n"
-            "                  (analytic is always rendered: it is the reference for holes\n"
-            "                  and ratios; constgrid and iterative refuse the figure 4.3\n"
-            "                  scene, whose camera is not aimed at the PLC, and say so)\n"
+            "  --methods LIST  default backtrace,paper,analytic,march,hybrid (analytic is\n"
+            "                  always rendered: it is the reference for holes and ratios);\n"
+            "                  constgrid and iterative refuse the figure 4.3 scene, whose\n"
+            "                  camera is not aimed at the PLC: give them with --target\n"
             "  --target X,Y,Z  aim the camera there instead of the origin (0,-3,0, the near\n"
             "                  tube's centre, is the PLC case of constgrid and iterative)\n"
             "  --strict        exit 1 if a target is missed\n",
@@ -146,7 +146,7 @@ static int parse_args(int argc, char **argv, opts *o)
     o->runs = 5;
     o->strict = 0;
     parse_sizes("640x480,1920x1080,3840x2160", o);
-    parse_methods("backtrace,paper,analytic,march,hybrid,constgrid", o);
+    parse_methods("backtrace,paper,analytic,march,hybrid", o);
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         const char *v = i + 1 < argc ? argv[i + 1] : NULL;

@@ -199,7 +199,8 @@ static void figure_4_2(void)
 
     FILE *ft = open_out("fig4_2_time.csv");
     fprintf(ft, "# figure 4.3 scene, 16:9, one process; median frame ms (clear + sample + "
-                "shade), 1 warm-up\nmethod,width,height,pixels,ms,samples,covered\n");
+                "shade), 1 warm-up; *_aimed: the scene aimed at 0,-3,0 (the PLC case)\n"
+                "method,width,height,pixels,ms,samples,covered\n");
     FILE *fg = open_out("fig4_2_fit.gp");
     fprintf(fg, "# least-squares slopes of log(iterations) and log(ms) over log(pixels)\n");
     fprintf(fg, "slope_iter_paper = %.4f\nslope_samples_paper = %.4f\n"
@@ -208,24 +209,30 @@ static void figure_4_2(void)
            "backtrace samples %.3f (the paper reports 1.12)\n", sp, ss, sb);
     for (int m = 0; m < BT_METHOD_COUNT; m++) {
         double ms[NSIZES];
+        /* the PLC methods refuse this scene: they are timed on it aimed at
+         * the near tube's centre, and named so */
+        int aimed = m == BT_METHOD_CONSTGRID || m == BT_METHOD_ITERATIVE;
+        char label[64];
+        snprintf(label, sizeof label, "%s%s", bt_method_name((bt_method)m), aimed ? "_aimed" : "");
         for (int i = 0; i < NSIZES; i++) {
             uint32_t h = heights[i], w = h * 16 / 9;
             bt_scene s = fig43(w, h, (bt_method)m);
+            if (aimed)
+                s.cam.target = v3(0, -3, 0);
             bt_stats st;
             int runs = m == BT_METHOD_PAPER ? 3 : 7;
             ms[i] = time_frame(&s, runs, &st);
             if (ms[i] < 0)
                 continue; /* the method refuses this scene */
-            fprintf(ft, "%s,%u,%u,%.0f,%.4f,%llu,%llu\n", bt_method_name((bt_method)m), w, h,
-                    px[i], ms[i], (unsigned long long)st.samples,
-                    (unsigned long long)st.covered);
+            fprintf(ft, "%s,%u,%u,%.0f,%.4f,%llu,%llu\n", label, w, h, px[i], ms[i],
+                    (unsigned long long)st.samples, (unsigned long long)st.covered);
         }
         double sl = slope(px, ms, NSIZES);
         if (isnan(sl)) /* the method refused the scene */
-            fprintf(fg, "slope_time_%s = NaN\n", bt_method_name((bt_method)m));
+            fprintf(fg, "slope_time_%s = NaN\n", label);
         else
-            fprintf(fg, "slope_time_%s = %.4f\n", bt_method_name((bt_method)m), sl);
-        printf("fig 4.2: time slope %-10s %.3f\n", bt_method_name((bt_method)m), sl);
+            fprintf(fg, "slope_time_%s = %.4f\n", label, sl);
+        printf("fig 4.2: time slope %-16s %.3f\n", label, sl);
     }
     fclose(ft);
     fclose(fg);
@@ -409,60 +416,70 @@ static double hybrid_ms(const bt_view *v, bt_zbuf *zb, uint32_t level, double dr
     return t[runs / 2];
 }
 
+/* Median ms of the paper method's sampling stage alone, the same way. */
+static double paper_ms(const bt_view *v, bt_zbuf *zb, int runs, bt_stats *st)
+{
+    double t[16];
+    char err[BT_ERR_LEN];
+    bt_view pv = *v;
+    pv.s.method = BT_METHOD_PAPER;
+    for (int k = 0; k <= runs; k++) {
+        bt_zbuf_clear(zb, bt_zbuf_full(zb));
+        bt_stats_init(st);
+        bt_tile tl = {0, 0, 0, 0};
+        bt_domain(&pv, &tl.u1, &tl.v1);
+        double t0 = bt_now_ms();
+        if (bt_render_tile(&pv, &tl, zb, st, err) != 0)
+            die("paper", err);
+        if (k > 0)
+            t[k - 1] = bt_now_ms() - t0;
+    }
+    qsort(t, (size_t)runs, sizeof *t, cmp_double);
+    return t[runs / 2];
+}
+
 static void hybrid_switch(void)
 {
     static const double drops[] = {0.9, 0.5, 0.1};
-    bt_scene s = fig43(1920, 1080, BT_METHOD_HYBRID);
-    bt_view v;
-    char err[BT_ERR_LEN];
-    if (bt_view_init(&v, &s, NULL, err) != 0)
-        die("hybrid", err);
-    bt_zbuf zb = {malloc((size_t)v.width * v.height * sizeof(uint64_t)), v.width, v.height};
-    if (!zb.px)
-        die("hybrid", "out of memory");
-    /* the paper alone, the same way, for the ratio */
-    double pt[3];
-    bt_stats pst;
-    bt_view pv = v;
-    pv.s.method = BT_METHOD_PAPER;
-    for (int k = 0; k < 4; k++) {
-        bt_zbuf_clear(&zb, bt_zbuf_full(&zb));
-        bt_stats_init(&pst);
-        bt_tile t = {0, 0, 0, 0};
-        bt_domain(&pv, &t.u1, &t.v1);
-        double t0 = bt_now_ms();
-        if (bt_render_tile(&pv, &t, &zb, &pst, err) != 0)
-            die("paper", err);
-        if (k > 0)
-            pt[k - 1] = bt_now_ms() - t0;
-    }
-    qsort(pt, 3, sizeof *pt, cmp_double);
-    double paper_ms = pt[1];
+    static const uint32_t hs[] = {180, 360, 1080};
     FILE *f = open_out("hybrid_switch.csv");
-    fprintf(f, "# hybrid on the figure 4.3 scene at 1920x1080: the paper phase stops once the "
-               "queue has fallen to `drop` x its peak; sampling stage only (no shading), median "
-               "of 3\n# paper alone, the same way: %.2f ms, %llu samples, %llu pops\n"
-               "rule,value,ms,samples,queue_pops,paper_ms\n", paper_ms,
-            (unsigned long long)pst.samples, (unsigned long long)pst.cells);
-    for (uint32_t L = 1; L <= 9; L++) {
-        bt_stats st;
-        double ms = hybrid_ms(&v, &zb, L, 0.0, 3, &st);
-        fprintf(f, "level,%u,%.3f,%llu,%llu,%.3f\n", L, ms, (unsigned long long)st.samples,
-                (unsigned long long)st.cells, paper_ms);
-        printf("hybrid: switch at level %u: %.2f ms (%llu samples, %llu pops); paper %.2f ms\n",
-               L, ms, (unsigned long long)st.samples, (unsigned long long)st.cells, paper_ms);
-    }
-    for (size_t k = 0; k < sizeof drops / sizeof drops[0]; k++) {
-        bt_stats st;
-        double ms = hybrid_ms(&v, &zb, 0, drops[k], 3, &st);
-        fprintf(f, "drop,%.2f,%.3f,%llu,%llu,%.3f\n", drops[k], ms, (unsigned long long)st.samples,
-                (unsigned long long)st.cells, paper_ms);
-        printf("hybrid: switch at %.2f of the peak: %.2f ms (%llu samples, %llu pops); paper "
-               "%.2f ms\n", drops[k], ms, (unsigned long long)st.samples,
-               (unsigned long long)st.cells, paper_ms);
+    fprintf(f, "# hybrid on the figure 4.3 scene: the paper phase stops after the breadth-first "
+               "layers above `level`, or once the queue has fallen to `drop` x its peak; "
+               "sampling stage only (no shading), median of 5 (3 at 1080p); paper_ms: the paper "
+               "method alone, the same way\n"
+               "width,height,rule,value,ms,samples,queue_pops,paper_ms\n");
+    for (size_t q = 0; q < sizeof hs / sizeof hs[0]; q++) {
+        bt_scene s = fig43(hs[q] * 16 / 9, hs[q], BT_METHOD_HYBRID);
+        bt_view v;
+        char err[BT_ERR_LEN];
+        if (bt_view_init(&v, &s, NULL, err) != 0)
+            die("hybrid", err);
+        bt_zbuf zb = {malloc((size_t)v.width * v.height * sizeof(uint64_t)), v.width, v.height};
+        if (!zb.px)
+            die("hybrid", "out of memory");
+        int runs = hs[q] >= 1080 ? 3 : 5;
+        bt_stats pst;
+        double pms = paper_ms(&v, &zb, runs, &pst);
+        for (uint32_t L = 1; L <= 9; L++) {
+            bt_stats st;
+            double ms = hybrid_ms(&v, &zb, L, 0.0, runs, &st);
+            fprintf(f, "%u,%u,level,%u,%.3f,%llu,%llu,%.3f\n", v.width, v.height, L, ms,
+                    (unsigned long long)st.samples, (unsigned long long)st.cells, pms);
+            printf("hybrid %ux%u: switch at level %u: %.2f ms (%llu samples, %llu pops); paper "
+                   "%.2f ms\n", v.width, v.height, L, ms, (unsigned long long)st.samples,
+                   (unsigned long long)st.cells, pms);
+        }
+        for (size_t k = 0; k < sizeof drops / sizeof drops[0]; k++) {
+            bt_stats st;
+            double ms = hybrid_ms(&v, &zb, 0, drops[k], runs, &st);
+            fprintf(f, "%u,%u,drop,%.2f,%.3f,%llu,%llu,%.3f\n", v.width, v.height, drops[k], ms,
+                    (unsigned long long)st.samples, (unsigned long long)st.cells, pms);
+            printf("hybrid %ux%u: switch at %.2f of the peak: %.2f ms; paper %.2f ms\n", v.width,
+                   v.height, drops[k], ms, pms);
+        }
+        free(zb.px);
     }
     fclose(f);
-    free(zb.px);
 }
 
 int main(int argc, char **argv)
