@@ -15,7 +15,6 @@
 #include "sampling.h"
 
 #include <math.h>
-#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 
@@ -31,21 +30,18 @@ void bt_constgrid_set_step_scale(double k)
     step_scale = k > 0.0 && k <= 1.0 ? k : 1.0;
 }
 
-static int fail(char *err, const char *fmt, ...)
-{
-    if (err) {
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(err, BT_ERR_LEN, fmt, ap);
-        va_end(ap);
-    }
-    return -1;
-}
+/* bt_plc_find's refusals: the message into err (if any), then -1 */
+#define REFUSE(...)                                                                            \
+    do {                                                                                       \
+        if (err)                                                                               \
+            snprintf(err, BT_ERR_LEN, __VA_ARGS__);                                            \
+        return -1;                                                                             \
+    } while (0)
 
 int bt_plc_find(const bt_view *v, bt_plc *out, char err[BT_ERR_LEN])
 {
     if (v->inside)
-        return fail(err, "constgrid: condition 2 fails: the focus is inside the torus, so no "
+        REFUSE("constgrid: condition 2 fails: the focus is inside the torus, so no "
                          "surface point faces it along the screen normal");
     /* The screen normal, oriented towards the focus: the torus normal at
      * the PLC (paper 2.3, first condition) points back at the eye. */
@@ -57,7 +53,7 @@ int bt_plc_find(const bt_view *v, bt_plc *out, char err[BT_ERR_LEN])
      * (c1, c2); condition 3 picks cos phi >= 0 */
     double cp = sqrt(c1 * c1 + c2 * c2);
     if (cp < PLC_TOL)
-        return fail(err, "constgrid: condition 1 fails: the screen normal is parallel to the "
+        REFUSE("constgrid: condition 1 fails: the screen normal is parallel to the "
                          "torus axis (|cos phi| = %.2g), so the point with that normal is a "
                          "whole circle, not one PLC", cp);
     double phi = atan2(c3, cp), theta = atan2(c2, c1);
@@ -75,10 +71,10 @@ int bt_plc_find(const bt_view *v, bt_plc *out, char err[BT_ERR_LEN])
         double h = v3_dot(q, v->b3);
         double rho = sqrt(fmax(0.0, v3_dot(q, q) - h * h));
         if (rho < v->R)
-            return fail(err, "constgrid: condition 3 fails: the point of the torus closest to "
+            REFUSE("constgrid: condition 3 fails: the point of the torus closest to "
                              "the focus is on the hole side of the tube (the focus is %.3g from "
                              "the axis, R = %.3g)", rho, v->R);
-        return fail(err, "constgrid: condition 2 fails: the point whose normal is parallel to "
+        REFUSE("constgrid: condition 2 fails: the point whose normal is parallel to "
                          "the screen normal is %.6g from the focus, but the nearest surface "
                          "point is %.6g away; aim the camera at the nearest tube centre",
                     dist, sdf);
@@ -96,7 +92,7 @@ int bt_plc_find(const bt_view *v, bt_plc *out, char err[BT_ERR_LEN])
     double cap = fmin((double)BT_CONSTGRID_MAX_POINTS,
                       fmax(1048576.0, 256.0 * (double)v->width * (double)v->height));
     if (nt * np > cap)
-        return fail(err, "constgrid: the grid would have %.3g points (over the cap of %.3g): "
+        REFUSE("constgrid: the grid would have %.3g points (over the cap of %.3g): "
                          "the PLC is too close for a constant grid", nt * np, cap);
     out->theta = theta;
     out->phi = phi;

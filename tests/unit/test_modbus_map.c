@@ -280,6 +280,16 @@ Test(modbus_map, float_write_and_the_123456_value)
     cr_assert_eq(st.generation, 3u);
 }
 
+/* The paper's other methods (constgrid 4, iterative 5, hybrid 6) are
+ * writable like the first four. */
+Test(modbus_map, method_register_takes_the_paper_methods)
+{
+    for (uint16_t m = BT_METHOD_CONSTGRID; m <= BT_METHOD_HYBRID; m++) {
+        cr_assert_eq(write_reg(47, m), 0, "method %u", m);
+        cr_assert_eq(st.scene.method, (bt_method)m);
+    }
+}
+
 Test(modbus_map, uint16_writes)
 {
     cr_assert_eq(write_reg(45, 640), 0);
