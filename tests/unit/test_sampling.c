@@ -126,21 +126,23 @@ Test(constgrid, plc_and_taylor_steps)
  * each direction is not enough (a cell whose sides project to one pixel can
  * be wider than a pixel in x or y), and points off the optical axis and on
  * the outer equator (R + r > R + r cos phi_PLC) project farther apart than
- * the PLC's.  Steps scaled by 0.8 close them on these scenes.  The clustering
- * overhead is samples per covered pixel against backtrace's. */
+ * the PLC's.  Steps scaled by 0.8 close them on these scenes.  Clustering:
+ * constgrid's own samples per covered pixel (a property of the grid alone,
+ * so bounded absolutely), and the overhead against backtrace, which must be
+ * above 1 (backtrace's count moves as its bounds improve; it is printed). */
 Test(constgrid, holes_and_clustering, .timeout = 120)
 {
     struct {
         const char *name;
         bt_scene s;
         uint64_t holes_lo, holes_hi; /* with the paper's steps */
-        double over_lo, over_hi;     /* spp / backtrace's spp */
+        double spp_lo, spp_hi;       /* constgrid's samples per covered pixel */
     } sc[3] = {
         {"figure 4.3 re-aimed, 1920x1080", plc_scene(1920, 1080, BT_METHOD_CONSTGRID), 500, 2000,
-         1.25, 1.5},
-        {"figure 4.3 re-aimed, 640x360", plc_scene(640, 360, BT_METHOD_CONSTGRID), 50, 250, 0.95,
-         1.2},
-        {"grazing, 640x360", grazing_plc(BT_METHOD_CONSTGRID), 0, 0, 1.45, 1.8},
+         6.0, 7.4},
+        {"figure 4.3 re-aimed, 640x360", plc_scene(640, 360, BT_METHOD_CONSTGRID), 50, 250, 6.0,
+         7.3},
+        {"grazing, 640x360", grazing_plc(BT_METHOD_CONSTGRID), 0, 0, 16.0, 19.5},
     };
     for (int k = 0; k < 3; k++) {
         bt_stats sg, sb;
@@ -165,9 +167,11 @@ Test(constgrid, holes_and_clustering, .timeout = 120)
                      (unsigned long long)c8.holes);
         cr_expect_eq(cb.holes, 0);
         cr_expect_eq(c.extra_far, 0, "%s: filled pixels away from the silhouette", sc[k].name);
-        cr_expect(spp / sppb >= sc[k].over_lo && spp / sppb <= sc[k].over_hi,
-                  "%s: clustering overhead %.2fx, measured in [%.2f, %.2f]", sc[k].name,
-                  spp / sppb, sc[k].over_lo, sc[k].over_hi);
+        cr_expect(spp >= sc[k].spp_lo && spp <= sc[k].spp_hi,
+                  "%s: %.2f samples per covered pixel, measured in [%.2f, %.2f]", sc[k].name, spp,
+                  sc[k].spp_lo, sc[k].spp_hi);
+        cr_expect_gt(spp / sppb, 1.0, "%s: constgrid clusters more than backtrace (%.2fx)",
+                     sc[k].name, spp / sppb);
     }
 }
 
