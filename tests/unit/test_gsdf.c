@@ -522,6 +522,10 @@ Test(tiling, random_scenes_every_method, .timeout = 300)
         char err[BT_ERR_LEN] = "";
         cr_assert_eq(bt_scene_validate(&s, NULL, err), 0, "scene %d: %s", q, err);
         for (int m = 0; m < BT_METHOD_COUNT; m++) {
+            /* these two render only the paper's PLC view, not a random one
+             * (test_sampling.c) */
+            if (m == BT_METHOD_CONSTGRID || m == BT_METHOD_ITERATIVE)
+                continue;
             s.method = (bt_method)m;
             rendered r = render(&s);
             size_t n = (size_t)r.v.width * r.v.height, cov = 0;
