@@ -268,7 +268,7 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
     uint8_t *dst[2] = {wf->rgb, (uint8_t *)wf->depth};
     size_t dn[2] = {3 * px, wf->depth ? 4 * px : 0}, have = pre - head;
     const uint8_t *src = c->in.data + head;
-    for (int k = 0; k < 2; k++) {
+    for (int k = 0; k < 2 && dn[k] > 0; k++) {
         size_t take = have < dn[k] ? have : dn[k];
         memcpy(dst[k], src, take);
         src += take;
