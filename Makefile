@@ -125,17 +125,19 @@ $(BIN)/tests/%: $(BUILD)/tests/integration/%.o $(TESTLIB) $(LIBPROTO) $(LIBWORKE
 test: all $(UNIT_BINS) $(INTEG_BINS)
 	@BT_BIN=$(abspath $(BIN)) scripts/run-tests.sh $(UNIT_BINS) $(INTEG_BINS)
 
+# The soak runs 1,000 frames here: ASan looks for memory errors, and its
+# quarantine makes the soak's RSS figures meaningless (they are not checked).
 sanitize:
 	LSAN_OPTIONS=suppressions=$(abspath tests/lsan.supp) \
-	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
+	UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 BT_SOAK_FRAMES=$${BT_SOAK_FRAMES:-1000} \
 	$(MAKE) BUILD=build/san BIN=build/san/bin OPT=-O1 \
 	    SAN="-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined" test
 
 # Everything CI runs (.ci/run), one after the other: a failure stops it.
 check:
-	$(MAKE) test
-	$(MAKE) sanitize
-	$(MAKE) fuzz-short
+	$(MAKE) -j2 test
+	$(MAKE) -j2 sanitize
+	$(MAKE) -j2 fuzz-short
 
 soak: all $(BIN)/tests/test_soak
 	@BT_BIN=$(abspath $(BIN)) BT_SOAK_FRAMES=10000 scripts/run-tests.sh $(BIN)/tests/test_soak
@@ -260,7 +262,8 @@ valgrind:
 # them), one log per process.  Unit tests run under memcheck directly, with
 # --trace-children (Criterion re-executes the binary for each test; system
 # programs they run, povray, and btclient, which test_cli gives 5 s a run,
-# are skipped).
+# are skipped).  The soak runs 1,000 frames there: memcheck looks for errors
+# and leaks, which do not need the full length.
 valgrind-run: all $(UNIT_BINS) $(INTEG_BINS)
 	@rm -rf $(VG_BUILD)/wrap $(VG_BUILD)/logs && mkdir -p $(VG_BUILD)/wrap $(VG_BUILD)/logs
 	@printf '#!/bin/sh\nexec %s %s --log-file=%s/btserver.%%p.log %s "$$@"\n' \
@@ -275,7 +278,7 @@ valgrind-run: all $(UNIT_BINS) $(INTEG_BINS)
 	    grep -a 'Synthesis:' $(VG_BUILD)/logs/$$(basename $$t).out | tail -n 1; \
 	done; \
 	echo "== integration tests, servers under memcheck"; \
-	BT_BIN=$(abspath $(VG_BUILD)/wrap) BT_TEST_TIMEOUT=$${BT_TEST_TIMEOUT:-1800} \
+	BT_BIN=$(abspath $(VG_BUILD)/wrap) BT_TEST_TIMEOUT=$${BT_TEST_TIMEOUT:-1800} BT_SOAK_FRAMES=$${BT_SOAK_FRAMES:-1000} \
 	    scripts/run-tests.sh $(INTEG_BINS) >$(VG_BUILD)/logs/integration.out 2>&1 || fail=1; \
 	tail -n 3 $(VG_BUILD)/logs/integration.out; \
 	bad=$$(grep -l -a -E 'ERROR SUMMARY: [1-9]' $(VG_BUILD)/logs/*.log); \

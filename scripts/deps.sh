@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
 # deps.sh - install the Debian packages backtrace needs to build, test and
 # benchmark.  As root it runs apt-get; otherwise it prints the command to run.
+# Fuzzing (make fuzz): clang pulls clang-14, and libclang-rt-14-dev holds
+# libclang_rt.fuzzer-x86_64.a, which -fsanitize=fuzzer links (libfuzzer-14-dev,
+# the standalone libFuzzer.a, is not needed).  python3-serial-asyncio: pymodbus
+# 3.0 imports it, and it is only a Recommends.
 set -eu
 PKGS="build-essential pkg-config libopenimageio-dev openimageio-tools libmodbus-dev
 libcriterion-dev povray mbpoll python3 python3-pymodbus python3-serial-asyncio haproxy gnuplot-nox

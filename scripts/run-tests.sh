@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # run-tests.sh BIN... - run each Criterion test binary with a time limit and
-# print one closing line over all of them: "tests: N passed, N failed".
+# print one closing line over all of them: "tests: N passed, N failed", and
+# each binary's wall time.
 # A binary that crashes or times out counts as one failure of its own.
 set -u
 passed=0 failed=0 bad=()
@@ -8,8 +9,10 @@ limit=${BT_TEST_TIMEOUT:-900}
 for t in "$@"; do
     echo "== $t"
     out=$(mktemp)
+    t0=$SECONDS
     timeout -k 10 "$limit" "$t" --jobs 2 2>&1 | tee "$out"
     rc=${PIPESTATUS[0]}
+    echo "== $t: $((SECONDS - t0)) s"
     line=$(grep -a 'Synthesis:' "$out" | tail -n 1)
     p=$(sed -n 's/.*Passing: \([0-9]*\).*/\1/p' <<<"$line")
     f=$(sed -n 's/.*Failing: \([0-9]*\).*/\1/p' <<<"$line")

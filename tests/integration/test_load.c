@@ -6,8 +6,9 @@
  *     real client of the server, not a half-open socket in its backlog),
  *   - 25 slow writers that send each RENDER 3 bytes every 40 ms and read
  *     their (small) frames normally,
- *   - 25 slow readers with a small receive buffer that pipeline 4 RENDERs of
- *     640x480 with depth each: 13 read 512 bytes every 100 ms, 12 read
+ *   - 25 slow readers with a small receive buffer that pipeline 2 RENDERs of
+ *     1280xH with depth each (H: more than the kernel buffers, see
+ *     reader_height): 13 read 512 bytes every 100 ms, 12 read
  *     nothing at all,
  * all of that being exactly --max-clients.
  * Asserted: every normal frame arrives and is the in-process render's
@@ -46,6 +47,7 @@
 #include <netinet/tcp.h>
 
 #include "server/server.h" /* BT_SRV_SEND_STALL_MS, BT_SRV_OUT_LOW */
+#include "tests/lib/srvstop.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -63,7 +65,8 @@ const char *__lsan_default_suppressions(void) { return "leak:libcriterion.so\n";
 #define N_SLOW (N_WRITERS + N_READERS)
 #define N_FRAMES 20           /* timed frames per phase */
 #define PACE_MS 100.0         /* one every this often: the phase spans the slow clients' work */
-#define READER_REQS 4         /* RENDERs each slow reader pipelines */
+#define READER_REQS 2         /* RENDERs each slow reader pipelines */
+#define READER_W 1280         /* its frames' width; the height: reader_height() */
 #define DRIBBLE_BYTES 3
 #define DRIBBLE_MS 40.0
 #define TRICKLE_BYTES 512
@@ -74,25 +77,11 @@ const char *__lsan_default_suppressions(void) { return "leak:libcriterion.so\n";
 #define MAX_FRAME_MS 5000.0   /* any one loaded frame; a stall of the loop costs more */
 /* everyone, the normal client and the STATS one included: --max-clients */
 #define MAX_CLIENTS (N_IDLE + N_SLOW + 2)
-#define READER_FRAME_BYTES ((size_t)BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + 7u * 640 * 480)
+#define READER_FRAME_BYTES(h) ((size_t)BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + 7u * READER_W * (h))
 
 static bt_srv srv;
 
-static void stop(void)
-{
-    if (srv.pid > 0) { /* every test ends with a clean stop, so leaks show too */
-        int self = bt_srv_stop(&srv, SIGTERM, 30000);
-        cr_expect_eq(self, 0, "btserver did not stop on SIGTERM");
-        cr_expect(WIFEXITED(srv.status) && WEXITSTATUS(srv.status) == 0,
-                  "btserver exit status 0x%x", srv.status);
-    }
-    int bad = bt_srv_log_has(&srv, "AddressSanitizer") || bt_srv_log_has(&srv, "runtime error") ||
-              bt_srv_log_has(&srv, "LeakSanitizer");
-    if (bad)
-        bt_srv_dump_log(&srv);
-    cr_expect(!bad, "the server's log has a sanitizer report");
-    bt_srv_cleanup(&srv);
-}
+static void stop(void) { srv_stop_checked(&srv, 30000); }
 
 /* This process holds every client socket: lift its soft open-file limit
  * (and the hard one too when allowed, i.e. as root) to at least need. */
@@ -132,6 +121,23 @@ static int conn_small_rcvbuf(void)
     a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
     cr_assert_eq(connect(fd, (struct sockaddr *)&a, sizeof a), 0, "connect: %s", strerror(errno));
     return fd;
+}
+
+/* A slow reader's frame (RGB + depth, 7 bytes a pixel) must be more than
+ * the kernel buffers for one socket (tcp_wmem's max, plus the small receive
+ * window), so that more than BT_SRV_OUT_LOW of it stays in the server and
+ * the server parses none of its other requests: exactly one frame each. */
+static uint32_t reader_height(void)
+{
+    long long lo, def, max = 4 << 20;
+    FILE *f = fopen("/proc/sys/net/ipv4/tcp_wmem", "r");
+    if (f) {
+        if (fscanf(f, "%lld %lld %lld", &lo, &def, &max) != 3)
+            max = 4 << 20;
+        fclose(f);
+    }
+    long long h = (max + (2 << 20)) / (7 * READER_W) + 1;
+    return h > 4320 ? 4320 : (uint32_t)h;
 }
 
 static void scene_of(bt_scene *s, uint32_t w, uint32_t h, double eye_x)
@@ -319,29 +325,47 @@ static void *slow_thread(void *arg)
     return NULL;
 }
 
-/* Parses READER_REQS whole FRAMEs from a trickling reader's bytes. */
-static int reader_frames_ok(const slow *c, const bt_frame *ref, char *why, size_t cap)
+/* Reads from the socket until c holds n bytes.  0, or -1. */
+static int fill(slow *c, size_t n)
 {
-    size_t off = 0;
+    if (n > c->in_cap) {
+        uint8_t *p = realloc(c->in, n);
+        if (!p)
+            return -1;
+        c->in = p;
+        c->in_cap = n;
+    }
+    if (c->in_len >= n)
+        return 0;
+    if (bt_recv_all(c->fd, c->in + c->in_len, n - c->in_len, IO_MS) != 0)
+        return -1;
+    c->in_len = n;
+    return 0;
+}
+
+/* The rest of a trickling reader's READER_REQS FRAMEs, read now at full
+ * speed after the bytes it trickled; each must be ref's. */
+static int reader_frames_ok(slow *c, const bt_frame *ref, char *why, size_t cap)
+{
     for (int k = 0; k < READER_REQS; k++) {
         bt_hdr h;
-        if (c->in_len - off < BT_HDR_SIZE ||
-            bt_hdr_parse(c->in + off, c->in_len - off, BT_ROLE_CLIENT, &h, NULL, NULL) !=
-                BT_PARSE_OK ||
+        if (fill(c, BT_HDR_SIZE) != 0 ||
+            bt_hdr_parse(c->in, c->in_len, BT_ROLE_CLIENT, &h, NULL, NULL) != BT_PARSE_OK ||
             h.type != BT_MSG_FRAME || h.rid != (uint32_t)k + 1 ||
-            c->in_len - off - BT_HDR_SIZE < h.len) {
+            fill(c, BT_HDR_SIZE + (size_t)h.len) != 0) {
             snprintf(why, cap, "reply %d is not a whole FRAME", k);
             return 0;
         }
         bt_wire_frame f;
-        if (bt_dec_frame(c->in + off + BT_HDR_SIZE, h.len, &f, why) != 0)
+        if (bt_dec_frame(c->in + BT_HDR_SIZE, h.len, &f, why) != 0)
             return 0;
-        int same = w_frame_equal(&f, ref, why, cap);
-        cr_expect(f.depth != NULL, "no depth plane");
+        int same = w_frame_equal(&f, ref, why, cap) && f.depth != NULL;
         bt_wire_frame_free(&f);
         if (!same)
             return 0;
-        off += BT_HDR_SIZE + h.len;
+        size_t total = BT_HDR_SIZE + (size_t)h.len;
+        memmove(c->in, c->in + total, c->in_len - total);
+        c->in_len -= total;
     }
     return 1;
 }
@@ -395,7 +419,8 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
     scene_of(&L.wscene, 160, 120, 0.5);
     reference(&L.wscene, &L.wref);
     bt_scene rs;
-    scene_of(&rs, 640, 480, -0.5);
+    uint32_t rh = reader_height();
+    scene_of(&rs, READER_W, rh, -0.5);
     bt_frame rref;
     reference(&rs, &rref);
     for (int i = 0; i < READER_REQS; i++)
@@ -424,7 +449,8 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
     cr_assert_eq(pthread_create(&th, NULL, slow_thread, NULL), 0);
 
     /* steady state: every reader has its first frame coming (a stuck one's
-     * bytes wait in its socket), and the readers' frames are out of the queue */
+     * bytes wait in its socket); with more than BT_SRV_OUT_LOW of it unsent
+     * the server parses none of its other requests */
     double t_park = bt_ms(), end = t_park + IO_MS;
     for (;;) {
         int started = 0;
@@ -435,16 +461,24 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
             else
                 started += L.c[i].in_len > 0;
         }
-        long long queued = w_stat(ctl, "frames_queued", IO_MS);
-        cr_assert_geq(queued, 0, "STATS failed");
-        if (started == N_READERS && queued <= 1)
+        if (started == N_READERS)
             break;
         cr_assert_lt(bt_ms(), end, "only %d of %d slow readers got a frame", started, N_READERS);
         usleep(20000);
     }
-    t_park = bt_ms() - t_park;
+    double t_parked = bt_ms();
+    t_park = t_parked - t_park;
     long long connected = w_stat(ctl, "clients_connected", IO_MS);
     cr_expect_eq(connected, MAX_CLIENTS, "clients_connected %lld", connected);
+    /* --max-clients: the next one is refused, with a reason */
+    int over = conn();
+    uint16_t code = 0, flags = 0;
+    cr_assert_eq(w_read_error(over, &code, &flags, NULL, 0, IO_MS), 0, "no ERROR past the limit");
+    cr_expect_eq(code, BT_E_BUSY, "past --max-clients: %s", bt_err_name(code));
+    cr_expect(flags & BT_HF_CLOSE);
+    cr_expect_eq(bt_wait_closed(over, 5000), 1);
+    close(over);
+
     long long served_before = w_stat(ctl, "frames", IO_MS);
 
     double load_med, load_max;
@@ -462,34 +496,29 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
             "test_load: %d idle connections opened and pinged in %.0f ms; readers parked in "
             "%.0f ms; server RSS %ld KiB idle, %ld KiB loaded\n",
             N_IDLE, t_conn, t_park, rss_idle, rss_load);
-    cr_expect_leq(load_med, LOAD_FACTOR * base_med + LOAD_SLACK_MS,
-                  "loaded median %.2f ms over %.1f x idle median %.2f ms + %.0f ms", load_med,
-                  LOAD_FACTOR, base_med, LOAD_SLACK_MS);
-    cr_expect_lt(load_max, MAX_FRAME_MS, "a loaded frame took %.0f ms", load_max);
+    /* Under memcheck the server is ~30x slower and the writers' frames alone
+     * saturate it: every normal frame waits its round-robin turn behind 25 of
+     * theirs.  There the figures are printed, not held to the bounds. */
+    int timed = !bt_srv_under_valgrind(&srv);
+    cr_expect(!timed || load_med <= LOAD_FACTOR * base_med + LOAD_SLACK_MS,
+              "loaded median %.2f ms over %.1f x idle median %.2f ms + %.0f ms", load_med,
+              LOAD_FACTOR, base_med, LOAD_SLACK_MS);
+    cr_expect(!timed || load_max < MAX_FRAME_MS, "a loaded frame took %.0f ms", load_max);
     /* output is bounded per client: at most one frame plus OUT_LOW per slow
      * reader (not READER_REQS frames), a few KiB per connection, 16 MiB else */
-    long frame_kb = (long)(READER_FRAME_BYTES / 1024);
+    long frame_kb = (long)(READER_FRAME_BYTES(rh) / 1024);
     long bound = rss_idle + N_READERS * (frame_kb + BT_SRV_OUT_LOW / 1024) + MAX_CLIENTS * 16 +
                  16384;
-    cr_expect_leq(rss_load, bound, "server RSS %ld KiB under load, bound %ld KiB", rss_load, bound);
-
-    /* --max-clients: the next one is refused, with a reason */
-    int over = conn();
-    uint16_t code = 0, flags = 0;
-    cr_assert_eq(w_read_error(over, &code, &flags, NULL, 0, IO_MS), 0, "no ERROR past the limit");
-    cr_expect_eq(code, BT_E_BUSY, "past --max-clients: %s", bt_err_name(code));
-    cr_expect(flags & BT_HF_CLOSE);
-    cr_expect_eq(bt_wait_closed(over, 5000), 1);
-    close(over);
+    cr_expect(rss_load <= bound || !timed, /* under valgrind the RSS is the tool's */
+              "server RSS %ld KiB under load, bound %ld KiB", rss_load, bound);
 
     /* the readers that read nothing are dropped once the stall time passes
      * without progress; the trickling ones make progress and stay */
     end = bt_ms() + BT_SRV_SEND_STALL_MS + IO_MS;
     long long dropped = 0;
-    double t_drop = bt_ms();
     while ((dropped = w_stat(ctl, "clients_dropped_slow", IO_MS)) < N_STUCK && bt_ms() < end)
         usleep(200000);
-    t_drop = bt_ms() - t_drop;
+    double t_drop = bt_ms() - t_parked;
     cr_expect_eq(dropped, N_STUCK, "%lld slow readers dropped, expected the %d that read nothing",
                  dropped, N_STUCK);
     for (int i = N_WRITERS; i < N_WRITERS + N_STUCK; i++)
@@ -512,21 +541,12 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
     for (int i = N_WRITERS + N_STUCK; i < N_SLOW; i++) {
         slow *c = &L.c[i];
         trickled += c->in_len;
-        size_t want = READER_REQS * READER_FRAME_BYTES;
-        uint8_t *p = realloc(c->in, want);
-        cr_assert(p);
-        c->in = p;
-        c->in_cap = want;
-        cr_assert_leq(c->in_len, want);
-        cr_assert_eq(bt_recv_all(c->fd, c->in + c->in_len, want - c->in_len, IO_MS), 0,
-                     "trickling reader %d: the rest of its frames", i);
-        c->in_len = want;
         char why[256];
         cr_expect(reader_frames_ok(c, &rref, why, sizeof why), "trickling reader %d: %s", i, why);
     }
     fprintf(stderr,
             "test_load: %d writer frames (each writer >= %d), %zu bytes trickled by %d readers; "
-            "the %d non-readers dropped %.1f s after the refusal (stall limit %.0f s)\n",
+            "the %d non-readers dropped %.1f s after they were parked (stall limit %.0f s)\n",
             wreplies, wmin, trickled, N_READERS - N_STUCK, N_STUCK, t_drop / 1000,
             BT_SRV_SEND_STALL_MS / 1000);
 
@@ -576,12 +596,7 @@ Test(load, server_lifts_its_open_file_limit, .fini = stop, .timeout = 120)
     int rc = bt_srv_start(&srv, args, 20000, err);
     cr_assert_eq(setrlimit(RLIMIT_NOFILE, &mine), 0);
     cr_assert_eq(rc, 0, "cannot start btserver: %s", err);
-    char exe[256] = "";
-    char path[64];
-    snprintf(path, sizeof path, "/proc/%d/exe", (int)srv.pid);
-    ssize_t n = readlink(path, exe, sizeof exe - 1);
-    exe[n > 0 ? n : 0] = '\0';
-    if (strstr(exe, "valgrind") || strstr(exe, "memcheck"))
+    if (bt_srv_under_valgrind(&srv))
         cr_skip_test("btserver runs under valgrind, which fakes RLIMIT_NOFILE");
     long long hard = -1, soft = soft_nofile(srv.pid, &hard);
     cr_expect(soft > 600 && soft == hard, "server's open-file limit: soft %lld, hard %lld", soft,

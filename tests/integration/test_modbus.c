@@ -481,8 +481,9 @@ Test(latency, half_frames_delay_no_one, .fini = stop, .timeout = 120)
     fprintf(stderr, "test_modbus: half-frame latency: mean %.3f ms, worst %.3f ms (Modbus), "
                     "worst %.3f ms (PING)\n",
             sum / N, worst, worst_proto);
-    cr_expect_lt(worst, 50.0, "a Modbus reply took %.1f ms while others hold half frames", worst);
-    cr_expect_lt(worst_proto, 50.0, "a PING took %.1f ms", worst_proto);
+    double bound = bt_srv_under_valgrind(&srv) ? 500.0 : 50.0; /* memcheck: ~20x slower */
+    cr_expect_lt(worst, bound, "a Modbus reply took %.1f ms while others hold half frames", worst);
+    cr_expect_lt(worst_proto, bound, "a PING took %.1f ms", worst_proto);
     /* the stallers finish their frames and are answered */
     for (int i = 0; i < 3; i++) {
         cr_assert_eq(bt_send_all(st[i], full + part[i], sizeof full - part[i]), 0);

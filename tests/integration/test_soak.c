@@ -35,6 +35,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/srvstop.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -55,23 +56,19 @@ const char *__lsan_default_suppressions(void) { return "leak:libcriterion.so\n";
 #define MAX_WARM 1000         /* the warm-up sample after a quarter of the frames, at most this */
 #define RSS_SLACK_KB 1024     /* growth allowed from the warm-up sample to the end */
 
+/* Under AddressSanitizer (make sanitize) freed memory waits in a quarantine
+ * of up to 256 MB, and under valgrind the RSS is the tool's: the figures are
+ * printed but not held to the slack (LeakSanitizer and memcheck look for
+ * leaks there instead). */
+#if defined(__SANITIZE_ADDRESS__)
+#define RSS_MEANINGFUL 0
+#else
+#define RSS_MEANINGFUL 1
+#endif
+
 static bt_srv srv;
 
-static void stop(void)
-{
-    if (srv.pid > 0) { /* every test ends with a clean stop, so leaks show too */
-        int self = bt_srv_stop(&srv, SIGTERM, 30000);
-        cr_expect_eq(self, 0, "btserver did not stop on SIGTERM");
-        cr_expect(WIFEXITED(srv.status) && WEXITSTATUS(srv.status) == 0,
-                  "btserver exit status 0x%x", srv.status);
-    }
-    int bad = bt_srv_log_has(&srv, "AddressSanitizer") || bt_srv_log_has(&srv, "runtime error") ||
-              bt_srv_log_has(&srv, "LeakSanitizer");
-    if (bad)
-        bt_srv_dump_log(&srv);
-    cr_expect(!bad, "the server's log has a sanitizer report");
-    bt_srv_cleanup(&srv);
-}
+static void stop(void) { srv_stop_checked(&srv, 30000); }
 
 static bt_scene scenes[N_SCENES];
 static bt_frame refs[N_SCENES];
@@ -361,7 +358,9 @@ Test(soak, ten_thousand_frames_with_malformed_requests, .fini = stop, .timeout =
     for (int i = 0; i < last.nworkers; i++)
         fprintf(stderr, ", worker %d %ld -> %ld KiB", i, i < warm.nworkers ? warm.worker_kb[i] : -1,
                 last.worker_kb[i]);
-    fprintf(stderr, " (slack %d KiB)\n", RSS_SLACK_KB);
+    int rss_checked = RSS_MEANINGFUL && !bt_srv_under_valgrind(&srv);
+    fprintf(stderr, " (slack %d KiB%s)\n", RSS_SLACK_KB,
+            rss_checked ? "" : "; not checked: ASan's quarantine or valgrind owns the RSS");
 
     cr_expect_geq(frames_srv, n_frames, "the server counted %lld frames", frames_srv);
     cr_expect_eq(deaths, 0, "%lld workers died", deaths);
@@ -371,16 +370,16 @@ Test(soak, ten_thousand_frames_with_malformed_requests, .fini = stop, .timeout =
     for (int k = 0; k < N_MAL_KINDS; k++)
         cr_expect_gt(mal[k], 0, "malformed kind %d never ran", k);
     cr_assert_geq(warm.server_kb, 0);
-    cr_expect_leq(last.server_kb, warm.server_kb + RSS_SLACK_KB,
-                  "server RSS grew from %ld to %ld KiB", warm.server_kb, last.server_kb);
+    cr_expect(!rss_checked || last.server_kb <= warm.server_kb + RSS_SLACK_KB,
+              "server RSS grew from %ld to %ld KiB", warm.server_kb, last.server_kb);
     cr_assert_eq(last.nworkers, warm.nworkers, "%d workers after warm-up, %d at the end",
                  warm.nworkers, last.nworkers);
     cr_expect_eq(last.nworkers, 2);
     for (int i = 0; i < last.nworkers; i++) {
         cr_expect_eq(last.wpid[i], warm.wpid[i], "worker %d is another process", i);
-        cr_expect_leq(last.worker_kb[i], warm.worker_kb[i] + RSS_SLACK_KB,
-                      "worker %d RSS grew from %ld to %ld KiB", i, warm.worker_kb[i],
-                      last.worker_kb[i]);
+        cr_expect(!rss_checked || last.worker_kb[i] <= warm.worker_kb[i] + RSS_SLACK_KB,
+                  "worker %d RSS grew from %ld to %ld KiB", i, warm.worker_kb[i],
+                  last.worker_kb[i]);
     }
 
     /* every connection closed: the server holds the descriptors it held

@@ -269,6 +269,17 @@ int bt_pid_gone(pid_t pid)
     return st == 'Z' || st == 'X';
 }
 
+int bt_srv_under_valgrind(const bt_srv *s)
+{
+    char path[64], exe[512];
+    snprintf(path, sizeof path, "/proc/%d/exe", (int)s->pid);
+    ssize_t n = readlink(path, exe, sizeof exe - 1);
+    if (n <= 0)
+        return 0;
+    exe[n] = '\0';
+    return strstr(exe, "valgrind") != NULL || strstr(exe, "memcheck") != NULL;
+}
+
 long bt_rss_kb(pid_t pid)
 {
     char path[64], line[256];

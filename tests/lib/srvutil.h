@@ -51,6 +51,9 @@ int bt_children(pid_t pid, pid_t *out, int cap);
 /* 1 if no such process exists any more (or it is a zombie not ours to reap). */
 int bt_pid_gone(pid_t pid);
 
+/* 1 if the server process runs under valgrind (BT_BIN's wrapper of `make
+ * valgrind`): its RSS is the tool's, and it fakes RLIMIT_NOFILE. */
+int bt_srv_under_valgrind(const bt_srv *s);
 /* VmRSS of pid in KiB, from /proc/pid/status; -1 if unreadable. */
 long bt_rss_kb(pid_t pid);
 /* Open descriptors of pid (entries of /proc/pid/fd); -1 if unreadable. */
