@@ -17,7 +17,8 @@
  * slow peer, a loop spinning on 1,000 sockets - costs far more); the
  * server's RSS stays within one frame plus BT_SRV_OUT_LOW per slow reader
  * (output is bounded per client: no request is parsed while a quarter MB is
- * unsent, so pipelined requests do not pile up frames); one connection over
+ * unsent, so pipelined requests do not pile up frames; not checked under
+ * ASan or valgrind, see srv_rss_meaningful); one connection over
  * --max-clients gets ERROR BUSY; the readers that read nothing are dropped
  * once BT_SRV_SEND_STALL_MS passes without progress, and only they; the
  * trickling readers, read at full speed at last, get whole, correct frames;
@@ -47,7 +48,7 @@
 #include <netinet/tcp.h>
 
 #include "server/server.h" /* BT_SRV_SEND_STALL_MS, BT_SRV_OUT_LOW */
-#include "tests/lib/srvstop.h"
+#include "tests/lib/srvtest.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -509,7 +510,7 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
     long frame_kb = (long)(READER_FRAME_BYTES(rh) / 1024);
     long bound = rss_idle + N_READERS * (frame_kb + BT_SRV_OUT_LOW / 1024) + MAX_CLIENTS * 16 +
                  16384;
-    cr_expect(rss_load <= bound || !timed, /* under valgrind the RSS is the tool's */
+    cr_expect(rss_load <= bound || !srv_rss_meaningful(&srv),
               "server RSS %ld KiB under load, bound %ld KiB", rss_load, bound);
 
     /* the readers that read nothing are dropped once the stall time passes

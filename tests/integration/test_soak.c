@@ -15,10 +15,11 @@
  *
  * Leaks: the RSS (VmRSS) of the server and of each worker is sampled after
  * a quarter of the frames (1,000 at most) and at the end, and may grow by
- * at most RSS_SLACK_KB; the server's open descriptors are counted before
- * the clients connect and after they all left, and must be the same; the
- * workers are the same processes at the end (none died).  The figures go
- * to stderr ("test_soak: ...") for the closing note.
+ * at most RSS_SLACK_KB (not checked under ASan or valgrind, where the RSS
+ * is the tool's: srv_rss_meaningful); the server's open descriptors are
+ * counted before the clients connect and after they all left, and must be
+ * the same; the workers are the same processes at the end (none died).
+ * The figures go to stderr ("test_soak: ...") for the closing note.
  */
 #include <criterion/criterion.h>
 
@@ -35,7 +36,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
-#include "tests/lib/srvstop.h"
+#include "tests/lib/srvtest.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -56,15 +57,6 @@ const char *__lsan_default_suppressions(void) { return "leak:libcriterion.so\n";
 #define MAX_WARM 1000         /* the warm-up sample after a quarter of the frames, at most this */
 #define RSS_SLACK_KB 1024     /* growth allowed from the warm-up sample to the end */
 
-/* Under AddressSanitizer (make sanitize) freed memory waits in a quarantine
- * of up to 256 MB, and under valgrind the RSS is the tool's: the figures are
- * printed but not held to the slack (LeakSanitizer and memcheck look for
- * leaks there instead). */
-#if defined(__SANITIZE_ADDRESS__)
-#define RSS_MEANINGFUL 0
-#else
-#define RSS_MEANINGFUL 1
-#endif
 
 static bt_srv srv;
 
@@ -358,7 +350,7 @@ Test(soak, ten_thousand_frames_with_malformed_requests, .fini = stop, .timeout =
     for (int i = 0; i < last.nworkers; i++)
         fprintf(stderr, ", worker %d %ld -> %ld KiB", i, i < warm.nworkers ? warm.worker_kb[i] : -1,
                 last.worker_kb[i]);
-    int rss_checked = RSS_MEANINGFUL && !bt_srv_under_valgrind(&srv);
+    int rss_checked = srv_rss_meaningful(&srv);
     fprintf(stderr, " (slack %d KiB%s)\n", RSS_SLACK_KB,
             rss_checked ? "" : "; not checked: ASan's quarantine or valgrind owns the RSS");
 
