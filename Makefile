@@ -222,9 +222,11 @@ FUZZ_TARGETS := proto scene modbus
 FUZZ_BINS    := $(patsubst %,$(FUZZ_BUILD)/bin/fuzz_%,$(FUZZ_TARGETS))
 FUZZ_LIB_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,$(WORKER_SRC) $(PROTO_SRC))
 FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus state log)
-# largest input per target: a whole request and more / a scene and a tile / pipelined ADUs
+# largest input per target: a whole request and more / a scene, a tile and an
+# object list of a dozen records (past 188 bytes a scene has several objects) /
+# pipelined ADUs
 FUZZ_MAXLEN_proto  := 8300
-FUZZ_MAXLEN_scene  := 188
+FUZZ_MAXLEN_scene  := 1200
 FUZZ_MAXLEN_modbus := 4700
 
 # The renderers' comparisons are of computed floats, useless to libFuzzer's
