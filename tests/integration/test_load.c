@@ -18,7 +18,7 @@
  * server's RSS stays within one frame plus BT_SRV_OUT_LOW per slow reader
  * (output is bounded per client: no request is parsed while a quarter MB is
  * unsent, so pipelined requests do not pile up frames; not checked under
- * ASan or valgrind, see srv_rss_meaningful); one connection over
+ * ASan or valgrind, see bt_srv_rss_meaningful); one connection over
  * --max-clients gets ERROR BUSY; the readers that read nothing are dropped
  * once BT_SRV_SEND_STALL_MS passes without progress, and only they; the
  * trickling readers, read at full speed at last, get whole, correct frames;
@@ -48,7 +48,7 @@
 #include <netinet/tcp.h>
 
 #include "server/server.h" /* BT_SRV_SEND_STALL_MS, BT_SRV_OUT_LOW */
-#include "tests/lib/srvtest.h"
+#include "tests/lib/srvcheck.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -82,7 +82,7 @@ const char *__lsan_default_suppressions(void) { return "leak:libcriterion.so\n";
 
 static bt_srv srv;
 
-static void stop(void) { srv_stop_checked(&srv, 30000); }
+static void stop(void) { bt_srv_stop_checked_in(&srv, 30000); }
 
 /* This process holds every client socket: lift its soft open-file limit
  * (and the hard one too when allowed, i.e. as root) to at least need. */
@@ -510,7 +510,7 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
     long frame_kb = (long)(READER_FRAME_BYTES(rh) / 1024);
     long bound = rss_idle + N_READERS * (frame_kb + BT_SRV_OUT_LOW / 1024) + MAX_CLIENTS * 16 +
                  16384;
-    cr_expect(rss_load <= bound || !srv_rss_meaningful(&srv),
+    cr_expect(rss_load <= bound || !bt_srv_rss_meaningful(&srv),
               "server RSS %ld KiB under load, bound %ld KiB", rss_load, bound);
 
     /* the readers that read nothing are dropped once the stall time passes

@@ -16,7 +16,7 @@
  * Leaks: the RSS (VmRSS) of the server and of each worker is sampled after
  * a quarter of the frames (1,000 at most) and at the end, and may grow by
  * at most RSS_SLACK_KB (not checked under ASan or valgrind, where the RSS
- * is the tool's: srv_rss_meaningful); the server's open descriptors are
+ * is the tool's: bt_srv_rss_meaningful); the server's open descriptors are
  * counted before the clients connect and after they all left, and must be
  * the same; the workers are the same processes at the end (none died).
  * The figures go to stderr ("test_soak: ...") for the closing note.
@@ -36,7 +36,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
-#include "tests/lib/srvtest.h"
+#include "tests/lib/srvcheck.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
@@ -60,7 +60,7 @@ const char *__lsan_default_suppressions(void) { return "leak:libcriterion.so\n";
 
 static bt_srv srv;
 
-static void stop(void) { srv_stop_checked(&srv, 30000); }
+static void stop(void) { bt_srv_stop_checked_in(&srv, 30000); }
 
 static bt_scene scenes[N_SCENES];
 static bt_frame refs[N_SCENES];
@@ -350,7 +350,7 @@ Test(soak, ten_thousand_frames_with_malformed_requests, .fini = stop, .timeout =
     for (int i = 0; i < last.nworkers; i++)
         fprintf(stderr, ", worker %d %ld -> %ld KiB", i, i < warm.nworkers ? warm.worker_kb[i] : -1,
                 last.worker_kb[i]);
-    int rss_checked = srv_rss_meaningful(&srv);
+    int rss_checked = bt_srv_rss_meaningful(&srv);
     fprintf(stderr, " (slack %d KiB%s)\n", RSS_SLACK_KB,
             rss_checked ? "" : "; not checked: ASan's quarantine or valgrind owns the RSS");
 

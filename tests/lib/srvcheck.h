@@ -1,6 +1,7 @@
 /* srvcheck.h - Criterion-side helpers shared by the server's integration
- * tests: the checked stop every test ends with, and running one of the
- * programs to look at its exit code and output.
+ * tests: the checked stop every test ends with, whether the server's RSS
+ * means anything, and running one of the programs to look at its exit code
+ * and output.
  *
  * Header-only (static functions) because it uses Criterion's assertions,
  * which tests/lib/srvutil.c (linked into the benchmark too) must not.
@@ -18,12 +19,13 @@
 
 #include "tests/lib/srvutil.h"
 
-/* Stops s with SIGTERM, expects a clean exit 0 (so leaks show too) and a
- * log free of sanitizer reports, then removes its temp directory. */
-static inline void bt_srv_stop_checked(bt_srv *s)
+/* Stops s with SIGTERM, expects a clean exit 0 within timeout_ms (so leaks
+ * show too) and a log free of sanitizer reports, then removes its temp
+ * directory.  bt_srv_stop_checked waits 20 s. */
+static inline void bt_srv_stop_checked_in(bt_srv *s, int timeout_ms)
 {
     if (s->pid > 0) {
-        int self = bt_srv_stop(s, SIGTERM, 20000);
+        int self = bt_srv_stop(s, SIGTERM, timeout_ms);
         cr_expect_eq(self, 0, "btserver did not stop on SIGTERM");
         cr_expect(WIFEXITED(s->status) && WEXITSTATUS(s->status) == 0,
                   "btserver exit status 0x%x", s->status);
@@ -34,6 +36,23 @@ static inline void bt_srv_stop_checked(bt_srv *s)
         bt_srv_dump_log(s);
     cr_expect(!bad, "the server's log has a sanitizer report");
     bt_srv_cleanup(s);
+}
+
+static inline void bt_srv_stop_checked(bt_srv *s) { bt_srv_stop_checked_in(s, 20000); }
+
+/* 0 when the server's RSS says nothing about its own memory: under
+ * AddressSanitizer (this test is built with it, so the server is too) freed
+ * blocks wait in a quarantine of up to 256 MB and every block has redzones;
+ * under valgrind the RSS is the tool's.  LeakSanitizer and memcheck look for
+ * leaks there instead. */
+static inline int bt_srv_rss_meaningful(const bt_srv *s)
+{
+#if defined(__SANITIZE_ADDRESS__)
+    (void)s;
+    return 0;
+#else
+    return !bt_srv_under_valgrind(s);
+#endif
 }
 
 /* Runs $BT_BIN/prog (else bin/prog) with args (NULL-terminated, at most
