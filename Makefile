@@ -221,7 +221,7 @@ FUZZ_CFLAGS  := -std=gnu11 $(FUZZ_OPT) -g $(ARCH) $(WARN) -MMD -MP -I. $(FUZZ_SA
 FUZZ_TARGETS := proto scene modbus
 FUZZ_BINS    := $(patsubst %,$(FUZZ_BUILD)/bin/fuzz_%,$(FUZZ_TARGETS))
 FUZZ_LIB_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,$(WORKER_SRC) $(PROTO_SRC))
-FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus state log)
+FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen state log)
 # largest input per target: a whole request and more / a scene, a tile and an
 # object list of a dozen records (past 188 bytes a scene has several objects) /
 # pipelined ADUs

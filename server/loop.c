@@ -2,6 +2,7 @@
  * client sockets; the frame queue and the frame in the pool; shutdown. */
 #define _GNU_SOURCE
 #include "server/server.h"
+#include "server/listen.h"
 #include "server/priv.h"
 
 #include <arpa/inet.h>
@@ -69,79 +70,13 @@ static int setup_signals(bt_server *s, char err[BT_ERR_LEN])
 
 /* ---- listener and port file ------------------------------------------ */
 
-static void fmt_addr(const struct sockaddr *sa, char *out, size_t cap)
-{
-    char host[INET6_ADDRSTRLEN] = "?";
-    int port = 0;
-    if (sa->sa_family == AF_INET) {
-        const struct sockaddr_in *a = (const void *)sa;
-        inet_ntop(AF_INET, &a->sin_addr, host, sizeof host);
-        port = ntohs(a->sin_port);
-        snprintf(out, cap, "%s:%d", host, port);
-    } else if (sa->sa_family == AF_INET6) {
-        const struct sockaddr_in6 *a = (const void *)sa;
-        inet_ntop(AF_INET6, &a->sin6_addr, host, sizeof host);
-        port = ntohs(a->sin6_port);
-        snprintf(out, cap, "[%s]:%d", host, port);
-    } else {
-        snprintf(out, cap, "?");
-    }
-}
-
 static int open_listener(bt_server *s, char err[BT_ERR_LEN])
 {
-    struct addrinfo hints, *res = NULL;
-    memset(&hints, 0, sizeof hints);
-    hints.ai_family = AF_UNSPEC;
-    hints.ai_socktype = SOCK_STREAM;
-    hints.ai_flags = AI_PASSIVE | AI_NUMERICSERV;
-    char port[16];
-    snprintf(port, sizeof port, "%d", s->o.port);
-    int rc = getaddrinfo(s->o.bind, port, &hints, &res);
-    if (rc != 0) {
-        snprintf(err, BT_ERR_LEN, "bind address %s: %s", s->o.bind, gai_strerror(rc));
-        return -1;
-    }
-    int fd = -1;
-    for (struct addrinfo *ai = res; ai; ai = ai->ai_next) {
-        fd = socket(ai->ai_family, ai->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC, ai->ai_protocol);
-        if (fd < 0) {
-            snprintf(err, BT_ERR_LEN, "socket: %s", strerror(errno));
-            continue;
-        }
-        int one = 1;
-        setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-        if (bind(fd, ai->ai_addr, ai->ai_addrlen) != 0) {
-            snprintf(err, BT_ERR_LEN, "bind %s port %d: %s", s->o.bind, s->o.port, strerror(errno));
-            close(fd);
-            fd = -1;
-            continue;
-        }
-        /* the kernel's cap (somaxconn): a burst of connects that overflows
-         * the queue has its SYNs dropped, and each costs its client 1 s */
-        if (listen(fd, SOMAXCONN) != 0) {
-            snprintf(err, BT_ERR_LEN, "listen: %s", strerror(errno));
-            close(fd);
-            fd = -1;
-            continue;
-        }
-        break;
-    }
-    freeaddrinfo(res);
-    if (fd < 0)
-        return -1;
-    struct sockaddr_storage ss;
-    socklen_t sl = sizeof ss;
-    if (getsockname(fd, (struct sockaddr *)&ss, &sl) != 0) {
-        snprintf(err, BT_ERR_LEN, "getsockname: %s", strerror(errno));
-        close(fd);
-        return -1;
-    }
-    fmt_addr((struct sockaddr *)&ss, s->listen_addr, sizeof s->listen_addr);
-    s->port = ss.ss_family == AF_INET6 ? ntohs(((struct sockaddr_in6 *)&ss)->sin6_port)
-                                       : ntohs(((struct sockaddr_in *)&ss)->sin_port);
-    s->lfd = fd;
-    return 0;
+    /* the kernel's cap (somaxconn): a burst of connects that overflows the
+     * queue has its SYNs dropped, and each costs its client 1 s */
+    s->lfd = bt_listen(s->o.bind, s->o.port, SOMAXCONN, "", &s->port, s->listen_addr,
+                       sizeof s->listen_addr, err);
+    return s->lfd < 0 ? -1 : 0;
 }
 
 /* Written once listening: temp file + rename, so a reader never sees half. */
@@ -626,7 +561,7 @@ static void on_accept(bt_server *s)
             return;
         }
         char peer[64];
-        fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
+        bt_fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
         int live = s->nclients - s->nrefused;
         if (live >= s->o.max_clients) {
             char why[128];

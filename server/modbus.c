@@ -22,6 +22,7 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "server/listen.h"
 #include "server/log.h"
 #include "worker/render.h"
 
@@ -372,81 +373,10 @@ void bt_mb_free(bt_mb *m)
     free(m);
 }
 
-static void fmt_addr(const struct sockaddr *sa, char *out, size_t cap)
-{
-    char host[INET6_ADDRSTRLEN] = "?";
-    if (sa->sa_family == AF_INET) {
-        const struct sockaddr_in *a = (const void *)sa;
-        inet_ntop(AF_INET, &a->sin_addr, host, sizeof host);
-        snprintf(out, cap, "%s:%d", host, ntohs(a->sin_port));
-    } else if (sa->sa_family == AF_INET6) {
-        const struct sockaddr_in6 *a = (const void *)sa;
-        inet_ntop(AF_INET6, &a->sin6_addr, host, sizeof host);
-        snprintf(out, cap, "[%s]:%d", host, ntohs(a->sin6_port));
-    } else {
-        snprintf(out, cap, "?");
-    }
-}
-
 int bt_mb_listen(bt_mb *m, char err[BT_ERR_LEN])
 {
-    struct addrinfo hints, *res = NULL;
-    memset(&hints, 0, sizeof hints);
-    hints.ai_family = AF_UNSPEC;
-    hints.ai_socktype = SOCK_STREAM;
-    hints.ai_flags = AI_PASSIVE | AI_NUMERICSERV;
-    char port[16];
-    snprintf(port, sizeof port, "%d", m->o.port);
-    int rc = getaddrinfo(m->o.bind, port, &hints, &res);
-    if (rc != 0) {
-        snprintf(err, BT_ERR_LEN, "modbus bind address %s: %s", m->o.bind, gai_strerror(rc));
-        errno = EINVAL;
-        return -1;
-    }
-    int fd = -1, last_errno = 0;
-    for (struct addrinfo *ai = res; ai; ai = ai->ai_next) {
-        fd = socket(ai->ai_family, ai->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC, ai->ai_protocol);
-        if (fd < 0) {
-            last_errno = errno;
-            snprintf(err, BT_ERR_LEN, "modbus socket: %s", strerror(errno));
-            continue;
-        }
-        int one = 1;
-        setsockopt(fd, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
-        if (bind(fd, ai->ai_addr, ai->ai_addrlen) != 0) {
-            last_errno = errno;
-            snprintf(err, BT_ERR_LEN, "modbus bind %s port %d: %s", m->o.bind, m->o.port,
-                     strerror(errno));
-            close(fd);
-            fd = -1;
-            continue;
-        }
-        if (listen(fd, 64) != 0) {
-            last_errno = errno;
-            snprintf(err, BT_ERR_LEN, "modbus listen: %s", strerror(errno));
-            close(fd);
-            fd = -1;
-            continue;
-        }
-        break;
-    }
-    freeaddrinfo(res);
-    if (fd < 0) {
-        errno = last_errno; /* e.g. EADDRINUSE, for the caller's choice */
-        return -1;
-    }
-    struct sockaddr_storage ss;
-    socklen_t sl = sizeof ss;
-    if (getsockname(fd, (struct sockaddr *)&ss, &sl) != 0) {
-        snprintf(err, BT_ERR_LEN, "modbus getsockname: %s", strerror(errno));
-        close(fd);
-        return -1;
-    }
-    fmt_addr((struct sockaddr *)&ss, m->addr, sizeof m->addr);
-    m->port = ss.ss_family == AF_INET6 ? ntohs(((struct sockaddr_in6 *)&ss)->sin6_port)
-                                       : ntohs(((struct sockaddr_in *)&ss)->sin_port);
-    m->lfd = fd;
-    return 0;
+    m->lfd = bt_listen(m->o.bind, m->o.port, 64, "modbus ", &m->port, m->addr, sizeof m->addr, err);
+    return m->lfd < 0 ? -1 : 0;
 }
 
 int bt_mb_port(const bt_mb *m) { return m->port; }
@@ -832,7 +762,7 @@ static void on_accept(bt_mb *m, double now)
             return;
         }
         char peer[64];
-        fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
+        bt_fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
         if (!bt_mb_allowed(m->allow, m->nallow, (struct sockaddr *)&ss)) {
             bt_warn("modbus client %s refused: not in --modbus-allow", peer);
             close(fd);
