@@ -155,7 +155,7 @@ bench: all bench-server
 
 # The server benchmark: real btservers on loopback (tests/bench/server/).
 SRVBENCH_SRC := $(wildcard tests/bench/server/*.c)
-$(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(BUILD)/client/net.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 

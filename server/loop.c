@@ -244,11 +244,7 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
     s->fr_t0 = t0;
     s->fr_t_req = t_req;
     s->fr_generation = generation;
-    for (int i = 0; i < s->pool.n; i++) { /* cleared after the last frame */
-        s->pool.w[i].ndirty = 0;
-        s->pool.w[i].dirty_w = v.width;
-        s->pool.w[i].dirty_h = v.height;
-    }
+    bt_pool_begin_frame(&s->pool); /* the other buffer of every slot, clean */
     s->fr_t_disp = bt_now_ms(); /* if no worker is up yet, from now */
     start_round(s);
     return 0;
@@ -320,9 +316,10 @@ static void finish_frame(bt_server *s)
     if (ok) {
         bt_fr_src src[BT_POOL_MAX_WORKERS];
         for (int i = 0; i < s->pool.n; i++) {
-            src[i].zb = bt_pool_zbuf(&s->pool, i, v->width, v->height);
-            src[i].rects = s->pool.w[i].dirty;
-            src[i].n = s->pool.w[i].ndirty;
+            const bt_slotbuf *b = &s->pool.w[i].buf[s->pool.cur];
+            src[i].zb = bt_pool_zbuf(&s->pool, i, s->pool.cur, v->width, v->height);
+            src[i].rects = b->dirty;
+            src[i].n = b->ndirty;
         }
         scratch_ready(s, (size_t)v->width * v->height);
         double merge_ms = 0, shade_ms = 0;
@@ -354,9 +351,8 @@ static void finish_frame(bt_server *s)
         bt_warn("frame %u failed: %s", f->id, f->err);
         s->last_error = s->fr_timed_out ? BT_E_TIMEOUT : BT_E_INTERNAL;
     }
-    /* every slot back to all-EMPTY, in the workers, while we go on */
-    for (int i = 0; i < s->pool.n; i++)
-        bt_pool_clear(&s->pool, i);
+    /* the buffers keep this frame's samples until the next frame's jobs
+     * queue their CLEAR (bt_pool_send_frame) */
     snprintf(err, sizeof err, "%s", f->err);
     int timed_out = s->fr_timed_out;
     bt_fr_free(f);
@@ -941,7 +937,7 @@ int bt_server_run(const bt_srv_opts *o)
         goto out;
     }
     s->scratch = a;
-    if (bt_pool_init(&s->pool, o->workers, &s->lim, err) != 0) {
+    if (bt_pool_init(&s->pool, o->workers, &s->lim, o->cpu_affinity, err) != 0) {
         bt_error("%s", err);
         goto out;
     }

@@ -22,6 +22,9 @@ static void usage(FILE *f)
             "  --port-file FILE   once listening, write \"proto=PORT\" and \"modbus=PORT\" lines\n"
             "                     there (temp + rename)\n"
             "  --workers N        worker processes (default: online cores, here %ld; 1..%d)\n"
+            "  --cpu-affinity M   auto: pin worker i to the i-th CPU the server may use, when\n"
+            "                     there are two or more (default); none: leave it to the\n"
+            "                     scheduler\n"
             "  --max-pixels N     largest frame, width * height (default %llu, at most %llu)\n"
             "  --max-clients N    simultaneous connections (default %d); one more gets\n"
             "                     ERROR BUSY and is closed\n"
@@ -113,6 +116,7 @@ int main(int argc, char **argv)
     o.port = BT_DEFAULT_PORT;
     long cores = sysconf(_SC_NPROCESSORS_ONLN);
     o.workers = cores < 1 ? 1 : cores > BT_POOL_MAX_WORKERS ? BT_POOL_MAX_WORKERS : (int)cores;
+    o.cpu_affinity = 1;
     o.max_pixels = BT_WIRE_MAX_PIXELS;
     o.max_clients = BT_SRV_DEFAULT_MAX_CLIENTS;
     o.frame_timeout_ms = BT_SRV_DEFAULT_FRAME_TIMEOUT_MS;
@@ -123,13 +127,14 @@ int main(int argc, char **argv)
     enum {
         O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
         O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION,
-        O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER
+        O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER, O_CPU_AFFINITY
     };
     static const struct option opts[] = {
         {"bind", required_argument, NULL, O_BIND},
         {"port", required_argument, NULL, O_PORT},
         {"port-file", required_argument, NULL, O_PORT_FILE},
         {"workers", required_argument, NULL, O_WORKERS},
+        {"cpu-affinity", required_argument, NULL, O_CPU_AFFINITY},
         {"max-pixels", required_argument, NULL, O_MAX_PIXELS},
         {"max-clients", required_argument, NULL, O_MAX_CLIENTS},
         {"frame-timeout", required_argument, NULL, O_FRAME_TIMEOUT},
@@ -171,6 +176,16 @@ int main(int argc, char **argv)
             if (parse_u64("--workers", optarg, 1, BT_POOL_MAX_WORKERS, &v) != 0)
                 return 2;
             o.workers = (int)v;
+            break;
+        case O_CPU_AFFINITY:
+            if (strcmp(optarg, "auto") == 0) {
+                o.cpu_affinity = 1;
+            } else if (strcmp(optarg, "none") == 0) {
+                o.cpu_affinity = 0;
+            } else {
+                fprintf(stderr, "btserver: --cpu-affinity: \"%s\" is not auto or none\n", optarg);
+                return 2;
+            }
             break;
         case O_MAX_PIXELS:
             if (parse_u64("--max-pixels", optarg, 1, BT_WIRE_MAX_PIXELS, &v) != 0)

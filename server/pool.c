@@ -5,6 +5,7 @@
 
 #include <errno.h>
 #include <fcntl.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -27,9 +28,15 @@ static void fail(char *err, const char *what)
         snprintf(err, BT_ERR_LEN, "%s: %s", what, strerror(errno));
 }
 
-bt_zbuf bt_pool_zbuf(const bt_pool *p, int i, uint32_t width, uint32_t height)
+/* Entry 0 of buffer k of slot i. */
+static uint64_t *buf_base(const bt_pool *p, int i, int k)
 {
-    bt_zbuf zb = {p->shm.addr + (size_t)i * p->shm.slot_px, width, height};
+    return p->shm.addr + ((size_t)i * 2 + (size_t)k) * p->shm.slot_px;
+}
+
+bt_zbuf bt_pool_zbuf(const bt_pool *p, int i, int k, uint32_t width, uint32_t height)
+{
+    bt_zbuf zb = {buf_base(p, i, k), width, height};
     return zb;
 }
 
@@ -228,6 +235,14 @@ static void worker_main(bt_pool *p, int slot, int chan)
     sigemptyset(&none);
     sigprocmask(SIG_SETMASK, &none, NULL);
 
+    if (p->cpu[slot] >= 0) {
+        cpu_set_t set;
+        CPU_ZERO(&set);
+        CPU_SET(p->cpu[slot], &set);
+        if (sched_setaffinity(0, sizeof set, &set) != 0)
+            bt_warn("pinning to CPU %d: %s (running unpinned)", p->cpu[slot], strerror(errno));
+    }
+
     if (chan != CHILD_FD) {
         if (dup2(chan, CHILD_FD) < 0)
             _exit(BT_WORKER_EXIT_FATAL);
@@ -253,9 +268,11 @@ static void worker_main(bt_pool *p, int slot, int chan)
         }
         if (n != (ssize_t)sizeof job)
             _exit(1);
+        if (job.buf > 1)
+            _exit(1);
         if (job.kind == BT_JOB_CLEAR) {
             if ((size_t)job.width * job.height <= p->shm.slot_px) {
-                bt_zbuf zb = bt_pool_zbuf(p, slot, job.width, job.height);
+                bt_zbuf zb = bt_pool_zbuf(p, slot, (int)job.buf, job.width, job.height);
                 for (uint32_t k = 0; k < job.nrects && k < BT_DIRTY_MAX; k++)
                     bt_zbuf_clear(&zb, job.rects[k]);
             }
@@ -279,11 +296,10 @@ static void worker_main(bt_pool *p, int slot, int chan)
             write_done(chan, &done);
             continue;
         }
-        if (job.init_from < px) {
-            uint64_t *base = p->shm.addr + (size_t)slot * p->shm.slot_px;
-            memset(base + job.init_from, 0xff, (px - job.init_from) * sizeof(uint64_t));
-        }
-        bt_zbuf zb = bt_pool_zbuf(p, slot, view.width, view.height);
+        if (job.init_from < px)
+            memset(buf_base(p, slot, (int)job.buf) + job.init_from, 0xff,
+                   (px - job.init_from) * sizeof(uint64_t));
+        bt_zbuf zb = bt_pool_zbuf(p, slot, (int)job.buf, view.width, view.height);
         int k;
         while (!atomic_load(&b->cancel) && (k = take(b, slot, job.epoch)) >= 0) {
             atomic_store(&b->owner[k], (int16_t)slot);
@@ -350,11 +366,32 @@ static int spawn(bt_pool *p, int i, char err[BT_ERR_LEN])
     w->started_ms = bt_now_ms();
     w->respawn_at = 0;
     p->spawned++;
-    bt_debug("worker %d started, pid %d", i, (int)pid);
+    if (p->cpu[i] >= 0)
+        bt_debug("worker %d started, pid %d, on CPU %d", i, (int)pid, p->cpu[i]);
+    else
+        bt_debug("worker %d started, pid %d", i, (int)pid);
     return 0;
 }
 
-int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, char err[BT_ERR_LEN])
+/* cpu[i] for n workers: the allowed CPUs in turn, or all -1. */
+static void choose_cpus(int *cpu, int n, int pin)
+{
+    cpu_set_t set;
+    int have[CPU_SETSIZE], m = 0;
+    for (int i = 0; i < n; i++)
+        cpu[i] = -1;
+    if (!pin || n < 2 || sched_getaffinity(0, sizeof set, &set) != 0)
+        return;
+    for (int c = 0; c < CPU_SETSIZE; c++)
+        if (CPU_ISSET(c, &set))
+            have[m++] = c;
+    if (m < 2) /* one CPU: nothing to spread over */
+        return;
+    for (int i = 0; i < n; i++)
+        cpu[i] = have[i % m];
+}
+
+int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_ERR_LEN])
 {
     memset(p, 0, sizeof *p);
     if (n < 1 || n > BT_POOL_MAX_WORKERS) {
@@ -372,10 +409,11 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, char err[BT_ERR_LEN])
         bt_warn("fault injection is on (BT_FAULT=%s): for tests only", getenv("BT_FAULT"));
     p->n = n;
     p->lim = *lim;
+    choose_cpus(p->cpu, n, pin);
     p->parent = getpid();
     p->shm.slot_px = (size_t)lim->max_pixels;
     p->shm.slots = n;
-    p->shm.bytes = p->shm.slot_px * sizeof(uint64_t) * (size_t)n;
+    p->shm.bytes = p->shm.slot_px * sizeof(uint64_t) * 2 * (size_t)n;
     void *a = mmap(NULL, p->shm.bytes, PROT_READ | PROT_WRITE,
                    MAP_SHARED | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
     if (a == MAP_FAILED) {
@@ -393,10 +431,8 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, char err[BT_ERR_LEN])
         return -1;
     }
     p->shm.board = bd;
-    for (int i = 0; i < n; i++) {
+    for (int i = 0; i < n; i++)
         p->w[i].fd = -1;
-        p->w[i].ndirty = 0;
-    }
     for (int i = 0; i < n; i++)
         if (spawn(p, i, err) != 0) {
             bt_pool_stop(p, 0);
@@ -502,26 +538,66 @@ int bt_pool_owner(const bt_pool *p, uint32_t k)
     return atomic_load(&p->shm.board->owner[k]);
 }
 
+void bt_pool_begin_frame(bt_pool *p) { p->cur ^= 1; }
+
+/* The parent clears buffer k of slot i itself: its worker is gone. */
+static void clear_buf_here(bt_pool *p, int i, int k)
+{
+    bt_slotbuf *b = &p->w[i].buf[k];
+    if (b->hwm > 0)
+        memset(buf_base(p, i, k), 0xff, b->hwm * sizeof(uint64_t));
+    b->ndirty = 0;
+}
+
+/* Queues CLEAR for buffer k's rectangles (if it has any) and forgets them. */
+static void clear_buf(bt_pool *p, int i, int k)
+{
+    bt_slotbuf *b = &p->w[i].buf[k];
+    if (b->ndirty == 0)
+        return;
+    bt_job job;
+    memset(&job, 0, sizeof job);
+    job.kind = BT_JOB_CLEAR;
+    job.buf = (uint32_t)k;
+    job.width = b->dirty_w;
+    job.height = b->dirty_h;
+    job.nrects = (uint32_t)b->ndirty;
+    memcpy(job.rects, b->dirty, (size_t)b->ndirty * sizeof job.rects[0]);
+    if (send_job(p, i, &job) != 0)
+        clear_buf_here(p, i, k);
+    b->ndirty = 0;
+}
+
 int bt_pool_send_frame(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round)
 {
     bt_worker *w = &p->w[i];
+    bt_slotbuf *b = &w->buf[p->cur];
+    /* Samples of an older frame still in this buffer (its CLEAR could not be
+     * queued behind a frame): cleared first, on this frame's time. */
+    if (b->ndirty > 0 && b->frame_id != frame_id)
+        clear_buf(p, i, p->cur);
+    b->frame_id = frame_id;
     bt_job job;
     memset(&job, 0, sizeof job);
     job.kind = BT_JOB_FRAME;
     job.frame_id = frame_id;
     job.round = round;
     job.epoch = p->shm.board->epoch;
+    job.buf = (uint32_t)p->cur;
     job.scene = *s;
-    job.init_from = w->hwm;
+    job.init_from = b->hwm;
     if (send_job(p, i, &job) != 0)
         return -1;
     size_t px = (size_t)s->cam.width * s->cam.height;
-    if (px > w->hwm)
-        w->hwm = px;
+    if (px > b->hwm)
+        b->hwm = px;
     if (w->owed++ == 0)
         w->owed_since = bt_now_ms();
     w->frame_id = frame_id;
     w->round = round;
+    /* the previous frame's samples: the worker clears them once it has
+     * answered this job, while the parent merges and shades */
+    clear_buf(p, i, p->cur ^ 1);
     return 0;
 }
 
@@ -531,52 +607,26 @@ int bt_pool_owes(const bt_pool *p, int i, uint32_t frame_id, uint32_t round)
     return w->owed > 0 && w->frame_id == frame_id && w->round == round;
 }
 
-/* The parent clears a slot itself: used when its worker is gone. */
-static void clear_slot_here(bt_pool *p, int i)
-{
-    bt_worker *w = &p->w[i];
-    if (w->hwm > 0)
-        memset(p->shm.addr + (size_t)i * p->shm.slot_px, 0xff, w->hwm * sizeof(uint64_t));
-    w->ndirty = 0;
-}
-
 void bt_pool_dirty(bt_pool *p, int i, bt_rect r, uint32_t width, uint32_t height)
 {
-    bt_worker *w = &p->w[i];
+    bt_slotbuf *b = &p->w[i].buf[p->cur];
     if (bt_rect_is_empty(r))
         return;
-    if (w->ndirty > 0 && (w->dirty_w != width || w->dirty_h != height)) {
-        bt_warn("worker %d: dirty rects of a %ux%u frame left over; clearing", i, w->dirty_w,
-                w->dirty_h);
-        clear_slot_here(p, i);
+    if (b->ndirty > 0 && (b->dirty_w != width || b->dirty_h != height)) {
+        bt_warn("worker %d: dirty rects of a %ux%u frame left over; clearing", i, b->dirty_w,
+                b->dirty_h);
+        clear_buf(p, i, p->cur);
     }
-    w->dirty_w = width;
-    w->dirty_h = height;
-    for (int k = 0; k < w->ndirty; k++) /* already inside one: nothing new */
-        if (w->dirty[k].x0 <= r.x0 && w->dirty[k].y0 <= r.y0 && r.x1 <= w->dirty[k].x1 &&
-            r.y1 <= w->dirty[k].y1)
+    b->dirty_w = width;
+    b->dirty_h = height;
+    for (int k = 0; k < b->ndirty; k++) /* already inside one: nothing new */
+        if (b->dirty[k].x0 <= r.x0 && b->dirty[k].y0 <= r.y0 && r.x1 <= b->dirty[k].x1 &&
+            r.y1 <= b->dirty[k].y1)
             return;
-    if (w->ndirty < BT_DIRTY_MAX)
-        w->dirty[w->ndirty++] = r;
+    if (b->ndirty < BT_DIRTY_MAX)
+        b->dirty[b->ndirty++] = r;
     else
-        w->dirty[BT_DIRTY_MAX - 1] = bt_rect_union(w->dirty[BT_DIRTY_MAX - 1], r);
-}
-
-void bt_pool_clear(bt_pool *p, int i)
-{
-    bt_worker *w = &p->w[i];
-    if (w->ndirty == 0)
-        return;
-    bt_job job;
-    memset(&job, 0, sizeof job);
-    job.kind = BT_JOB_CLEAR;
-    job.width = w->dirty_w;
-    job.height = w->dirty_h;
-    job.nrects = (uint32_t)w->ndirty;
-    memcpy(job.rects, w->dirty, (size_t)w->ndirty * sizeof job.rects[0]);
-    if (send_job(p, i, &job) != 0)
-        clear_slot_here(p, i);
-    w->ndirty = 0;
+        b->dirty[BT_DIRTY_MAX - 1] = bt_rect_union(b->dirty[BT_DIRTY_MAX - 1], r);
 }
 
 int bt_pool_recv(bt_pool *p, int i, bt_job_done *d)
@@ -652,7 +702,8 @@ int bt_pool_reap(bt_pool *p, bt_pool_death_fn dead, void *ctx)
             dead(ctx, i);
         w->owed = 0;
         /* whatever it was writing, and whatever CLEAR it did not get to */
-        clear_slot_here(p, i);
+        clear_buf_here(p, i, 0);
+        clear_buf_here(p, i, 1);
         if (!w->no_respawn)
             w->respawn_at = lived < BT_POOL_RESPAWN_MIN_MS ? now + BT_POOL_RESPAWN_MIN_MS : now;
     }

@@ -2,14 +2,19 @@
  * the shared tile board they pull work from.
  *
  * Memory.  bt_pool_init maps, before the first fork, one
- * MAP_SHARED|MAP_ANONYMOUS|MAP_NORESERVE region of depth slots (max_pixels
- * entries per worker; a slot is the worker's bt_zbuf for every frame,
- * reshaped to the frame's width x height) and one small shared bt_board.
- * Pages are touched only as frames use them, nothing appears in /dev/shm,
- * and the memory dies with the last process.  Invariant between frames:
- * every slot holds BT_Z_EMPTY everywhere; the parent tracks the rectangles
- * each slot wrote (dirty) and has its worker clear them.
- *
+ * MAP_SHARED|MAP_ANONYMOUS|MAP_NORESERVE region of depth buffers, two per
+ * worker (max_pixels entries each, reshaped to the frame's width x height),
+ * and one small shared bt_board.  Pages are touched only as frames use them,
+ * nothing appears in /dev/shm, and the memory dies with the last process.
+ * Frames alternate between a worker's two buffers (bt_pool_begin_frame), so
+ * that clearing one frame's samples never sits on a frame's path: the CLEAR
+ * for the previous frame's buffer is queued right behind the FRAME job, and
+ * the worker runs it as soon as it has answered, while the parent merges
+ * and shades (one core busy), not later while the parent sends and a client
+ * receives (both busy).  Invariant: buffer k of slot i holds BT_Z_EMPTY
+ * outside the rectangles w[i].buf[k].dirty the parent tracks; a FRAME job is
+ * only sent into a buffer whose rectangles have been sent to be cleared.
+
  * Tiles.  For each round of a frame the parent publishes the tiles on the
  * board (bt_pool_publish): the tile list, a prefix sum of their expected
  * costs and one contiguous run [lo, hi) per slot.  It then sends each live
@@ -55,17 +60,18 @@
 
 /* Job kinds (bt_job.kind). */
 #define BT_JOB_FRAME 1 /* take tiles of `round` from the board until none is left; one answer */
-#define BT_JOB_CLEAR 2 /* set rects of the slot (as a width x height buffer) to EMPTY; no answer */
+#define BT_JOB_CLEAR 2 /* set rects of buffer `buf` (as width x height) to EMPTY; no answer */
 
 typedef struct bt_job {
     uint32_t kind;
     uint32_t frame_id;
     uint32_t round;         /* FRAME: which round of the frame */
     uint32_t epoch;         /* FRAME: the board publication it is for (bt_board.epoch) */
+    uint32_t buf;           /* which of the slot's two buffers (0 or 1) */
     uint32_t width, height; /* CLEAR: the geometry rects refer to */
     uint32_t nrects;        /* CLEAR */
     bt_rect rects[BT_DIRTY_MAX];
-    uint64_t init_from;     /* FRAME: slot entries from here to width*height were never
+    uint64_t init_from;     /* FRAME: buffer entries from here to width*height were never
                                written: fill them with EMPTY first (fresh pages are 0) */
     bt_scene scene;         /* FRAME: validated by the parent, validated again by the worker */
 } bt_job;
@@ -100,12 +106,22 @@ typedef struct bt_board {
 
 /* The shared regions: one struct says where they are and whose. */
 typedef struct bt_shm {
-    uint64_t *addr;         /* depth slots: MAP_SHARED|MAP_ANONYMOUS, mapped by the parent */
+    uint64_t *addr;         /* depth buffers: MAP_SHARED|MAP_ANONYMOUS, mapped by the parent */
     size_t bytes;
-    size_t slot_px;         /* depth entries per slot (= max_pixels) */
-    int slots;              /* one per worker */
+    size_t slot_px;         /* depth entries per buffer (= max_pixels) */
+    int slots;              /* one per worker, of two buffers each */
     bt_board *board;        /* its own shared mapping */
 } bt_shm;
+
+/* What the parent knows of one depth buffer. */
+typedef struct bt_slotbuf {
+    bt_rect dirty[BT_DIRTY_MAX]; /* it holds EMPTY outside these (dirty_w x dirty_h) */
+    int ndirty;
+    uint32_t dirty_w, dirty_h;
+    uint32_t frame_id;      /* the frame last sent to render into it */
+    size_t hwm;             /* entries [0, hwm) hold EMPTY or tracked samples; the rest
+                               are untouched zero pages */
+} bt_slotbuf;
 
 typedef struct bt_worker {
     pid_t pid;              /* 0 while down */
@@ -113,11 +129,7 @@ typedef struct bt_worker {
     int owed;               /* FRAME jobs sent and not answered yet */
     uint32_t frame_id, round; /* of the last FRAME job sent */
     double owed_since;      /* when the oldest unanswered job was sent */
-    bt_rect dirty[BT_DIRTY_MAX]; /* the slot holds EMPTY outside these (dirty_w x dirty_h) */
-    int ndirty;
-    uint32_t dirty_w, dirty_h;
-    size_t hwm;             /* slot entries [0, hwm) hold EMPTY or tracked samples; the
-                               rest are untouched zero pages */
+    bt_slotbuf buf[2];      /* its two depth buffers */
     double started_ms;
     double respawn_at;      /* > 0: due for respawn at this bt_now_ms() */
     int no_respawn;         /* exited with BT_WORKER_EXIT_FATAL */
@@ -153,12 +165,14 @@ int bt_fault_parse(const char *spec, bt_fault *f, char err[BT_ERR_LEN]);
 
 typedef struct bt_pool {
     int n;
+    int cur;                /* the buffer (0 or 1) of every slot the current frame uses */
     bt_worker w[BT_POOL_MAX_WORKERS];
     bt_shm shm;
     bt_limits lim;          /* what workers validate scenes against */
     pid_t parent;
     uint64_t spawned, died; /* counters for STATS */
     bt_fault fault;         /* BT_FAULT, inert unless set */
+    int cpu[BT_POOL_MAX_WORKERS]; /* the CPU worker i is pinned to, or -1 */
 } bt_pool;
 
 /* Called by bt_pool_reap for each worker that exited, after its slot was
@@ -167,16 +181,24 @@ typedef struct bt_pool {
 typedef void (*bt_pool_death_fn)(void *ctx, int slot);
 
 /* Parses BT_FAULT (a bad one is an error), maps the slots and the board and
- * forks n workers.  0, or -1 with err (nothing left behind). */
-int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, char err[BT_ERR_LEN]);
+ * forks n workers.  pin (and n > 1): worker i is pinned to the i-th CPU of
+ * the parent's affinity set (round robin).  Pinned workers woken together
+ * start together; left to the scheduler, two woken by the same process are
+ * often queued on one core first, and one of them renders the whole frame
+ * (seen on the 2-core machine in 3 to 9 frames of 50).  Stealing keeps
+ * a pinned worker whose core is taken from holding a frame back.  0, or -1
+ * with err (nothing left behind). */
+int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_ERR_LEN]);
 /* Workers alive (forked, not yet reaped, channel open). */
 int bt_pool_alive(const bt_pool *p);
 /* 1 if worker i is alive. */
 int bt_pool_up(const bt_pool *p, int i);
 /* 1 if some worker is alive or due for respawn (else frames cannot finish). */
 int bt_pool_viable(const bt_pool *p);
-/* Slot i as a width x height buffer. */
-bt_zbuf bt_pool_zbuf(const bt_pool *p, int i, uint32_t width, uint32_t height);
+/* Buffer k of slot i as a width x height bt_zbuf. */
+bt_zbuf bt_pool_zbuf(const bt_pool *p, int i, int k, uint32_t width, uint32_t height);
+/* A new frame: every slot switches to its other buffer (p->cur). */
+void bt_pool_begin_frame(bt_pool *p);
 
 /* Publishes a round: tiles[k] with expected cost cost[k] and frame tile
  * index ids[k] (NULL: k) (k < n <= BT_BOARD_MAX_TILES), cut into runs of
@@ -189,22 +211,22 @@ void bt_pool_cancel(bt_pool *p);
 /* Slot that took board tile k of the current round, or -1. */
 int bt_pool_owner(const bt_pool *p, uint32_t k);
 
-/* Sends a FRAME job for the published round to worker i (one more owed).
- * 0, or -1 (the worker is gone; its death is reported by bt_pool_reap). */
+/* Sends a FRAME job for the published round to worker i (one more owed),
+ * into buffer p->cur, and behind it the CLEAR of the other buffer's
+ * rectangles (the previous frame's).  0, or -1 (the worker is gone; its
+ * death is reported by bt_pool_reap). */
 int bt_pool_send_frame(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round);
-/* Records that slot i's worker wrote inside r (frame geometry w x h). */
+/* Records that slot i's worker wrote inside r of buffer p->cur (frame
+ * geometry w x h). */
 void bt_pool_dirty(bt_pool *p, int i, bt_rect r, uint32_t w, uint32_t h);
-/* Sends CLEAR for the slot's dirty rects, then marks it clean.  If the
- * worker is down the parent clears the slot itself. */
-void bt_pool_clear(bt_pool *p, int i);
 /* 1 if worker i still owes its answer to (frame_id, round). */
 int bt_pool_owes(const bt_pool *p, int i, uint32_t frame_id, uint32_t round);
 /* Reads one answer.  1: *d filled (one fewer owed); 0: nothing yet; -1:
  * the channel closed (fd closed and set to -1; the reap follows). */
 int bt_pool_recv(bt_pool *p, int i, bt_job_done *d);
 /* Reaps every exited worker (loop waitpid WNOHANG), logs exit code or
- * signal, calls dead() for each, then clears its slot and schedules the
- * respawn.  Returns how many were reaped. */
+ * signal, calls dead() for each, then clears both its buffers and schedules
+ * the respawn.  Returns how many were reaped. */
 int bt_pool_reap(bt_pool *p, bt_pool_death_fn dead, void *ctx);
 /* Respawns the workers whose time has come.  Returns the ms until the next
  * pending respawn, or -1 if none. */

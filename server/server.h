@@ -51,6 +51,7 @@ typedef struct bt_srv_opts {
     int port;                  /* --port, default BT_DEFAULT_PORT; 0 picks a free one */
     const char *port_file;     /* --port-file, NULL for none */
     int workers;               /* --workers, default: online cores */
+    int cpu_affinity;          /* --cpu-affinity auto (1, default) | none (0): pin workers */
     uint64_t max_pixels;       /* --max-pixels */
     int max_clients;           /* --max-clients */
     int frame_timeout_ms;      /* --frame-timeout: deadline of a frame in the pool; 0 none */

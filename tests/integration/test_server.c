@@ -747,6 +747,76 @@ Test(signals, sigterm_idle, .fini = stop, .timeout = 120) { stops_cleanly(SIGTER
 Test(signals, sigterm_frame_in_flight, .fini = stop, .timeout = 120) { stops_cleanly(SIGTERM, 1); }
 Test(signals, sigint_frame_in_flight, .fini = stop, .timeout = 120) { stops_cleanly(SIGINT, 1); }
 
+/* ---- worker placement ------------------------------------------------------ */
+
+/* The CPUs pid may run on, as a bit mask (CPUs 0..63), from /proc. */
+static uint64_t cpus_allowed(pid_t pid)
+{
+    char path[64], line[256];
+    snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
+    FILE *f = fopen(path, "r");
+    uint64_t mask = 0;
+    if (!f)
+        return 0;
+    while (fgets(line, sizeof line, f))
+        if (strncmp(line, "Cpus_allowed_list:", 18) == 0) {
+            char *p = line + 18;
+            while (*p) { /* "0-1,3" */
+                while (*p == ' ' || *p == '\t' || *p == ',')
+                    p++;
+                if (*p < '0' || *p > '9')
+                    break;
+                long a = strtol(p, &p, 10), b = a;
+                if (*p == '-')
+                    b = strtol(p + 1, &p, 10);
+                for (long c = a; c <= b && c < 64; c++)
+                    mask |= 1ull << c;
+            }
+        }
+    fclose(f);
+    return mask;
+}
+
+/* auto (the default): each worker on one CPU of the server's set, in turn;
+ * none: the workers keep the server's set. */
+Test(workers, cpu_affinity_auto_pins_and_none_does_not, .fini = stop, .timeout = 120)
+{
+    uint64_t mine = cpus_allowed(getpid());
+    int ncpu = __builtin_popcountll(mine);
+    for (int mode = 0; mode < 2; mode++) {
+        const char *args[] = {"--workers", "3", "--cpu-affinity", mode ? "none" : "auto", NULL};
+        start(args);
+        pid_t w[8];
+        int n = bt_children(srv.pid, w, 8);
+        cr_assert_eq(n, 3, "%d workers, expected 3", n);
+        uint64_t seen = 0;
+        for (int i = 0; i < n; i++) {
+            uint64_t m = cpus_allowed(w[i]);
+            if (mode == 1 || ncpu < 2) {
+                cr_expect_eq(m, mine, "worker %d: CPUs %#llx, the server's are %#llx", i,
+                             (unsigned long long)m, (unsigned long long)mine);
+            } else {
+                cr_expect_eq(__builtin_popcountll(m), 1, "worker %d: CPUs %#llx, not one", i,
+                             (unsigned long long)m);
+                cr_expect_eq(m & ~mine, 0, "worker %d: CPU outside the server's set", i);
+                seen |= m;
+            }
+        }
+        if (mode == 0 && ncpu >= 2) /* 3 workers over the set: at least 2 CPUs used */
+            cr_expect_geq(__builtin_popcountll(seen), 2, "workers all on CPUs %#llx",
+                          (unsigned long long)seen);
+        int fd = conn();
+        bt_scene s;
+        bt_frame ref;
+        scene(0, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &s);
+        reference(&s, &ref);
+        expect_frame(fd, 1, &s, &ref, mode ? "unpinned" : "pinned");
+        bt_frame_free(&ref);
+        close(fd);
+        bt_srv_stop_checked(&srv);
+    }
+}
+
 /* ---- flags ------------------------------------------------------------------ */
 
 static int run_server(const char *const *args, char *out, size_t cap)
@@ -759,13 +829,15 @@ Test(flags, help_and_bad_values, .timeout = 60)
     char out[8192];
     const char *help[] = {"--help", NULL};
     cr_expect_eq(run_server(help, out, sizeof out), 0);
-    const char *names[] = {"--bind", "--port", "--port-file", "--workers", "--max-pixels",
-                           "--max-clients", "--log-level", "--help"};
+    const char *names[] = {"--bind",        "--port",      "--port-file", "--workers",
+                           "--cpu-affinity", "--max-pixels", "--max-clients", "--log-level",
+                           "--help"};
     for (size_t i = 0; i < sizeof names / sizeof names[0]; i++)
         cr_expect(strstr(out, names[i]) != NULL, "--help does not mention %s", names[i]);
     const char *bad[][3] = {{"--workers", "0", NULL},    {"--workers", "x", NULL},
                             {"--port", "70000", NULL},   {"--max-pixels", "0", NULL},
-                            {"--log-level", "loud", NULL}, {"--bogus", NULL, NULL}};
+                            {"--log-level", "loud", NULL}, {"--bogus", NULL, NULL},
+                            {"--cpu-affinity", "all", NULL}, {"--cpu-affinity", "", NULL}};
     for (size_t i = 0; i < sizeof bad / sizeof bad[0]; i++)
         cr_expect_eq(run_server(bad[i], out, sizeof out), 2, "%s %s: not refused", bad[i][0],
                      bad[i][1] ? bad[i][1] : "");

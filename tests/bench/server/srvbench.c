@@ -1,12 +1,16 @@
 /* srvbench - the server benchmark behind `make bench-server`.
  *
- * Starts real btservers ($BT_BIN/btserver, port 0) and measures, per
- * worker count 1..N and frame size:
+ * Starts real btservers ($BT_BIN/btserver, port 0), one per worker count
+ * 1..N, all at once, and renders round after round: in each round the scene
+ * once in process (bt_renderer, as btclient --repeat) and once on every
+ * server, received as btclient --host receives it (client/net.c).  So a
+ * slow moment of this shared machine falls on every configuration alike,
+ * and each ratio is also given "paired": the median over the rounds of the
+ * ratio within a round.  Per worker count and frame size it reports:
  *   - the server's stage breakdown of each FRAME (dispatch, render, merge,
  *     shade) and "send": what the client sees beyond the server's total
- *     (encoding, loopback transfer, decoding), medians over the frames;
- *   - the end-to-end time of a frame on one connection against the
- *     in-process render of the same scene (bt_renderer, as btclient --repeat);
+ *     (encoding, loopback transfer, receiving), medians over the rounds;
+ *   - the end-to-end time of a frame against the in-process render;
  *   - frames per second of 256x256 frames with 8 concurrent clients;
  *   - `btclient --host` against `btclient` in process, as a user would run it.
  * Targets (issue 3): merge <= 10% of a 1080p frame with 2 workers; render
@@ -25,6 +29,7 @@
 #include <unistd.h>
 
 #include "tests/lib/srvutil.h"
+#include "client/net.h"
 #include "tests/lib/srvwire.h"
 #include "worker/render.h"
 
@@ -53,68 +58,110 @@ static void scene_at(bt_scene *s, uint32_t w, uint32_t h)
     s->cam.height = h;
 }
 
-/* Medians over `frames` frames (after warm-up) on one connection. */
-static int measure(int port, const bt_scene *s, int frames, stages *out)
+/* One frame through c (as btclient --host receives it: client/net.c) into
+ * the next slot of the sample arrays.  0, or -1 with a message. */
+static int one_remote(bt_conn *c, const bt_scene *s, double **v, int at)
 {
-    int fd = bt_tcp_connect(port, IO_MS);
-    if (fd < 0)
+    char err[BT_ERR_LEN];
+    bt_frame f;
+    bt_remote_stats rs;
+    double t0 = bt_ms();
+    if (bt_conn_render(c, s, BT_WANT_STATS, &f, &rs, err) != 0) {
+        fprintf(stderr, "srvbench: %s\n", err);
         return -1;
-    double *v[7];
-    for (int k = 0; k < 7; k++)
-        v[k] = calloc((size_t)frames, sizeof(double));
-    int got = 0, rc = 0;
-    for (int i = -3; i < frames; i++) {
-        bt_wire_frame f;
-        double t0 = bt_ms();
-        if (w_render(fd, (uint32_t)(i + 10), s, BT_OUT_STATS, &f, NULL, IO_MS) != 0) {
-            rc = -1;
-            break;
-        }
-        double e2e = bt_ms() - t0;
-        if (i >= 0) {
-            v[0][got] = f.stats.dispatch_ms;
-            v[1][got] = f.stats.render_ms;
-            v[2][got] = f.stats.merge_ms;
-            v[3][got] = f.stats.shade_ms;
-            v[4][got] = e2e - f.stats.total_ms;
-            v[5][got] = f.stats.total_ms;
-            v[6][got] = e2e;
-            got++;
-        }
-        bt_wire_frame_free(&f);
     }
-    close(fd);
-    out->dispatch = median(v[0], got);
-    out->render = median(v[1], got);
-    out->merge = median(v[2], got);
-    out->shade = median(v[3], got);
-    out->send = median(v[4], got);
-    out->total = median(v[5], got);
-    out->e2e = median(v[6], got);
-    for (int k = 0; k < 7; k++)
-        free(v[k]);
-    return rc;
+    double e2e = bt_ms() - t0;
+    bt_frame_free(&f);
+    if (at >= 0) {
+        v[0][at] = rs.dispatch_ms;
+        v[1][at] = rs.render_ms;
+        v[2][at] = rs.merge_ms;
+        v[3][at] = rs.shade_ms;
+        v[4][at] = e2e - rs.total_ms;
+        v[5][at] = rs.total_ms;
+        v[6][at] = e2e;
+    }
+    return 0;
 }
 
-static double inproc(const bt_scene *s, int frames)
+static double one_inproc(bt_renderer *rd, const bt_scene *s)
+{
+    char err[BT_ERR_LEN];
+    double t0 = bt_ms();
+    if (!bt_renderer_frame(rd, s, NULL, err)) {
+        fprintf(stderr, "in-process render: %s\n", err);
+        exit(1);
+    }
+    return bt_ms() - t0;
+}
+
+/* The measurement, interleaved so that the machine's slow moments (it is
+ * shared) fall on every configuration alike: each round renders the scene
+ * once in process and once on every server, one after the other.  Ratios
+ * are taken round by round and their median reported ("paired"), next to
+ * the ratio of the medians. */
+typedef struct run {
+    int n;              /* servers: 1..n workers */
+    bt_conn *conn[17];  /* conn[w]: the server with w workers */
+    double *v[17][7];   /* per round: dispatch render merge shade send total e2e */
+    double *in;         /* per round: in-process */
+    stages st[17];      /* medians */
+    double inproc;
+} run;
+
+static double median_of(const double *x, int n)
+{
+    double *t = malloc((size_t)n * sizeof *t);
+    memcpy(t, x, (size_t)n * sizeof *t);
+    double m = median(t, n);
+    free(t);
+    return m;
+}
+
+/* Median over the rounds of a[r] / b[r]. */
+static double paired(const double *a, const double *b, int n)
+{
+    double *t = malloc((size_t)n * sizeof *t);
+    for (int r = 0; r < n; r++)
+        t[r] = b[r] > 0 ? a[r] / b[r] : 0;
+    double m = median(t, n);
+    free(t);
+    return m;
+}
+
+static int measure_all(run *R, const bt_scene *s, int frames)
 {
     bt_renderer rd;
     bt_renderer_init(&rd);
-    double *t = calloc((size_t)frames, sizeof(double));
-    char err[BT_ERR_LEN];
-    for (int i = -3; i < frames; i++) {
-        double t0 = bt_ms();
-        if (!bt_renderer_frame(&rd, s, NULL, err)) {
-            fprintf(stderr, "in-process render: %s\n", err);
-            exit(1);
-        }
-        if (i >= 0)
-            t[i] = bt_ms() - t0;
+    R->in = calloc((size_t)frames, sizeof(double));
+    for (int w = 1; w <= R->n; w++)
+        for (int k = 0; k < 7; k++)
+            R->v[w][k] = calloc((size_t)frames, sizeof(double));
+    for (int r = -3; r < frames; r++) {
+        double t = one_inproc(&rd, s);
+        if (r >= 0)
+            R->in[r] = t;
+        for (int w = 1; w <= R->n; w++)
+            if (one_remote(R->conn[w], s, R->v[w], r) != 0)
+                return -1;
     }
-    double m = median(t, frames);
-    free(t);
     bt_renderer_free(&rd);
-    return m;
+    R->inproc = median_of(R->in, frames);
+    for (int w = 1; w <= R->n; w++) {
+        double m[7];
+        for (int k = 0; k < 7; k++)
+            m[k] = median_of(R->v[w][k], frames);
+        R->st[w] = (stages){m[0], m[1], m[2], m[3], m[4], m[5], m[6]};
+    }
+    return 0;
+}
+
+static void run_free(run *R)
+{
+    free(R->in);
+    for (int w = 1; w <= R->n; w++)
+        for (int k = 0; k < 7; k++)
+            free(R->v[w][k]);
 }
 
 /* 256x256 frames per second with `clients` concurrent connections. */
@@ -211,53 +258,77 @@ int main(int argc, char **argv)
 
     static const struct { uint32_t w, h; const char *name; } sizes[] = {
         {1920, 1080, "1920x1080"}, {3840, 2160, "3840x2160"}};
-    stages st[17][2];
-    double in[2];
-    for (int z = 0; z < 2; z++) {
-        bt_scene s;
-        scene_at(&s, sizes[z].w, sizes[z].h);
-        in[z] = inproc(&s, frames);
-    }
-    printf("server benchmark: backtrace, the default scene, medians of %d frames (ms)\n\n", frames);
-    printf("%-10s %7s %9s %8s %7s %7s %7s %8s %8s %9s\n", "size", "workers", "dispatch", "render",
-           "merge", "shade", "send", "total", "e2e", "e2e/inproc");
+    /* every server up at once: an idle one only sleeps in poll() */
+    bt_srv srvs[17];
+    run R[2];
+    memset(R, 0, sizeof R);
     for (int w = 1; w <= maxw; w++) {
-        bt_srv srv;
         char err[BT_SRVUTIL_ERR], wn[16];
         snprintf(wn, sizeof wn, "%d", w);
         const char *args[] = {"--workers", wn, "--log-level", "warn", NULL};
-        if (bt_srv_start(&srv, args, 20000, err) != 0) {
+        if (bt_srv_start(&srvs[w], args, 20000, err) != 0) {
             fprintf(stderr, "srvbench: %s\n", err);
             return 1;
         }
         for (int z = 0; z < 2; z++) {
-            bt_scene s;
-            scene_at(&s, sizes[z].w, sizes[z].h);
-            if (measure(srv.port, &s, frames, &st[w][z]) != 0) {
-                fprintf(stderr, "srvbench: frames failed\n");
-                bt_srv_dump_log(&srv);
+            char hp[32], cerr[BT_ERR_LEN];
+            snprintf(hp, sizeof hp, "127.0.0.1:%d", srvs[w].port);
+            R[z].n = w;
+            R[z].conn[w] = bt_conn_open(hp, IO_MS, cerr);
+            if (!R[z].conn[w]) {
+                fprintf(stderr, "srvbench: %s\n", cerr);
                 return 1;
             }
-            stages *q = &st[w][z];
-            printf("%-10s %7d %9.3f %8.3f %7.3f %7.3f %7.3f %8.3f %8.3f %9.2fx\n", sizes[z].name, w,
-                   q->dispatch, q->render, q->merge, q->shade, q->send, q->total, q->e2e,
-                   q->e2e / in[z]);
         }
-        bt_srv_stop(&srv, SIGTERM, 20000);
-        bt_srv_cleanup(&srv);
     }
+    for (int z = 0; z < 2; z++) {
+        bt_scene s;
+        scene_at(&s, sizes[z].w, sizes[z].h);
+        if (measure_all(&R[z], &s, frames) != 0) {
+            for (int w = 1; w <= maxw; w++)
+                bt_srv_dump_log(&srvs[w]);
+            return 1;
+        }
+    }
+    for (int w = 1; w <= maxw; w++) {
+        for (int z = 0; z < 2; z++)
+            bt_conn_close(R[z].conn[w]);
+        bt_srv_stop(&srvs[w], SIGTERM, 20000);
+        bt_srv_cleanup(&srvs[w]);
+    }
+
+    printf("server benchmark: backtrace, the default scene, %d rounds; each round renders in "
+           "process and on every server in turn; medians (ms)\n\n",
+           frames);
+    printf("%-10s %7s %9s %8s %7s %7s %7s %8s %8s %9s\n", "size", "workers", "dispatch", "render",
+           "merge", "shade", "send", "total", "e2e", "e2e/inproc");
     for (int z = 0; z < 2; z++)
-        printf("%-10s in-process (bt_renderer, one core): %.3f ms\n", sizes[z].name, in[z]);
+        for (int w = 1; w <= maxw; w++) {
+            stages *q = &R[z].st[w];
+            printf("%-10s %7d %9.3f %8.3f %7.3f %7.3f %7.3f %8.3f %8.3f %9.2fx\n", sizes[z].name,
+                   w, q->dispatch, q->render, q->merge, q->shade, q->send, q->total, q->e2e,
+                   paired(R[z].v[w][6], R[z].in, frames));
+        }
+    for (int z = 0; z < 2; z++)
+        printf("%-10s in-process (bt_renderer, one core): %.3f ms\n", sizes[z].name, R[z].inproc);
 
     printf("\n");
     for (int z = 0; z < 2; z++)
-        printf("render stage, 1 vs 2 workers at %s: %.3f / %.3f ms = %.2fx (target >= 1.8x)\n",
-               sizes[z].name, st[1][z].render, st[2][z].render, st[1][z].render / st[2][z].render);
+        for (int w = 2; w <= maxw; w++)
+            printf("render stage, 1 vs %d workers at %s: %.3f / %.3f ms = %.2fx, paired %.2fx "
+                   "(target >= 1.8x for 2)\n",
+                   w, sizes[z].name, R[z].st[1].render, R[z].st[w].render,
+                   R[z].st[1].render / R[z].st[w].render,
+                   paired(R[z].v[1][1], R[z].v[w][1], frames));
     printf("merge share of a 1920x1080 frame, 2 workers: %.3f / %.3f ms = %.1f%% (target <= 10%%)\n",
-           st[2][0].merge, st[2][0].total, 100 * st[2][0].merge / st[2][0].total);
-    printf("end to end 1920x1080 over loopback vs in process: 1 worker %.2fx, 2 workers %.2fx "
-           "(target <= 1.2x)\n",
-           st[1][0].e2e / in[0], st[2][0].e2e / in[0]);
+           R[0].st[2].merge, R[0].st[2].total, 100 * R[0].st[2].merge / R[0].st[2].total);
+    for (int w = 1; w <= maxw; w++)
+        printf("end to end 1920x1080 over loopback vs in process (one core), %d worker%s: "
+               "%.2fx, paired %.2fx (target <= 1.2x)\n",
+               w, w > 1 ? "s" : "", R[0].st[w].e2e / R[0].inproc,
+               paired(R[0].v[w][6], R[0].in, frames));
+    for (int z = 0; z < 2; z++)
+        run_free(&R[z]);
 
     /* fps with 8 clients, and btclient as a user runs it */
     bt_srv srv;
