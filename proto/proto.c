@@ -704,8 +704,8 @@ static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, char *err)
     return n;
 }
 
-int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, uint32_t generation,
-                 const bt_wire_stats *st, char err[BT_ERR_LEN])
+int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes,
+                      uint32_t generation, const bt_wire_stats *st, char err[BT_ERR_LEN])
 {
     size_t n = frame_size(f->width, f->height, planes, err);
     if (!n)
@@ -716,10 +716,17 @@ int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, ui
         return fail(err, "FRAME with depth needs a depth plane");
     if (!f->rgb)
         return fail(err, "FRAME needs an RGB plane");
-    uint8_t *p = begin(b, BT_MSG_FRAME, 0, rid, n, err);
-    if (!p)
+    if (n > bt_msg_max_payload(BT_MSG_FRAME))
+        return fail(err, "FRAME payload of %zu bytes is over its cap", n);
+    size_t head = BT_FRAME_FIXED_SIZE + ((planes & BT_PLANE_STATS) ? BT_STATS_WIRE_SIZE : 0);
+    if (bt_buf_reserve(b, BT_HDR_SIZE + head, err) < 0)
         return -1;
-    size_t px = (size_t)f->width * f->height;
+    /* the header announces the whole payload; only the head is appended */
+    bt_hdr h = {BT_PROTO_MAGIC, BT_PROTO_VERSION, BT_MSG_FRAME, 0, rid, (uint32_t)n};
+    uint8_t *p = b->data + b->len;
+    bt_hdr_write(p, &h);
+    p += BT_HDR_SIZE;
+    b->len += BT_HDR_SIZE + head;
     put_u32(p, f->width);
     put_u32(p + 4, f->height);
     put_u32(p + 8, planes);
@@ -735,13 +742,31 @@ int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, ui
         put_u64(p + 48, st->covered);
         put_u32(p + 56, st->tiles);
         put_u32(p + 60, st->workers);
-        p += BT_STATS_WIRE_SIZE;
     }
-    memcpy(p, f->rgb, 3 * px);
-    p += 3 * px;
-    if (planes & BT_PLANE_DEPTH)
-        for (size_t i = 0; i < px; i++)
-            put_f32(p + 4 * i, f->depth[i]);
+    return 0;
+}
+
+int bt_enc_depth_plane(bt_buf *b, const float *depth, size_t px, char err[BT_ERR_LEN])
+{
+    if (bt_buf_reserve(b, 4 * px, err) < 0)
+        return -1;
+    uint8_t *p = b->data + b->len;
+    for (size_t i = 0; i < px; i++)
+        put_f32(p + 4 * i, depth[i]);
+    b->len += 4 * px;
+    return 0;
+}
+
+int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, uint32_t generation,
+                 const bt_wire_stats *st, char err[BT_ERR_LEN])
+{
+    size_t len0 = b->len, px = (size_t)f->width * f->height;
+    if (bt_enc_frame_head(b, rid, f, planes, generation, st, err) != 0 ||
+        bt_buf_append(b, f->rgb, 3 * px, err) != 0 ||
+        ((planes & BT_PLANE_DEPTH) && bt_enc_depth_plane(b, f->depth, px, err) != 0)) {
+        b->len = len0; /* nothing half-encoded stays */
+        return -1;
+    }
     return 0;
 }
 

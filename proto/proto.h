@@ -285,6 +285,15 @@ int bt_enc_scene_reply(bt_buf *b, uint32_t rid, uint32_t generation, const bt_sc
  * set when BT_PLANE_DEPTH is asked. */
 int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, uint32_t generation,
                  const bt_wire_stats *st, char err[BT_ERR_LEN]);
+/* The same FRAME in parts, for a sender that writes the RGB plane from where
+ * it lies (server/conn.c): bt_enc_frame_head appends the header (announcing
+ * the whole payload), the fixed fields and the statistics, everything before
+ * the RGB plane, after the same checks; the 3 * width * height bytes of
+ * f->rgb must follow on the wire, then, with BT_PLANE_DEPTH, the depth
+ * plane that bt_enc_depth_plane appends.  bt_enc_frame is these three. */
+int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes,
+                      uint32_t generation, const bt_wire_stats *st, char err[BT_ERR_LEN]);
+int bt_enc_depth_plane(bt_buf *b, const float *depth, size_t px, char err[BT_ERR_LEN]);
 int bt_enc_stats_reply(bt_buf *b, uint32_t rid, const bt_stat_kv *kv, uint32_t n,
                        char err[BT_ERR_LEN]);
 /* ERROR: msg is truncated to BT_MAX_ERROR_MSG bytes (at a UTF-8 boundary);

@@ -19,11 +19,50 @@
 #include <stdlib.h>
 #include <string.h>
 #include <sys/socket.h>
+#include <sys/uio.h>
 #include <unistd.h>
 
 #include "proto/token.h"
 
-size_t bt_client_pending(const bt_client *c) { return c->out.len - c->out_off; }
+size_t bt_client_pending(const bt_client *c)
+{
+    return c->out.len - c->out_off + (c->ext ? c->ext_len - c->ext_off : 0);
+}
+
+/* c's external plane is done with (sent, copied or dropped). */
+static void ext_done(bt_server *s, bt_client *c)
+{
+    if (c->ext) {
+        c->ext = NULL;
+        s->n_ext--;
+    }
+}
+
+int bt_client_detach(bt_server *s, bt_client *c)
+{
+    if (!c->ext)
+        return 0;
+    size_t left = c->ext_len - c->ext_off, tail = c->out.len - c->ext_at;
+    char err[BT_ERR_LEN];
+    if (bt_buf_reserve(&c->out, left, err) != 0) {
+        bt_warn("client %llu: cannot keep its frame: %s", (unsigned long long)c->id, err);
+        ext_done(s, c);
+        c->state = BT_CS_DEAD;
+        return -1;
+    }
+    uint8_t *at = c->out.data + c->ext_at;
+    memmove(at + left, at, tail);
+    memcpy(at, c->ext + c->ext_off, left);
+    c->out.len += left;
+    ext_done(s, c);
+    return 0;
+}
+
+void bt_server_detach_frames(bt_server *s)
+{
+    for (bt_client *c = s->clients; c && s->n_ext > 0; c = c->next)
+        bt_client_detach(s, c);
+}
 
 bt_client *bt_client_new(bt_server *s, int fd, const char *peer)
 {
@@ -66,6 +105,7 @@ void bt_client_free(bt_server *s, bt_client *c)
         s->nrefused--;
     close(c->fd);
     c->out.len = c->out_off = 0;
+    ext_done(s, c);
     bt_client_shed(s, c);
     bt_buf_free(&c->out);
     bt_debug("client %llu (%s) closed", (unsigned long long)c->id, c->peer);
@@ -117,10 +157,10 @@ void bt_client_adopt(bt_server *s, bt_client *c, size_t need)
     s->spare[best].cap = 0;
 }
 
-/* After appending to out. */
+/* After appending to out (it was before bytes long). */
 static void out_appended(bt_client *c, size_t before)
 {
-    if (before == c->out_off) /* was empty: the stall clock starts now */
+    if (bt_client_pending(c) == c->out.len - before) /* was empty: the stall clock starts now */
         c->last_progress = bt_now_ms();
 }
 
@@ -201,15 +241,30 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
     ws.workers = st->last_workers;
     uint32_t planes = want & (BT_PLANE_DEPTH | BT_PLANE_STATS);
     size_t px = (size_t)st->last.width * st->last.height;
-    bt_client_adopt(s, c, BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE + 3 * px +
+    /* one external plane per client at a time: an earlier one is copied */
+    if (c->ext && bt_client_detach(s, c) != 0)
+        return -1;
+    bt_client_adopt(s, c, BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE +
                               ((planes & BT_PLANE_DEPTH) ? 4 * px : 0));
-    size_t before = c->out.len;
-    if (bt_enc_frame(&c->out, rid, &st->last, planes, st->last_generation,
-                     (planes & BT_PLANE_STATS) ? &ws : NULL, err) != 0) {
+    size_t before = c->out.len, pending = bt_client_pending(c);
+    if (bt_enc_frame_head(&c->out, rid, &st->last, planes, st->last_generation,
+                          (planes & BT_PLANE_STATS) ? &ws : NULL, err) != 0) {
         enc_failed(s, c, "FRAME", err);
         return -1;
     }
-    out_appended(c, before);
+    size_t at = c->out.len;
+    if ((planes & BT_PLANE_DEPTH) && bt_enc_depth_plane(&c->out, st->last.depth, px, err) != 0) {
+        c->out.len = before;
+        enc_failed(s, c, "FRAME", err);
+        return -1;
+    }
+    c->ext = st->last.rgb;
+    s->n_ext++;
+    c->ext_len = 3 * px;
+    c->ext_off = 0;
+    c->ext_at = at;
+    if (pending == 0) /* was empty: the stall clock starts now */
+        c->last_progress = bt_now_ms();
     c->send_t0 = bt_now_ms();
     return 0;
 }
@@ -480,12 +535,35 @@ void bt_client_on_read(bt_server *s, bt_client *c)
 void bt_client_on_write(bt_server *s, bt_client *c)
 {
     while (bt_client_pending(c) > 0) {
-        ssize_t n = send(c->fd, c->out.data + c->out_off, bt_client_pending(c),
-                         MSG_NOSIGNAL | MSG_DONTWAIT);
+        /* the stream in order: out up to the external plane, the plane, the rest */
+        struct iovec iov[3];
+        int k = 0;
+        size_t cut = c->ext ? c->ext_at : c->out.len;
+        if (c->out_off < cut)
+            iov[k++] = (struct iovec){c->out.data + c->out_off, cut - c->out_off};
+        if (c->ext) {
+            iov[k++] = (struct iovec){(void *)(c->ext + c->ext_off), c->ext_len - c->ext_off};
+            if (c->out.len > cut)
+                iov[k++] = (struct iovec){c->out.data + cut, c->out.len - cut};
+        }
+        struct msghdr mh = {.msg_iov = iov, .msg_iovlen = (size_t)k};
+        ssize_t n = sendmsg(c->fd, &mh, MSG_NOSIGNAL | MSG_DONTWAIT);
         if (n > 0) {
-            c->out_off += (size_t)n;
             s->c.bytes_out += (uint64_t)n;
             c->last_progress = bt_now_ms();
+            size_t m = (size_t)n, a = c->out_off < cut ? cut - c->out_off : 0;
+            size_t t = a < m ? a : m;
+            c->out_off += t;
+            m -= t;
+            if (c->ext && m > 0) {
+                size_t e = c->ext_len - c->ext_off;
+                t = e < m ? e : m;
+                c->ext_off += t;
+                m -= t;
+            }
+            if (c->ext && c->ext_off == c->ext_len)
+                ext_done(s, c); /* the rest of out follows on from cut */
+            c->out_off += m;
             continue;
         }
         if (n < 0 && errno == EINTR)

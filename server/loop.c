@@ -309,6 +309,8 @@ static void finish_frame(bt_server *s)
     int ok = !f->failed;
     s->fr_t_done = bt_now_ms();
 
+    if (ok) /* the last frame is about to be overwritten: who still sends it keeps a copy */
+        bt_server_detach_frames(s);
     if (ok && bt_state_last_reserve(&s->state, v->width, v->height, err) != 0) {
         ok = 0;
         snprintf(f->err, sizeof f->err, "%s", err);

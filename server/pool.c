@@ -235,14 +235,6 @@ static void worker_main(bt_pool *p, int slot, int chan)
     sigemptyset(&none);
     sigprocmask(SIG_SETMASK, &none, NULL);
 
-    if (p->cpu[slot] >= 0) {
-        cpu_set_t set;
-        CPU_ZERO(&set);
-        CPU_SET(p->cpu[slot], &set);
-        if (sched_setaffinity(0, sizeof set, &set) != 0)
-            bt_warn("pinning to CPU %d: %s (running unpinned)", p->cpu[slot], strerror(errno));
-    }
-
     if (chan != CHILD_FD) {
         if (dup2(chan, CHILD_FD) < 0)
             _exit(BT_WORKER_EXIT_FATAL);
@@ -366,10 +358,19 @@ static int spawn(bt_pool *p, int i, char err[BT_ERR_LEN])
     w->started_ms = bt_now_ms();
     w->respawn_at = 0;
     p->spawned++;
-    if (p->cpu[i] >= 0)
-        bt_debug("worker %d started, pid %d, on CPU %d", i, (int)pid, p->cpu[i]);
-    else
+    /* pinned by the parent, so it holds before the port file says "ready" */
+    if (p->cpu[i] >= 0) {
+        cpu_set_t set;
+        CPU_ZERO(&set);
+        CPU_SET(p->cpu[i], &set);
+        if (sched_setaffinity(pid, sizeof set, &set) != 0)
+            bt_warn("pinning worker %d to CPU %d: %s (it runs unpinned)", i, p->cpu[i],
+                    strerror(errno));
+        else
+            bt_debug("worker %d started, pid %d, on CPU %d", i, (int)pid, p->cpu[i]);
+    } else {
         bt_debug("worker %d started, pid %d", i, (int)pid);
+    }
     return 0;
 }
 

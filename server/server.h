@@ -91,6 +91,12 @@ typedef struct bt_client {
     size_t in_len;
     bt_buf out;                      /* max: one max frame + BT_SRV_OUT_LOW + slack */
     size_t out_off;                  /* bytes of out already written */
+    /* A FRAME's RGB plane sent from where it lies (the state's last frame)
+     * instead of copied into out: the stream is out[0, ext_at), then
+     * ext[0, ext_len), then out[ext_at, out.len).  Copied into out
+     * (bt_server_detach_frames) before that frame is overwritten. */
+    const uint8_t *ext;              /* NULL: none */
+    size_t ext_len, ext_off, ext_at;
     double last_progress;            /* last time a write took bytes, or out became non-empty */
     double deadline;                 /* WAIT: reply time; LINGER: close time */
     double send_t0;                  /* > 0: a FRAME is in out, appended at this time */
@@ -122,6 +128,7 @@ typedef struct bt_server {
 
     bt_client *clients;
     int nclients;                    /* in the list, the refused ones included */
+    int n_ext;                       /* clients with an external plane (bt_client.ext) */
     int nrefused;                    /* of them, refused (over --max-clients), flushing */
     uint64_t next_id;
     bt_client *qhead, *qtail;        /* frame queue, round-robin over connections */
@@ -185,8 +192,11 @@ void bt_client_shed(bt_server *s, bt_client *c);
 /* Gives c a spare buffer of at least need bytes if its output is empty and
  * smaller than that. */
 void bt_client_adopt(bt_server *s, bt_client *c, size_t need);
-/* Unsent output bytes. */
+/* Unsent output bytes (the external plane's included). */
 size_t bt_client_pending(const bt_client *c);
+/* Copies c's external plane (if any) into its output buffer, in place in the
+ * stream.  0, or -1 (no memory: c is marked dead). */
+int bt_client_detach(bt_server *s, bt_client *c);
 /* Poll events wanted for c (0: none). */
 short bt_client_events(const bt_server *s, const bt_client *c);
 
@@ -198,7 +208,11 @@ void bt_server_enqueue(bt_server *s, bt_client *c);
 void bt_server_dequeue(bt_server *s, bt_client *c);
 /* Text of STATS into kv (cap entries); returns the count. */
 uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap);
-/* Encodes FRAME of the state's last frame for c's request. */
+/* Encodes FRAME of the state's last frame for c's request.  The RGB plane
+ * is not copied: c sends it from the state's last frame (bt_client.ext). */
 int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t want);
+/* Every client's external plane copied into its own buffer: call before the
+ * state's last frame is written or freed. */
+void bt_server_detach_frames(bt_server *s);
 
 #endif

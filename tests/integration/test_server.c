@@ -14,6 +14,9 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/ioctl.h>
 #include <sys/socket.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -260,8 +263,10 @@ Test(clients, fair_round_robin, .fini = stop, .timeout = 300)
     start(args);
     bt_scene s;
     scene(0, BT_METHOD_ANALYTIC, BT_POLICY_DEPTH, &s);
-    s.cam.width = 480;
-    s.cam.height = 360;
+    /* frames long enough (tens of ms) that B, woken on a loaded machine, has
+     * sent its request before A's second frame is done */
+    s.cam.width = 960;
+    s.cam.height = 720;
     enum { N = 8 };
     int ready[2], go[2], tp[2];
     cr_assert_eq(pipe(ready), 0);
@@ -494,6 +499,76 @@ Test(slow, reader_does_not_stall_others, .fini = stop, .timeout = 300)
     }
     bt_frame_free(&ref);
     bt_frame_free(&rbig);
+    close(fd);
+    close(lazy);
+}
+
+/* The server sends a FRAME's RGB plane from its last frame, not from a copy
+ * (server/conn.c).  A client that has not taken its frame when the next
+ * frame overwrites that one must still get its own, whole: the server copies
+ * it first.  The reader's small receive buffer keeps most of the 6 MB plane
+ * in the server, which the FIONREAD check confirms. */
+Test(slow, unread_frame_survives_the_next_frames, .fini = stop, .timeout = 300)
+{
+    const char *args[] = {"--workers", "2", NULL};
+    start(args);
+    bt_scene x, y;
+    scene(0, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &x);
+    scene(3, BT_METHOD_ANALYTIC, BT_POLICY_DEPTH, &y);
+    x.cam.width = y.cam.width = 1920; /* one size: the overwrite is in place */
+    x.cam.height = y.cam.height = 1080;
+    bt_frame rx, ry;
+    reference(&x, &rx);
+    reference(&y, &ry);
+    cr_assert(memcmp(rx.rgb, ry.rgb, 3 * (size_t)1920 * 1080) != 0, "the two scenes look alike");
+
+    int lazy = socket(AF_INET, SOCK_STREAM, 0);
+    int small = 65536;
+    cr_assert_eq(setsockopt(lazy, SOL_SOCKET, SO_RCVBUF, &small, sizeof small), 0);
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)srv.port)};
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    cr_assert_eq(connect(lazy, (struct sockaddr *)&a, sizeof a), 0, "connect: %s", strerror(errno));
+    bt_buf b;
+    w_buf(&b);
+    cr_assert_eq(bt_enc_render(&b, 1, 0, &x, NULL), 0);
+    cr_assert_eq(bt_enc_render(&b, 2, BT_OUT_DEPTH, &x, NULL), 0);
+    cr_assert_eq(bt_enc_empty(&b, BT_MSG_PING, 3, NULL), 0);
+    cr_assert_eq(w_flush(lazy, &b), 0);
+    bt_buf_free(&b);
+
+    int fd = conn();
+    double end = bt_ms() + IO_MS;
+    while (w_stat(fd, "frames", IO_MS) < 1 && bt_ms() < end)
+        usleep(10000);
+    usleep(100000);
+    int queued = 0;
+    cr_assert_eq(ioctl(lazy, FIONREAD, &queued), 0);
+    cr_expect_lt(queued, 3 * 1920 * 1080, "%d bytes already with the reader", queued);
+    for (int i = 0; i < 2; i++) /* overwrite the last frame, twice */
+        expect_frame(fd, (uint32_t)i + 10, &y, &ry, "the other client's frame");
+
+    for (uint32_t rid = 1; rid <= 2; rid++) {
+        wmsg m;
+        cr_assert_eq(w_read(lazy, &m, IO_MS), 0);
+        cr_assert_eq(m.h.type, BT_MSG_FRAME, "reply %u: %s", rid, bt_msg_name(m.h.type));
+        cr_expect_eq(m.h.rid, rid);
+        bt_wire_frame f;
+        cr_assert_eq(bt_dec_frame(m.p, m.h.len, &f, NULL), 0);
+        cr_expect_eq(f.depth != NULL, rid == 2, "frame %u: depth plane %s", rid,
+                     f.depth ? "present" : "missing");
+        char why[256];
+        int same = w_frame_equal(&f, &rx, why, sizeof why);
+        bt_wire_frame_free(&f);
+        w_free(&m);
+        cr_expect(same, "the reader's frame %u: %s", rid, why);
+    }
+    wmsg m;
+    cr_assert_eq(w_read(lazy, &m, IO_MS), 0);
+    cr_expect_eq(m.h.type, BT_MSG_PONG, "then %s", bt_msg_name(m.h.type));
+    cr_expect_eq(m.h.rid, 3);
+    w_free(&m);
+    bt_frame_free(&rx);
+    bt_frame_free(&ry);
     close(fd);
     close(lazy);
 }
