@@ -28,6 +28,14 @@
  *
  * Cells the bounds cannot handle (crossing the eye plane, or needing more
  * than BT_MAX_RATE samples along a side) are split in four, recursively.
+ *
+ * Work is bounded: a tile may spend at most BT_BUDGET_PER_PX samples per
+ * pixel of the frame (plus BT_BUDGET_BASE; a cell visited counts as
+ * BT_CELL_COST samples).  A frame needs about 4 per covered pixel, so only a
+ * view that hugs the surface gets there: with the eye 1.5e-5 inside a tube of
+ * radius 3e-5 (found by fuzz_scene) the recursion asked for 3.6e9 samples,
+ * 9 s of one core whatever the frame size.  Such a tile stops and fails
+ * with a message naming the eye's distance to the surface.
  */
 #include "render.h"
 
@@ -48,6 +56,9 @@ static double extent_T = T_EXTENT;
 void bt_backtrace_set_extent(double T) { extent_T = T > 0.0 ? T : T_EXTENT; }
 #define BT_MAX_RATE 256    /* sub-cells along one side of a diced cell */
 #define BT_MAX_LEVEL 12    /* recursive splits of one base cell */
+#define BT_BUDGET_PER_PX 16 /* samples a tile may spend per pixel of the frame ... */
+#define BT_BUDGET_BASE (1u << 22) /* ... plus this many */
+#define BT_CELL_COST 8     /* what visiting one cell counts for, in samples */
 #define CELL_PX 16.0       /* target base-cell size on screen, pixels */
 #define BT_MAX_BASE_T 128
 #define BT_MAX_BASE_P 64
@@ -69,6 +80,9 @@ typedef struct bt_ctx {
     double sense;       /* +1: visible where f < 0; -1 when the eye is inside */
     double planes[4][3];/* inward normals of the frustum sides, camera coords */
     double rho_theta;   /* sup |dx/dtheta| = R + r */
+    uint64_t budget;    /* samples (and cells, at BT_CELL_COST) this tile may spend */
+    uint64_t spent;
+    int over;           /* spent passed budget: every further cell returns at once */
     /* Level-0 cells all have the same size, so the cos/sin they need come
      * from tables: offsets inside a cell, and the dicing steps dT/m, dP/m
      * (filled on first use). */
@@ -408,6 +422,9 @@ static inline cs step_cs(double (*tab)[2], unsigned char *have, int level, doubl
 static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, cs PA, int level)
 {
     const bt_view *v = k->v;
+    if (k->over)
+        return;
+    k->spent += BT_CELL_COST;
     /* cos, sin of the offsets j ht / SPLIT_T, j = 0 .. 2 SPLIT_T (and in phi) */
     double lt[2 * SPLIT_T + 1][2], lp[2 * SPLIT_P + 1][2];
     const double (*ot)[2] = k->offT, (*op)[2] = k->offP;
@@ -486,6 +503,12 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
     double tau = 0.5 * (k->L_theta * dt + k->L_phi * dp);
     if (f - fvar >= tau)
         return;
+    uint64_t n = (uint64_t)(mt + 1) * (uint64_t)(mp + 1);
+    if (k->spent + n > k->budget) {
+        k->over = 1;
+        return;
+    }
+    k->spent += n;
     cs DT = step_cs(k->stepT, k->haveT, level, 2.0 * ht, mt);
     cs DP = step_cs(k->stepP, k->haveP, level, 2.0 * hp, mp);
     dice(k, ta, TA, dt, DT, mt, pa, PA, dp, DP, mp, tau);
@@ -493,7 +516,6 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
 
 int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
 {
-    (void)err;
     bt_ctx k;
     memset(&k, 0, sizeof k);
     k.v = v;
@@ -512,6 +534,7 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
     k.L_phi = sqrt((qperp + v->R) * (qperp + v->R) + k.qb3 * k.qb3);
     k.sense = v->inside ? -1.0 : 1.0;
     k.rho_theta = v->R + v->r;
+    k.budget = (uint64_t)BT_BUDGET_PER_PX * v->width * v->height + BT_BUDGET_BASE;
     /* Side planes through the eye with inward normals: x >= 0 is
      * a * F + (cx) z >= 0 ... written as n . (a, b, z) >= 0. */
     double F = v->focal;
@@ -555,5 +578,16 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
             cs PA = {pb[jv - t->v0][0], pb[jv - t->v0][1]};
             cell(&k, iu * dT, 0.5 * dT, TA, jv * dP, 0.5 * dP, PA, 0);
         }
+    if (k.over) {
+        /* the eye's distance to the surface: to the tube's centre circle, less r */
+        double dc = hypot(qperp - v->R, k.qb3);
+        if (err)
+            snprintf(err, BT_ERR_LEN,
+                     "backtrace: this view needs more than %llu samples in one tile (%u per "
+                     "pixel): the eye is %.3g from the surface of a tube of radius %.3g; render "
+                     "it with the analytic or march method",
+                     (unsigned long long)k.budget, BT_BUDGET_PER_PX, fabs(dc - v->r), v->r);
+        return -1;
+    }
     return 0;
 }

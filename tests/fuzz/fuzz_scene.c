@@ -20,7 +20,9 @@
  *      when the raw size already was that small, both verdicts agree;
  *   3. if accepted: for every method bt_view_init succeeds with a finite
  *      camera frame; a tile past the domain is refused and writes nothing;
- *      the tile renders, writing no pixel outside its reported bbox; cut in
+ *      the tile renders (or backtrace refuses it under its work bound, with
+ *      its message, and the method is done), writing no pixel outside its
+ *      reported bbox; cut in
  *      two halves rendered into separate buffers and merged it gives the
  *      same buffer (render.h's tiling rule); shading gives depths that are
  *      +inf or >= 0, never NaN, and the same image through bt_shade and
@@ -82,11 +84,20 @@ static uint32_t fs_fold(uint32_t d) { return d <= FS_DIM ? d : 1 + (d - 1) % FS_
 static int fs_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, uint64_t *drops)
 {
     char err[BT_ERR_LEN];
+    err[0] = '\0';
     bt_zbuf_clear(zb, bt_zbuf_full(zb));
     bt_stats_init(st);
     *drops = 0;
-    if (v->s.method != BT_METHOD_PAPER)
-        return bt_render_tile(v, t, zb, st, err);
+    if (v->s.method != BT_METHOD_PAPER) {
+        int rc = bt_render_tile(v, t, zb, st, err);
+        /* the one refusal a valid scene may get (backtrace.c's work bound):
+         * it says so, and the rest of the checks skip this method */
+        if (rc != 0) {
+            CHECK(strstr(err, "backtrace: this view needs more than") != NULL);
+            return 1;
+        }
+        return 0;
+    }
     static bt_paper_trace tr;
     bt_paper_opts o = {FS_PAPER_QUEUE, FS_PAPER_LEVEL};
     int rc = bt_paper_render_ex(v, t, zb, st, &o, &tr, err);
@@ -163,17 +174,27 @@ static void fs_render(const bt_scene *s, const bt_limits *lim, const uint8_t *ct
     static uint64_t halves[FS_PX];
     uint64_t hdrops = 0;
     if (cut) {
-        CHECK(fs_tile(&v, &h1, &zb, &st, &drops) == 0);
+        int r1 = fs_tile(&v, &h1, &zb, &st, &drops), r2;
+        CHECK(r1 == 0 || r1 == 1);
+        if (r1 == 1)
+            return;
         fs_check_bbox(&zb, &st);
-        CHECK(fs_tile(&v, &h2, &zb2, &st2, &drops2) == 0);
+        r2 = fs_tile(&v, &h2, &zb2, &st2, &drops2);
+        CHECK(r2 == 0 || r2 == 1);
+        if (r2 == 1)
+            return;
         fs_check_bbox(&zb2, &st2);
         bt_zbuf_merge(&zb2, &zb, bt_zbuf_full(&zb));
         memcpy(halves, px2, sizeof halves);
         hdrops = drops + drops2;
     }
 
-    /* the whole tile */
-    CHECK(fs_tile(&v, &t, &zb, &st, &drops) == 0);
+    /* the whole tile (a half under the work bound does not make the whole
+     * tile so: it has one budget for more work) */
+    int rw = fs_tile(&v, &t, &zb, &st, &drops);
+    CHECK(rw == 0 || rw == 1);
+    if (rw == 1)
+        return;
     fs_check_bbox(&zb, &st);
     size_t n = (size_t)v.width * v.height;
     /* however the domain is tiled, the merged buffer is the same (render.h),

@@ -601,6 +601,21 @@ Test(cli, orbit_through_a_server_and_method_errors)
     btclient(&r, "--host", host, "--method", "constgrid", "--target", "0,-3,0", "--size",
              "40x30", "-o", in_work("c.png"), NULL);
     cr_expect_eq(r.status, 0, "constgrid in its case: exit %d:\n%s", r.status, r.out);
+    /* a view backtrace refuses under its work bound (worker/backtrace.c): the
+     * eye inside a thin tube; here and in process alike */
+    const char *hug[] = {"--eye", "3.0000152,0,0", "--target", "0,0,0", "--fov", "2",
+                         "--torus", "3,3.0517585e-05", "--size", "320x180"};
+    for (int remote = 1; remote >= 0; remote--) {
+        if (remote)
+            btclient(&r, "--host", host, hug[0], hug[1], hug[2], hug[3], hug[4], hug[5], hug[6],
+                     hug[7], hug[8], hug[9], "-o", in_work("h.png"), NULL);
+        else
+            btclient(&r, hug[0], hug[1], hug[2], hug[3], hug[4], hug[5], hug[6], hug[7], hug[8],
+                     hug[9], "-o", in_work("h.png"), NULL);
+        cr_expect_eq(r.status, 1, "%s: exit %d:\n%s", remote ? "remote" : "local", r.status, r.out);
+        cr_expect_not_null(strstr(r.out, "needs more than"), "%s: %s", remote ? "remote" : "local",
+                           r.out);
+    }
     cr_expect_eq(bt_srv_stop(&srv, SIGTERM, 20000), 0, "btserver did not stop");
     bt_srv_cleanup(&srv);
 }

@@ -29,6 +29,12 @@
  *                           plane split to BT_MAX_LEVEL; a RENDER of it
  *                           stalled a worker and the server's one frame
  *                           slot.  Fixed by 69302ec (relative test).
+ *   scene_eye_inside_thin_tube  the eye 1.5e-5 inside a tube of radius 3e-5,
+ *                           fov 2: backtrace's recursion asked for 3.6e9
+ *                           samples, 9 s a frame at any size (10 s an exec
+ *                           under the fuzzer, reported as slow units).
+ *                           Fixed by the work bound in backtrace.c: the tile
+ *                           fails at once, naming the eye's distance.
  *   modbus_fc_over_0x80     a request with function code >= 0x80 got
  *                           libmodbus's exception with fc + 0x80 cut to 8
  *                           bits: 0x83 was answered 03 01, a normal FC03
@@ -295,6 +301,58 @@ Test(fuzz_regress, scene_tiny_scale, .timeout = 10)
 {
     uint8_t ctl[4] = {0xC0, 3, 0x00, 3};
     scene_run(tiny_scale, ctl, sizeof ctl);
+}
+
+/* Found by fuzz_scene (slow-unit-9d69a53d..., 10 s an exec), reduced to its
+ * camera and torus: the eye 1.53e-5 from the tube's centre circle, inside a
+ * tube of radius 3.05e-5.  Every method must settle it quickly; backtrace
+ * does by refusing (its message is the harness's business). */
+static void eye_inside_thin_tube(bt_scene *s)
+{
+    s->cam.eye = v3(3.0000152589927893, 0, 0);
+    s->cam.target = v3(0, 0, 0);
+    s->cam.up = v3(0, 0, 1);
+    s->cam.fov_deg = 2.000000000028876;
+    s->torus.R = 3.0000000000071623;
+    s->torus.r = 3.0517585287270776e-05;
+    s->cam.width = s->cam.height = 16;
+}
+
+Test(fuzz_regress, scene_eye_inside_thin_tube, .timeout = 30)
+{
+    /* the input as found (204 bytes: the scene, a tile, an object list) */
+    static uint8_t found[256];
+    size_t n = unhex(
+                     "4008000000070000000000000000000000000000000000b80000000000000000"
+                     "0000ff0b00000000000000000000000000000000000000000000000000000000"
+                     "3ff0000000000049400000000000fdff00000501000002d00000000000ee0000"
+                     "0000000000000000000000000000000000000000000000000000000000000000"
+                     "3ff00000000000004008000000023f003f0000003f0000000000e00000000000"
+                     "00000000ff030000a400000000000000bebebe0000be0006000080ff00000000"
+                     "000000402400000000000000",
+                     found, sizeof found);
+    cr_assert_eq(n, 204);
+    bt_fuzz_scene_one(found, n);
+    uint8_t ctl[4] = {0x00, 0xff, 0x00, 0xff};
+    scene_run(eye_inside_thin_tube, ctl, sizeof ctl);
+    /* and the refusal itself, on the whole domain */
+    bt_scene s;
+    bt_scene_default(&s);
+    eye_inside_thin_tube(&s);
+    bt_view v;
+    char err[BT_ERR_LEN];
+    cr_assert_eq(bt_view_init(&v, &s, NULL, err), 0, "%s", err);
+    static uint64_t px[16 * 16];
+    bt_zbuf zb = {px, 16, 16};
+    bt_zbuf_clear(&zb, bt_zbuf_full(&zb));
+    bt_tile t = {0, 0, 0, 0};
+    bt_domain(&v, &t.u1, &t.v1);
+    bt_stats st;
+    bt_stats_init(&st);
+    cr_expect_eq(bt_render_tile(&v, &t, &zb, &st, err), -1, "the view was rendered");
+    cr_expect(strstr(err, "needs more than") && strstr(err, "from the surface"), "message: %s", err);
+    cr_expect_leq(st.samples, 16u * 16 * 16 + (1u << 22), "%llu samples spent",
+                  (unsigned long long)st.samples);
 }
 
 /* Found by fuzz_scene (timeout-dab16aa1..., radii 5e-315 next to the eye)
