@@ -247,8 +247,7 @@ static int recv_payload(bt_conn *c, uint32_t len, double deadline, char *err)
 static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *wf, char *err)
 {
     char derr[BT_ERR_LEN];
-    size_t pre = len < BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE ? len
-                                                                : BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE;
+    size_t pre = len < BT_FRAME_HEAD_MAX ? len : BT_FRAME_HEAD_MAX;
     size_t head;
     c->in.len = 0;
     c->in.max = pre;
@@ -259,14 +258,19 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
     if (bt_dec_frame_head(c->in.data, pre, len, wf, &head, derr) < 0)
         return fail(err, "bad FRAME reply from server: %s", derr);
     size_t px = (size_t)wf->width * wf->height;
+    int runs = (wf->planes & BT_PLANE_RUNS) != 0;
     wf->rgb = malloc(3 * px);
     wf->depth = (wf->planes & BT_PLANE_DEPTH) ? malloc(4 * px) : NULL;
-    if (!wf->rgb || ((wf->planes & BT_PLANE_DEPTH) && !wf->depth)) {
+    /* runs arrive into a buffer of their own (smaller than the plane, by
+       the head's check), then expand into rgb */
+    uint8_t *coded = runs ? malloc(wf->runs_len) : NULL;
+    if (!wf->rgb || ((wf->planes & BT_PLANE_DEPTH) && !wf->depth) || (runs && !coded)) {
         bt_wire_frame_free(wf);
+        free(coded);
         return fail(err, "malloc for a %ux%u frame: %s", wf->width, wf->height, strerror(errno));
     }
-    uint8_t *dst[2] = {wf->rgb, (uint8_t *)wf->depth};
-    size_t dn[2] = {3 * px, wf->depth ? 4 * px : 0}, have = pre - head;
+    uint8_t *dst[2] = {runs ? coded : wf->rgb, (uint8_t *)wf->depth};
+    size_t dn[2] = {runs ? wf->runs_len : 3 * px, wf->depth ? 4 * px : 0}, have = pre - head;
     const uint8_t *src = c->in.data + head;
     for (int k = 0; k < 2 && dn[k] > 0; k++) {
         size_t take = have < dn[k] ? have : dn[k];
@@ -275,7 +279,16 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
         have -= take;
         if (recv_exact(c, dst[k] + take, dn[k] - take, deadline, "reading a frame", err) < 0) {
             bt_wire_frame_free(wf);
+            free(coded);
             return -1;
+        }
+    }
+    if (runs) {
+        int rc = bt_runs_decode(coded, wf->runs_len, wf->width, wf->height, wf->rgb, derr);
+        free(coded);
+        if (rc < 0) {
+            bt_wire_frame_free(wf);
+            return fail(err, "bad FRAME reply from server: %s", derr);
         }
     }
     if (wf->depth)
@@ -520,7 +533,8 @@ static int take_frame(bt_conn *c, unsigned want, const bt_scene *s, bt_frame *ou
 
 static unsigned want_bits(unsigned want)
 {
-    return ((want & BT_WANT_DEPTH) ? BT_OUT_DEPTH : 0) | ((want & BT_WANT_STATS) ? BT_OUT_STATS : 0);
+    return ((want & BT_WANT_DEPTH) ? BT_OUT_DEPTH : 0) | ((want & BT_WANT_STATS) ? BT_OUT_STATS : 0) |
+           ((want & BT_WANT_RAW) ? 0 : BT_OUT_RUNS);
 }
 
 int bt_conn_render(bt_conn *c, const bt_scene *s, unsigned want, bt_frame *out,

@@ -16,9 +16,12 @@
 
 typedef struct bt_conn bt_conn;
 
-/* What a RENDER asks the server for, beyond the RGB8 plane. */
+/* What a RENDER asks the server for, beyond the RGB8 plane.  The plane
+ * travels run-coded (a tenth of the bytes for a torus on black) unless
+ * BT_WANT_RAW; either way the caller gets the same pixels. */
 #define BT_WANT_DEPTH 0x1u /* the float32 depth plane */
 #define BT_WANT_STATS 0x2u /* per-frame statistics */
+#define BT_WANT_RAW 0x4u   /* the RGB plane as raw bytes on the wire (for measuring) */
 
 /* The server's per-frame statistics (FRAME message). */
 typedef struct bt_remote_stats {

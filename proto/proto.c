@@ -679,8 +679,9 @@ int bt_dec_scene_reply(const uint8_t *p, size_t len, uint32_t *generation, bt_sc
 /* ---- FRAME ------------------------------------------------------------ */
 
 /* The payload size a frame of this shape must have, or 0 if the shape is
- * impossible.  Both sides go through here, so they agree by construction. */
-static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, char *err)
+ * impossible.  runs_len counts only with BT_PLANE_RUNS.  Both sides go
+ * through here, so they agree by construction. */
+static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, size_t runs_len, char *err)
 {
     if (planes & ~BT_PLANE_KNOWN) {
         fail(err, "FRAME has undefined plane bits 0x%x", planes & ~BT_PLANE_KNOWN);
@@ -696,7 +697,18 @@ static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, char *err)
              BT_WIRE_MAX_PIXELS);
         return 0;
     }
-    size_t n = BT_FRAME_FIXED_SIZE + 3 * (size_t)px;
+    size_t n = BT_FRAME_FIXED_SIZE;
+    if (planes & BT_PLANE_RUNS) {
+        /* never larger than the raw plane, so the raw caps bound it */
+        if (runs_len < 8 || runs_len >= 3 * (size_t)px) {
+            fail(err, "FRAME run-coded plane of %zu bytes is outside 8..%zu", runs_len,
+                 3 * (size_t)px - 1);
+            return 0;
+        }
+        n += BT_RUNS_LEN_SIZE + runs_len;
+    } else {
+        n += 3 * (size_t)px;
+    }
     if (planes & BT_PLANE_STATS)
         n += BT_STATS_WIRE_SIZE;
     if (planes & BT_PLANE_DEPTH)
@@ -705,9 +717,10 @@ static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, char *err)
 }
 
 int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes,
-                      uint32_t generation, const bt_wire_stats *st, char err[BT_ERR_LEN])
+                      uint32_t generation, const bt_wire_stats *st, size_t runs_len,
+                      char err[BT_ERR_LEN])
 {
-    size_t n = frame_size(f->width, f->height, planes, err);
+    size_t n = frame_size(f->width, f->height, planes, runs_len, err);
     if (!n)
         return -1;
     if ((planes & BT_PLANE_STATS) && !st)
@@ -718,7 +731,8 @@ int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t plane
         return fail(err, "FRAME needs an RGB plane");
     if (n > bt_msg_max_payload(BT_MSG_FRAME))
         return fail(err, "FRAME payload of %zu bytes is over its cap", n);
-    size_t head = BT_FRAME_FIXED_SIZE + ((planes & BT_PLANE_STATS) ? BT_STATS_WIRE_SIZE : 0);
+    size_t head = BT_FRAME_FIXED_SIZE + ((planes & BT_PLANE_STATS) ? BT_STATS_WIRE_SIZE : 0) +
+                  ((planes & BT_PLANE_RUNS) ? BT_RUNS_LEN_SIZE : 0);
     if (bt_buf_reserve(b, BT_HDR_SIZE + head, err) < 0)
         return -1;
     /* the header announces the whole payload; only the head is appended */
@@ -742,7 +756,10 @@ int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t plane
         put_u64(p + 48, st->covered);
         put_u32(p + 56, st->tiles);
         put_u32(p + 60, st->workers);
+        p += BT_STATS_WIRE_SIZE;
     }
+    if (planes & BT_PLANE_RUNS)
+        put_u32(p, (uint32_t)runs_len);
     return 0;
 }
 
@@ -757,17 +774,165 @@ int bt_enc_depth_plane(bt_buf *b, const float *depth, size_t px, char err[BT_ERR
     return 0;
 }
 
+/* ---- run coding of the RGB plane ---------------------------------------- */
+
+static inline int black(const uint8_t *px) { return (px[0] | px[1] | px[2]) == 0; }
+
+static inline uint64_t ld64(const uint8_t *p)
+{
+    uint64_t v;
+    memcpy(&v, p, 8);
+    return v;
+}
+
+/* Eight pixels (24 bytes) at once: all black, or none with a zero byte
+ * (so none black).  Most of a frame is one or the other. */
+static inline int black8(const uint8_t *p) { return (ld64(p) | ld64(p + 8) | ld64(p + 16)) == 0; }
+
+static inline int no_zero_byte(uint64_t w)
+{
+    const uint64_t lo = 0x7f7f7f7f7f7f7f7full;
+    return (~(((w & lo) + lo) | w | lo)) == 0;
+}
+
+static inline int colour8(const uint8_t *p)
+{
+    return no_zero_byte(ld64(p)) && no_zero_byte(ld64(p + 8)) && no_zero_byte(ld64(p + 16));
+}
+
+/* A pair costs 8 bytes, 2.7 pixels' worth: a literal run swallows black
+ * gaps shorter than this rather than splitting around them. */
+#define RUNS_MIN_GAP 3
+
+size_t bt_runs_encode(const uint8_t *rgb, uint32_t w, uint32_t h, const uint32_t *box,
+                      uint8_t *out, size_t cap)
+{
+    uint32_t x0 = 0, y0 = 0, x1 = w, y1 = h;
+    if (box) {
+        x0 = box[0] < w ? box[0] : w;
+        y0 = box[1] < h ? box[1] : h;
+        x1 = box[2] < w ? box[2] : w;
+        y1 = box[3] < h ? box[3] : h;
+        if (x0 >= x1 || y0 >= y1)
+            x0 = x1 = y0 = y1 = 0; /* all background */
+    }
+    size_t o = 0;
+    uint64_t skip = 0; /* background pixels not yet written out */
+    for (uint32_t y = 0; y < h; y++) {
+        if (y < y0 || y >= y1) {
+            skip += w;
+            continue;
+        }
+        const uint8_t *row = rgb + (size_t)y * w * 3;
+        skip += x0;
+        uint32_t x = x0;
+        while (x < x1) {
+            while (x + 8 <= x1 && black8(row + 3 * x)) {
+                skip += 8;
+                x += 8;
+            }
+            while (x < x1 && black(row + 3 * x)) {
+                skip++;
+                x++;
+            }
+            if (x == x1)
+                break;
+            uint32_t e = x + 1;
+            while (e < x1) {
+                if (e + 8 <= x1 && colour8(row + 3 * e)) {
+                    e += 8;
+                    continue;
+                }
+                if (!black(row + 3 * e)) {
+                    e++;
+                    continue;
+                }
+                uint32_t g = e;
+                while (g < x1 && g - e < RUNS_MIN_GAP && black(row + 3 * g))
+                    g++;
+                if (g - e >= RUNS_MIN_GAP || g == x1)
+                    break;
+                e = g; /* a short gap, then colour again: keep going */
+            }
+            size_t lit = (size_t)(e - x) * 3;
+            if (skip > UINT32_MAX || o + 8 + lit >= cap)
+                return 0;
+            put_u32(out + o, (uint32_t)skip);
+            put_u32(out + o + 4, e - x);
+            memcpy(out + o + 8, row + 3 * x, lit);
+            o += 8 + lit;
+            skip = 0;
+            x = e;
+        }
+        skip += w - x1;
+    }
+    if (skip > 0 || o == 0) {
+        if (skip > UINT32_MAX || o + 8 >= cap)
+            return 0;
+        put_u32(out + o, (uint32_t)skip);
+        put_u32(out + o + 4, 0);
+        o += 8;
+    }
+    return o;
+}
+
+int bt_runs_decode(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t *rgb,
+                   char err[BT_ERR_LEN])
+{
+    uint64_t total = (uint64_t)w * h, px = 0;
+    size_t o = 0;
+    while (o < n) {
+        if (n - o < 8)
+            return fail(err, "RGB runs end inside a pair at byte %zu of %zu", o, n);
+        uint64_t skip = get_u32(in + o), cnt = get_u32(in + o + 4);
+        o += 8;
+        if (skip > total - px)
+            return fail(err, "RGB runs pass the frame's %llu pixels",
+                        (unsigned long long)total);
+        memset(rgb + 3 * px, 0, 3 * skip);
+        px += skip;
+        if (cnt > total - px)
+            return fail(err, "RGB runs pass the frame's %llu pixels",
+                        (unsigned long long)total);
+        if (3 * cnt > n - o)
+            return fail(err, "RGB run of %llu pixels runs past the plane's %zu bytes",
+                        (unsigned long long)cnt, n);
+        memcpy(rgb + 3 * px, in + o, 3 * cnt);
+        px += cnt;
+        o += 3 * cnt;
+    }
+    if (px != total)
+        return fail(err, "RGB runs cover %llu of the frame's %llu pixels", (unsigned long long)px,
+                    (unsigned long long)total);
+    return 0;
+}
+
 int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, uint32_t generation,
                  const bt_wire_stats *st, char err[BT_ERR_LEN])
 {
-    size_t len0 = b->len, px = (size_t)f->width * f->height;
-    if (bt_enc_frame_head(b, rid, f, planes, generation, st, err) != 0 ||
-        bt_buf_append(b, f->rgb, 3 * px, err) != 0 ||
-        ((planes & BT_PLANE_DEPTH) && bt_enc_depth_plane(b, f->depth, px, err) != 0)) {
-        b->len = len0; /* nothing half-encoded stays */
-        return -1;
+    size_t len0 = b->len, px = (size_t)f->width * f->height, runs = 0;
+    if ((planes & BT_PLANE_RUNS) && f->rgb && frame_size(f->width, f->height, 0, 0, NULL)) {
+        /* code the runs where they will lie, just past the head */
+        size_t head = BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_RUNS_LEN_SIZE +
+                      ((planes & BT_PLANE_STATS) ? BT_STATS_WIRE_SIZE : 0);
+        if (bt_buf_reserve(b, head + 3 * px, err) < 0)
+            return -1;
+        runs = bt_runs_encode(f->rgb, f->width, f->height, NULL, b->data + len0 + head, 3 * px);
+        if (runs == 0)
+            planes &= ~BT_PLANE_RUNS; /* no smaller than raw: send it raw */
     }
+    if (bt_enc_frame_head(b, rid, f, planes, generation, st, runs, err) != 0)
+        goto failed;
+    if (planes & BT_PLANE_RUNS)
+        b->len += runs; /* already in place */
+    else if (bt_buf_append(b, f->rgb, 3 * px, err) != 0)
+        goto failed;
+    if ((planes & BT_PLANE_DEPTH) && bt_enc_depth_plane(b, f->depth, px, err) != 0)
+        goto failed;
     return 0;
+failed:
+    b->len = len0; /* nothing half-encoded stays */
+    return -1;
 }
 
 void bt_wire_frame_free(bt_wire_frame *f)
@@ -785,33 +950,41 @@ int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame 
     if (len < BT_FRAME_FIXED_SIZE || avail < BT_FRAME_FIXED_SIZE)
         return fail(err, "FRAME payload is %zu bytes, under its fixed %u", len < avail ? len : avail,
                     BT_FRAME_FIXED_SIZE);
+    if (avail > len)
+        avail = len;
     f->width = get_u32(p);
     f->height = get_u32(p + 4);
     f->planes = get_u32(p + 8);
     f->generation = get_u32(p + 12);
-    size_t n = frame_size(f->width, f->height, f->planes, err);
+    size_t at = BT_FRAME_FIXED_SIZE + ((f->planes & BT_PLANE_STATS) ? BT_STATS_WIRE_SIZE : 0);
+    if (f->planes & BT_PLANE_RUNS) {
+        if (avail < at + BT_RUNS_LEN_SIZE)
+            return fail(err, "FRAME head is %zu bytes, its run count needs %zu", avail,
+                        at + BT_RUNS_LEN_SIZE);
+        f->runs_len = get_u32(p + at);
+    }
+    size_t n = frame_size(f->width, f->height, f->planes, f->runs_len, err);
     if (!n)
         return -1;
     if (n != len)
         return fail(err, "FRAME %ux%u planes 0x%x needs %zu payload bytes, got %zu", f->width,
                     f->height, f->planes, n, len);
-    *head = BT_FRAME_FIXED_SIZE;
     if (f->planes & BT_PLANE_STATS) {
         if (avail < BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE)
             return fail(err, "FRAME head is %zu bytes, its statistics need %u", avail,
                         BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE);
-        p += BT_FRAME_FIXED_SIZE;
-        f->stats.dispatch_ms = get_f64(p);
-        f->stats.render_ms = get_f64(p + 8);
-        f->stats.merge_ms = get_f64(p + 16);
-        f->stats.shade_ms = get_f64(p + 24);
-        f->stats.total_ms = get_f64(p + 32);
-        f->stats.samples = get_u64(p + 40);
-        f->stats.covered = get_u64(p + 48);
-        f->stats.tiles = get_u32(p + 56);
-        f->stats.workers = get_u32(p + 60);
-        *head += BT_STATS_WIRE_SIZE;
+        const uint8_t *q = p + BT_FRAME_FIXED_SIZE;
+        f->stats.dispatch_ms = get_f64(q);
+        f->stats.render_ms = get_f64(q + 8);
+        f->stats.merge_ms = get_f64(q + 16);
+        f->stats.shade_ms = get_f64(q + 24);
+        f->stats.total_ms = get_f64(q + 32);
+        f->stats.samples = get_u64(q + 40);
+        f->stats.covered = get_u64(q + 48);
+        f->stats.tiles = get_u32(q + 56);
+        f->stats.workers = get_u32(q + 60);
     }
+    *head = at + ((f->planes & BT_PLANE_RUNS) ? BT_RUNS_LEN_SIZE : 0);
     return 0;
 }
 
@@ -834,8 +1007,16 @@ int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR
     f->rgb = malloc(3 * px);
     if (!f->rgb)
         return fail(err, "malloc %zu bytes for RGB: %s", 3 * px, strerror(errno));
-    memcpy(f->rgb, p, 3 * px);
-    p += 3 * px;
+    if (f->planes & BT_PLANE_RUNS) {
+        if (bt_runs_decode(p, f->runs_len, f->width, f->height, f->rgb, err) < 0) {
+            bt_wire_frame_free(f);
+            return -1;
+        }
+        p += f->runs_len;
+    } else {
+        memcpy(f->rgb, p, 3 * px);
+        p += 3 * px;
+    }
     if (f->planes & BT_PLANE_DEPTH) {
         f->depth = malloc(4 * px);
         if (!f->depth) {

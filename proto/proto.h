@@ -66,6 +66,9 @@
      BT_MAX_PRIMS * BT_PLANE_WIRE_SIZE)
 #define BT_STATS_WIRE_SIZE 64u       /* the statistics block of a FRAME */
 #define BT_FRAME_FIXED_SIZE 16u      /* FRAME width, height, planes, generation */
+#define BT_RUNS_LEN_SIZE 4u          /* the byte count before a run-coded RGB plane */
+/* Everything of a FRAME before its RGB bytes, at most. */
+#define BT_FRAME_HEAD_MAX (BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE + BT_RUNS_LEN_SIZE)
 #define BT_HELLO_FIXED_SIZE 4u       /* HELLO version, token length */
 #define BT_HELLO_OK_SIZE 28u         /* HELLO_OK, all of it */
 #define BT_ERROR_FIXED_SIZE 4u       /* ERROR code, message length */
@@ -148,13 +151,15 @@ typedef enum bt_errcode {
 /* RENDER / RENDER_CURRENT / GET_LAST_FRAME "want" (same bits as client/net.h). */
 #define BT_OUT_DEPTH 0x1u /* send the float32 depth plane */
 #define BT_OUT_STATS 0x2u /* send the statistics block */
-#define BT_OUT_KNOWN 0x3u /* every defined bit; others are MALFORMED */
+#define BT_OUT_RUNS 0x4u  /* run-code the RGB plane, if that makes it smaller */
+#define BT_OUT_KNOWN 0x7u /* every defined bit; others are MALFORMED */
 
 /* FRAME "planes": what the payload carries after the fixed part.  RGB8 is
  * always present.  Same bit values as the want bits on purpose. */
 #define BT_PLANE_DEPTH 0x1u /* a float32 depth plane follows the RGB plane */
 #define BT_PLANE_STATS 0x2u /* a statistics block precedes the RGB plane */
-#define BT_PLANE_KNOWN 0x3u
+#define BT_PLANE_RUNS 0x4u  /* the RGB plane is run-coded (PROTOCOL.md 6.6) */
+#define BT_PLANE_KNOWN 0x7u
 
 /* HELLO_OK server flags. */
 #define BT_SRV_TOKEN_REQUIRED 0x1u /* RENDER, RENDER_CURRENT, SET_SCENE need a good token */
@@ -192,6 +197,7 @@ typedef struct bt_wire_frame {
     uint32_t width, height;
     uint32_t planes;     /* BT_PLANE_* */
     uint32_t generation; /* scene generation it was rendered from */
+    uint32_t runs_len;   /* bytes of the run-coded RGB plane (BT_PLANE_RUNS), else 0 */
     bt_wire_stats stats; /* zero unless planes has BT_PLANE_STATS */
     uint8_t *rgb;
     float *depth;
@@ -280,20 +286,34 @@ int bt_enc_wait_scene(bt_buf *b, uint32_t rid, uint32_t known, uint32_t timeout_
                       char err[BT_ERR_LEN]);
 int bt_enc_scene_reply(bt_buf *b, uint32_t rid, uint32_t generation, const bt_scene *s,
                        char err[BT_ERR_LEN]);
-/* FRAME from a rendered frame.  planes selects the depth plane and the
- * statistics block (st may be NULL without BT_PLANE_STATS); f->depth must be
- * set when BT_PLANE_DEPTH is asked. */
+/* FRAME from a rendered frame.  planes selects the depth plane, the
+ * statistics block (st may be NULL without BT_PLANE_STATS) and run coding of
+ * the RGB plane; f->depth must be set when BT_PLANE_DEPTH is asked.  With
+ * BT_PLANE_RUNS the plane is sent raw (the bit cleared) when its runs would
+ * not be smaller. */
 int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, uint32_t generation,
                  const bt_wire_stats *st, char err[BT_ERR_LEN]);
 /* The same FRAME in parts, for a sender that writes the RGB plane from where
  * it lies (server/conn.c): bt_enc_frame_head appends the header (announcing
- * the whole payload), the fixed fields and the statistics, everything before
- * the RGB plane, after the same checks; the 3 * width * height bytes of
- * f->rgb must follow on the wire, then, with BT_PLANE_DEPTH, the depth
- * plane that bt_enc_depth_plane appends.  bt_enc_frame is these three. */
+ * the whole payload), the fixed fields, the statistics and, with
+ * BT_PLANE_RUNS, the plane's byte count runs_len (from bt_runs_encode;
+ * ignored without the bit): everything before the RGB bytes, after the same
+ * checks.  The RGB bytes (3 * width * height of f->rgb, or the runs_len
+ * bytes of runs) must follow on the wire, then, with BT_PLANE_DEPTH, the
+ * depth plane that bt_enc_depth_plane appends.  bt_enc_frame is these
+ * three. */
 int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes,
-                      uint32_t generation, const bt_wire_stats *st, char err[BT_ERR_LEN]);
+                      uint32_t generation, const bt_wire_stats *st, size_t runs_len,
+                      char err[BT_ERR_LEN]);
 int bt_enc_depth_plane(bt_buf *b, const float *depth, size_t px, char err[BT_ERR_LEN]);
+/* Run-codes a w x h RGB8 plane into out (room for cap bytes): background
+ * (0, 0, 0) runs and literal runs, as PROTOCOL.md 6.6 lays out.  box, if not
+ * NULL, is {x0, y0, x1, y1}: every pixel outside it is known to be
+ * background, so only the pixels inside are read.  Returns the bytes
+ * written, or 0 when the runs would take cap bytes or more (out then holds
+ * garbage).  Pass cap = 3 * w * h to get runs only when they are smaller. */
+size_t bt_runs_encode(const uint8_t *rgb, uint32_t w, uint32_t h, const uint32_t *box,
+                      uint8_t *out, size_t cap);
 int bt_enc_stats_reply(bt_buf *b, uint32_t rid, const bt_stat_kv *kv, uint32_t n,
                        char err[BT_ERR_LEN]);
 /* ERROR: msg is truncated to BT_MAX_ERROR_MSG bytes (at a UTF-8 boundary);
@@ -322,13 +342,18 @@ int bt_dec_scene_reply(const uint8_t *p, size_t len, uint32_t *generation, bt_sc
  * failure nothing is left allocated. */
 int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR_LEN]);
 /* The same in steps, for a reader that receives the planes straight into
- * their own buffers: the head (fixed fields, then the statistics when the
- * planes have them) from the first avail bytes of a payload of len bytes,
- * len checked against the shape; f is filled except rgb and depth, and
- * *head gets where the RGB plane starts (the depth plane follows it).
- * avail >= BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE (or len) always suffices. */
+ * their own buffers: the head (fixed fields, the statistics when the planes
+ * have them, the run count with BT_PLANE_RUNS) from the first avail bytes of
+ * a payload of len bytes, len checked against the shape; f is filled except
+ * rgb and depth, and *head gets where the RGB bytes start (3 * width *
+ * height of them, or f->runs_len; the depth plane follows them).
+ * avail >= BT_FRAME_HEAD_MAX (or len) always suffices. */
 int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame *f,
                       size_t *head, char err[BT_ERR_LEN]);
+/* Expands n bytes of runs into a w x h RGB8 plane.  -1 with err when they do
+ * not describe exactly w * h pixels in exactly n bytes. */
+int bt_runs_decode(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t *rgb,
+                   char err[BT_ERR_LEN]);
 /* Turns a depth plane as it came off the wire into floats, in place. */
 void bt_dec_depth_plane(float *depth, size_t px);
 void bt_wire_frame_free(bt_wire_frame *f);

@@ -239,16 +239,27 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
     ws.covered = st->last.stats.covered;
     ws.tiles = st->last_tiles;
     ws.workers = st->last_workers;
-    uint32_t planes = want & (BT_PLANE_DEPTH | BT_PLANE_STATS);
+    uint32_t planes = want & (BT_PLANE_DEPTH | BT_PLANE_STATS | BT_PLANE_RUNS);
     size_t px = (size_t)st->last.width * st->last.height;
+    const uint8_t *plane = st->last.rgb;
+    size_t plane_len = 3 * px, runs_len = 0;
+    if (planes & BT_PLANE_RUNS) {
+        const uint8_t *runs = bt_state_last_runs(&s->state, &runs_len);
+        if (runs) {
+            plane = runs;
+            plane_len = runs_len;
+        } else {
+            planes &= ~BT_PLANE_RUNS; /* no smaller: raw, which the client also reads */
+        }
+    }
     /* one external plane per client at a time: an earlier one is copied */
     if (c->ext && bt_client_detach(s, c) != 0)
         return -1;
-    bt_client_adopt(s, c, BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE +
+    bt_client_adopt(s, c, BT_HDR_SIZE + BT_FRAME_HEAD_MAX +
                               ((planes & BT_PLANE_DEPTH) ? 4 * px : 0));
     size_t before = c->out.len, pending = bt_client_pending(c);
     if (bt_enc_frame_head(&c->out, rid, &st->last, planes, st->last_generation,
-                          (planes & BT_PLANE_STATS) ? &ws : NULL, err) != 0) {
+                          (planes & BT_PLANE_STATS) ? &ws : NULL, runs_len, err) != 0) {
         enc_failed(s, c, "FRAME", err);
         return -1;
     }
@@ -258,9 +269,9 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
         enc_failed(s, c, "FRAME", err);
         return -1;
     }
-    c->ext = st->last.rgb;
+    c->ext = plane;
     s->n_ext++;
-    c->ext_len = 3 * px;
+    c->ext_len = plane_len;
     c->ext_off = 0;
     c->ext_at = at;
     if (pending == 0) /* was empty: the stall clock starts now */

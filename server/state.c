@@ -1,5 +1,6 @@
 /* state.c - the current scene, its generation, and the last frame. */
 #include "server/state.h"
+#include "proto/proto.h"
 
 #include <stdio.h>
 #include <stdlib.h>
@@ -16,6 +17,10 @@ void bt_state_init(bt_state *st, const bt_limits *lim)
 void bt_state_free(bt_state *st)
 {
     bt_frame_free(&st->last);
+    free(st->last_runs);
+    st->last_runs = NULL;
+    st->last_runs_cap = 0;
+    st->last_runs_state = 0;
     st->last_cap = 0;
     st->has_last = 0;
 }
@@ -35,6 +40,7 @@ int bt_state_last_reserve(bt_state *st, uint32_t w, uint32_t h, char err[BT_ERR_
 {
     size_t n = (size_t)w * h;
     st->has_last = 0;
+    st->last_runs_state = 0;
     if (w != st->last.width || h != st->last.height || !st->last.rgb) {
         bt_rect all = {0, 0, (int32_t)w, (int32_t)h};
         st->last_shown = all;
@@ -55,4 +61,34 @@ int bt_state_last_reserve(bt_state *st, uint32_t w, uint32_t h, char err[BT_ERR_
     st->last.width = w;
     st->last.height = h;
     return 0;
+}
+
+const uint8_t *bt_state_last_runs(bt_state *st, size_t *len)
+{
+    if (!st->has_last)
+        return NULL;
+    if (st->last_runs_state == 0) {
+        size_t raw = 3 * (size_t)st->last.width * st->last.height;
+        st->last_runs_state = 2;
+        if (raw > st->last_runs_cap) {
+            /* the first frames of a size pay for the whole plane; runs
+               longer than that are never sent, so it is enough */
+            uint8_t *b = realloc(st->last_runs, raw);
+            if (!b)
+                return NULL;
+            st->last_runs = b;
+            st->last_runs_cap = raw;
+        }
+        bt_rect r = st->last_shown;
+        uint32_t box[4] = {r.x0 > 0 ? (uint32_t)r.x0 : 0, r.y0 > 0 ? (uint32_t)r.y0 : 0,
+                           r.x1 > 0 ? (uint32_t)r.x1 : 0, r.y1 > 0 ? (uint32_t)r.y1 : 0};
+        st->last_runs_len = bt_runs_encode(st->last.rgb, st->last.width, st->last.height, box,
+                                           st->last_runs, raw);
+        if (st->last_runs_len > 0)
+            st->last_runs_state = 1;
+    }
+    if (st->last_runs_state != 1)
+        return NULL;
+    *len = st->last_runs_len;
+    return st->last_runs;
 }

@@ -25,6 +25,12 @@ typedef struct bt_state {
     size_t last_cap;       /* pixels the last.rgb / last.depth allocations hold */
     bt_rect last_shown;    /* non-background pixels of last lie inside (see bt_fr_merge_shade) */
     uint32_t last_generation; /* generation of the scene it came from (0: an explicit RENDER) */
+    /* last.rgb run-coded for the wire (BT_OUT_RUNS), made when first asked
+     * for and kept until the next frame: 0 = not made yet, 1 = in last_runs
+     * (last_runs_len bytes), 2 = no smaller than raw */
+    int last_runs_state;
+    uint8_t *last_runs;
+    size_t last_runs_len, last_runs_cap;
     double last_stage_ms[6];  /* dispatch, render, merge, shade, send, total of that frame */
     uint64_t last_samples;
     uint32_t last_tiles, last_workers;
@@ -42,5 +48,11 @@ uint32_t bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN
  * caller fills it.  If the size changed, last_shown becomes the whole frame
  * (the planes hold nothing known).  Returns 0, or -1 (out of memory, err set). */
 int bt_state_last_reserve(bt_state *st, uint32_t w, uint32_t h, char err[BT_ERR_LEN]);
+
+/* The last frame's RGB plane run-coded (bt_runs_encode, reading only inside
+ * last_shown), made on the first call after a frame; NULL when the runs are
+ * no smaller than the raw plane or memory is short (send it raw).  The bytes
+ * stay put until the next bt_state_last_reserve. */
+const uint8_t *bt_state_last_runs(bt_state *st, size_t *len);
 
 #endif

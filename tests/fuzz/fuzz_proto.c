@@ -170,7 +170,9 @@ static void fp_serve(uint8_t type, const uint8_t *p, size_t len)
 static void fp_same_frame(const bt_wire_frame *a, const bt_wire_frame *b)
 {
     CHECK(a->width == b->width && a->height == b->height);
-    CHECK(a->planes == b->planes && a->generation == b->generation);
+    /* how the RGB plane travelled may differ: runs are the sender's choice */
+    CHECK((a->planes & ~BT_PLANE_RUNS) == (b->planes & ~BT_PLANE_RUNS));
+    CHECK(a->generation == b->generation);
     CHECK(memcmp(&a->stats, &b->stats, sizeof a->stats) == 0);
     size_t px = (size_t)a->width * a->height;
     CHECK(a->rgb && b->rgb && memcmp(a->rgb, b->rgb, 3 * px) == 0);
@@ -247,7 +249,8 @@ static void fp_reply(uint8_t type, const uint8_t *p, size_t len)
         fr.depth = f.depth;
         CHECK(bt_enc_frame(&b, 1, &fr, f.planes, f.generation,
                            (f.planes & BT_PLANE_STATS) ? &f.stats : NULL, err) == 0);
-        fp_same_payload(&b, BT_ROLE_CLIENT, type, p, len);
+        if (!(f.planes & BT_PLANE_RUNS)) /* runs re-code in the encoder's own way */
+            fp_same_payload(&b, BT_ROLE_CLIENT, type, p, len);
         q = fp_reparse(&b, BT_ROLE_CLIENT, type, &n);
         CHECK(bt_dec_frame(q, n, &f2, err) == 0);
         fp_same_frame(&f, &f2);

@@ -49,7 +49,7 @@ hex() { perl -e 'binmode STDOUT; print pack("H*", join("", @ARGV) =~ s/\s+//gr)'
 # The requests of the doc pipelined, as a client that does not wait would send them.
 cat "$p/HELLO" "$p/PING" "$p/RENDER" "$p/RENDER_CURRENT" "$p/GET_SCENE" "$p/SET_SCENE" \
     "$p/WAIT_SCENE" "$p/GET_LAST_FRAME" "$p/STATS" >"$p/pipelined_requests"
-cat "$p/HELLO_OK" "$p/PONG" "$p/FRAME" "$p/SCENE" "$p/FRAME_rgb_only" "$p/STATS_REPLY" \
+cat "$p/HELLO_OK" "$p/PONG" "$p/FRAME" "$p/SCENE" "$p/FRAME_rgb_only" "$p/FRAME_run_coded" "$p/STATS_REPLY" \
     "$p/ERROR" "$p/ERROR_fatal" >"$p/pipelined_replies"
 # Headers with lengths at and past the caps (no payload follows: truncated).
 hex 42545250 01 01 0000 00000001 00000104 >"$p/hello_len_at_cap"        # 260

@@ -107,20 +107,35 @@ static void reference(const bt_scene *s, bt_frame *ref)
     cr_assert_eq(bt_render_frame(s, NULL, ref, err), 0, "in-process render: %s", err);
 }
 
-static void expect_frame(int fd, uint32_t rid, const bt_scene *s, const bt_frame *ref,
-                         const char *what)
+/* Renders s and compares with ref.  Odd request ids ask for the RGB plane
+ * run-coded; returns whether it came so. */
+static int expect_frame(int fd, uint32_t rid, const bt_scene *s, const bt_frame *ref,
+                        const char *what)
 {
     bt_wire_frame f;
     uint16_t code = 0;
-    int rc = w_render(fd, rid, s, BT_OUT_DEPTH | BT_OUT_STATS, &f, &code, IO_MS);
+    uint32_t want = BT_OUT_DEPTH | BT_OUT_STATS | ((rid & 1) ? BT_OUT_RUNS : 0);
+    int rc = w_render(fd, rid, s, want, &f, &code, IO_MS);
     if (rc != 0)
         bt_srv_dump_log(&srv);
     cr_assert_eq(rc, 0, "%s: RENDER got no FRAME (rc %d, error %s)", what, rc, bt_err_name(code));
     char why[256];
     int same = w_frame_equal(&f, ref, why, sizeof why);
+    int runs = (f.planes & BT_PLANE_RUNS) != 0;
     cr_expect(f.depth != NULL, "%s: no depth plane", what);
+    if (rid & 1) { /* coded exactly when the runs are smaller than the plane */
+        size_t raw = 3 * (size_t)ref->width * ref->height;
+        uint8_t *tmp = malloc(raw);
+        int smaller = bt_runs_encode(ref->rgb, ref->width, ref->height, NULL, tmp, raw) > 0;
+        free(tmp);
+        cr_expect_eq(runs, smaller, "%s: run-coded %d, runs smaller %d", what, runs, smaller);
+    } else {
+        cr_expect(!runs, "%s: run-coded unasked", what);
+    }
     bt_wire_frame_free(&f);
-    cr_assert(same, "%s: server frame differs from the in-process render: %s", what, why);
+    cr_assert(same, "%s: server frame differs from the in-process render (%s plane): %s", what,
+              runs ? "run-coded" : "raw", why);
+    return runs;
 }
 
 /* ---- identity with the in-process render ------------------------------ */
@@ -138,6 +153,7 @@ static void identical_with(int workers)
         {BT_METHOD_MARCH, BT_POLICY_DEPTH},
     };
     uint32_t rid = 1;
+    int coded = 0;
     for (int k = 0; k < 6; k++)
         for (size_t m = 0; m < sizeof methods / sizeof methods[0]; m++) {
             bt_scene s;
@@ -147,11 +163,13 @@ static void identical_with(int workers)
             char what[96];
             snprintf(what, sizeof what, "%d workers, scene %d, %s/%s", workers, k,
                      bt_method_name(s.method), bt_policy_name(s.policy));
-            expect_frame(fd, rid++, &s, &ref, what);
+            coded += expect_frame(fd, rid++, &s, &ref, what);
             if (workers > 1 && !(s.method == BT_METHOD_PAPER && s.policy != BT_POLICY_DEPTH))
                 cr_expect_gt(w_stat(fd, "last_tiles", IO_MS), 1, "%s: not split in tiles", what);
             bt_frame_free(&ref);
         }
+    /* 15 of the 30 asked for runs; most scenes code smaller */
+    cr_expect_geq(coded, 10, "%d of 15 frames came run-coded", coded);
     cr_expect_eq(w_stat(fd, "workers", IO_MS), workers);
     cr_expect_eq(w_stat(fd, "workers_alive", IO_MS), workers);
     close(fd);
@@ -503,6 +521,28 @@ Test(slow, reader_does_not_stall_others, .fini = stop, .timeout = 300)
     close(lazy);
 }
 
+/* A connection that reads nothing until told: a 64 KiB receive buffer, so
+ * most of a big FRAME stays in the server. */
+static int lazy_reader(void)
+{
+    int lazy = socket(AF_INET, SOCK_STREAM, 0);
+    int small = 65536;
+    cr_assert_eq(setsockopt(lazy, SOL_SOCKET, SO_RCVBUF, &small, sizeof small), 0);
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)srv.port)};
+    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    cr_assert_eq(connect(lazy, (struct sockaddr *)&a, sizeof a), 0, "connect: %s", strerror(errno));
+    return lazy;
+}
+
+/* Until the server has finished a frame, and a little more for its send. */
+static void wait_first_frame(int fd)
+{
+    double end = bt_ms() + IO_MS;
+    while (w_stat(fd, "frames", IO_MS) < 1 && bt_ms() < end)
+        usleep(10000);
+    usleep(100000);
+}
+
 /* The server sends a FRAME's RGB plane from its last frame, not from a copy
  * (server/conn.c).  A client that has not taken its frame when the next
  * frame overwrites that one must still get its own, whole: the server copies
@@ -522,12 +562,7 @@ Test(slow, unread_frame_survives_the_next_frames, .fini = stop, .timeout = 300)
     reference(&y, &ry);
     cr_assert(memcmp(rx.rgb, ry.rgb, 3 * (size_t)1920 * 1080) != 0, "the two scenes look alike");
 
-    int lazy = socket(AF_INET, SOCK_STREAM, 0);
-    int small = 65536;
-    cr_assert_eq(setsockopt(lazy, SOL_SOCKET, SO_RCVBUF, &small, sizeof small), 0);
-    struct sockaddr_in a = {.sin_family = AF_INET, .sin_port = htons((uint16_t)srv.port)};
-    a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
-    cr_assert_eq(connect(lazy, (struct sockaddr *)&a, sizeof a), 0, "connect: %s", strerror(errno));
+    int lazy = lazy_reader();
     bt_buf b;
     w_buf(&b);
     cr_assert_eq(bt_enc_render(&b, 1, 0, &x, NULL), 0);
@@ -537,10 +572,7 @@ Test(slow, unread_frame_survives_the_next_frames, .fini = stop, .timeout = 300)
     bt_buf_free(&b);
 
     int fd = conn();
-    double end = bt_ms() + IO_MS;
-    while (w_stat(fd, "frames", IO_MS) < 1 && bt_ms() < end)
-        usleep(10000);
-    usleep(100000);
+    wait_first_frame(fd);
     int queued = 0;
     cr_assert_eq(ioctl(lazy, FIONREAD, &queued), 0);
     cr_expect_lt(queued, 3 * 1920 * 1080, "%d bytes already with the reader", queued);
@@ -566,6 +598,63 @@ Test(slow, unread_frame_survives_the_next_frames, .fini = stop, .timeout = 300)
     cr_assert_eq(w_read(lazy, &m, IO_MS), 0);
     cr_expect_eq(m.h.type, BT_MSG_PONG, "then %s", bt_msg_name(m.h.type));
     cr_expect_eq(m.h.rid, 3);
+    w_free(&m);
+    bt_frame_free(&rx);
+    bt_frame_free(&ry);
+    close(fd);
+    close(lazy);
+}
+
+/* The same for a run-coded plane, which the server sends from the runs it
+ * made of its last frame: at 7680 x 4320 they are about 10 MB, more than the
+ * kernel's buffers hold, so they are still being sent when the other client's
+ * frames (asking for runs too) recode over them. */
+Test(slow, unread_run_coded_frame_survives_the_next_frames, .fini = stop, .timeout = 300)
+{
+    const char *args[] = {"--workers", "2", NULL};
+    start(args);
+    bt_scene x, y;
+    scene(0, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &x);
+    scene(3, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &y);
+    x.cam.width = y.cam.width = 7680;
+    x.cam.height = y.cam.height = 4320;
+    bt_frame rx, ry;
+    reference(&x, &rx);
+    reference(&y, &ry);
+    size_t raw = 3 * (size_t)7680 * 4320;
+    uint8_t *tmp = malloc(raw);
+    size_t nx = bt_runs_encode(rx.rgb, 7680, 4320, NULL, tmp, raw);
+    free(tmp);
+    cr_assert_gt(nx, (size_t)8 << 20, "runs of %zu bytes would fit the kernel's buffers", nx);
+
+    int lazy = lazy_reader();
+    bt_buf b;
+    w_buf(&b);
+    cr_assert_eq(bt_enc_render(&b, 1, BT_OUT_RUNS, &x, NULL), 0);
+    cr_assert_eq(bt_enc_empty(&b, BT_MSG_PING, 2, NULL), 0);
+    cr_assert_eq(w_flush(lazy, &b), 0);
+    bt_buf_free(&b);
+
+    int fd = conn();
+    wait_first_frame(fd);
+    for (uint32_t rid = 11; rid <= 13; rid += 2) /* odd: run-coded, over the same runs */
+        expect_frame(fd, rid, &y, &ry, "the other client's frame");
+
+    wmsg m;
+    cr_assert_eq(w_read(lazy, &m, IO_MS), 0);
+    cr_assert_eq(m.h.type, BT_MSG_FRAME, "reply: %s", bt_msg_name(m.h.type));
+    bt_wire_frame f;
+    char err[BT_ERR_LEN] = "";
+    int rc = bt_dec_frame(m.p, m.h.len, &f, err);
+    cr_assert_eq(rc, 0, "the reader's frame does not decode: %s", err);
+    cr_expect(f.planes & BT_PLANE_RUNS, "planes 0x%x", f.planes);
+    char why[256];
+    int same = w_frame_equal(&f, &rx, why, sizeof why);
+    bt_wire_frame_free(&f);
+    w_free(&m);
+    cr_expect(same, "the reader's frame: %s", why);
+    cr_assert_eq(w_read(lazy, &m, IO_MS), 0);
+    cr_expect_eq(m.h.type, BT_MSG_PONG, "then %s", bt_msg_name(m.h.type));
     w_free(&m);
     bt_frame_free(&rx);
     bt_frame_free(&ry);

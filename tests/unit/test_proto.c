@@ -128,6 +128,16 @@ static void v_frame_rgb(bt_buf *b)
     cr_assert_eq(bt_enc_frame(b, 4, &f, 0, 42, NULL, NULL), 0);
 }
 
+/* 8 x 2, black but for pixel (3, 1): 11 background pixels, 1 literal, 4
+ * background: 19 bytes of runs against 48 raw. */
+static void v_frame_runs(bt_buf *b)
+{
+    uint8_t rgb[48] = {0};
+    memcpy(rgb + 3 * 11, "\xff\x80\x01", 3);
+    bt_frame f = {.width = 8, .height = 2, .rgb = rgb};
+    cr_assert_eq(bt_enc_frame(b, 5, &f, BT_PLANE_RUNS, 42, NULL, NULL), 0);
+}
+
 static void v_stats(bt_buf *b) { cr_assert_eq(bt_enc_empty(b, BT_MSG_STATS, 9, NULL), 0); }
 
 static void v_stats_reply(bt_buf *b)
@@ -173,6 +183,7 @@ static const vector vectors[] = {
     {"ERROR", v_error},
     {"ERROR fatal", v_error_fatal},
     {"SET_SCENE with objects", v_set_scene_objects},
+    {"FRAME run-coded", v_frame_runs},
 };
 #define NVEC (sizeof vectors / sizeof vectors[0])
 
@@ -674,7 +685,7 @@ Test(hostile, enums_out_of_range)
         cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), -1, "reserved byte %d", r);
     }
     scene_payload(p);
-    p[3] |= 0x04; /* an output bit nobody defined */
+    p[3] |= 0x08; /* an output bit nobody defined */
     cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), -1);
     uint8_t w[4] = {0, 0, 0x01, 0};
     cr_assert_eq(bt_dec_want(w, 4, &want, err), -1);
@@ -834,7 +845,7 @@ Test(hostile, frame_planes_disagree_with_size)
         {2, 1, BT_PLANE_DEPTH, 16 + 6 + 8, 1},
         {2, 1, BT_PLANE_STATS, 16 + 6, 0},          /* stats announced, missing */
         {2, 1, BT_PLANE_STATS, 16 + 64 + 6, 1},
-        {2, 1, 0x4, 16 + 6, 0},                     /* undefined plane */
+        {2, 1, 0x8, 16 + 6, 0},                     /* undefined plane */
         {0, 1, 0, 16, 0},
         {1, 0, 0, 16, 0},
         {BT_WIRE_MAX_DIM + 1, 1, 0, 16 + 3 * (BT_WIRE_MAX_DIM + 1), 0},
@@ -1434,4 +1445,140 @@ Test(objects, version_1_is_refused)
     cr_assert_eq(bt_hdr_parse(b, sizeof b, BT_ROLE_SERVER, &h, &code, err), BT_PARSE_FATAL);
     cr_expect_eq(code, BT_E_BAD_VERSION);
     cr_expect(strstr(err, "protocol version 1 not supported"), "%s", err);
+}
+
+/* ---- run-coded RGB plane ------------------------------------------------ */
+
+/* Images from all black to all colour, with black gaps of every length
+ * (the encoder's gap rule), at sizes from 1 x 1 up: the runs decode back to
+ * the same pixels, are smaller than raw or refused (0), and with a box they
+ * read nothing outside it. */
+Test(runs, round_trip_any_image)
+{
+    uint32_t seed = 12345;
+    static const uint32_t sizes[][2] = {{1, 1}, {2, 1}, {1, 7}, {8, 2}, {17, 5}, {64, 64}, {301, 13}};
+    static const int lit_pct[] = {0, 1, 10, 50, 90, 100};
+    char err[BT_ERR_LEN];
+    int coded = 0, refused = 0;
+    for (size_t z = 0; z < sizeof sizes / sizeof sizes[0]; z++)
+        for (size_t d = 0; d < sizeof lit_pct / sizeof lit_pct[0]; d++)
+            for (int boxed = 0; boxed < 2; boxed++) {
+                uint32_t w = sizes[z][0], h = sizes[z][1];
+                size_t px = (size_t)w * h, raw = 3 * px;
+                uint32_t box[4] = {w / 4, h / 4, w - w / 4, h - h / 4};
+                uint8_t *rgb = calloc(raw, 1), *out = malloc(raw), *back = malloc(raw);
+                for (uint32_t y = 0; y < h; y++)
+                    for (uint32_t x = 0; x < w; x++) {
+                        seed = seed * 1103515245u + 12345u;
+                        int inside = x >= box[0] && x < box[2] && y >= box[1] && y < box[3];
+                        if ((int)((seed >> 16) % 100) < lit_pct[d] && (!boxed || inside)) {
+                            uint8_t *p = rgb + 3 * ((size_t)y * w + x);
+                            p[0] = (uint8_t)(seed >> 8);
+                            p[1] = (uint8_t)(seed >> 3);
+                            p[2] = 1; /* never black */
+                        }
+                    }
+                size_t n = bt_runs_encode(rgb, w, h, boxed ? box : NULL, out, raw);
+                if (n == 0) {
+                    refused++;
+                } else {
+                    coded++;
+                    cr_assert_lt(n, raw);
+                    memset(back, 0xaa, raw);
+                    cr_assert_eq(bt_runs_decode(out, n, w, h, back, err), 0,
+                                 "%ux%u %d%%: %s", w, h, lit_pct[d], err);
+                    cr_assert_eq(memcmp(back, rgb, raw), 0, "%ux%u %d%% boxed %d differs", w, h,
+                                 lit_pct[d], boxed);
+                }
+                free(rgb);
+                free(out);
+                free(back);
+            }
+    cr_expect_gt(coded, 30, "coded %d", coded);
+    cr_expect_gt(refused, 5, "refused %d (dense colour must fall back to raw)", refused);
+}
+
+/* bt_enc_frame sends raw what runs would not make smaller, and says so. */
+Test(runs, frame_falls_back_to_raw)
+{
+    uint8_t rgb[12] = {1, 2, 3, 0, 0, 0, 4, 5, 6, 7, 8, 9};
+    bt_frame f = {.width = 4, .height = 1, .rgb = rgb};
+    bt_buf b;
+    bt_buf_init(&b, 4096);
+    cr_assert_eq(bt_enc_frame(&b, 1, &f, BT_PLANE_RUNS, 0, NULL, NULL), 0);
+    bt_wire_frame wf;
+    cr_assert_eq(bt_dec_frame(b.data + BT_HDR_SIZE, b.len - BT_HDR_SIZE, &wf, NULL), 0);
+    cr_expect_eq(wf.planes, 0u);
+    cr_expect_eq(b.len, BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + 12);
+    cr_expect_eq(memcmp(wf.rgb, rgb, 12), 0);
+    bt_wire_frame_free(&wf);
+    bt_buf_free(&b);
+}
+
+static size_t put_run(uint8_t *p, uint32_t skip, uint32_t count)
+{
+    uint32_t s = htonl(skip), c = htonl(count);
+    memcpy(p, &s, 4);
+    memcpy(p + 4, &c, 4);
+    memset(p + 8, 0x11, 3 * (size_t)count);
+    return 8 + 3 * (size_t)count;
+}
+
+/* Runs that do not describe the frame exactly are MALFORMED, and a FRAME
+ * whose run count is out of range is refused before anything is allocated. */
+Test(hostile, runs_that_do_not_fit)
+{
+    char err[BT_ERR_LEN];
+    uint8_t in[256], rgb[3 * 16];
+    size_t n;
+    /* 16 pixels (8 x 2) */
+    n = put_run(in, 10, 2);
+    cr_expect_eq(bt_runs_decode(in, n, 8, 2, rgb, err), -1, "short by 4");
+    cr_expect(strstr(err, "cover 12"), "%s", err);
+    n = put_run(in, 15, 2);
+    cr_expect_eq(bt_runs_decode(in, n, 8, 2, rgb, err), -1, "one pixel over");
+    n = put_run(in, 17, 0);
+    cr_expect_eq(bt_runs_decode(in, n, 8, 2, rgb, err), -1, "skip over");
+    memset(in, 0xff, 8); /* skip and count 2^32 - 1 */
+    cr_expect_eq(bt_runs_decode(in, 8, 8, 2, rgb, err), -1, "huge counts");
+    n = put_run(in, 16, 0);
+    in[4] = 0xff; /* count 2^32 - 1 after a full skip */
+    cr_expect_eq(bt_runs_decode(in, n, 8, 2, rgb, err), -1, "huge count");
+    n = put_run(in, 12, 4);
+    cr_expect_eq(bt_runs_decode(in, n - 1, 8, 2, rgb, err), -1, "literal cut short");
+    cr_expect_eq(bt_runs_decode(in, n, 8, 2, rgb, err), 0, "%s", err);
+    n += put_run(in + n, 0, 0);
+    cr_expect_eq(bt_runs_decode(in, n, 8, 2, rgb, err), 0, "empty runs are allowed: %s", err);
+    cr_expect_eq(bt_runs_decode(in, n - 3, 8, 2, rgb, err), -1, "a pair cut short");
+    cr_expect(strstr(err, "inside a pair"), "%s", err);
+    cr_expect_eq(bt_runs_decode(in, 0, 8, 2, rgb, err), -1, "nothing");
+
+    /* whole payloads: 8 x 2, RUNS, n bytes of runs */
+    static const struct { uint32_t n; size_t extra; int ok; } cases[] = {
+        {19, 0, 1},  /* the vector's shape */
+        {7, 0, 0},   /* under one pair */
+        {48, 0, 0},  /* as big as raw */
+        {0xfffffff0u, 0, 0},
+        {19, 1, 0},  /* a byte more than it says */
+    };
+    for (size_t i = 0; i < sizeof cases / sizeof cases[0]; i++) {
+        uint8_t p[128] = {0};
+        uint32_t v[5] = {htonl(8), htonl(2), htonl(BT_PLANE_RUNS), htonl(1), htonl(cases[i].n)};
+        memcpy(p, v, sizeof v);
+        size_t len = 20;
+        if (cases[i].n == 19) {
+            len += put_run(p + 20, 11, 1);
+            len += put_run(p + len, 4, 0);
+        } else if (cases[i].n < 100) {
+            len += cases[i].n;
+        }
+        len += cases[i].extra;
+        bt_wire_frame f;
+        int r = bt_dec_frame(p, len, &f, err);
+        cr_expect_eq(r, cases[i].ok ? 0 : -1, "case %zu: %s", i, r ? err : "decoded");
+        if (r == 0)
+            bt_wire_frame_free(&f);
+        else
+            cr_expect(f.rgb == NULL && f.depth == NULL, "case %zu left memory", i);
+    }
 }

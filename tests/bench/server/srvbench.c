@@ -66,7 +66,7 @@ static int one_remote(bt_conn *c, const bt_scene *s, double **v, int at)
     bt_frame f;
     bt_remote_stats rs;
     double t0 = bt_ms();
-    if (bt_conn_render(c, s, BT_WANT_STATS, &f, &rs, err) != 0) {
+    if (bt_conn_render(c, s, BT_WANT_STATS, &f, &rs, err) != 0) { /* run-coded, as btclient */
         fprintf(stderr, "srvbench: %s\n", err);
         return -1;
     }
@@ -81,6 +81,21 @@ static int one_remote(bt_conn *c, const bt_scene *s, double **v, int at)
         v[5][at] = rs.total_ms;
         v[6][at] = e2e;
     }
+    return 0;
+}
+
+/* The same frame with the RGB plane raw on the wire: its end-to-end time. */
+static int one_raw(bt_conn *c, const bt_scene *s, double *e2e)
+{
+    char err[BT_ERR_LEN];
+    bt_frame f;
+    double t0 = bt_ms();
+    if (bt_conn_render(c, s, BT_WANT_RAW, &f, NULL, err) != 0) {
+        fprintf(stderr, "srvbench: %s\n", err);
+        return -1;
+    }
+    *e2e = bt_ms() - t0;
+    bt_frame_free(&f);
     return 0;
 }
 
@@ -104,8 +119,10 @@ typedef struct run {
     int n;              /* servers: 1..n workers */
     bt_conn *conn[17];  /* conn[w]: the server with w workers */
     double *v[17][7];   /* per round: dispatch render merge shade send total e2e */
+    double *raw[17];    /* per round: e2e with the RGB plane raw */
     double *in;         /* per round: in-process */
     stages st[17];      /* medians */
+    double raw_e2e[17];
     double inproc;
 } run;
 
@@ -134,16 +151,21 @@ static int measure_all(run *R, const bt_scene *s, int frames)
     bt_renderer rd;
     bt_renderer_init(&rd);
     R->in = calloc((size_t)frames, sizeof(double));
-    for (int w = 1; w <= R->n; w++)
+    for (int w = 1; w <= R->n; w++) {
         for (int k = 0; k < 7; k++)
             R->v[w][k] = calloc((size_t)frames, sizeof(double));
+        R->raw[w] = calloc((size_t)frames, sizeof(double));
+    }
     for (int r = -3; r < frames; r++) {
-        double t = one_inproc(&rd, s);
+        double t = one_inproc(&rd, s), e;
         if (r >= 0)
             R->in[r] = t;
-        for (int w = 1; w <= R->n; w++)
-            if (one_remote(R->conn[w], s, R->v[w], r) != 0)
+        for (int w = 1; w <= R->n; w++) {
+            if (one_remote(R->conn[w], s, R->v[w], r) != 0 || one_raw(R->conn[w], s, &e) != 0)
                 return -1;
+            if (r >= 0)
+                R->raw[w][r] = e;
+        }
     }
     bt_renderer_free(&rd);
     R->inproc = median_of(R->in, frames);
@@ -152,6 +174,7 @@ static int measure_all(run *R, const bt_scene *s, int frames)
         for (int k = 0; k < 7; k++)
             m[k] = median_of(R->v[w][k], frames);
         R->st[w] = (stages){m[0], m[1], m[2], m[3], m[4], m[5], m[6]};
+        R->raw_e2e[w] = median_of(R->raw[w], frames);
     }
     return 0;
 }
@@ -159,9 +182,11 @@ static int measure_all(run *R, const bt_scene *s, int frames)
 static void run_free(run *R)
 {
     free(R->in);
-    for (int w = 1; w <= R->n; w++)
+    for (int w = 1; w <= R->n; w++) {
         for (int k = 0; k < 7; k++)
             free(R->v[w][k]);
+        free(R->raw[w]);
+    }
 }
 
 /* 256x256 frames per second with `clients` concurrent connections. */
@@ -183,7 +208,7 @@ static double fps(int port, int clients, double seconds)
                 usleep(1000);
             while (fd >= 0 && bt_ms() < t1) {
                 bt_wire_frame f;
-                if (w_render(fd, (uint32_t)n + 1, &s, 0, &f, NULL, IO_MS) != 0)
+                if (w_render(fd, (uint32_t)n + 1, &s, BT_OUT_RUNS, &f, NULL, IO_MS) != 0)
                     break;
                 bt_wire_frame_free(&f);
                 n++;
@@ -300,15 +325,18 @@ int main(int argc, char **argv)
     printf("server benchmark: backtrace, the default scene, %d rounds; each round renders in "
            "process and on every server in turn; medians (ms)\n\n",
            frames);
-    printf("%-10s %7s %9s %8s %7s %7s %7s %8s %8s %9s\n", "size", "workers", "dispatch", "render",
-           "merge", "shade", "send", "total", "e2e", "e2e/inproc");
+    printf("%-10s %7s %9s %8s %7s %7s %7s %8s %8s %9s %8s %9s\n", "size", "workers", "dispatch",
+           "render", "merge", "shade", "send", "total", "e2e", "e2e/inproc", "raw e2e", "raw/inproc");
     for (int z = 0; z < 2; z++)
         for (int w = 1; w <= maxw; w++) {
             stages *q = &R[z].st[w];
-            printf("%-10s %7d %9.3f %8.3f %7.3f %7.3f %7.3f %8.3f %8.3f %9.2fx\n", sizes[z].name,
-                   w, q->dispatch, q->render, q->merge, q->shade, q->send, q->total, q->e2e,
-                   paired(R[z].v[w][6], R[z].in, frames));
+            printf("%-10s %7d %9.3f %8.3f %7.3f %7.3f %7.3f %8.3f %8.3f %9.2fx %8.3f %9.2fx\n",
+                   sizes[z].name, w, q->dispatch, q->render, q->merge, q->shade, q->send, q->total,
+                   q->e2e, paired(R[z].v[w][6], R[z].in, frames), R[z].raw_e2e[w],
+                   paired(R[z].raw[w], R[z].in, frames));
         }
+    printf("(e2e: the RGB plane run-coded on the wire, as btclient asks; raw e2e: the same frame "
+           "with it raw; send = e2e - total; x = paired ratio)\n");
     for (int z = 0; z < 2; z++)
         printf("%-10s in-process (bt_renderer, one core): %.3f ms\n", sizes[z].name, R[z].inproc);
 
@@ -324,9 +352,10 @@ int main(int argc, char **argv)
            R[0].st[2].merge, R[0].st[2].total, 100 * R[0].st[2].merge / R[0].st[2].total);
     for (int w = 1; w <= maxw; w++)
         printf("end to end 1920x1080 over loopback vs in process (one core), %d worker%s: "
-               "%.2fx, paired %.2fx (target <= 1.2x)\n",
+               "%.2fx, paired %.2fx (target <= 1.2x); raw plane %.2fx, paired %.2fx\n",
                w, w > 1 ? "s" : "", R[0].st[w].e2e / R[0].inproc,
-               paired(R[0].v[w][6], R[0].in, frames));
+               paired(R[0].v[w][6], R[0].in, frames), R[0].raw_e2e[w] / R[0].inproc,
+               paired(R[0].raw[w], R[0].in, frames));
     for (int z = 0; z < 2; z++)
         run_free(&R[z]);
 
