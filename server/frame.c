@@ -307,11 +307,15 @@ static int by_x0(const void *a, const void *b)
 }
 
 void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
-                       uint8_t *rgb, float *depth, bt_rect *shown, double *merge_ms,
-                       double *shade_ms, uint64_t *covered)
+                       uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
+                       double *merge_ms, double *shade_ms, uint64_t *covered)
 {
-    const bt_zbuf frame = {NULL, v->width, v->height};
-    const bt_rect full = bt_zbuf_full(&frame);
+    if (y1 > v->height)
+        y1 = v->height;
+    if (y0 > y1)
+        y0 = y1;
+    /* everything below is clipped to these rows */
+    const bt_rect full = {0, (int32_t)y0, (int32_t)v->width, (int32_t)y1};
     bt_zbuf P = {scratch, v->width, v->height};
     bt_rect prev = bt_rect_clip(*shown, full), live_all = bt_rect_empty();
 
@@ -329,14 +333,14 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
         free(xs);
         for (int s = 0; s < n; s++)
             for (int i = 0; i < src[s].n; i++)
-                bt_zbuf_merge(&P, &src[s].zb, src[s].rects[i]);
+                bt_zbuf_merge(&P, &src[s].zb, bt_rect_clip(src[s].rects[i], full));
         *covered += bt_shade_region(v, &P, full, full, rgb, depth);
         bt_zbuf_clear(&P, full);
         *shown = full;
         return;
     }
-    cut[0] = 0;
-    cut[1] = (int32_t)v->height;
+    cut[0] = full.y0;
+    cut[1] = full.y1;
     for (int s = 0; s < n; s++)
         for (int i = 0; i < src[s].n; i++) {
             bt_rect c = bt_rect_clip(src[s].rects[i], full);

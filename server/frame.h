@@ -80,19 +80,21 @@ typedef struct bt_fr_src {
     int n;
 } bt_fr_src;
 
-/* Merge + shade.  scratch is a buffer of at least width * height entries
- * that is all EMPTY over that many pixels and is left so.  rgb and depth
- * hold a previous frame of the same size whose non-background pixels lie
- * inside *shown (pass the whole frame when that is unknown); pixels outside
- * both *shown and the sources' rectangles are left alone (background), the
- * rest is painted.  Per band of rows between rectangle edges, and per
- * segment between span edges within it: covered by no source ->
- * background; by one -> shaded straight from that slot's buffer; by several
- * -> min-merged into the scratch (BAND_ROWS rows at a time), shaded,
- * cleared.  On return *shown bounds this frame's non-background pixels.
- * Adds the time spent merging (with clearing the scratch) and shading. */
+/* Merge + shade of the rows [y0, y1).  scratch is a buffer of at least
+ * width * height entries that is all EMPTY over those rows and is left so.
+ * rgb and depth hold a previous frame of the same size whose non-background
+ * pixels lie inside *shown (pass the whole frame when that is unknown);
+ * pixels of the rows outside both *shown and the sources' rectangles are
+ * left alone (background), the rest is painted.  Per band of rows between
+ * rectangle edges, and per segment between span edges within it: covered by
+ * no source -> background; by one -> shaded straight from that slot's
+ * buffer; by several -> min-merged into the scratch (BAND_ROWS rows at a
+ * time), shaded, cleared.  Nothing outside the rows is read or written, so
+ * processes may shade disjoint rows of one frame side by side.  On return
+ * *shown bounds the non-background pixels this call painted.  Adds the time
+ * spent merging (with clearing the scratch) and shading. */
 void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
-                       uint8_t *rgb, float *depth, bt_rect *shown, double *merge_ms,
-                       double *shade_ms, uint64_t *covered);
+                       uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
+                       double *merge_ms, double *shade_ms, uint64_t *covered);
 
 #endif

@@ -203,7 +203,7 @@ static void start_round(bt_server *s)
     static bt_tile tiles[BT_FR_MAX_TILES];
     static double cost[BT_FR_MAX_TILES];
     int up[BT_POOL_MAX_WORKERS], nup = 0;
-    if (!s->busy || s->fr.failed || round_open(s) || s->fr.ndone == s->fr.ntiles)
+    if (!s->busy || s->fr.failed || s->fr_shading || round_open(s) || s->fr.ndone == s->fr.ntiles)
         return;
     for (int i = 0; i < s->pool.n; i++)
         nup += (up[i] = bt_pool_up(&s->pool, i));
@@ -244,6 +244,11 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
     s->fr_t0 = t0;
     s->fr_t_req = t_req;
     s->fr_generation = generation;
+    s->fr_shading = 0;
+    s->fr_reshade = 0;
+    s->fr_shade_lost = 0;
+    s->fr_out = NULL;
+    s->fr_t_done = 0;
     bt_pool_begin_frame(&s->pool); /* the other buffer of every slot, clean */
     s->fr_t_disp = bt_now_ms(); /* if no worker is up yet, from now */
     start_round(s);
@@ -294,41 +299,165 @@ static void start_frame(bt_server *s)
 static void scratch_ready(bt_server *s, size_t n)
 {
     if (n > s->scratch_ready) {
-        memset(s->scratch + s->scratch_ready, 0xff, (n - s->scratch_ready) * sizeof(uint64_t));
+        memset(s->pool.shm.scratch + s->scratch_ready, 0xff,
+               (n - s->scratch_ready) * sizeof(uint64_t));
         s->scratch_ready = n;
     }
 }
 
-/* Every tile is done (or the frame failed) and none is running. */
-static void finish_frame(bt_server *s)
+/* Below this many pixels to paint, the parent shades alone: handing out
+ * rows costs a wake-up per worker, more than it saves. */
+#define SHADE_SPLIT_MIN_PX (128u * 1024u)
+
+/* Every tile is in: the shade stage.  The rows that need painting (this
+ * frame's rectangles and what the plane set's last frame painted) are cut
+ * into one band per live worker plus one for the parent; the workers get
+ * SHADE jobs, the parent shades its band meanwhile, and the frame settles
+ * when every worker has answered (finish_frame). */
+static void begin_shade(bt_server *s)
 {
     bt_fr *f = &s->fr;
     const bt_view *v = &f->view;
+    if (!s->fr_reshade)
+        s->fr_t_done = bt_now_ms();
+    s->fr_reshade = 0;
+    s->fr_shading = 1;
+    s->fr_t_shade = bt_now_ms();
+    s->fr_merge_ms = 0;
+    s->fr_covered = 0;
+    s->fr_shown = bt_rect_empty();
+    /* the set about to be painted may still be on its way to a client */
+    bt_server_detach_frames(s);
+    bt_planes *out = s->fr_out = bt_state_next(&s->state, v->width, v->height);
+    scratch_ready(s, (size_t)v->width * v->height);
+    bt_pool_publish_rects(&s->pool);
+    f->round++; /* the SHADE round: a late answer of the last render round is stale */
+
+    const bt_zbuf frame = {NULL, v->width, v->height};
+    bt_rect need = bt_rect_clip(out->shown, bt_zbuf_full(&frame));
+    bt_fr_src src[BT_POOL_MAX_WORKERS];
+    for (int i = 0; i < s->pool.n; i++) {
+        const bt_slotbuf *b = &s->pool.w[i].buf[s->pool.cur];
+        src[i].zb = bt_pool_zbuf(&s->pool, i, s->pool.cur, v->width, v->height);
+        src[i].rects = b->dirty;
+        src[i].n = b->ndirty;
+        for (int k = 0; k < b->ndirty; k++)
+            need = bt_rect_union(need, bt_rect_clip(b->dirty[k], bt_zbuf_full(&frame)));
+    }
+    uint32_t y0 = 0, y1 = 0;
+    if (!bt_rect_is_empty(need)) {
+        y0 = (uint32_t)need.y0;
+        y1 = (uint32_t)need.y1;
+    }
+    int who[BT_POOL_MAX_WORKERS], nup = 0;
+    /* after a worker died shading this frame, the parent shades it alone:
+       whatever killed it (a fault that follows the frame) cannot again */
+    if ((uint64_t)(y1 - y0) * v->width >= SHADE_SPLIT_MIN_PX && !s->fr_shade_lost)
+        for (int i = 0; i < s->pool.n; i++)
+            if (bt_pool_up(&s->pool, i))
+                who[nup++] = i;
+    /* The parent takes a band too only while there is a core for it: with
+     * a worker on every core it would only slow one of them down. */
+    int parent = nup == 0 || nup < s->ncpu;
+    int bands = nup + parent;
+    /* Bands of about equal work: a row costs the width of the rectangles
+     * over it (the samples to shade), plus a little for its background. */
+    static double rowcost[BT_WIRE_MAX_DIM + 1];
+    uint32_t rows = y1 - y0;
+    if (bands > 1) {
+        memset(rowcost, 0, (rows + 1) * sizeof rowcost[0]);
+        for (int i = 0; i < s->pool.n; i++)
+            for (int k = 0; k < src[i].n; k++) {
+                bt_rect r = bt_rect_clip(src[i].rects[k], need);
+                if (bt_rect_is_empty(r))
+                    continue;
+                rowcost[r.y0 - (int32_t)y0] += r.x1 - r.x0;
+                rowcost[r.y1 - (int32_t)y0] -= r.x1 - r.x0;
+            }
+        double run = 0, acc = 0;
+        for (uint32_t y = 0; y < rows; y++) { /* prefix: rowcost[y] = cost of rows [0, y) */
+            run += rowcost[y];
+            double c = run + 0.1 * (need.x1 - need.x0);
+            rowcost[y] = acc;
+            acc += c;
+        }
+        rowcost[rows] = acc;
+    }
+    uint32_t at = y0, r = 0;
+    for (int k = 0; k < nup; k++) {
+        uint32_t e = y1;
+        if (k + 1 < bands) { /* rows up to the next (k+1)/bands of the cost */
+            double goal = rowcost[rows] * (k + 1) / bands;
+            while (r < rows && rowcost[r] < goal)
+                r++;
+            e = y0 + r;
+        }
+        if (e > at && bt_pool_send_shade(&s->pool, who[k], &v->s, f->id, f->round,
+                                         s->state.cur ^ 1, at, e, out->shown) != 0)
+            e = at; /* gone: its rows fall to the next band */
+        at = e;
+    }
+    /* the previous frame's samples, cleared by each worker after its rows
+       (while the parent encodes and sends) */
+    for (int i = 0; i < s->pool.n; i++)
+        if (bt_pool_up(&s->pool, i))
+            bt_pool_clear_other(&s->pool, i);
+    /* whatever is not handed out: the parent's */
+    bt_rect shown = out->shown;
+    double merge_ms = 0, shade_ms = 0;
+    bt_fr_merge_shade(v, src, s->pool.n, s->pool.shm.scratch, out->rgb, out->depth, at, y1, &shown,
+                      &merge_ms, &shade_ms, &s->fr_covered);
+    s->fr_shown = bt_rect_union(s->fr_shown, shown);
+    s->fr_merge_ms = merge_ms;
+}
+
+/* The shade stage went wrong (a worker died in it or failed its rows):
+ * whatever the planes and the scratch hold is unknown, and once everyone
+ * has answered the frame is shaded again, by the parent alone. */
+static void shade_spoiled(bt_server *s)
+{
+    s->fr_reshade = 1;
+    s->fr_shade_lost = 1;
+    s->scratch_ready = 0;
+    if (s->fr_out) {
+        bt_rect all = {0, 0, (int32_t)s->fr_out->width, (int32_t)s->fr_out->height};
+        s->fr_out->shown = all;
+    }
+}
+
+/* A worker's answer to the SHADE round. */
+static void shade_answer(bt_server *s, int slot, const bt_job_done *d)
+{
+    if (d->rc != 0) {
+        bt_warn("worker %d: shading frame %u failed: %s", slot, d->frame_id, d->err);
+        shade_spoiled(s);
+        return;
+    }
+    s->fr_shown = bt_rect_union(s->fr_shown, d->shown);
+    s->fr_covered += d->st.covered;
+    if (d->merge_ms > s->fr_merge_ms)
+        s->fr_merge_ms = d->merge_ms;
+}
+
+/* The frame is settled: every tile done and shaded (or the frame failed)
+ * and no worker still owes an answer. */
+static void finish_frame(bt_server *s)
+{
+    bt_fr *f = &s->fr;
     bt_client *c = s->fr_client;
     char err[BT_ERR_LEN] = "";
     int ok = !f->failed;
-    s->fr_t_done = bt_now_ms();
-
-    if (ok) /* the last frame is about to be overwritten: who still sends it keeps a copy */
-        bt_server_detach_frames(s);
-    if (ok && bt_state_last_reserve(&s->state, v->width, v->height, err) != 0) {
-        ok = 0;
-        snprintf(f->err, sizeof f->err, "%s", err);
+    if (!s->fr_t_done)
+        s->fr_t_done = bt_now_ms();
+    if (!ok && s->fr_out) { /* half painted: nothing known of it */
+        bt_rect all = {0, 0, (int32_t)s->fr_out->width, (int32_t)s->fr_out->height};
+        s->fr_out->shown = all;
     }
     if (ok) {
-        bt_fr_src src[BT_POOL_MAX_WORKERS];
-        for (int i = 0; i < s->pool.n; i++) {
-            const bt_slotbuf *b = &s->pool.w[i].buf[s->pool.cur];
-            src[i].zb = bt_pool_zbuf(&s->pool, i, s->pool.cur, v->width, v->height);
-            src[i].rects = b->dirty;
-            src[i].n = b->ndirty;
-        }
-        scratch_ready(s, (size_t)v->width * v->height);
-        double merge_ms = 0, shade_ms = 0;
-        uint64_t covered = 0;
-        bt_fr_merge_shade(v, src, s->pool.n, s->scratch, s->state.last.rgb,
-                          s->state.last.depth, &s->state.last_shown, &merge_ms, &shade_ms,
-                          &covered);
+        double merge_ms = s->fr_merge_ms, shade_ms = bt_now_ms() - s->fr_t_shade - merge_ms;
+        uint64_t covered = s->fr_covered;
+        s->fr_out->shown = s->fr_shown;
+        bt_state_publish(&s->state);
         bt_state *st = &s->state;
         st->last.stats = f->st;
         st->last.stats.covered = covered;
@@ -388,9 +517,18 @@ static void on_worker_death(void *ctx, int slot)
 {
     bt_server *s = ctx;
     bt_worker *w = &s->pool.w[slot];
-    if (s->busy)
-        bt_fr_lost(&s->fr, slot, w->owed > 0 && w->frame_id == s->fr.id && w->round == s->fr.round,
-                   board_owner, &s->pool);
+    if (!s->busy)
+        return;
+    if (s->fr_shading) {
+        /* Its buffer is about to be cleared, under the others' feet, and its
+         * rows of the planes and the scratch may be half written: its tiles
+         * are rendered again and every row shaded again (reshade). */
+        bt_fr_lost(&s->fr, slot, 0, board_owner, &s->pool);
+        shade_spoiled(s);
+        return;
+    }
+    bt_fr_lost(&s->fr, slot, w->owed > 0 && w->frame_id == s->fr.id && w->round == s->fr.round,
+               board_owner, &s->pool);
 }
 
 static void on_worker_readable(bt_server *s, int slot)
@@ -401,6 +539,10 @@ static void on_worker_readable(bt_server *s, int slot)
         s->c.tiles += d.tiles;
         if (!s->busy || d.frame_id != s->fr.id || d.round != s->fr.round) {
             bt_debug("worker %d: stale answer for frame %u round %u", slot, d.frame_id, d.round);
+            continue;
+        }
+        if (s->fr_shading) {
+            shade_answer(s, slot, &d);
             continue;
         }
         const bt_view *v = &s->fr.view;
@@ -417,15 +559,41 @@ static void on_worker_readable(bt_server *s, int slot)
     }
 }
 
-/* The frame in the pool is finished: every tile done, or failed/cancelled,
- * and no worker still owes an answer. */
+/* No worker may still change the frame: every tile is done and none is
+ * running (render stage), or every band is answered (shade stage), or the
+ * frame failed and nobody owes it anything. */
 static int frame_settled(const bt_server *s)
 {
     if (!s->busy)
         return 0;
-    if (s->fr.failed) /* tiles may be left untaken: wait for every answer */
+    if (s->fr.failed || s->fr_shading) /* tiles may be left untaken: wait for every answer */
         return !round_owed(s);
     return s->fr.ndone == s->fr.ntiles && !round_open(s);
+}
+
+/* Moves a settled frame on: from rendering to shading, from shading back to
+ * rendering (a worker died meanwhile), or to its reply. */
+static void settle(bt_server *s)
+{
+    while (frame_settled(s)) {
+        if (s->fr.failed) {
+            finish_frame(s);
+            return;
+        }
+        if (!s->fr_shading) {
+            begin_shade(s);
+            continue; /* settled at once if the parent shaded alone */
+        }
+        if (!s->fr_reshade) {
+            finish_frame(s);
+            return;
+        }
+        s->fr_shading = 0; /* its tiles go out again (start_round), then shade again */
+        bt_info("frame %u: a worker died while shading; its tiles are rendered again and the "
+                "parent shades the frame", s->fr.id);
+        if (s->fr.ndone < s->fr.ntiles)
+            return;
+    }
 }
 
 /* The frame in the pool missed --frame-timeout: it fails with
@@ -847,12 +1015,10 @@ static int loop(bt_server *s)
             snprintf(s->fr.err, sizeof s->fr.err, "no worker left (they exit with code %d)",
                      BT_WORKER_EXIT_FATAL);
         }
-        if (frame_settled(s))
-            finish_frame(s);
+        settle(s);
         start_frame(s);
         start_round(s); /* a lost worker's tiles, or workers back after a respawn */
-        if (frame_settled(s)) /* e.g. a frame cancelled before any tile ran */
-            finish_frame(s);
+        settle(s); /* e.g. a frame cancelled before any tile ran */
 
         /* the dead */
         for (bt_client *c = s->clients, *nx; c; c = nx) {
@@ -930,19 +1096,12 @@ int bt_server_run(const bt_srv_opts *o)
         bt_warn("--user %s ignored: not started as root (running as uid %u)", o->user,
                 (unsigned)geteuid());
     }
-    s->scratch_bytes = (size_t)o->max_pixels * sizeof(uint64_t);
-    void *a = mmap(NULL, s->scratch_bytes, PROT_READ | PROT_WRITE,
-                   MAP_PRIVATE | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
-    if (a == MAP_FAILED) {
-        bt_error("mmap of the merge buffer: %s", strerror(errno));
-        s->scratch = NULL;
-        goto out;
-    }
-    s->scratch = a;
     if (bt_pool_init(&s->pool, o->workers, &s->lim, o->cpu_affinity, err) != 0) {
         bt_error("%s", err);
         goto out;
     }
+    bt_state_planes(&s->state, s->pool.shm.rgb, s->pool.shm.depth);
+    s->ncpu = (int)sysconf(_SC_NPROCESSORS_ONLN);
     if (o->port_file && write_port_file(s, err) != 0) {
         bt_error("%s", err);
         goto out;
@@ -964,8 +1123,6 @@ out:
         bt_fr_free(&s->fr);
     if (s->pool.n)
         bt_pool_stop(&s->pool, BT_SRV_WORKER_GRACE_MS);
-    if (s->scratch)
-        munmap(s->scratch, s->scratch_bytes);
     for (int i = 0; i < BT_SRV_SPARES; i++)
         free(s->spare[i].data);
     if (s->lfd >= 0)

@@ -18,6 +18,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "server/frame.h"
 #include "server/log.h"
 
 #define CHILD_FD 3 /* the worker's channel, after it drops every other descriptor */
@@ -156,14 +157,16 @@ int bt_fault_parse(const char *spec, bt_fault *f, char err[BT_ERR_LEN])
             f->width = (uint32_t)v;
         else if (strcmp(key, "ms") == 0 && f->act == BT_FAULT_STALL && v <= 3600000)
             f->ms = (uint32_t)v, have_ms = 1;
+        else if (strcmp(key, "shade") == 0 && v == 1)
+            f->shade = 1;
         else
             break;
         q += used + (q[used] == ',');
     }
-    if (f->act == BT_FAULT_NONE || *q || !have_tile) {
+    if (f->act == BT_FAULT_NONE || *q || have_tile == f->shade) {
         snprintf(err, BT_ERR_LEN,
-                 "BT_FAULT=\"%.100s\": expected ACTION:tile=N[,frame=F][,width=W][,ms=M] with "
-                 "ACTION crash, segv, abort, exit, hang or stall",
+                 "BT_FAULT=\"%.100s\": expected ACTION:tile=N or ACTION:shade=1, then "
+                 "[,frame=F][,width=W][,ms=M], with ACTION crash, segv, abort, exit, hang or stall",
                  spec);
         memset(f, 0, sizeof *f);
         return -1;
@@ -173,16 +176,12 @@ int bt_fault_parse(const char *spec, bt_fault *f, char err[BT_ERR_LEN])
     return 0;
 }
 
-/* Called by a worker before it renders frame tile `id`: does what BT_FAULT
- * says if it names this tile. */
-static void fault_point(const bt_fault *f, uint32_t id, uint32_t frame_id, uint32_t width)
+/* Does what BT_FAULT says, at `what` of frame frame_id. */
+static void fault_act(const bt_fault *f, const char *what, uint32_t frame_id)
 {
-    if (f->act == BT_FAULT_NONE || id != f->tile || (f->frame && f->frame != frame_id) ||
-        (f->width && f->width != width))
-        return;
-    bt_warn("BT_FAULT: %s on tile %u of frame %u (pid %d)",
+    bt_warn("BT_FAULT: %s on %s of frame %u (pid %d)",
             f->act == BT_FAULT_HANG ? "hanging" : f->act == BT_FAULT_STALL ? "stalling" : "crashing",
-            id, frame_id, (int)getpid());
+            what, frame_id, (int)getpid());
     struct sigaction sa;
     memset(&sa, 0, sizeof sa);
     sa.sa_handler = SIG_DFL; /* no sanitizer handler: die as an unguarded crash would */
@@ -210,6 +209,60 @@ static void fault_point(const bt_fault *f, uint32_t id, uint32_t frame_id, uint3
         break;
     }
     _exit(1);
+}
+
+/* Called by a worker before it renders frame tile `id`. */
+static void fault_point(const bt_fault *f, uint32_t id, uint32_t frame_id, uint32_t width)
+{
+    if (f->act == BT_FAULT_NONE || f->shade || id != f->tile || (f->frame && f->frame != frame_id) ||
+        (f->width && f->width != width))
+        return;
+    char what[32];
+    snprintf(what, sizeof what, "tile %u", id);
+    fault_act(f, what, frame_id);
+}
+
+/* Called by a worker before it shades its rows of a frame. */
+static void fault_shade(const bt_fault *f, uint32_t frame_id)
+{
+    if (f->act == BT_FAULT_NONE || !f->shade || (f->frame && f->frame != frame_id))
+        return;
+    fault_act(f, "its rows", frame_id);
+}
+
+/* A SHADE job: rows of the merged frame into the shared planes. */
+static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
+{
+    bt_view view;
+    if (bt_view_init(&view, &job->scene, &p->lim, done->err) != 0) {
+        done->rc = -1;
+        return;
+    }
+    size_t px = (size_t)view.width * view.height;
+    bt_board *b = p->shm.board;
+    if (px > p->shm.slot_px || job->plane > 1 || job->y0 > job->y1 || job->y1 > view.height ||
+        b->nslots > (uint32_t)p->n) {
+        done->rc = -1;
+        snprintf(done->err, sizeof done->err, "bad SHADE job");
+        return;
+    }
+    fault_shade(&p->fault, job->frame_id);
+    bt_fr_src src[BT_POOL_MAX_WORKERS];
+    for (uint32_t i = 0; i < b->nslots; i++) {
+        src[i].zb = bt_pool_zbuf(p, (int)i, (int)job->buf, view.width, view.height);
+        src[i].rects = b->rects[i];
+        src[i].n = (int)(b->nrects[i] < BT_DIRTY_MAX ? b->nrects[i] : BT_DIRTY_MAX);
+    }
+    bt_rect shown = job->prev;
+    double merge_ms = 0, shade_ms = 0;
+    uint64_t covered = 0;
+    bt_fr_merge_shade(&view, src, (int)b->nslots, p->shm.scratch, p->shm.rgb[job->plane],
+                      p->shm.depth[job->plane], job->y0, job->y1, &shown, &merge_ms, &shade_ms,
+                      &covered);
+    done->shown = shown;
+    done->merge_ms = merge_ms;
+    done->st.shade_ms = merge_ms + shade_ms;
+    done->st.covered = covered;
 }
 
 static void worker_main(bt_pool *p, int slot, int chan)
@@ -274,6 +327,11 @@ static void worker_main(bt_pool *p, int slot, int chan)
         done.frame_id = job.frame_id;
         done.round = job.round;
         bt_stats_init(&done.st);
+        if (job.kind == BT_JOB_SHADE) {
+            shade_rows(p, &job, &done);
+            write_done(chan, &done);
+            continue;
+        }
         bt_view view;
         if (bt_view_init(&view, &job.scene, &p->lim, done.err) != 0) {
             done.rc = -1;
@@ -432,6 +490,25 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
         return -1;
     }
     p->shm.board = bd;
+    /* rgb, depth (x2) and the scratch: 3 + 4 + 3 + 4 + 8 bytes a pixel */
+    size_t px = p->shm.slot_px;
+    p->shm.out_bytes = px * (2 * (3 + sizeof(float)) + sizeof(uint64_t));
+    void *o = mmap(NULL, p->shm.out_bytes, PROT_READ | PROT_WRITE,
+                   MAP_SHARED | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
+    if (o == MAP_FAILED) {
+        fail(err, "mmap of the frame planes");
+        munmap(p->shm.addr, p->shm.bytes);
+        munmap(p->shm.board, sizeof(bt_board));
+        p->shm.addr = NULL;
+        p->shm.board = NULL;
+        return -1;
+    }
+    p->shm.out = o;
+    p->shm.scratch = o; /* 8-byte entries first, then the floats, then the bytes */
+    p->shm.depth[0] = (float *)(p->shm.scratch + px);
+    p->shm.depth[1] = p->shm.depth[0] + px;
+    p->shm.rgb[0] = (uint8_t *)(p->shm.depth[1] + px);
+    p->shm.rgb[1] = p->shm.rgb[0] + 3 * px;
     for (int i = 0; i < n; i++)
         p->w[i].fd = -1;
     for (int i = 0; i < n; i++)
@@ -596,9 +673,44 @@ int bt_pool_send_frame(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, 
         w->owed_since = bt_now_ms();
     w->frame_id = frame_id;
     w->round = round;
-    /* the previous frame's samples: the worker clears them once it has
-     * answered this job, while the parent merges and shades */
-    clear_buf(p, i, p->cur ^ 1);
+    return 0;
+}
+
+void bt_pool_clear_other(bt_pool *p, int i) { clear_buf(p, i, p->cur ^ 1); }
+
+void bt_pool_publish_rects(bt_pool *p)
+{
+    bt_board *b = p->shm.board;
+    b->nslots = (uint32_t)p->n;
+    for (int i = 0; i < p->n; i++) {
+        const bt_slotbuf *sb = &p->w[i].buf[p->cur];
+        b->nrects[i] = (uint32_t)sb->ndirty;
+        memcpy(b->rects[i], sb->dirty, (size_t)sb->ndirty * sizeof sb->dirty[0]);
+    }
+    atomic_thread_fence(memory_order_seq_cst);
+}
+
+int bt_pool_send_shade(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round,
+                       int plane, uint32_t y0, uint32_t y1, bt_rect prev)
+{
+    bt_worker *w = &p->w[i];
+    bt_job job;
+    memset(&job, 0, sizeof job);
+    job.kind = BT_JOB_SHADE;
+    job.frame_id = frame_id;
+    job.round = round;
+    job.buf = (uint32_t)p->cur;
+    job.plane = (uint32_t)plane;
+    job.y0 = y0;
+    job.y1 = y1;
+    job.prev = prev;
+    job.scene = *s;
+    if (send_job(p, i, &job) != 0)
+        return -1;
+    if (w->owed++ == 0)
+        w->owed_since = bt_now_ms();
+    w->frame_id = frame_id;
+    w->round = round;
     return 0;
 }
 
@@ -796,5 +908,9 @@ void bt_pool_stop(bt_pool *p, int grace_ms)
     if (p->shm.board) {
         munmap(p->shm.board, sizeof(bt_board));
         p->shm.board = NULL;
+    }
+    if (p->shm.out) {
+        munmap(p->shm.out, p->shm.out_bytes);
+        p->shm.out = NULL;
     }
 }

@@ -4,16 +4,23 @@
  * Memory.  bt_pool_init maps, before the first fork, one
  * MAP_SHARED|MAP_ANONYMOUS|MAP_NORESERVE region of depth buffers, two per
  * worker (max_pixels entries each, reshaped to the frame's width x height),
- * and one small shared bt_board.  Pages are touched only as frames use them,
+ * one small shared bt_board, and the frame's output: two plane sets (RGB8 +
+ * float depth) and the merge scratch, shared so that workers shade rows of
+ * the frame next to the parent.  Pages are touched only as frames use them,
  * nothing appears in /dev/shm, and the memory dies with the last process.
  * Frames alternate between a worker's two buffers (bt_pool_begin_frame), so
  * that clearing one frame's samples never sits on a frame's path: the CLEAR
- * for the previous frame's buffer is queued right behind the FRAME job, and
- * the worker runs it as soon as it has answered, while the parent merges
- * and shades (one core busy), not later while the parent sends and a client
- * receives (both busy).  Invariant: buffer k of slot i holds BT_Z_EMPTY
- * outside the rectangles w[i].buf[k].dirty the parent tracks; a FRAME job is
- * only sent into a buffer whose rectangles have been sent to be cleared.
+ * for the previous frame's buffer is queued behind the frame's SHADE job
+ * (bt_pool_clear_other), and the worker runs it when it has shaded its rows,
+ * while the parent finishes, encodes and sends.  Invariant: buffer k of
+ * slot i holds BT_Z_EMPTY outside the rectangles w[i].buf[k].dirty the
+ * parent tracks; a FRAME job is only sent into a buffer whose rectangles
+ * have been sent to be cleared.
+ *
+ * Shading.  Once every tile is in, the parent copies each slot's rectangles
+ * to the board (bt_pool_publish_rects) and sends SHADE jobs: rows [y0, y1)
+ * of the frame, which the worker merges from every slot's buffer and shades
+ * into the plane set (bt_fr_merge_shade), answering once.
 
  * Tiles.  For each round of a frame the parent publishes the tiles on the
  * board (bt_pool_publish): the tile list, a prefix sum of their expected
@@ -61,6 +68,9 @@
 /* Job kinds (bt_job.kind). */
 #define BT_JOB_FRAME 1 /* take tiles of `round` from the board until none is left; one answer */
 #define BT_JOB_CLEAR 2 /* set rects of buffer `buf` (as width x height) to EMPTY; no answer */
+#define BT_JOB_SHADE 3 /* merge + shade rows [y0, y1) of the frame into plane set `plane`,
+                          reading every slot's buffer `buf` inside the rectangles on the
+                          board; one answer */
 
 typedef struct bt_job {
     uint32_t kind;
@@ -73,7 +83,11 @@ typedef struct bt_job {
     bt_rect rects[BT_DIRTY_MAX];
     uint64_t init_from;     /* FRAME: buffer entries from here to width*height were never
                                written: fill them with EMPTY first (fresh pages are 0) */
-    bt_scene scene;         /* FRAME: validated by the parent, validated again by the worker */
+    uint32_t plane;         /* SHADE: which of the two plane sets (bt_shm.rgb/depth) */
+    uint32_t y0, y1;        /* SHADE: the rows */
+    bt_rect prev;           /* SHADE: what the plane set's last frame painted (bt_fr_merge_shade) */
+    bt_scene scene;         /* FRAME, SHADE: validated by the parent, validated again by the
+                               worker */
 } bt_job;
 
 typedef struct bt_job_done {
@@ -83,6 +97,8 @@ typedef struct bt_job_done {
     bt_stats st;            /* their summed counters */
     uint32_t nrects;        /* st.bbox of each tile (folded past BT_DIRTY_MAX) */
     bt_rect rects[BT_DIRTY_MAX];
+    double merge_ms;        /* SHADE: of st.shade_ms, the part spent merging */
+    bt_rect shown;          /* SHADE: what its rows painted (st.covered: pixels hit) */
     char err[BT_ERR_LEN];
 } bt_job_done;
 
@@ -102,6 +118,10 @@ typedef struct bt_board {
     _Atomic int16_t owner[BT_BOARD_MAX_TILES];   /* slot that took the tile, or -1 */
     uint32_t id[BT_BOARD_MAX_TILES];             /* the tile's index in its frame (stable
                                                     across rounds; the fault switch names it) */
+    /* SHADE: where each slot's buffer holds samples (its dirty rectangles),
+       written by the parent before it sends SHADE jobs */
+    uint32_t nrects[BT_POOL_MAX_WORKERS];
+    bt_rect rects[BT_POOL_MAX_WORKERS][BT_DIRTY_MAX];
 } bt_board;
 
 /* The shared regions: one struct says where they are and whose. */
@@ -111,6 +131,15 @@ typedef struct bt_shm {
     size_t slot_px;         /* depth entries per buffer (= max_pixels) */
     int slots;              /* one per worker, of two buffers each */
     bt_board *board;        /* its own shared mapping */
+    /* The frame's output, shared so that workers shade rows of it: two plane
+       sets (frames alternate, so the last frame stays whole while the next
+       is shaded) and the merge scratch (all EMPTY between uses; each shader
+       touches only its own rows).  One mapping, slot_px pixels each. */
+    uint8_t *rgb[2];
+    float *depth[2];
+    uint64_t *scratch;
+    void *out;
+    size_t out_bytes;
 } bt_shm;
 
 /* What the parent knows of one depth buffer. */
@@ -156,10 +185,11 @@ typedef struct bt_fault {
     uint32_t frame;  /* 0: any frame */
     uint32_t width;  /* 0: any width */
     uint32_t ms;     /* stall: how long (default 1000) */
+    int shade;       /* "shade=1": at the frame's SHADE job instead of a tile */
 } bt_fault;
 
-/* Parses "ACTION:tile=N[,frame=F][,width=W][,ms=M]" (ACTION crash, segv,
- * abort, exit, hang, stall).  NULL or "" leaves *f inert.  0, or -1 with
+/* Parses "ACTION:tile=N[,frame=F][,width=W][,ms=M]" or "ACTION:shade=1[,...]"
+ * (ACTION crash, segv, abort, exit, hang, stall).  NULL or "" leaves *f inert.  0, or -1 with
  * err. */
 int bt_fault_parse(const char *spec, bt_fault *f, char err[BT_ERR_LEN]);
 
@@ -212,10 +242,20 @@ void bt_pool_cancel(bt_pool *p);
 int bt_pool_owner(const bt_pool *p, uint32_t k);
 
 /* Sends a FRAME job for the published round to worker i (one more owed),
- * into buffer p->cur, and behind it the CLEAR of the other buffer's
- * rectangles (the previous frame's).  0, or -1 (the worker is gone; its
- * death is reported by bt_pool_reap). */
+ * into buffer p->cur.  0, or -1 (the worker is gone; its death is reported
+ * by bt_pool_reap). */
 int bt_pool_send_frame(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round);
+/* Queues the CLEAR of the rectangles of worker i's other buffer (the
+ * previous frame's), if it has any: the parent calls it once the frame's
+ * SHADE job is on its way, so the worker clears after shading. */
+void bt_pool_clear_other(bt_pool *p, int i);
+/* Copies every slot's rectangles of buffer p->cur to the board, for SHADE. */
+void bt_pool_publish_rects(bt_pool *p);
+/* Sends a SHADE job to worker i (one more owed): rows [y0, y1) of the frame
+ * of scene s into plane set `plane`, prev as in bt_fr_merge_shade.  0, or -1
+ * (the worker is gone). */
+int bt_pool_send_shade(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round,
+                       int plane, uint32_t y0, uint32_t y1, bt_rect prev);
 /* Records that slot i's worker wrote inside r of buffer p->cur (frame
  * geometry w x h). */
 void bt_pool_dirty(bt_pool *p, int i, bt_rect r, uint32_t w, uint32_t h);

@@ -148,8 +148,18 @@ typedef struct bt_server {
     int mb_prev;                     /* the last frame started was the coil's: the queue goes next */
     uint16_t last_error;             /* bt_errcode of the last failed frame; 0 after a good one */
     uint32_t frame_seq;
-    uint64_t *scratch;               /* merge rows: max_pixels entries, private */
-    size_t scratch_bytes, scratch_ready; /* entries known to hold EMPTY */
+    size_t scratch_ready;            /* entries of the pool's merge scratch known to hold EMPTY */
+    int ncpu;                        /* online cores, at start */
+    /* the shade stage: the frame's rows are merged and shaded by the live
+       workers and the parent side by side, into the plane set fr_out */
+    int fr_shading;                  /* every tile is in; SHADE jobs are out */
+    int fr_reshade;                  /* a worker died meanwhile: render its tiles again, then
+                                        shade again */
+    int fr_shade_lost;               /* that happened: the parent shades this frame alone */
+    bt_planes *fr_out;
+    double fr_t_shade, fr_merge_ms;  /* the stage's start; its slowest band's merge time */
+    uint64_t fr_covered;
+    bt_rect fr_shown;                /* what the bands painted */
 
     /* last frame's stage times: dispatch, render, merge, shade, send, total (ms) */
     double stage_ms[6];

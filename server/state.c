@@ -16,13 +16,22 @@ void bt_state_init(bt_state *st, const bt_limits *lim)
 
 void bt_state_free(bt_state *st)
 {
-    bt_frame_free(&st->last);
-    free(st->last_runs);
-    st->last_runs = NULL;
-    st->last_runs_cap = 0;
-    st->last_runs_state = 0;
-    st->last_cap = 0;
+    for (int k = 0; k < 2; k++) {
+        free(st->set[k].runs);
+        st->set[k].runs = NULL;
+        st->set[k].runs_cap = 0;
+        st->set[k].runs_state = 0;
+    }
     st->has_last = 0;
+}
+
+void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2])
+{
+    for (int k = 0; k < 2; k++) {
+        st->set[k].rgb = rgb[k];
+        st->set[k].depth = depth[k];
+        st->set[k].width = st->set[k].height = 0;
+    }
 }
 
 uint32_t bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN])
@@ -36,59 +45,57 @@ uint32_t bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN
     return st->generation;
 }
 
-int bt_state_last_reserve(bt_state *st, uint32_t w, uint32_t h, char err[BT_ERR_LEN])
+bt_planes *bt_state_next(bt_state *st, uint32_t w, uint32_t h)
 {
-    size_t n = (size_t)w * h;
-    st->has_last = 0;
-    st->last_runs_state = 0;
-    if (w != st->last.width || h != st->last.height || !st->last.rgb) {
+    bt_planes *n = &st->set[st->cur ^ 1];
+    if (n->width != w || n->height != h) {
         bt_rect all = {0, 0, (int32_t)w, (int32_t)h};
-        st->last_shown = all;
+        n->shown = all;
+        n->width = w;
+        n->height = h;
     }
-    if (n > st->last_cap) {
-        bt_frame_free(&st->last);
-        st->last_cap = 0;
-        st->last.rgb = malloc(n * 3);
-        st->last.depth = malloc(n * sizeof(float));
-        if (!st->last.rgb || !st->last.depth) {
-            bt_frame_free(&st->last);
-            if (err)
-                snprintf(err, BT_ERR_LEN, "out of memory for a %ux%u frame", w, h);
-            return -1;
-        }
-        st->last_cap = n;
-    }
-    st->last.width = w;
-    st->last.height = h;
-    return 0;
+    n->runs_state = 0;
+    return n;
+}
+
+void bt_state_publish(bt_state *st)
+{
+    st->cur ^= 1;
+    bt_planes *c = &st->set[st->cur];
+    st->last.rgb = c->rgb;
+    st->last.depth = c->depth;
+    st->last.width = c->width;
+    st->last.height = c->height;
+    c->runs_state = 0;
+    st->has_last = 1;
 }
 
 const uint8_t *bt_state_last_runs(bt_state *st, size_t *len)
 {
     if (!st->has_last)
         return NULL;
-    if (st->last_runs_state == 0) {
-        size_t raw = 3 * (size_t)st->last.width * st->last.height;
-        st->last_runs_state = 2;
-        if (raw > st->last_runs_cap) {
+    bt_planes *c = &st->set[st->cur];
+    if (c->runs_state == 0) {
+        size_t raw = 3 * (size_t)c->width * c->height;
+        c->runs_state = 2;
+        if (raw > c->runs_cap) {
             /* the first frames of a size pay for the whole plane; runs
                longer than that are never sent, so it is enough */
-            uint8_t *b = realloc(st->last_runs, raw);
+            uint8_t *b = realloc(c->runs, raw);
             if (!b)
                 return NULL;
-            st->last_runs = b;
-            st->last_runs_cap = raw;
+            c->runs = b;
+            c->runs_cap = raw;
         }
-        bt_rect r = st->last_shown;
+        bt_rect r = c->shown;
         uint32_t box[4] = {r.x0 > 0 ? (uint32_t)r.x0 : 0, r.y0 > 0 ? (uint32_t)r.y0 : 0,
                            r.x1 > 0 ? (uint32_t)r.x1 : 0, r.y1 > 0 ? (uint32_t)r.y1 : 0};
-        st->last_runs_len = bt_runs_encode(st->last.rgb, st->last.width, st->last.height, box,
-                                           st->last_runs, raw);
-        if (st->last_runs_len > 0)
-            st->last_runs_state = 1;
+        c->runs_len = bt_runs_encode(c->rgb, c->width, c->height, box, c->runs, raw);
+        if (c->runs_len > 0)
+            c->runs_state = 1;
     }
-    if (st->last_runs_state != 1)
+    if (c->runs_state != 1)
         return NULL;
-    *len = st->last_runs_len;
-    return st->last_runs;
+    *len = c->runs_len;
+    return c->runs;
 }

@@ -14,45 +14,59 @@
 #include <stdint.h>
 #include "worker/render.h"
 
+/* One of the two plane sets frames alternate between: the last frame stays
+ * whole in one while the next frame is shaded into the other. */
+typedef struct bt_planes {
+    uint8_t *rgb;          /* the pool's shared planes (bt_shm), max_pixels each */
+    float *depth;
+    uint32_t width, height; /* of the frame they hold (0: nothing known) */
+    bt_rect shown;         /* its non-background pixels lie inside (bt_fr_merge_shade) */
+    /* rgb run-coded for the wire (BT_OUT_RUNS), made when first asked for:
+     * 0 = not made yet, 1 = in runs (runs_len bytes), 2 = no smaller than raw */
+    int runs_state;
+    uint8_t *runs;         /* malloc'd, this process only */
+    size_t runs_len, runs_cap;
+} bt_planes;
+
 typedef struct bt_state {
     bt_scene scene;        /* the current scene, always valid against lim */
     uint32_t generation;   /* bumped by every successful set; starts at 1 */
     bt_limits lim;         /* the server's limits (--max-pixels) */
 
-    /* The last frame rendered (RENDER or RENDER_CURRENT), RGB and depth. */
+    /* The last frame rendered (RENDER or RENDER_CURRENT), RGB and depth:
+     * last.rgb and last.depth are set[cur]'s planes. */
     int has_last;
-    bt_frame last;         /* rgb, depth: capacity last_cap pixels, owned */
-    size_t last_cap;       /* pixels the last.rgb / last.depth allocations hold */
-    bt_rect last_shown;    /* non-background pixels of last lie inside (see bt_fr_merge_shade) */
+    bt_frame last;
+    bt_planes set[2];
+    int cur;
     uint32_t last_generation; /* generation of the scene it came from (0: an explicit RENDER) */
-    /* last.rgb run-coded for the wire (BT_OUT_RUNS), made when first asked
-     * for and kept until the next frame: 0 = not made yet, 1 = in last_runs
-     * (last_runs_len bytes), 2 = no smaller than raw */
-    int last_runs_state;
-    uint8_t *last_runs;
-    size_t last_runs_len, last_runs_cap;
     double last_stage_ms[6];  /* dispatch, render, merge, shade, send, total of that frame */
     uint64_t last_samples;
     uint32_t last_tiles, last_workers;
 } bt_state;
 
-/* Default scene, generation 1, no last frame. */
+/* Default scene, generation 1, no last frame, no planes. */
 void bt_state_init(bt_state *st, const bt_limits *lim);
 void bt_state_free(bt_state *st);
+/* The two plane sets (the pool's shared memory). */
+void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2]);
 
 /* Validates s against st->lim; on success makes it current and returns the
  * new generation (> 0).  On failure returns 0 with err set, state unchanged. */
 uint32_t bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN]);
 
-/* Makes room in st->last for a w x h frame and clears has_last until the
- * caller fills it.  If the size changed, last_shown becomes the whole frame
- * (the planes hold nothing known).  Returns 0, or -1 (out of memory, err set). */
-int bt_state_last_reserve(bt_state *st, uint32_t w, uint32_t h, char err[BT_ERR_LEN]);
+/* The plane set the next frame, w x h, is shaded into (not the last
+ * frame's).  If it held another size, its shown becomes the whole frame (it
+ * holds nothing known).  Its runs are forgotten; whoever still sends from
+ * it must have been detached. */
+bt_planes *bt_state_next(bt_state *st, uint32_t w, uint32_t h);
+/* The next plane set, now shaded, becomes the last frame (has_last). */
+void bt_state_publish(bt_state *st);
 
 /* The last frame's RGB plane run-coded (bt_runs_encode, reading only inside
- * last_shown), made on the first call after a frame; NULL when the runs are
+ * its shown), made on the first call after a frame; NULL when the runs are
  * no smaller than the raw plane or memory is short (send it raw).  The bytes
- * stay put until the next bt_state_last_reserve. */
+ * stay put until bt_state_next hands their set out again. */
 const uint8_t *bt_state_last_runs(bt_state *st, size_t *len);
 
 #endif

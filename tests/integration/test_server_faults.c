@@ -253,6 +253,38 @@ Test(crash, abort_on_a_tile_fails_only_its_frame, .fini = stop, .timeout = 120)
     crash_on_tile("abort:tile=3,width=641");
 }
 
+/* ---- a worker that dies shading its rows ------------------------------------- */
+
+/* Workers shade rows of the frame next to the parent (the shade stage).  In
+ * frame 2 every worker crashes on its rows: their buffers go (the reap
+ * clears them), so the frame's tiles are rendered again by the respawned
+ * workers and the parent shades it alone.  The frame comes back right, and
+ * so do the frames after it, shaded by the workers again. */
+Test(crash, segv_while_shading_renders_and_shades_again, .fini = stop, .timeout = 120)
+{
+    const char *args[] = {"--workers", "2", NULL};
+    start_with("crash:shade=1,frame=2", args);
+    cr_assert(wait_workers(2, NULL, 0, 10000));
+    pid_t before[BT_SRVUTIL_MAX_PIDS];
+    int nb = bt_children(srv.pid, before, BT_SRVUTIL_MAX_PIDS);
+    bt_scene s;
+    scene_of(&s, BT_METHOD_BACKTRACE, 1920, 1080);
+    int fd = conn();
+    render_right(fd, 1, &s, "frame 1");
+    s.cam.eye.x += 0.5; /* another view, so a stale plane would show */
+    render_right(fd, 2, &s, "frame 2, its shaders killed");
+    cr_expect_gt(wait_log_pid("BT_FAULT: crashing on its rows of frame 2", 1000), -1,
+                 "no worker crashed shading");
+    cr_expect_gt(wait_log_pid("a worker died while shading", 1000), -1, "no reshade logged");
+    cr_expect(wait_workers(2, before, nb, 10000), "the workers were not replaced");
+    for (uint32_t rid = 3; rid <= 5; rid++) {
+        s.cam.eye.y += 0.25;
+        render_right(fd, rid, &s, "a frame after");
+    }
+    cr_expect_eq(w_stat(fd, "workers_alive", IO_MS), 2);
+    close(fd);
+}
+
 /* ---- a hung worker and --frame-timeout ------------------------------------------ */
 
 Test(hang, frame_timeout_kills_and_respawns, .fini = stop, .timeout = 120)
