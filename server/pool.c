@@ -223,9 +223,10 @@ static void fault_point(const bt_fault *f, uint32_t id, uint32_t frame_id, uint3
 }
 
 /* Called by a worker before it shades its rows of a frame. */
-static void fault_shade(const bt_fault *f, uint32_t frame_id)
+static void fault_shade(const bt_fault *f, uint32_t frame_id, uint32_t width)
 {
-    if (f->act == BT_FAULT_NONE || !f->shade || (f->frame && f->frame != frame_id))
+    if (f->act == BT_FAULT_NONE || !f->shade || (f->frame && f->frame != frame_id) ||
+        (f->width && f->width != width))
         return;
     fault_act(f, "its rows", frame_id);
 }
@@ -246,7 +247,7 @@ static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
         snprintf(done->err, sizeof done->err, "bad SHADE job");
         return;
     }
-    fault_shade(&p->fault, job->frame_id);
+    fault_shade(&p->fault, job->frame_id, view.width);
     bt_fr_src src[BT_POOL_MAX_WORKERS];
     for (uint32_t i = 0; i < b->nslots; i++) {
         src[i].zb = bt_pool_zbuf(p, (int)i, (int)job->buf, view.width, view.height);
