@@ -315,9 +315,9 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
     if (y0 > y1)
         y0 = y1;
     /* everything below is clipped to these rows */
-    const bt_rect full = {0, (int32_t)y0, (int32_t)v->width, (int32_t)y1};
+    const bt_rect band = {0, (int32_t)y0, (int32_t)v->width, (int32_t)y1};
     bt_zbuf P = {scratch, v->width, v->height};
-    bt_rect prev = bt_rect_clip(*shown, full), live_all = bt_rect_empty();
+    bt_rect prev = bt_rect_clip(*shown, band), live_all = bt_rect_empty();
 
     /* Bands of rows between every rectangle's edges: within a band each
      * rectangle covers every row or none. */
@@ -333,17 +333,17 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
         free(xs);
         for (int s = 0; s < n; s++)
             for (int i = 0; i < src[s].n; i++)
-                bt_zbuf_merge(&P, &src[s].zb, bt_rect_clip(src[s].rects[i], full));
-        *covered += bt_shade_region(v, &P, full, full, rgb, depth);
-        bt_zbuf_clear(&P, full);
-        *shown = full;
+                bt_zbuf_merge(&P, &src[s].zb, bt_rect_clip(src[s].rects[i], band));
+        *covered += bt_shade_region(v, &P, band, band, rgb, depth);
+        bt_zbuf_clear(&P, band);
+        *shown = band;
         return;
     }
-    cut[0] = full.y0;
-    cut[1] = full.y1;
+    cut[0] = band.y0;
+    cut[1] = band.y1;
     for (int s = 0; s < n; s++)
         for (int i = 0; i < src[s].n; i++) {
-            bt_rect c = bt_rect_clip(src[s].rects[i], full);
+            bt_rect c = bt_rect_clip(src[s].rects[i], band);
             if (bt_rect_is_empty(c))
                 continue;
             cut[ncut++] = c.y0;
@@ -367,7 +367,7 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
         for (int s = 0; s < n; s++) {
             int first = ns;
             for (int i = 0; i < src[s].n; i++) {
-                bt_rect r = bt_rect_clip(src[s].rects[i], full);
+                bt_rect r = bt_rect_clip(src[s].rects[i], band);
                 if (bt_rect_is_empty(r) || r.y0 > ya || r.y1 < yb)
                     continue;
                 sp[ns++] = (span){r.x0, r.x1, s};

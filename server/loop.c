@@ -419,10 +419,8 @@ static void shade_spoiled(bt_server *s)
     s->fr_reshade = 1;
     s->fr_shade_lost = 1;
     s->scratch_ready = 0;
-    if (s->fr_out) {
-        bt_rect all = {0, 0, (int32_t)s->fr_out->width, (int32_t)s->fr_out->height};
-        s->fr_out->shown = all;
-    }
+    if (s->fr_out)
+        bt_planes_unknown(s->fr_out);
 }
 
 /* A worker's answer to the SHADE round. */
@@ -449,10 +447,8 @@ static void finish_frame(bt_server *s)
     int ok = !f->failed;
     if (!s->fr_t_done)
         s->fr_t_done = bt_now_ms();
-    if (!ok && s->fr_out) { /* half painted: nothing known of it */
-        bt_rect all = {0, 0, (int32_t)s->fr_out->width, (int32_t)s->fr_out->height};
-        s->fr_out->shown = all;
-    }
+    if (!ok && s->fr_out) /* half painted: nothing known of it */
+        bt_planes_unknown(s->fr_out);
     if (ok) {
         double merge_ms = s->fr_merge_ms, shade_ms = bt_now_ms() - s->fr_t_shade - merge_ms;
         uint64_t covered = s->fr_covered;

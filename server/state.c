@@ -25,6 +25,12 @@ void bt_state_free(bt_state *st)
     st->has_last = 0;
 }
 
+void bt_planes_unknown(bt_planes *p)
+{
+    bt_rect all = {0, 0, (int32_t)p->width, (int32_t)p->height};
+    p->shown = all;
+}
+
 void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2])
 {
     for (int k = 0; k < 2; k++) {
@@ -49,10 +55,9 @@ bt_planes *bt_state_next(bt_state *st, uint32_t w, uint32_t h)
 {
     bt_planes *n = &st->set[st->cur ^ 1];
     if (n->width != w || n->height != h) {
-        bt_rect all = {0, 0, (int32_t)w, (int32_t)h};
-        n->shown = all;
         n->width = w;
         n->height = h;
+        bt_planes_unknown(n);
     }
     n->runs_state = 0;
     return n;

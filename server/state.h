@@ -48,6 +48,8 @@ typedef struct bt_state {
 /* Default scene, generation 1, no last frame, no planes. */
 void bt_state_init(bt_state *st, const bt_limits *lim);
 void bt_state_free(bt_state *st);
+/* Marks what p holds as unknown: its next frame paints every pixel. */
+void bt_planes_unknown(bt_planes *p);
 /* The two plane sets (the pool's shared memory). */
 void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2]);
 
