@@ -807,18 +807,26 @@ static inline int colour8(const uint8_t *p)
 size_t bt_runs_encode(const uint8_t *rgb, uint32_t w, uint32_t h, const uint32_t *box,
                       uint8_t *out, size_t cap)
 {
-    uint32_t x0 = 0, y0 = 0, x1 = w, y1 = h;
+    return bt_runs_encode_rows(rgb, w, 0, h, box, out, cap);
+}
+
+size_t bt_runs_encode_rows(const uint8_t *rgb, uint32_t w, uint32_t ya, uint32_t yb,
+                           const uint32_t *box, uint8_t *out, size_t cap)
+{
+    if (ya > yb)
+        ya = yb;
+    uint32_t x0 = 0, y0 = ya, x1 = w, y1 = yb;
     if (box) {
         x0 = box[0] < w ? box[0] : w;
-        y0 = box[1] < h ? box[1] : h;
+        y0 = box[1] > ya ? box[1] : ya;
         x1 = box[2] < w ? box[2] : w;
-        y1 = box[3] < h ? box[3] : h;
+        y1 = box[3] < yb ? box[3] : yb;
         if (x0 >= x1 || y0 >= y1)
             x0 = x1 = y0 = y1 = 0; /* all background */
     }
     size_t o = 0;
     uint64_t skip = 0; /* background pixels not yet written out */
-    for (uint32_t y = 0; y < h; y++) {
+    for (uint32_t y = ya; y < yb; y++) {
         if (y < y0 || y >= y1) {
             skip += w;
             continue;

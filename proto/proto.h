@@ -314,6 +314,14 @@ int bt_enc_depth_plane(bt_buf *b, const float *depth, size_t px, char err[BT_ERR
  * garbage).  Pass cap = 3 * w * h to get runs only when they are smaller. */
 size_t bt_runs_encode(const uint8_t *rgb, uint32_t w, uint32_t h, const uint32_t *box,
                       uint8_t *out, size_t cap);
+/* The same for rows [y0, y1) of the plane only (rgb still points at row 0;
+ * box as above, in frame coordinates): runs that cover exactly those
+ * (y1 - y0) * w pixels.  Runs of consecutive row ranges, put one after the
+ * other, are the runs of their union (PROTOCOL.md lets a run have count 0
+ * anywhere), so rows can be coded side by side.  bt_runs_encode is rows
+ * [0, h). */
+size_t bt_runs_encode_rows(const uint8_t *rgb, uint32_t w, uint32_t y0, uint32_t y1,
+                           const uint32_t *box, uint8_t *out, size_t cap);
 int bt_enc_stats_reply(bt_buf *b, uint32_t rid, const bt_stat_kv *kv, uint32_t n,
                        char err[BT_ERR_LEN]);
 /* ERROR: msg is truncated to BT_MAX_ERROR_MSG bytes (at a UTF-8 boundary);

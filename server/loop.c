@@ -383,9 +383,13 @@ static void begin_shade(bt_server *s)
         }
         rowcost[rows] = acc;
     }
-    uint32_t at = y0, r = 0;
+    /* The bands cover every row, the first from row 0 and the last to the
+     * bottom (rows outside need cost nothing to shade, and little to code),
+     * so that their runs join into the frame's. */
+    uint32_t at = 0, r = 0;
+    s->fr_npieces = 0;
     for (int k = 0; k < nup; k++) {
-        uint32_t e = y1;
+        uint32_t e = v->height;
         if (k + 1 < bands) { /* rows up to the next (k+1)/bands of the cost */
             double goal = rowcost[rows] * (k + 1) / bands;
             while (r < rows && rowcost[r] < goal)
@@ -395,6 +399,10 @@ static void begin_shade(bt_server *s)
         if (e > at && bt_pool_send_shade(&s->pool, who[k], &v->s, f->id, f->round,
                                          s->state.cur ^ 1, at, e, out->shown) != 0)
             e = at; /* gone: its rows fall to the next band */
+        if (e > at) {
+            s->fr_piece_of[who[k]] = s->fr_npieces;
+            s->fr_pieces[s->fr_npieces++] = (bt_runs_piece){at, e, 0};
+        }
         at = e;
     }
     /* the previous frame's samples, cleared by each worker after its rows
@@ -405,8 +413,11 @@ static void begin_shade(bt_server *s)
     /* whatever is not handed out: the parent's */
     bt_rect shown = out->shown;
     double merge_ms = 0, shade_ms = 0;
-    bt_fr_merge_shade(v, src, s->pool.n, s->pool.shm.scratch, out->rgb, out->depth, at, y1, &shown,
-                      &merge_ms, &shade_ms, &s->fr_covered);
+    bt_fr_merge_shade(v, src, s->pool.n, s->pool.shm.scratch, out->rgb, out->depth, at,
+                      v->height, &shown, &merge_ms, &shade_ms, &s->fr_covered);
+    if (at < v->height)
+        s->fr_pieces[s->fr_npieces++] = (bt_runs_piece){
+            at, v->height, bt_fr_code_rows(out->rgb, v->width, at, v->height, shown, out->runs)};
     s->fr_shown = bt_rect_union(s->fr_shown, shown);
     s->fr_merge_ms = merge_ms;
 }
@@ -433,6 +444,7 @@ static void shade_answer(bt_server *s, int slot, const bt_job_done *d)
     }
     s->fr_shown = bt_rect_union(s->fr_shown, d->shown);
     s->fr_covered += d->st.covered;
+    s->fr_pieces[s->fr_piece_of[slot]].len = (size_t)d->runs_len;
     if (d->merge_ms > s->fr_merge_ms)
         s->fr_merge_ms = d->merge_ms;
 }
@@ -453,6 +465,7 @@ static void finish_frame(bt_server *s)
         double merge_ms = s->fr_merge_ms, shade_ms = bt_now_ms() - s->fr_t_shade - merge_ms;
         uint64_t covered = s->fr_covered;
         s->fr_out->shown = s->fr_shown;
+        bt_planes_join_runs(s->fr_out, s->fr_pieces, s->fr_npieces);
         bt_state_publish(&s->state);
         bt_state *st = &s->state;
         st->last.stats = f->st;
@@ -1096,7 +1109,7 @@ int bt_server_run(const bt_srv_opts *o)
         bt_error("%s", err);
         goto out;
     }
-    bt_state_planes(&s->state, s->pool.shm.rgb, s->pool.shm.depth);
+    bt_state_planes(&s->state, s->pool.shm.rgb, s->pool.shm.depth, s->pool.shm.runs);
     s->ncpu = (int)sysconf(_SC_NPROCESSORS_ONLN);
     if (o->port_file && write_port_file(s, err) != 0) {
         bt_error("%s", err);

@@ -260,6 +260,10 @@ static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
     bt_fr_merge_shade(&view, src, (int)b->nslots, p->shm.scratch, p->shm.rgb[job->plane],
                       p->shm.depth[job->plane], job->y0, job->y1, &shown, &merge_ms, &shade_ms,
                       &covered);
+    double t0 = bt_now_ms();
+    done->runs_len = bt_fr_code_rows(p->shm.rgb[job->plane], view.width, job->y0, job->y1, shown,
+                                     p->shm.runs[job->plane]);
+    shade_ms += bt_now_ms() - t0;
     done->shown = shown;
     done->merge_ms = merge_ms;
     done->st.shade_ms = merge_ms + shade_ms;
@@ -433,20 +437,37 @@ static int spawn(bt_pool *p, int i, char err[BT_ERR_LEN])
     return 0;
 }
 
-/* cpu[i] for n workers: the allowed CPUs in turn, or all -1. */
-static void choose_cpus(int *cpu, int n, int pin)
+/* The CPU plan.  cpu[i] for n workers: with fewer workers than allowed
+ * CPUs, worker i gets the (i+1)-th CPU to itself and *parent the rest
+ * (the first among them), so that the parent, which shades a band next to
+ * the workers in that case, never waits for a worker's core or holds one
+ * up: left to the scheduler, a lone worker woken by the parent was queued
+ * behind it on the parent's core and the two bands were shaded one after
+ * the other.  With as many workers as CPUs or more, the CPUs in turn and
+ * the parent unpinned (*parent empty).  All -1 and *parent empty when not
+ * pinning or with one CPU. */
+static void choose_cpus(int *cpu, cpu_set_t *parent, int n, int pin)
 {
     cpu_set_t set;
     int have[CPU_SETSIZE], m = 0;
     for (int i = 0; i < n; i++)
         cpu[i] = -1;
-    if (!pin || n < 2 || sched_getaffinity(0, sizeof set, &set) != 0)
+    CPU_ZERO(parent);
+    if (!pin || sched_getaffinity(0, sizeof set, &set) != 0)
         return;
     for (int c = 0; c < CPU_SETSIZE; c++)
         if (CPU_ISSET(c, &set))
             have[m++] = c;
     if (m < 2) /* one CPU: nothing to spread over */
         return;
+    if (n < m) {
+        *parent = set;
+        for (int i = 0; i < n; i++) {
+            cpu[i] = have[i + 1];
+            CPU_CLR(cpu[i], parent);
+        }
+        return;
+    }
     for (int i = 0; i < n; i++)
         cpu[i] = have[i % m];
 }
@@ -469,7 +490,7 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
         bt_warn("fault injection is on (BT_FAULT=%s): for tests only", getenv("BT_FAULT"));
     p->n = n;
     p->lim = *lim;
-    choose_cpus(p->cpu, n, pin);
+    choose_cpus(p->cpu, &p->parent_cpus, n, pin);
     p->parent = getpid();
     p->shm.slot_px = (size_t)lim->max_pixels;
     p->shm.slots = n;
@@ -491,9 +512,9 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
         return -1;
     }
     p->shm.board = bd;
-    /* rgb, depth (x2) and the scratch: 3 + 4 + 3 + 4 + 8 bytes a pixel */
+    /* the scratch, then depth, rgb and runs (x2): 8 + 2 * (4 + 3 + 3) bytes a pixel */
     size_t px = p->shm.slot_px;
-    p->shm.out_bytes = px * (2 * (3 + sizeof(float)) + sizeof(uint64_t));
+    p->shm.out_bytes = px * (2 * (3 + sizeof(float) + 3) + sizeof(uint64_t));
     void *o = mmap(NULL, p->shm.out_bytes, PROT_READ | PROT_WRITE,
                    MAP_SHARED | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
     if (o == MAP_FAILED) {
@@ -510,6 +531,8 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
     p->shm.depth[1] = p->shm.depth[0] + px;
     p->shm.rgb[0] = (uint8_t *)(p->shm.depth[1] + px);
     p->shm.rgb[1] = p->shm.rgb[0] + 3 * px;
+    p->shm.runs[0] = p->shm.rgb[1] + 3 * px;
+    p->shm.runs[1] = p->shm.runs[0] + 3 * px;
     for (int i = 0; i < n; i++)
         p->w[i].fd = -1;
     for (int i = 0; i < n; i++)
@@ -517,6 +540,13 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
             bt_pool_stop(p, 0);
             return -1;
         }
+    if (CPU_COUNT(&p->parent_cpus) > 0) {
+        if (sched_setaffinity(0, sizeof p->parent_cpus, &p->parent_cpus) != 0)
+            bt_warn("pinning the server off its workers' CPUs: %s (it runs unpinned)",
+                    strerror(errno));
+        else
+            bt_debug("server on the %d CPU(s) no worker has", CPU_COUNT(&p->parent_cpus));
+    }
     return 0;
 }
 

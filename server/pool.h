@@ -20,7 +20,8 @@
  * Shading.  Once every tile is in, the parent copies each slot's rectangles
  * to the board (bt_pool_publish_rects) and sends SHADE jobs: rows [y0, y1)
  * of the frame, which the worker merges from every slot's buffer and shades
- * into the plane set (bt_fr_merge_shade), answering once.
+ * into the plane set (bt_fr_merge_shade), then run-codes them into the
+ * set's runs area (bt_fr_code_rows), answering once.
 
  * Tiles.  For each round of a frame the parent publishes the tiles on the
  * board (bt_pool_publish): the tile list, a prefix sum of their expected
@@ -53,6 +54,7 @@
 #ifndef BT_SRV_POOL_H
 #define BT_SRV_POOL_H
 
+#include <sched.h>
 #include <stdatomic.h>
 #include <stddef.h>
 #include <stdint.h>
@@ -99,6 +101,7 @@ typedef struct bt_job_done {
     bt_rect rects[BT_DIRTY_MAX];
     double merge_ms;        /* SHADE: of st.shade_ms, the part spent merging */
     bt_rect shown;          /* SHADE: what its rows painted (st.covered: pixels hit) */
+    uint64_t runs_len;      /* SHADE: bytes of its rows' runs (bt_fr_code_rows; 0: none) */
     char err[BT_ERR_LEN];
 } bt_job_done;
 
@@ -137,6 +140,7 @@ typedef struct bt_shm {
        touches only its own rows).  One mapping, slot_px pixels each. */
     uint8_t *rgb[2];
     float *depth[2];
+    uint8_t *runs[2];       /* each set's rows run-coded, band by band (bt_fr_code_rows) */
     uint64_t *scratch;
     void *out;
     size_t out_bytes;
@@ -203,6 +207,7 @@ typedef struct bt_pool {
     uint64_t spawned, died; /* counters for STATS */
     bt_fault fault;         /* BT_FAULT, inert unless set */
     int cpu[BT_POOL_MAX_WORKERS]; /* the CPU worker i is pinned to, or -1 */
+    cpu_set_t parent_cpus;        /* where the parent is pinned (empty: not pinned) */
 } bt_pool;
 
 /* Called by bt_pool_reap for each worker that exited, after its slot was

@@ -160,6 +160,9 @@ typedef struct bt_server {
     double fr_t_shade, fr_merge_ms;  /* the stage's start; its slowest band's merge time */
     uint64_t fr_covered;
     bt_rect fr_shown;                /* what the bands painted */
+    bt_runs_piece fr_pieces[BT_POOL_MAX_WORKERS + 1]; /* the bands' runs, top to bottom */
+    int fr_npieces;
+    int fr_piece_of[BT_POOL_MAX_WORKERS]; /* a SHADE job's band in fr_pieces, by slot */
 
     /* last frame's stage times: dispatch, render, merge, shade, send, total (ms) */
     double stage_ms[6];

@@ -16,12 +16,8 @@ void bt_state_init(bt_state *st, const bt_limits *lim)
 
 void bt_state_free(bt_state *st)
 {
-    for (int k = 0; k < 2; k++) {
-        free(st->set[k].runs);
-        st->set[k].runs = NULL;
-        st->set[k].runs_cap = 0;
+    for (int k = 0; k < 2; k++)
         st->set[k].runs_state = 0;
-    }
     st->has_last = 0;
 }
 
@@ -31,11 +27,12 @@ void bt_planes_unknown(bt_planes *p)
     p->shown = all;
 }
 
-void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2])
+void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2], uint8_t *runs[2])
 {
     for (int k = 0; k < 2; k++) {
         st->set[k].rgb = rgb[k];
         st->set[k].depth = depth[k];
+        st->set[k].runs = runs[k];
         st->set[k].width = st->set[k].height = 0;
     }
 }
@@ -71,8 +68,30 @@ void bt_state_publish(bt_state *st)
     st->last.depth = c->depth;
     st->last.width = c->width;
     st->last.height = c->height;
-    c->runs_state = 0;
     st->has_last = 1;
+}
+
+void bt_planes_join_runs(bt_planes *p, const bt_runs_piece *pieces, int n)
+{
+    size_t at = 0;
+    uint32_t row = 0;
+    p->runs_state = 0; /* unless joined: coded whole when asked for */
+    for (int k = 0; k < n; k++) {
+        const bt_runs_piece *q = &pieces[k];
+        /* Each band's runs are shorter than its stretch (a worker's word for
+           their length is checked like the rest of its answer), so the
+           joined runs are shorter than the raw plane. */
+        if (q->y0 != row || q->y1 < q->y0 || q->y1 > p->height || q->len == 0 ||
+            q->len >= 3 * (size_t)(q->y1 - q->y0) * p->width)
+            return;
+        memmove(p->runs + at, p->runs + 3 * (size_t)q->y0 * p->width, q->len);
+        at += q->len;
+        row = q->y1;
+    }
+    if (row != p->height || at == 0)
+        return;
+    p->runs_len = at;
+    p->runs_state = 1;
 }
 
 const uint8_t *bt_state_last_runs(bt_state *st, size_t *len)
@@ -82,22 +101,11 @@ const uint8_t *bt_state_last_runs(bt_state *st, size_t *len)
     bt_planes *c = &st->set[st->cur];
     if (c->runs_state == 0) {
         size_t raw = 3 * (size_t)c->width * c->height;
-        c->runs_state = 2;
-        if (raw > c->runs_cap) {
-            /* the first frames of a size pay for the whole plane; runs
-               longer than that are never sent, so it is enough */
-            uint8_t *b = realloc(c->runs, raw);
-            if (!b)
-                return NULL;
-            c->runs = b;
-            c->runs_cap = raw;
-        }
         bt_rect r = c->shown;
         uint32_t box[4] = {r.x0 > 0 ? (uint32_t)r.x0 : 0, r.y0 > 0 ? (uint32_t)r.y0 : 0,
                            r.x1 > 0 ? (uint32_t)r.x1 : 0, r.y1 > 0 ? (uint32_t)r.y1 : 0};
         c->runs_len = bt_runs_encode(c->rgb, c->width, c->height, box, c->runs, raw);
-        if (c->runs_len > 0)
-            c->runs_state = 1;
+        c->runs_state = c->runs_len > 0 ? 1 : 2;
     }
     if (c->runs_state != 1)
         return NULL;

@@ -21,11 +21,14 @@ typedef struct bt_planes {
     float *depth;
     uint32_t width, height; /* of the frame they hold (0: nothing known) */
     bt_rect shown;         /* its non-background pixels lie inside (bt_fr_merge_shade) */
-    /* rgb run-coded for the wire (BT_OUT_RUNS), made when first asked for:
-     * 0 = not made yet, 1 = in runs (runs_len bytes), 2 = no smaller than raw */
+    /* rgb run-coded for the wire (BT_OUT_RUNS), into the pool's shared runs
+     * area of the set (3 bytes a pixel): coded band by band by the shaders
+     * and joined by bt_planes_join_runs, or coded whole when first asked
+     * for.  0 = not made yet, 1 = in runs (runs_len bytes), 2 = no smaller
+     * than raw */
     int runs_state;
-    uint8_t *runs;         /* malloc'd, this process only */
-    size_t runs_len, runs_cap;
+    uint8_t *runs;
+    size_t runs_len;
 } bt_planes;
 
 typedef struct bt_state {
@@ -50,8 +53,21 @@ void bt_state_init(bt_state *st, const bt_limits *lim);
 void bt_state_free(bt_state *st);
 /* Marks what p holds as unknown: its next frame paints every pixel. */
 void bt_planes_unknown(bt_planes *p);
-/* The two plane sets (the pool's shared memory). */
-void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2]);
+/* The two plane sets and their runs areas (the pool's shared memory). */
+void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2], uint8_t *runs[2]);
+
+/* One band's runs in a set's runs area: rows [y0, y1), coded at byte
+ * 3 * y0 * width (bt_fr_code_rows), len bytes (0: not coded). */
+typedef struct bt_runs_piece {
+    uint32_t y0, y1;
+    size_t len;
+} bt_runs_piece;
+/* Joins the bands' runs into the runs of the whole plane set (moving each
+ * down behind the one before): pieces sorted by y0 and covering rows
+ * [0, height) one after the other, each shorter than its stretch, so the
+ * whole is shorter than the raw plane (runs_state 1).  A piece not coded,
+ * too long, or a gap: runs_state 0 (coded whole if asked for). */
+void bt_planes_join_runs(bt_planes *p, const bt_runs_piece *pieces, int n);
 
 /* Validates s against st->lim; on success makes it current and returns the
  * new generation (> 0).  On failure returns 0 with err set, state unchanged. */
@@ -65,10 +81,10 @@ bt_planes *bt_state_next(bt_state *st, uint32_t w, uint32_t h);
 /* The next plane set, now shaded, becomes the last frame (has_last). */
 void bt_state_publish(bt_state *st);
 
-/* The last frame's RGB plane run-coded (bt_runs_encode, reading only inside
- * its shown), made on the first call after a frame; NULL when the runs are
- * no smaller than the raw plane or memory is short (send it raw).  The bytes
- * stay put until bt_state_next hands their set out again. */
+/* The last frame's RGB plane run-coded: the shaders' runs if they were
+ * joined, else coded now (bt_runs_encode, reading only inside its shown);
+ * NULL when the runs are no smaller than the raw plane (send it raw).  The
+ * bytes stay put until bt_state_next hands their set out again. */
 const uint8_t *bt_state_last_runs(bt_state *st, size_t *len);
 
 #endif

@@ -123,12 +123,19 @@ static int expect_frame(int fd, uint32_t rid, const bt_scene *s, const bt_frame 
     int same = w_frame_equal(&f, ref, why, sizeof why);
     int runs = (f.planes & BT_PLANE_RUNS) != 0;
     cr_expect(f.depth != NULL, "%s: no depth plane", what);
-    if (rid & 1) { /* coded exactly when the runs are smaller than the plane */
-        size_t raw = 3 * (size_t)ref->width * ref->height;
+    if (rid & 1) { /* coded when the runs are smaller than the plane */
+        /* The server codes the frame in bands, one per shader, and each
+         * band's runs may end in a background run of their own: up to 8
+         * bytes a band more than coding it whole.  Clearly smaller: must
+         * come coded; not smaller at all: must come raw. */
+        size_t raw = 3 * (size_t)ref->width * ref->height, slack = 8 * 65; /* 64 workers + the server */
         uint8_t *tmp = malloc(raw);
-        int smaller = bt_runs_encode(ref->rgb, ref->width, ref->height, NULL, tmp, raw) > 0;
+        size_t n = bt_runs_encode(ref->rgb, ref->width, ref->height, NULL, tmp, raw);
         free(tmp);
-        cr_expect_eq(runs, smaller, "%s: run-coded %d, runs smaller %d", what, runs, smaller);
+        if (n == 0)
+            cr_expect(!runs, "%s: run-coded, but the runs are no smaller", what);
+        else if (n + slack < raw)
+            cr_expect(runs, "%s: raw, but the runs are %zu of %zu bytes", what, n, raw);
     } else {
         cr_expect(!runs, "%s: run-coded unasked", what);
     }
@@ -969,6 +976,52 @@ Test(workers, cpu_affinity_auto_pins_and_none_does_not, .fini = stop, .timeout =
         if (mode == 0 && ncpu >= 2) /* 3 workers over the set: at least 2 CPUs used */
             cr_expect_geq(__builtin_popcountll(seen), 2, "workers all on CPUs %#llx",
                           (unsigned long long)seen);
+        int fd = conn();
+        bt_scene s;
+        bt_frame ref;
+        scene(0, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &s);
+        reference(&s, &ref);
+        expect_frame(fd, 1, &s, &ref, mode ? "unpinned" : "pinned");
+        bt_frame_free(&ref);
+        close(fd);
+        bt_srv_stop_checked(&srv);
+    }
+}
+
+/* auto with fewer workers than CPUs: every worker has a CPU of its own and
+ * the server keeps the others, so the band it shades next to the workers
+ * never queues behind one of them; none leaves the server where it was. */
+Test(workers, fewer_workers_than_cpus_keep_the_server_off_theirs, .fini = stop, .timeout = 120)
+{
+    uint64_t mine = cpus_allowed(getpid());
+    int ncpu = __builtin_popcountll(mine);
+    if (ncpu < 2)
+        cr_skip_test("one CPU: nothing to keep apart");
+    char nw[16];
+    snprintf(nw, sizeof nw, "%d", ncpu - 1);
+    for (int mode = 0; mode < 2; mode++) {
+        const char *args[] = {"--workers", nw, "--cpu-affinity", mode ? "none" : "auto", NULL};
+        start(args);
+        pid_t w[64];
+        int n = bt_children(srv.pid, w, 64);
+        cr_assert_eq(n, ncpu - 1, "%d workers, expected %d", n, ncpu - 1);
+        uint64_t server = cpus_allowed(srv.pid), workers = 0;
+        if (mode == 1) {
+            cr_expect_eq(server, mine, "unpinned server on CPUs %#llx", (unsigned long long)server);
+        } else {
+            for (int i = 0; i < n; i++) {
+                uint64_t m = cpus_allowed(w[i]);
+                cr_expect_eq(__builtin_popcountll(m), 1, "worker %d: CPUs %#llx, not one", i,
+                             (unsigned long long)m);
+                cr_expect_eq(m & workers, 0, "worker %d shares CPU %#llx", i, (unsigned long long)m);
+                workers |= m;
+            }
+            cr_expect_eq(server & workers, 0, "server on CPUs %#llx, workers on %#llx",
+                         (unsigned long long)server, (unsigned long long)workers);
+            cr_expect_eq(server | workers, mine, "server %#llx + workers %#llx, set %#llx",
+                         (unsigned long long)server, (unsigned long long)workers,
+                         (unsigned long long)mine);
+        }
         int fd = conn();
         bt_scene s;
         bt_frame ref;

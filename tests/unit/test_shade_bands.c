@@ -1,0 +1,174 @@
+/* test_shade_bands.c - the server's shade stage without processes: rows of
+ * a frame merged, shaded and run-coded band by band (bt_fr_merge_shade,
+ * bt_fr_code_rows), the bands' runs joined (bt_planes_join_runs), and the
+ * result against the in-process render, pixel by pixel.
+ *
+ * The samples come from bt_renderer (its depth buffer after a frame), so
+ * the shading under test starts from exactly what the in-process path
+ * shaded; only the cutting into bands and the run coding differ.
+ */
+#include <criterion/criterion.h>
+
+#include <stdlib.h>
+#include <string.h>
+
+#include "proto/proto.h"
+#include "server/frame.h"
+#include "server/state.h"
+#include "worker/render.h"
+
+typedef struct rig {
+    bt_view v;
+    bt_renderer rd;        /* the reference frame, and its samples in rd.zb */
+    size_t px;
+    uint64_t *scratch;     /* all EMPTY */
+    uint8_t *rgb, *runs;   /* one plane set */
+    float *depth;
+    bt_planes set;
+} rig;
+
+static void rig_init(rig *g, uint32_t w, uint32_t h, double eye_x)
+{
+    char err[BT_ERR_LEN];
+    bt_scene s;
+    bt_scene_default(&s);
+    s.cam.width = w;
+    s.cam.height = h;
+    s.cam.eye.x = eye_x;
+    cr_assert_eq(bt_view_init(&g->v, &s, NULL, err), 0, "%s", err);
+    bt_renderer_init(&g->rd);
+    cr_assert_not_null(bt_renderer_frame(&g->rd, &s, NULL, err), "%s", err);
+    g->px = (size_t)w * h;
+    g->scratch = malloc(g->px * sizeof(uint64_t));
+    memset(g->scratch, 0xff, g->px * sizeof(uint64_t));
+    g->rgb = malloc(3 * g->px);
+    g->runs = malloc(3 * g->px);
+    g->depth = malloc(g->px * sizeof(float));
+    memset(&g->set, 0, sizeof g->set);
+    g->set.rgb = g->rgb;
+    g->set.depth = g->depth;
+    g->set.runs = g->runs;
+    g->set.width = w;
+    g->set.height = h;
+}
+
+static void rig_free(rig *g)
+{
+    bt_renderer_free(&g->rd);
+    free(g->scratch);
+    free(g->rgb);
+    free(g->runs);
+    free(g->depth);
+}
+
+/* Shades and codes the frame in nb bands cut at cut[1..nb-1] (cut[0] = 0,
+ * cut[nb] = height) over a plane set holding garbage (prev = everything),
+ * joins the runs.  Returns how many pixels differ from the reference after
+ * decoding the runs (-1: no runs). */
+static long shade_in_bands(rig *g, const uint32_t *cut, int nb, int drop_piece)
+{
+    memset(g->rgb, 0x5a, 3 * g->px); /* whatever a last frame left */
+    bt_fr_src src = {g->rd.zb, &g->rd.dirty, 1};
+    bt_runs_piece pieces[16];
+    bt_rect all = {0, 0, (int32_t)g->v.width, (int32_t)g->v.height}, shown_all = bt_rect_empty();
+    for (int k = 0; k < nb; k++) {
+        bt_rect shown = all;
+        double mm = 0, sm = 0;
+        uint64_t cov = 0;
+        bt_fr_merge_shade(&g->v, &src, 1, g->scratch, g->rgb, g->depth, cut[k], cut[k + 1], &shown,
+                          &mm, &sm, &cov);
+        pieces[k] = (bt_runs_piece){cut[k], cut[k + 1],
+                                    bt_fr_code_rows(g->rgb, g->v.width, cut[k], cut[k + 1], shown,
+                                                    g->runs)};
+        cr_assert_gt(pieces[k].len, 0, "band %d [%u, %u) not coded", k, cut[k], cut[k + 1]);
+        shown_all = bt_rect_union(shown_all, shown);
+    }
+    if (drop_piece >= 0)
+        pieces[drop_piece].len = 0;
+    g->set.shown = shown_all;
+    bt_planes_join_runs(&g->set, pieces, nb);
+    if (g->set.runs_state != 1)
+        return -1;
+    cr_assert_lt(g->set.runs_len, 3 * g->px);
+    uint8_t *back = malloc(3 * g->px);
+    char err[BT_ERR_LEN];
+    cr_assert_eq(bt_runs_decode(g->runs, g->set.runs_len, g->v.width, g->v.height, back, err), 0,
+                 "%s", err);
+    long bad = 0;
+    for (size_t i = 0; i < 3 * g->px; i++)
+        bad += back[i] != g->rd.frame.rgb[i];
+    free(back);
+    return bad;
+}
+
+/* One band, two, three and seven, cut anywhere (through the torus, above
+ * it, one row thick): the joined runs are the in-process image exactly. */
+Test(bands, joined_runs_are_the_in_process_image)
+{
+    static const uint32_t sizes[][2] = {{320, 240}, {641, 359}, {1920, 1080}};
+    uint32_t seed = 7;
+    for (size_t z = 0; z < sizeof sizes / sizeof sizes[0]; z++) {
+        rig g;
+        rig_init(&g, sizes[z][0], sizes[z][1], 0.0);
+        uint32_t h = g.v.height;
+        for (int nb = 1; nb <= 7; nb += (nb < 3 ? 1 : 4)) {
+            for (int trial = 0; trial < 4; trial++) {
+                uint32_t cut[16];
+                cut[0] = 0;
+                cut[nb] = h;
+                for (int k = 1; k < nb; k++) { /* increasing, at least one row each */
+                    seed = seed * 1103515245u + 12345u;
+                    uint32_t lo = cut[k - 1] + 1, hi = h - (uint32_t)(nb - k);
+                    cut[k] = trial == 0 ? lo : lo + (seed >> 8) % (hi - lo + 1);
+                }
+                long bad = shade_in_bands(&g, cut, nb, -1);
+                cr_assert_eq(bad, 0, "%ux%u in %d bands (trial %d): %ld bytes differ", g.v.width,
+                             h, nb, trial, bad);
+            }
+        }
+        rig_free(&g);
+    }
+}
+
+/* The joined runs cost at most 8 bytes a band more than coding the frame
+ * whole (a band may end in a background run of its own). */
+Test(bands, joining_costs_a_run_a_band_at_most)
+{
+    rig g;
+    rig_init(&g, 1920, 1080, 1.5);
+    uint8_t *whole = malloc(3 * g.px);
+    uint32_t box[4] = {0, 0, g.v.width, g.v.height};
+    size_t n1 = bt_runs_encode(g.rd.frame.rgb, g.v.width, g.v.height, box, whole, 3 * g.px);
+    cr_assert_gt(n1, 0);
+    uint32_t cut[] = {0, 300, 541, 542, 800, 1080};
+    cr_assert_eq(shade_in_bands(&g, cut, 5, -1), 0);
+    cr_expect_leq(g.set.runs_len, n1 + 8 * 5, "%zu against %zu whole", g.set.runs_len, n1);
+    cr_expect_geq(g.set.runs_len, n1);
+    free(whole);
+    rig_free(&g);
+}
+
+/* A band that was not coded (its shader's answer said 0) leaves the set's
+ * runs to be made whole when asked for; a gap between bands too. */
+Test(bands, a_missing_band_leaves_the_runs_unmade)
+{
+    rig g;
+    rig_init(&g, 640, 480, 0.0);
+    uint32_t cut[] = {0, 200, 480};
+    cr_assert_eq(shade_in_bands(&g, cut, 2, 1), -1);
+    cr_expect_eq(g.set.runs_state, 0);
+    bt_runs_piece gap[] = {{0, 200, 100}, {201, 480, 100}};
+    bt_planes_join_runs(&g.set, gap, 2);
+    cr_expect_eq(g.set.runs_state, 0);
+    bt_runs_piece short_of_bottom[] = {{0, 479, 100}};
+    bt_planes_join_runs(&g.set, short_of_bottom, 1);
+    cr_expect_eq(g.set.runs_state, 0);
+    /* a length past the band's stretch is not believed */
+    bt_runs_piece overlong[] = {{0, 2, 100}, {2, 480, 3 * 640 * 2}};
+    bt_planes_join_runs(&g.set, overlong, 2);
+    cr_expect_eq(g.set.runs_state, 1, "a band's runs may fill most of its stretch");
+    overlong[0].len = 3 * 640 * 2;
+    bt_planes_join_runs(&g.set, overlong, 2);
+    cr_expect_eq(g.set.runs_state, 0, "runs as long as the band's stretch are not runs");
+    rig_free(&g);
+}
