@@ -99,15 +99,20 @@ static int one_raw(bt_conn *c, const bt_scene *s, double *e2e)
     return 0;
 }
 
-static double one_inproc(bt_renderer *rd, const bt_scene *s)
+/* One frame in process; *sample and *shade get its stages. */
+static double one_inproc(bt_renderer *rd, const bt_scene *s, double *sample, double *shade)
 {
     char err[BT_ERR_LEN];
     double t0 = bt_ms();
-    if (!bt_renderer_frame(rd, s, NULL, err)) {
+    const bt_frame *f = bt_renderer_frame(rd, s, NULL, err);
+    if (!f) {
         fprintf(stderr, "in-process render: %s\n", err);
         exit(1);
     }
-    return bt_ms() - t0;
+    double t = bt_ms() - t0;
+    *sample = f->stats.sample_ms;
+    *shade = f->stats.shade_ms;
+    return t;
 }
 
 /* The measurement, interleaved so that the machine's slow moments (it is
@@ -121,9 +126,10 @@ typedef struct run {
     double *v[17][7];   /* per round: dispatch render merge shade send total e2e */
     double *raw[17];    /* per round: e2e with the RGB plane raw */
     double *in;         /* per round: in-process */
+    double *in_sample, *in_shade; /* per round: its sampling and shading stages */
     stages st[17];      /* medians */
     double raw_e2e[17];
-    double inproc;
+    double inproc, inproc_sample, inproc_shade;
 } run;
 
 static double median_of(const double *x, int n)
@@ -151,15 +157,20 @@ static int measure_all(run *R, const bt_scene *s, int frames)
     bt_renderer rd;
     bt_renderer_init(&rd);
     R->in = calloc((size_t)frames, sizeof(double));
+    R->in_sample = calloc((size_t)frames, sizeof(double));
+    R->in_shade = calloc((size_t)frames, sizeof(double));
     for (int w = 1; w <= R->n; w++) {
         for (int k = 0; k < 7; k++)
             R->v[w][k] = calloc((size_t)frames, sizeof(double));
         R->raw[w] = calloc((size_t)frames, sizeof(double));
     }
     for (int r = -3; r < frames; r++) {
-        double t = one_inproc(&rd, s), e;
-        if (r >= 0)
+        double sa, sh, e, t = one_inproc(&rd, s, &sa, &sh);
+        if (r >= 0) {
             R->in[r] = t;
+            R->in_sample[r] = sa;
+            R->in_shade[r] = sh;
+        }
         for (int w = 1; w <= R->n; w++) {
             if (one_remote(R->conn[w], s, R->v[w], r) != 0 || one_raw(R->conn[w], s, &e) != 0)
                 return -1;
@@ -169,6 +180,8 @@ static int measure_all(run *R, const bt_scene *s, int frames)
     }
     bt_renderer_free(&rd);
     R->inproc = median_of(R->in, frames);
+    R->inproc_sample = median_of(R->in_sample, frames);
+    R->inproc_shade = median_of(R->in_shade, frames);
     for (int w = 1; w <= R->n; w++) {
         double m[7];
         for (int k = 0; k < 7; k++)
@@ -182,6 +195,8 @@ static int measure_all(run *R, const bt_scene *s, int frames)
 static void run_free(run *R)
 {
     free(R->in);
+    free(R->in_sample);
+    free(R->in_shade);
     for (int w = 1; w <= R->n; w++) {
         for (int k = 0; k < 7; k++)
             free(R->v[w][k]);
@@ -338,7 +353,9 @@ int main(int argc, char **argv)
     printf("(e2e: the RGB plane run-coded on the wire, as btclient asks; raw e2e: the same frame "
            "with it raw; send = e2e - total; x = paired ratio)\n");
     for (int z = 0; z < 2; z++)
-        printf("%-10s in-process (bt_renderer, one core): %.3f ms\n", sizes[z].name, R[z].inproc);
+        printf("%-10s in-process (bt_renderer, one core): %.3f ms (sampling %.3f, shade %.3f; the "
+               "rest: setup and clearing what the last frame wrote)\n",
+               sizes[z].name, R[z].inproc, R[z].inproc_sample, R[z].inproc_shade);
 
     printf("\n");
     for (int z = 0; z < 2; z++)
