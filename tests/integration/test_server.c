@@ -920,39 +920,11 @@ Test(signals, sigint_frame_in_flight, .fini = stop, .timeout = 120) { stops_clea
 
 /* ---- worker placement ------------------------------------------------------ */
 
-/* The CPUs pid may run on, as a bit mask (CPUs 0..63), from /proc. */
-static uint64_t cpus_allowed(pid_t pid)
-{
-    char path[64], line[256];
-    snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
-    FILE *f = fopen(path, "r");
-    uint64_t mask = 0;
-    if (!f)
-        return 0;
-    while (fgets(line, sizeof line, f))
-        if (strncmp(line, "Cpus_allowed_list:", 18) == 0) {
-            char *p = line + 18;
-            while (*p) { /* "0-1,3" */
-                while (*p == ' ' || *p == '\t' || *p == ',')
-                    p++;
-                if (*p < '0' || *p > '9')
-                    break;
-                long a = strtol(p, &p, 10), b = a;
-                if (*p == '-')
-                    b = strtol(p + 1, &p, 10);
-                for (long c = a; c <= b && c < 64; c++)
-                    mask |= 1ull << c;
-            }
-        }
-    fclose(f);
-    return mask;
-}
-
 /* auto (the default): each worker on one CPU of the server's set, in turn;
  * none: the workers keep the server's set. */
 Test(workers, cpu_affinity_auto_pins_and_none_does_not, .fini = stop, .timeout = 120)
 {
-    uint64_t mine = cpus_allowed(getpid());
+    uint64_t mine = bt_cpus_allowed(getpid());
     int ncpu = __builtin_popcountll(mine);
     for (int mode = 0; mode < 2; mode++) {
         const char *args[] = {"--workers", "3", "--cpu-affinity", mode ? "none" : "auto", NULL};
@@ -962,7 +934,7 @@ Test(workers, cpu_affinity_auto_pins_and_none_does_not, .fini = stop, .timeout =
         cr_assert_eq(n, 3, "%d workers, expected 3", n);
         uint64_t seen = 0;
         for (int i = 0; i < n; i++) {
-            uint64_t m = cpus_allowed(w[i]);
+            uint64_t m = bt_cpus_allowed(w[i]);
             if (mode == 1 || ncpu < 2) {
                 cr_expect_eq(m, mine, "worker %d: CPUs %#llx, the server's are %#llx", i,
                              (unsigned long long)m, (unsigned long long)mine);
@@ -993,7 +965,7 @@ Test(workers, cpu_affinity_auto_pins_and_none_does_not, .fini = stop, .timeout =
  * never queues behind one of them; none leaves the server where it was. */
 Test(workers, fewer_workers_than_cpus_keep_the_server_off_theirs, .fini = stop, .timeout = 120)
 {
-    uint64_t mine = cpus_allowed(getpid());
+    uint64_t mine = bt_cpus_allowed(getpid());
     int ncpu = __builtin_popcountll(mine);
     if (ncpu < 2)
         cr_skip_test("one CPU: nothing to keep apart");
@@ -1005,12 +977,12 @@ Test(workers, fewer_workers_than_cpus_keep_the_server_off_theirs, .fini = stop, 
         pid_t w[64];
         int n = bt_children(srv.pid, w, 64);
         cr_assert_eq(n, ncpu - 1, "%d workers, expected %d", n, ncpu - 1);
-        uint64_t server = cpus_allowed(srv.pid), workers = 0;
+        uint64_t server = bt_cpus_allowed(srv.pid), workers = 0;
         if (mode == 1) {
             cr_expect_eq(server, mine, "unpinned server on CPUs %#llx", (unsigned long long)server);
         } else {
             for (int i = 0; i < n; i++) {
-                uint64_t m = cpus_allowed(w[i]);
+                uint64_t m = bt_cpus_allowed(w[i]);
                 cr_expect_eq(__builtin_popcountll(m), 1, "worker %d: CPUs %#llx, not one", i,
                              (unsigned long long)m);
                 cr_expect_eq(m & workers, 0, "worker %d shares CPU %#llx", i, (unsigned long long)m);

@@ -270,6 +270,33 @@ int bt_children(pid_t pid, pid_t *out, int cap)
     return n;
 }
 
+uint64_t bt_cpus_allowed(pid_t pid)
+{
+    char path[64], line[256];
+    snprintf(path, sizeof path, "/proc/%d/status", (int)pid);
+    FILE *f = fopen(path, "r");
+    uint64_t mask = 0;
+    if (!f)
+        return 0;
+    while (fgets(line, sizeof line, f))
+        if (strncmp(line, "Cpus_allowed_list:", 18) == 0) {
+            char *p = line + 18;
+            while (*p) { /* "0-1,3" */
+                while (*p == ' ' || *p == '\t' || *p == ',')
+                    p++;
+                if (*p < '0' || *p > '9')
+                    break;
+                long a = strtol(p, &p, 10), b = a;
+                if (*p == '-')
+                    b = strtol(p + 1, &p, 10);
+                for (long c = a; c <= b && c < 64; c++)
+                    mask |= 1ull << c;
+            }
+        }
+    fclose(f);
+    return mask;
+}
+
 int bt_pid_gone(pid_t pid)
 {
     char st;

@@ -53,6 +53,9 @@ void bt_srv_dump_log(const bt_srv *s);
 
 /* Direct children of pid, from /proc.  Returns the count (at most cap). */
 int bt_children(pid_t pid, pid_t *out, int cap);
+/* The CPUs pid may run on, as a bit mask (CPUs 0..63), from
+ * /proc/pid/status; 0 if unreadable. */
+uint64_t bt_cpus_allowed(pid_t pid);
 /* 1 if no such process exists any more (or it is a zombie not ours to reap). */
 int bt_pid_gone(pid_t pid);
 

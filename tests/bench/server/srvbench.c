@@ -13,14 +13,22 @@
  *   - the end-to-end time of a frame against the in-process render;
  *   - frames per second of 256x256 frames with 8 concurrent clients;
  *   - `btclient --host` against `btclient` in process, as a user would run it.
+ * The in-process render runs once on every CPU of the set in each round
+ * (pinned there): the 2-core VM's CPUs were seen to differ by 40% for
+ * minutes at a time (one shares its host core with someone else), and a
+ * server's workers are pinned (--cpu-affinity auto).  A server is compared
+ * with the in-process render on its workers' CPU, or the fastest of their
+ * CPUs: the same hardware, one core.
  * Targets (issue 3): merge <= 10% of a 1080p frame with 2 workers; render
  * stage with 2 workers >= 1.8x faster than with 1 at 1080p and 2160p;
  * end to end at 1080p <= 1.2x the in-process render.
  *
  * usage: srvbench [--frames N] [--workers N] [--quick]
  */
+#define _GNU_SOURCE /* sched_setaffinity */
 #include <errno.h>
 #include <malloc.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -34,6 +42,7 @@
 #include "worker/render.h"
 
 #define IO_MS 60000
+#define MAX_CPUS 8 /* CPUs the in-process render is measured on */
 
 static int cmp_d(const void *a, const void *b)
 {
@@ -125,11 +134,16 @@ typedef struct run {
     bt_conn *conn[17];  /* conn[w]: the server with w workers */
     double *v[17][7];   /* per round: dispatch render merge shade send total e2e */
     double *raw[17];    /* per round: e2e with the RGB plane raw */
-    double *in;         /* per round: in-process */
-    double *in_sample, *in_shade; /* per round: its sampling and shading stages */
+    int ncpu;           /* the CPUs of our set, cpu[0..ncpu) */
+    int cpu[MAX_CPUS];
+    uint64_t wmask[17]; /* the CPUs server w's workers may run on */
+    double *in[MAX_CPUS];         /* per round: in-process, pinned to cpu[k] */
+    double *in_sample[MAX_CPUS], *in_shade[MAX_CPUS]; /* its sampling and shading stages */
+    double *ref[17];    /* per round: what server w is compared with (the in-process render on
+                           the fastest of its workers' CPUs) */
     stages st[17];      /* medians */
     double raw_e2e[17];
-    double inproc, inproc_sample, inproc_shade;
+    double inproc[MAX_CPUS], inproc_sample[MAX_CPUS], inproc_shade[MAX_CPUS], ref_med[17];
 } run;
 
 static double median_of(const double *x, int n)
@@ -152,56 +166,100 @@ static double paired(const double *a, const double *b, int n)
     return m;
 }
 
-static int measure_all(run *R, const bt_scene *s, int frames)
+/* Pins this process to CPU c (c < 0: back to the whole set). */
+static void pin_to(int c, const cpu_set_t *all)
+{
+    cpu_set_t one;
+    CPU_ZERO(&one);
+    if (c >= 0)
+        CPU_SET(c, &one);
+    if (sched_setaffinity(0, sizeof one, c >= 0 ? &one : all) != 0)
+        fprintf(stderr, "srvbench: sched_setaffinity: %s\n", strerror(errno));
+}
+
+static int measure_all(run *R, const bt_scene *s, int frames, const cpu_set_t *all)
 {
     bt_renderer rd;
     bt_renderer_init(&rd);
-    R->in = calloc((size_t)frames, sizeof(double));
-    R->in_sample = calloc((size_t)frames, sizeof(double));
-    R->in_shade = calloc((size_t)frames, sizeof(double));
+    for (int k = 0; k < R->ncpu; k++) {
+        R->in[k] = calloc((size_t)frames, sizeof(double));
+        R->in_sample[k] = calloc((size_t)frames, sizeof(double));
+        R->in_shade[k] = calloc((size_t)frames, sizeof(double));
+    }
     for (int w = 1; w <= R->n; w++) {
         for (int k = 0; k < 7; k++)
             R->v[w][k] = calloc((size_t)frames, sizeof(double));
         R->raw[w] = calloc((size_t)frames, sizeof(double));
+        R->ref[w] = calloc((size_t)frames, sizeof(double));
     }
     for (int r = -3; r < frames; r++) {
-        double sa, sh, e, t = one_inproc(&rd, s, &sa, &sh);
-        if (r >= 0) {
-            R->in[r] = t;
-            R->in_sample[r] = sa;
-            R->in_shade[r] = sh;
+        double e;
+        for (int k = 0; k < R->ncpu; k++) {
+            double sa, sh;
+            pin_to(R->cpu[k], all);
+            double t = one_inproc(&rd, s, &sa, &sh);
+            if (r >= 0) {
+                R->in[k][r] = t;
+                R->in_sample[k][r] = sa;
+                R->in_shade[k][r] = sh;
+            }
         }
+        pin_to(-1, all);
         for (int w = 1; w <= R->n; w++) {
             if (one_remote(R->conn[w], s, R->v[w], r) != 0 || one_raw(R->conn[w], s, &e) != 0)
                 return -1;
-            if (r >= 0)
-                R->raw[w][r] = e;
+            if (r < 0)
+                continue;
+            R->raw[w][r] = e;
+            double best = -1;
+            for (int pass = 0; pass < 2 && best < 0; pass++) /* none of ours: any CPU */
+                for (int k = 0; k < R->ncpu; k++)
+                    if ((pass || (R->wmask[w] >> R->cpu[k] & 1)) && (best < 0 || R->in[k][r] < best))
+                        best = R->in[k][r];
+            R->ref[w][r] = best;
         }
     }
     bt_renderer_free(&rd);
-    R->inproc = median_of(R->in, frames);
-    R->inproc_sample = median_of(R->in_sample, frames);
-    R->inproc_shade = median_of(R->in_shade, frames);
+    for (int k = 0; k < R->ncpu; k++) {
+        R->inproc[k] = median_of(R->in[k], frames);
+        R->inproc_sample[k] = median_of(R->in_sample[k], frames);
+        R->inproc_shade[k] = median_of(R->in_shade[k], frames);
+    }
     for (int w = 1; w <= R->n; w++) {
         double m[7];
         for (int k = 0; k < 7; k++)
             m[k] = median_of(R->v[w][k], frames);
         R->st[w] = (stages){m[0], m[1], m[2], m[3], m[4], m[5], m[6]};
         R->raw_e2e[w] = median_of(R->raw[w], frames);
+        R->ref_med[w] = median_of(R->ref[w], frames);
     }
     return 0;
 }
 
 static void run_free(run *R)
 {
-    free(R->in);
-    free(R->in_sample);
-    free(R->in_shade);
+    for (int k = 0; k < R->ncpu; k++) {
+        free(R->in[k]);
+        free(R->in_sample[k]);
+        free(R->in_shade[k]);
+    }
     for (int w = 1; w <= R->n; w++) {
         for (int k = 0; k < 7; k++)
             free(R->v[w][k]);
         free(R->raw[w]);
+        free(R->ref[w]);
     }
+}
+
+/* "0,1" for the CPUs in mask. */
+static const char *cpu_list(uint64_t mask, char *buf, size_t cap)
+{
+    size_t o = 0;
+    buf[0] = 0;
+    for (int c = 0; c < 64 && o + 4 < cap; c++)
+        if (mask >> c & 1)
+            o += (size_t)snprintf(buf + o, cap - o, "%s%d", o ? "," : "", c);
+    return buf;
 }
 
 /* 256x256 frames per second with `clients` concurrent connections. */
@@ -302,6 +360,14 @@ int main(int argc, char **argv)
     bt_srv srvs[17];
     run R[2];
     memset(R, 0, sizeof R);
+    cpu_set_t all;
+    if (sched_getaffinity(0, sizeof all, &all) != 0) {
+        fprintf(stderr, "srvbench: sched_getaffinity: %s\n", strerror(errno));
+        return 1;
+    }
+    for (int c = 0; c < CPU_SETSIZE && c < 64 && R[0].ncpu < MAX_CPUS; c++)
+        if (CPU_ISSET(c, &all))
+            R[0].cpu[R[0].ncpu++] = c;
     for (int w = 1; w <= maxw; w++) {
         char err[BT_SRVUTIL_ERR], wn[16];
         snprintf(wn, sizeof wn, "%d", w);
@@ -310,10 +376,17 @@ int main(int argc, char **argv)
             fprintf(stderr, "srvbench: %s\n", err);
             return 1;
         }
+        pid_t kids[64];
+        int nk = bt_children(srvs[w].pid, kids, 64);
+        for (int i = 0; i < nk; i++)
+            R[0].wmask[w] |= bt_cpus_allowed(kids[i]);
         for (int z = 0; z < 2; z++) {
             char hp[32], cerr[BT_ERR_LEN];
             snprintf(hp, sizeof hp, "127.0.0.1:%d", srvs[w].port);
             R[z].n = w;
+            R[z].wmask[w] = R[0].wmask[w];
+            R[z].ncpu = R[0].ncpu;
+            memcpy(R[z].cpu, R[0].cpu, sizeof R[z].cpu);
             R[z].conn[w] = bt_conn_open(hp, IO_MS, cerr);
             if (!R[z].conn[w]) {
                 fprintf(stderr, "srvbench: %s\n", cerr);
@@ -324,7 +397,7 @@ int main(int argc, char **argv)
     for (int z = 0; z < 2; z++) {
         bt_scene s;
         scene_at(&s, sizes[z].w, sizes[z].h);
-        if (measure_all(&R[z], &s, frames) != 0) {
+        if (measure_all(&R[z], &s, frames, &all) != 0) {
             for (int w = 1; w <= maxw; w++)
                 bt_srv_dump_log(&srvs[w]);
             return 1;
@@ -340,22 +413,28 @@ int main(int argc, char **argv)
     printf("server benchmark: backtrace, the default scene, %d rounds; each round renders in "
            "process and on every server in turn; medians (ms)\n\n",
            frames);
-    printf("%-10s %7s %9s %8s %7s %7s %7s %8s %8s %9s %8s %9s\n", "size", "workers", "dispatch",
-           "render", "merge", "shade", "send", "total", "e2e", "e2e/inproc", "raw e2e", "raw/inproc");
+    printf("%-10s %7s %5s %9s %8s %7s %7s %7s %8s %8s %9s %8s %9s\n", "size", "workers", "cpus",
+           "dispatch", "render", "merge", "shade", "send", "total", "e2e", "e2e/inproc", "raw e2e",
+           "raw/inproc");
     for (int z = 0; z < 2; z++)
         for (int w = 1; w <= maxw; w++) {
             stages *q = &R[z].st[w];
-            printf("%-10s %7d %9.3f %8.3f %7.3f %7.3f %7.3f %8.3f %8.3f %9.2fx %8.3f %9.2fx\n",
-                   sizes[z].name, w, q->dispatch, q->render, q->merge, q->shade, q->send, q->total,
-                   q->e2e, paired(R[z].v[w][6], R[z].in, frames), R[z].raw_e2e[w],
-                   paired(R[z].raw[w], R[z].in, frames));
+            char cl[64];
+            printf("%-10s %7d %5s %9.3f %8.3f %7.3f %7.3f %7.3f %8.3f %8.3f %9.2fx %8.3f %9.2fx\n",
+                   sizes[z].name, w, cpu_list(R[z].wmask[w], cl, sizeof cl), q->dispatch,
+                   q->render, q->merge, q->shade, q->send, q->total, q->e2e,
+                   paired(R[z].v[w][6], R[z].ref[w], frames), R[z].raw_e2e[w],
+                   paired(R[z].raw[w], R[z].ref[w], frames));
         }
-    printf("(e2e: the RGB plane run-coded on the wire, as btclient asks; raw e2e: the same frame "
-           "with it raw; send = e2e - total; x = paired ratio)\n");
+    printf("(cpus: where the workers may run; e2e: the RGB plane run-coded on the wire, as "
+           "btclient asks; raw e2e: the same frame with it raw; send = e2e - total; x = paired "
+           "ratio to the in-process render on the fastest of the workers' CPUs)\n");
     for (int z = 0; z < 2; z++)
-        printf("%-10s in-process (bt_renderer, one core): %.3f ms (sampling %.3f, shade %.3f; the "
-               "rest: setup and clearing what the last frame wrote)\n",
-               sizes[z].name, R[z].inproc, R[z].inproc_sample, R[z].inproc_shade);
+        for (int k = 0; k < R[z].ncpu; k++)
+            printf("%-10s in-process (bt_renderer) on CPU %d: %.3f ms (sampling %.3f, shade %.3f; "
+                   "the rest: setup and clearing what the last frame wrote)\n",
+                   sizes[z].name, R[z].cpu[k], R[z].inproc[k], R[z].inproc_sample[k],
+                   R[z].inproc_shade[k]);
 
     printf("\n");
     for (int z = 0; z < 2; z++)
@@ -368,11 +447,12 @@ int main(int argc, char **argv)
     printf("merge share of a 1920x1080 frame, 2 workers: %.3f / %.3f ms = %.1f%% (target <= 10%%)\n",
            R[0].st[2].merge, R[0].st[2].total, 100 * R[0].st[2].merge / R[0].st[2].total);
     for (int w = 1; w <= maxw; w++)
-        printf("end to end 1920x1080 over loopback vs in process (one core), %d worker%s: "
-               "%.2fx, paired %.2fx (target <= 1.2x); raw plane %.2fx, paired %.2fx\n",
-               w, w > 1 ? "s" : "", R[0].st[w].e2e / R[0].inproc,
-               paired(R[0].v[w][6], R[0].in, frames), R[0].raw_e2e[w] / R[0].inproc,
-               paired(R[0].raw[w], R[0].in, frames));
+        printf("end to end 1920x1080 over loopback vs in process (one core, the workers'), %d "
+               "worker%s: %.3f / %.3f ms = %.2fx, paired %.2fx (target <= 1.2x); raw plane %.2fx, "
+               "paired %.2fx\n",
+               w, w > 1 ? "s" : "", R[0].st[w].e2e, R[0].ref_med[w],
+               R[0].st[w].e2e / R[0].ref_med[w], paired(R[0].v[w][6], R[0].ref[w], frames),
+               R[0].raw_e2e[w] / R[0].ref_med[w], paired(R[0].raw[w], R[0].ref[w], frames));
     for (int z = 0; z < 2; z++)
         run_free(&R[z]);
 
