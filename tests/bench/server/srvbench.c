@@ -251,6 +251,20 @@ static void run_free(run *R)
     }
 }
 
+/* Sampling work per ms the CPUs in mask can do, from the in-process
+ * sampling medians on each (all CPUs if mask names none of ours): what a
+ * pool pinned there could reach, so that a speedup over CPUs of unequal
+ * speed can be judged against what they allow. */
+static double capacity(const run *R, uint64_t mask)
+{
+    double c = 0;
+    for (int pass = 0; pass < 2 && c == 0; pass++)
+        for (int k = 0; k < R->ncpu; k++)
+            if ((pass || (mask >> R->cpu[k] & 1)) && R->inproc_sample[k] > 0)
+                c += 1.0 / R->inproc_sample[k];
+    return c;
+}
+
 /* "0,1" for the CPUs in mask. */
 static const char *cpu_list(uint64_t mask, char *buf, size_t cap)
 {
@@ -438,12 +452,15 @@ int main(int argc, char **argv)
 
     printf("\n");
     for (int z = 0; z < 2; z++)
-        for (int w = 2; w <= maxw; w++)
+        for (int w = 2; w <= maxw; w++) {
+            double sp = paired(R[z].v[1][1], R[z].v[w][1], frames);
+            double ideal = capacity(&R[z], R[z].wmask[w]) / capacity(&R[z], R[z].wmask[1]);
             printf("render stage, 1 vs %d workers at %s: %.3f / %.3f ms = %.2fx, paired %.2fx "
-                   "(target >= 1.8x for 2)\n",
+                   "(target >= 1.8x for 2); the CPUs' in-process sampling speeds allow %.2fx: "
+                   "%.0f%% of it (1.8x of 2x is 90%%)\n",
                    w, sizes[z].name, R[z].st[1].render, R[z].st[w].render,
-                   R[z].st[1].render / R[z].st[w].render,
-                   paired(R[z].v[1][1], R[z].v[w][1], frames));
+                   R[z].st[1].render / R[z].st[w].render, sp, ideal, 100 * sp / ideal);
+        }
     printf("merge share of a 1920x1080 frame, 2 workers: %.3f / %.3f ms = %.1f%% (target <= 10%%)\n",
            R[0].st[2].merge, R[0].st[2].total, 100 * R[0].st[2].merge / R[0].st[2].total);
     for (int w = 1; w <= maxw; w++)
