@@ -58,10 +58,18 @@ int bt_client_detach(bt_server *s, bt_client *c)
     return 0;
 }
 
-void bt_server_detach_frames(bt_server *s)
+/* 1 if p lies in [base, base + n). */
+static int within(const uint8_t *p, const uint8_t *base, size_t n)
 {
+    return base && (uintptr_t)p >= (uintptr_t)base && (uintptr_t)p - (uintptr_t)base < n;
+}
+
+void bt_server_detach_frames(bt_server *s, const bt_planes *set)
+{
+    size_t n = 3 * s->pool.shm.slot_px; /* each plane, and its runs area */
     for (bt_client *c = s->clients; c && s->n_ext > 0; c = c->next)
-        bt_client_detach(s, c);
+        if (c->ext && (within(c->ext, set->rgb, n) || within(c->ext, set->runs, n)))
+            bt_client_detach(s, c);
 }
 
 bt_client *bt_client_new(bt_server *s, int fd, const char *peer)

@@ -326,9 +326,9 @@ static void begin_shade(bt_server *s)
     s->fr_merge_ms = 0;
     s->fr_covered = 0;
     s->fr_shown = bt_rect_empty();
-    /* the set about to be painted may still be on its way to a client */
-    bt_server_detach_frames(s);
     bt_planes *out = s->fr_out = bt_state_next(&s->state, v->width, v->height);
+    /* the set about to be painted may still be on its way to a client */
+    bt_server_detach_frames(s, out);
     scratch_ready(s, (size_t)v->width * v->height);
     bt_pool_publish_rects(&s->pool);
     f->round++; /* the SHADE round: a late answer of the last render round is stale */

@@ -94,7 +94,7 @@ typedef struct bt_client {
     /* A FRAME's RGB plane sent from where it lies (the state's last frame)
      * instead of copied into out: the stream is out[0, ext_at), then
      * ext[0, ext_len), then out[ext_at, out.len).  Copied into out
-     * (bt_server_detach_frames) before that frame is overwritten. */
+     * (bt_server_detach_frames) before that plane set is painted again. */
     const uint8_t *ext;              /* NULL: none */
     size_t ext_len, ext_off, ext_at;
     double last_progress;            /* last time a write took bytes, or out became non-empty */
@@ -224,8 +224,10 @@ uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap);
 /* Encodes FRAME of the state's last frame for c's request.  The RGB plane
  * is not copied: c sends it from the state's last frame (bt_client.ext). */
 int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t want);
-/* Every client's external plane copied into its own buffer: call before the
- * state's last frame is written or freed. */
-void bt_server_detach_frames(bt_server *s);
+/* Every client's external plane that lies in plane set `set` (its RGB
+ * plane or its runs) copied into the client's own buffer: call before that
+ * set is painted again.  Clients sending from the other set keep sending
+ * from it. */
+void bt_server_detach_frames(bt_server *s, const bt_planes *set);
 
 #endif
