@@ -36,7 +36,7 @@
 #include <stdint.h>
 #include "worker/render.h"
 
-#define BT_TILES_PER_WORKER 8
+#define BT_TILES_PER_WORKER 16
 #define BT_TILE_MAX_TRIES 3
 #define BT_FR_MAX_TILES 1024 /* = BT_BOARD_MAX_TILES */
 
