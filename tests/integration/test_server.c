@@ -920,6 +920,21 @@ Test(signals, sigint_frame_in_flight, .fini = stop, .timeout = 120) { stops_clea
 
 /* ---- worker placement ------------------------------------------------------ */
 
+/* Wherever the workers are: one frame identical to the in-process render,
+ * then the server stops cleanly. */
+static void frame_then_stop(const char *what)
+{
+    int fd = conn();
+    bt_scene s;
+    bt_frame ref;
+    scene(0, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &s);
+    reference(&s, &ref);
+    expect_frame(fd, 1, &s, &ref, what);
+    bt_frame_free(&ref);
+    close(fd);
+    bt_srv_stop_checked(&srv);
+}
+
 /* auto (the default): each worker on one CPU of the server's set, in turn;
  * none: the workers keep the server's set. */
 Test(workers, cpu_affinity_auto_pins_and_none_does_not, .fini = stop, .timeout = 120)
@@ -948,15 +963,7 @@ Test(workers, cpu_affinity_auto_pins_and_none_does_not, .fini = stop, .timeout =
         if (mode == 0 && ncpu >= 2) /* 3 workers over the set: at least 2 CPUs used */
             cr_expect_geq(__builtin_popcountll(seen), 2, "workers all on CPUs %#llx",
                           (unsigned long long)seen);
-        int fd = conn();
-        bt_scene s;
-        bt_frame ref;
-        scene(0, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &s);
-        reference(&s, &ref);
-        expect_frame(fd, 1, &s, &ref, mode ? "unpinned" : "pinned");
-        bt_frame_free(&ref);
-        close(fd);
-        bt_srv_stop_checked(&srv);
+        frame_then_stop(mode ? "unpinned" : "pinned");
     }
 }
 
@@ -994,15 +1001,7 @@ Test(workers, fewer_workers_than_cpus_keep_the_server_off_theirs, .fini = stop, 
                          (unsigned long long)server, (unsigned long long)workers,
                          (unsigned long long)mine);
         }
-        int fd = conn();
-        bt_scene s;
-        bt_frame ref;
-        scene(0, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &s);
-        reference(&s, &ref);
-        expect_frame(fd, 1, &s, &ref, mode ? "unpinned" : "pinned");
-        bt_frame_free(&ref);
-        close(fd);
-        bt_srv_stop_checked(&srv);
+        frame_then_stop(mode ? "unpinned" : "pinned");
     }
 }
 
