@@ -348,6 +348,47 @@ Test(clients, fair_round_robin, .fini = stop, .timeout = 300)
 
 /* ---- pipelining -------------------------------------------------------- */
 
+/* GET_LAST_FRAME with RUNS sends the runs the shade stage coded band by
+ * band (bt_planes_join_runs), for one worker (its band and the server's) and
+ * for two: run-coded, and the in-process image. */
+Test(pipeline, last_frame_run_coded_from_the_bands, .fini = stop, .timeout = 300)
+{
+    for (int workers = 1; workers <= 2; workers++) {
+        char wn[16];
+        snprintf(wn, sizeof wn, "%d", workers);
+        const char *args[] = {"--workers", wn, NULL};
+        start(args);
+        bt_scene x;
+        scene(1, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &x);
+        x.cam.width = 1280; /* enough rows to paint that the bands are shared out */
+        x.cam.height = 720;
+        bt_frame ref;
+        reference(&x, &ref);
+        int fd = conn();
+        cr_assert(expect_frame(fd, 1, &x, &ref, "the frame"), "%d workers: frame not run-coded",
+                  workers);
+        bt_buf b;
+        w_buf(&b);
+        cr_assert_eq(bt_enc_want(&b, BT_MSG_GET_LAST_FRAME, 2, BT_OUT_RUNS, NULL), 0);
+        cr_assert_eq(w_flush(fd, &b), 0);
+        bt_buf_free(&b);
+        wmsg m;
+        cr_assert_eq(w_read(fd, &m, IO_MS), 0);
+        cr_assert_eq(m.h.type, BT_MSG_FRAME, "GET_LAST_FRAME answered %s", bt_msg_name(m.h.type));
+        bt_wire_frame f;
+        char err[BT_ERR_LEN] = "", why[256];
+        cr_assert_eq(bt_dec_frame(m.p, m.h.len, &f, err), 0, "%s", err);
+        cr_expect(f.planes & BT_PLANE_RUNS, "%d workers: last frame sent raw", workers);
+        int same = w_frame_equal(&f, &ref, why, sizeof why);
+        bt_wire_frame_free(&f);
+        w_free(&m);
+        cr_expect(same, "%d workers: last frame: %s", workers, why);
+        bt_frame_free(&ref);
+        close(fd);
+        bt_srv_stop_checked(&srv);
+    }
+}
+
 Test(pipeline, answered_in_order, .fini = stop, .timeout = 300)
 {
     const char *args[] = {"--workers", "2", NULL};
