@@ -1,7 +1,6 @@
 /* frame.c - tile planning with expected costs, tile bookkeeping, and the
  * merge + shade step. */
 #include "server/frame.h"
-#include "proto/proto.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -447,20 +446,4 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
     *shade_ms += bt_now_ms() - t0 - tm;
     *covered += cov;
     *shown = live_all;
-}
-
-size_t bt_fr_code_rows(const uint8_t *rgb, uint32_t w, uint32_t y0, uint32_t y1, bt_rect shown,
-                       uint8_t *runs)
-{
-    if (y1 <= y0)
-        return 0;
-    uint32_t box[4] = {0, 0, 0, 0}; /* nothing painted: all background */
-    if (!bt_rect_is_empty(shown) && shown.x1 > 0 && shown.y1 > 0) {
-        box[0] = shown.x0 > 0 ? (uint32_t)shown.x0 : 0;
-        box[1] = shown.y0 > 0 ? (uint32_t)shown.y0 : 0;
-        box[2] = (uint32_t)shown.x1;
-        box[3] = (uint32_t)shown.y1;
-    }
-    size_t at = 3 * (size_t)y0 * w;
-    return bt_runs_encode_rows(rgb, w, y0, y1, box, runs + at, 3 * (size_t)(y1 - y0) * w);
 }

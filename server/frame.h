@@ -96,13 +96,6 @@ typedef struct bt_fr_src {
 void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
                        uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
                        double *merge_ms, double *shade_ms, uint64_t *covered);
-/* Run-codes rows [y0, y1) of a w-wide plane set once they are shaded
- * (shown: what bt_fr_merge_shade says they painted; nothing outside it is
- * read) into runs + 3 * y0 * w, the rows' own stretch of the set's runs
- * area, so each shader codes its band while it is still in its cache.
- * Returns the bytes, or 0 if they would fill the stretch (then the frame
- * goes raw).  bt_planes_join_runs puts the bands together. */
-size_t bt_fr_code_rows(const uint8_t *rgb, uint32_t w, uint32_t y0, uint32_t y1, bt_rect shown,
-                       uint8_t *runs);
+
 
 #endif

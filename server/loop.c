@@ -417,7 +417,8 @@ static void begin_shade(bt_server *s)
                       v->height, &shown, &merge_ms, &shade_ms, &s->fr_covered);
     if (at < v->height)
         s->fr_pieces[s->fr_npieces++] = (bt_runs_piece){
-            at, v->height, bt_fr_code_rows(out->rgb, v->width, at, v->height, shown, out->runs)};
+            at, v->height,
+            bt_planes_code_rows(out->rgb, v->width, at, v->height, shown, out->runs)};
     s->fr_shown = bt_rect_union(s->fr_shown, shown);
     s->fr_merge_ms = merge_ms;
 }

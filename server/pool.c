@@ -19,6 +19,7 @@
 #include <unistd.h>
 
 #include "server/frame.h"
+#include "server/state.h"
 #include "server/log.h"
 
 #define CHILD_FD 3 /* the worker's channel, after it drops every other descriptor */
@@ -261,8 +262,8 @@ static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
                       p->shm.depth[job->plane], job->y0, job->y1, &shown, &merge_ms, &shade_ms,
                       &covered);
     double t0 = bt_now_ms();
-    done->runs_len = bt_fr_code_rows(p->shm.rgb[job->plane], view.width, job->y0, job->y1, shown,
-                                     p->shm.runs[job->plane]);
+    done->runs_len = bt_planes_code_rows(p->shm.rgb[job->plane], view.width, job->y0, job->y1,
+                                         shown, p->shm.runs[job->plane]);
     shade_ms += bt_now_ms() - t0;
     done->shown = shown;
     done->merge_ms = merge_ms;

@@ -21,7 +21,7 @@
  * to the board (bt_pool_publish_rects) and sends SHADE jobs: rows [y0, y1)
  * of the frame, which the worker merges from every slot's buffer and shades
  * into the plane set (bt_fr_merge_shade), then run-codes them into the
- * set's runs area (bt_fr_code_rows), answering once.
+ * set's runs area (bt_planes_code_rows), answering once.
 
  * Tiles.  For each round of a frame the parent publishes the tiles on the
  * board (bt_pool_publish): the tile list, a prefix sum of their expected
@@ -101,7 +101,7 @@ typedef struct bt_job_done {
     bt_rect rects[BT_DIRTY_MAX];
     double merge_ms;        /* SHADE: of st.shade_ms, the part spent merging */
     bt_rect shown;          /* SHADE: what its rows painted (st.covered: pixels hit) */
-    uint64_t runs_len;      /* SHADE: bytes of its rows' runs (bt_fr_code_rows; 0: none) */
+    uint64_t runs_len;      /* SHADE: bytes of its rows' runs (bt_planes_code_rows; 0: none) */
     char err[BT_ERR_LEN];
 } bt_job_done;
 
@@ -140,7 +140,7 @@ typedef struct bt_shm {
        touches only its own rows).  One mapping, slot_px pixels each. */
     uint8_t *rgb[2];
     float *depth[2];
-    uint8_t *runs[2];       /* each set's rows run-coded, band by band (bt_fr_code_rows) */
+    uint8_t *runs[2];       /* each set's rows run-coded, band by band (bt_planes_code_rows) */
     uint64_t *scratch;
     void *out;
     size_t out_bytes;

@@ -71,6 +71,22 @@ void bt_state_publish(bt_state *st)
     st->has_last = 1;
 }
 
+size_t bt_planes_code_rows(const uint8_t *rgb, uint32_t w, uint32_t y0, uint32_t y1, bt_rect shown,
+                           uint8_t *runs)
+{
+    if (y1 <= y0)
+        return 0;
+    uint32_t box[4] = {0, 0, 0, 0}; /* nothing painted: all background */
+    if (!bt_rect_is_empty(shown) && shown.x1 > 0 && shown.y1 > 0) {
+        box[0] = shown.x0 > 0 ? (uint32_t)shown.x0 : 0;
+        box[1] = shown.y0 > 0 ? (uint32_t)shown.y0 : 0;
+        box[2] = (uint32_t)shown.x1;
+        box[3] = (uint32_t)shown.y1;
+    }
+    size_t at = 3 * (size_t)y0 * w;
+    return bt_runs_encode_rows(rgb, w, y0, y1, box, runs + at, 3 * (size_t)(y1 - y0) * w);
+}
+
 void bt_planes_join_runs(bt_planes *p, const bt_runs_piece *pieces, int n)
 {
     size_t at = 0;
@@ -99,12 +115,8 @@ const uint8_t *bt_state_last_runs(bt_state *st, size_t *len)
     if (!st->has_last)
         return NULL;
     bt_planes *c = &st->set[st->cur];
-    if (c->runs_state == 0) {
-        size_t raw = 3 * (size_t)c->width * c->height;
-        bt_rect r = c->shown;
-        uint32_t box[4] = {r.x0 > 0 ? (uint32_t)r.x0 : 0, r.y0 > 0 ? (uint32_t)r.y0 : 0,
-                           r.x1 > 0 ? (uint32_t)r.x1 : 0, r.y1 > 0 ? (uint32_t)r.y1 : 0};
-        c->runs_len = bt_runs_encode(c->rgb, c->width, c->height, box, c->runs, raw);
+    if (c->runs_state == 0) { /* the whole frame as one band */
+        c->runs_len = bt_planes_code_rows(c->rgb, c->width, 0, c->height, c->shown, c->runs);
         c->runs_state = c->runs_len > 0 ? 1 : 2;
     }
     if (c->runs_state != 1)

@@ -56,8 +56,17 @@ void bt_planes_unknown(bt_planes *p);
 /* The two plane sets and their runs areas (the pool's shared memory). */
 void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2], uint8_t *runs[2]);
 
+/* Run-codes rows [y0, y1) of a w-wide plane set once they are shaded
+ * (shown: what bt_fr_merge_shade says they painted; nothing outside it is
+ * read) into runs + 3 * y0 * w, the rows' own stretch of the set's runs
+ * area, so each shader codes its band while it is still in its cache.
+ * Returns the bytes, or 0 if they would fill the stretch (then the frame
+ * goes raw).  bt_planes_join_runs puts the bands together. */
+size_t bt_planes_code_rows(const uint8_t *rgb, uint32_t w, uint32_t y0, uint32_t y1, bt_rect shown,
+                           uint8_t *runs);
+
 /* One band's runs in a set's runs area: rows [y0, y1), coded at byte
- * 3 * y0 * width (bt_fr_code_rows), len bytes (0: not coded). */
+ * 3 * y0 * width (bt_planes_code_rows), len bytes (0: not coded). */
 typedef struct bt_runs_piece {
     uint32_t y0, y1;
     size_t len;

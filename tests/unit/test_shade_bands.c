@@ -1,6 +1,6 @@
 /* test_shade_bands.c - the server's shade stage without processes: rows of
  * a frame merged, shaded and run-coded band by band (bt_fr_merge_shade,
- * bt_fr_code_rows), the bands' runs joined (bt_planes_join_runs), and the
+ * bt_planes_code_rows), the bands' runs joined (bt_planes_join_runs), and the
  * result against the in-process render, pixel by pixel.
  *
  * The samples come from bt_renderer (its depth buffer after a frame), so
@@ -77,9 +77,8 @@ static long shade_in_bands(rig *g, const uint32_t *cut, int nb, int drop_piece)
         uint64_t cov = 0;
         bt_fr_merge_shade(&g->v, &src, 1, g->scratch, g->rgb, g->depth, cut[k], cut[k + 1], &shown,
                           &mm, &sm, &cov);
-        pieces[k] = (bt_runs_piece){cut[k], cut[k + 1],
-                                    bt_fr_code_rows(g->rgb, g->v.width, cut[k], cut[k + 1], shown,
-                                                    g->runs)};
+        size_t len = bt_planes_code_rows(g->rgb, g->v.width, cut[k], cut[k + 1], shown, g->runs);
+        pieces[k] = (bt_runs_piece){cut[k], cut[k + 1], len};
         cr_assert_gt(pieces[k].len, 0, "band %d [%u, %u) not coded", k, cut[k], cut[k + 1]);
         shown_all = bt_rect_union(shown_all, shown);
     }
