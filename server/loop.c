@@ -214,9 +214,10 @@ static void start_round(bt_server *s)
     s->fr_t_round = bt_now_ms();
     if (s->fr.round == 1)
         s->fr_t_disp = s->fr_t_round; /* the render stage starts with the first job */
-    for (int i = 0; i < s->pool.n; i++)
-        if (up[i])
-            bt_pool_send_frame(&s->pool, i, &s->fr.view.s, s->fr.id, s->fr.round);
+    int order[BT_POOL_MAX_WORKERS];
+    for (int k = 0, m = bt_pool_wake_order(&s->pool, order); k < m; k++)
+        if (up[order[k]])
+            bt_pool_send_frame(&s->pool, order[k], &s->fr.view.s, s->fr.id, s->fr.round);
     if (s->fr.round > 1)
         bt_debug("frame %u: round %u with %u tiles", s->fr.id, s->fr.round, n);
 }
@@ -349,13 +350,14 @@ static void begin_shade(bt_server *s)
         y0 = (uint32_t)need.y0;
         y1 = (uint32_t)need.y1;
     }
-    int who[BT_POOL_MAX_WORKERS], nup = 0;
+    int order[BT_POOL_MAX_WORKERS], who[BT_POOL_MAX_WORKERS], nup = 0;
+    int norder = bt_pool_wake_order(&s->pool, order);
     /* after a worker died shading this frame, the parent shades it alone:
        whatever killed it (a fault that follows the frame) cannot again */
     if ((uint64_t)(y1 - y0) * v->width >= SHADE_SPLIT_MIN_PX && !s->fr_shade_lost)
-        for (int i = 0; i < s->pool.n; i++)
-            if (bt_pool_up(&s->pool, i))
-                who[nup++] = i;
+        for (int k = 0; k < norder; k++)
+            if (bt_pool_up(&s->pool, order[k]))
+                who[nup++] = order[k];
     /* The parent takes a band too only while there is a core for it: with
      * a worker on every core it would only slow one of them down. */
     int parent = nup == 0 || nup < s->ncpu;
@@ -407,9 +409,9 @@ static void begin_shade(bt_server *s)
     }
     /* the previous frame's samples, cleared by each worker after its rows
        (while the parent encodes and sends) */
-    for (int i = 0; i < s->pool.n; i++)
-        if (bt_pool_up(&s->pool, i))
-            bt_pool_clear_other(&s->pool, i);
+    for (int k = 0; k < norder; k++)
+        if (bt_pool_up(&s->pool, order[k]))
+            bt_pool_clear_other(&s->pool, order[k]);
     /* whatever is not handed out: the parent's */
     bt_rect shown = out->shown;
     double merge_ms = 0, shade_ms = 0;

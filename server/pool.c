@@ -567,6 +567,16 @@ int bt_pool_viable(const bt_pool *p)
     return 0;
 }
 
+int bt_pool_wake_order(const bt_pool *p, int *order)
+{
+    int here = sched_getcpu(), k = 0;
+    for (int last = 0; last < 2; last++)
+        for (int i = 0; i < p->n; i++)
+            if ((here >= 0 && p->cpu[i] == here) == last)
+                order[k++] = i;
+    return k;
+}
+
 int bt_pool_up(const bt_pool *p, int i) { return p->w[i].pid > 0 && p->w[i].fd >= 0; }
 
 /* One job down the channel; closes it if that fails (the reap follows). */

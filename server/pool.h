@@ -228,6 +228,14 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
 int bt_pool_alive(const bt_pool *p);
 /* 1 if worker i is alive. */
 int bt_pool_up(const bt_pool *p, int i);
+/* The order to send one job to each worker in: order[0..n) holds every
+ * slot, those pinned to the CPU the caller runs on last.  Waking a worker
+ * on the caller's own CPU lets it preempt the caller there for up to a
+ * scheduler slice (milliseconds), and the jobs still unsent wait behind it.
+ * Seen on the 2-core machine with the parent unpinned: the second worker's
+ * FRAME job went out 3 ms late, after the first had sampled every tile
+ * alone.  Returns n. */
+int bt_pool_wake_order(const bt_pool *p, int *order);
 /* 1 if some worker is alive or due for respawn (else frames cannot finish). */
 int bt_pool_viable(const bt_pool *p);
 /* Buffer k of slot i as a width x height bt_zbuf. */
