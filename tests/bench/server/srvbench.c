@@ -43,6 +43,13 @@
 
 #define IO_MS 60000
 #define MAX_CPUS 8 /* CPUs the in-process render is measured on */
+/* Each configuration renders a burst of BURST frames in a row in every
+ * round.  WARM is the last of them: a client's stream of frames, as
+ * btclient --repeat runs.  COLD is the first: a frame that follows the
+ * other configurations' frames, whose buffers have pushed its own out of
+ * the caches. */
+#define BURST 3
+enum { COLD, WARM };
 
 static int cmp_d(const void *a, const void *b)
 {
@@ -132,18 +139,20 @@ static double one_inproc(bt_renderer *rd, const bt_scene *s, double *sample, dou
 typedef struct run {
     int n;              /* servers: 1..n workers */
     bt_conn *conn[17];  /* conn[w]: the server with w workers */
-    double *v[17][7];   /* per round: dispatch render merge shade send total e2e */
-    double *raw[17];    /* per round: e2e with the RGB plane raw */
+    /* [p]: COLD, the first frame of a burst, or WARM, its last */
+    double *v[2][17][7]; /* per round: dispatch render merge shade send total e2e */
+    double *raw[17];    /* per round: e2e with the RGB plane raw (after the burst) */
     int ncpu;           /* the CPUs of our set, cpu[0..ncpu) */
     int cpu[MAX_CPUS];
     uint64_t wmask[17]; /* the CPUs server w's workers may run on */
-    double *in[MAX_CPUS];         /* per round: in-process, pinned to cpu[k] */
-    double *in_sample[MAX_CPUS], *in_shade[MAX_CPUS]; /* its sampling and shading stages */
-    double *ref[17];    /* per round: what server w is compared with (the in-process render on
-                           the fastest of its workers' CPUs) */
-    stages st[17];      /* medians */
+    double *in[2][MAX_CPUS]; /* per round: in-process, pinned to cpu[k] */
+    double *in_sample[2][MAX_CPUS], *in_shade[2][MAX_CPUS]; /* its sampling and shading stages */
+    double *ref[2][17]; /* per round: what server w is compared with (the in-process render on
+                           the fastest of its workers' CPUs, at the same place in its burst) */
+    stages st[2][17];   /* medians */
     double raw_e2e[17];
-    double inproc[MAX_CPUS], inproc_sample[MAX_CPUS], inproc_shade[MAX_CPUS], ref_med[17];
+    double inproc[2][MAX_CPUS], inproc_sample[2][MAX_CPUS], inproc_shade[2][MAX_CPUS];
+    double ref_med[2][17];
 } run;
 
 static double median_of(const double *x, int n)
@@ -179,89 +188,110 @@ static void pin_to(int c, const cpu_set_t *all)
 
 static int measure_all(run *R, const bt_scene *s, int frames, const cpu_set_t *all)
 {
-    bt_renderer rd;
-    bt_renderer_init(&rd);
+    bt_renderer rd[MAX_CPUS]; /* one per CPU: a burst on one must not warm the next's */
     for (int k = 0; k < R->ncpu; k++) {
-        R->in[k] = calloc((size_t)frames, sizeof(double));
-        R->in_sample[k] = calloc((size_t)frames, sizeof(double));
-        R->in_shade[k] = calloc((size_t)frames, sizeof(double));
+        bt_renderer_init(&rd[k]);
+        for (int p = 0; p < 2; p++) {
+            R->in[p][k] = calloc((size_t)frames, sizeof(double));
+            R->in_sample[p][k] = calloc((size_t)frames, sizeof(double));
+            R->in_shade[p][k] = calloc((size_t)frames, sizeof(double));
+        }
     }
     for (int w = 1; w <= R->n; w++) {
-        for (int k = 0; k < 7; k++)
-            R->v[w][k] = calloc((size_t)frames, sizeof(double));
+        for (int p = 0; p < 2; p++) {
+            for (int k = 0; k < 7; k++)
+                R->v[p][w][k] = calloc((size_t)frames, sizeof(double));
+            R->ref[p][w] = calloc((size_t)frames, sizeof(double));
+        }
         R->raw[w] = calloc((size_t)frames, sizeof(double));
-        R->ref[w] = calloc((size_t)frames, sizeof(double));
     }
     for (int r = -3; r < frames; r++) {
         double e;
         for (int k = 0; k < R->ncpu; k++) {
-            double sa, sh;
             pin_to(R->cpu[k], all);
-            double t = one_inproc(&rd, s, &sa, &sh);
-            if (r >= 0) {
-                R->in[k][r] = t;
-                R->in_sample[k][r] = sa;
-                R->in_shade[k][r] = sh;
+            for (int b = 0; b < BURST; b++) {
+                double sa, sh, t = one_inproc(&rd[k], s, &sa, &sh);
+                int p = b == 0 ? COLD : b == BURST - 1 ? WARM : -1;
+                if (r >= 0 && p >= 0) {
+                    R->in[p][k][r] = t;
+                    R->in_sample[p][k][r] = sa;
+                    R->in_shade[p][k][r] = sh;
+                }
             }
         }
         pin_to(-1, all);
         for (int w = 1; w <= R->n; w++) {
-            if (one_remote(R->conn[w], s, R->v[w], r) != 0 || one_raw(R->conn[w], s, &e) != 0)
+            for (int b = 0; b < BURST; b++) {
+                int p = b == 0 ? COLD : b == BURST - 1 ? WARM : -1;
+                if (one_remote(R->conn[w], s, p >= 0 ? R->v[p][w] : NULL, p >= 0 ? r : -1) != 0)
+                    return -1;
+            }
+            if (one_raw(R->conn[w], s, &e) != 0)
                 return -1;
             if (r < 0)
                 continue;
             R->raw[w][r] = e;
-            double best = -1;
-            for (int pass = 0; pass < 2 && best < 0; pass++) /* none of ours: any CPU */
-                for (int k = 0; k < R->ncpu; k++)
-                    if ((pass || (R->wmask[w] >> R->cpu[k] & 1)) && (best < 0 || R->in[k][r] < best))
-                        best = R->in[k][r];
-            R->ref[w][r] = best;
+            for (int p = 0; p < 2; p++) {
+                double best = -1;
+                for (int pass = 0; pass < 2 && best < 0; pass++) /* none of ours: any CPU */
+                    for (int k = 0; k < R->ncpu; k++)
+                        if ((pass || (R->wmask[w] >> R->cpu[k] & 1)) &&
+                            (best < 0 || R->in[p][k][r] < best))
+                            best = R->in[p][k][r];
+                R->ref[p][w][r] = best;
+            }
         }
     }
-    bt_renderer_free(&rd);
     for (int k = 0; k < R->ncpu; k++) {
-        R->inproc[k] = median_of(R->in[k], frames);
-        R->inproc_sample[k] = median_of(R->in_sample[k], frames);
-        R->inproc_shade[k] = median_of(R->in_shade[k], frames);
+        bt_renderer_free(&rd[k]);
+        for (int p = 0; p < 2; p++) {
+            R->inproc[p][k] = median_of(R->in[p][k], frames);
+            R->inproc_sample[p][k] = median_of(R->in_sample[p][k], frames);
+            R->inproc_shade[p][k] = median_of(R->in_shade[p][k], frames);
+        }
     }
     for (int w = 1; w <= R->n; w++) {
-        double m[7];
-        for (int k = 0; k < 7; k++)
-            m[k] = median_of(R->v[w][k], frames);
-        R->st[w] = (stages){m[0], m[1], m[2], m[3], m[4], m[5], m[6]};
+        for (int p = 0; p < 2; p++) {
+            double m[7];
+            for (int k = 0; k < 7; k++)
+                m[k] = median_of(R->v[p][w][k], frames);
+            R->st[p][w] = (stages){m[0], m[1], m[2], m[3], m[4], m[5], m[6]};
+            R->ref_med[p][w] = median_of(R->ref[p][w], frames);
+        }
         R->raw_e2e[w] = median_of(R->raw[w], frames);
-        R->ref_med[w] = median_of(R->ref[w], frames);
     }
     return 0;
 }
 
 static void run_free(run *R)
 {
-    for (int k = 0; k < R->ncpu; k++) {
-        free(R->in[k]);
-        free(R->in_sample[k]);
-        free(R->in_shade[k]);
+    for (int p = 0; p < 2; p++) {
+        for (int k = 0; k < R->ncpu; k++) {
+            free(R->in[p][k]);
+            free(R->in_sample[p][k]);
+            free(R->in_shade[p][k]);
+        }
+        for (int w = 1; w <= R->n; w++) {
+            for (int k = 0; k < 7; k++)
+                free(R->v[p][w][k]);
+            free(R->ref[p][w]);
+        }
     }
-    for (int w = 1; w <= R->n; w++) {
-        for (int k = 0; k < 7; k++)
-            free(R->v[w][k]);
+    for (int w = 1; w <= R->n; w++)
         free(R->raw[w]);
-        free(R->ref[w]);
-    }
 }
 
 /* Sampling work per ms the CPUs in mask can do, from the in-process
  * sampling medians on each (all CPUs if mask names none of ours): what a
  * pool pinned there could reach, so that a speedup over CPUs of unequal
  * speed can be judged against what they allow. */
-static double capacity(const run *R, uint64_t mask)
+static double capacity(const run *R, int p, uint64_t mask)
 {
     double c = 0;
     for (int pass = 0; pass < 2 && c == 0; pass++)
         for (int k = 0; k < R->ncpu; k++)
-            if ((pass || (mask >> R->cpu[k] & 1)) && R->inproc_sample[k] > 0)
-                c += 1.0 / R->inproc_sample[k];
+            if ((pass || (mask >> R->cpu[k] & 1)) && R->inproc_sample[p][k] > 0)
+                c += 1.0 / R->inproc_sample[p][k];
     return c;
 }
 
@@ -424,52 +454,72 @@ int main(int argc, char **argv)
         bt_srv_cleanup(&srvs[w]);
     }
 
-    printf("server benchmark: backtrace, the default scene, %d rounds; each round renders in "
-           "process and on every server in turn; medians (ms)\n\n",
-           frames);
-    printf("%-10s %7s %5s %9s %8s %7s %7s %7s %8s %8s %9s %8s %9s\n", "size", "workers", "cpus",
-           "dispatch", "render", "merge", "shade", "send", "total", "e2e", "e2e/inproc", "raw e2e",
-           "raw/inproc");
-    for (int z = 0; z < 2; z++)
-        for (int w = 1; w <= maxw; w++) {
-            stages *q = &R[z].st[w];
-            char cl[64];
-            printf("%-10s %7d %5s %9.3f %8.3f %7.3f %7.3f %7.3f %8.3f %8.3f %9.2fx %8.3f %9.2fx\n",
-                   sizes[z].name, w, cpu_list(R[z].wmask[w], cl, sizeof cl), q->dispatch,
-                   q->render, q->merge, q->shade, q->send, q->total, q->e2e,
-                   paired(R[z].v[w][6], R[z].ref[w], frames), R[z].raw_e2e[w],
-                   paired(R[z].raw[w], R[z].ref[w], frames));
-        }
+    printf("server benchmark: backtrace, the default scene, %d rounds; in each round every "
+           "configuration (in process on each CPU, then each server) renders %d frames in a "
+           "row; medians (ms)\n",
+           frames, BURST);
+    for (int p = WARM; p >= COLD; p--) {
+        printf("\n%s\n", p == WARM ? "WARM: the last frame of each burst (a client's stream)"
+                                    : "COLD: the first frame of each burst (after the other "
+                                      "configurations' frames)");
+        printf("%-10s %7s %5s %9s %8s %7s %7s %7s %8s %8s %9s", "size", "workers", "cpus",
+               "dispatch", "render", "merge", "shade", "send", "total", "e2e", "e2e/inproc");
+        printf(p == WARM ? " %8s %9s\n" : "\n", "raw e2e", "raw/inproc");
+        for (int z = 0; z < 2; z++)
+            for (int w = 1; w <= maxw; w++) {
+                stages *q = &R[z].st[p][w];
+                char cl[64];
+                printf("%-10s %7d %5s %9.3f %8.3f %7.3f %7.3f %7.3f %8.3f %8.3f %9.2fx",
+                       sizes[z].name, w, cpu_list(R[z].wmask[w], cl, sizeof cl), q->dispatch,
+                       q->render, q->merge, q->shade, q->send, q->total, q->e2e,
+                       paired(R[z].v[p][w][6], R[z].ref[p][w], frames));
+                if (p == WARM)
+                    printf(" %8.3f %9.2fx", R[z].raw_e2e[w],
+                           paired(R[z].raw[w], R[z].ref[WARM][w], frames));
+                printf("\n");
+            }
+        for (int z = 0; z < 2; z++)
+            for (int k = 0; k < R[z].ncpu; k++)
+                printf("%-10s in-process (bt_renderer) on CPU %d: %.3f ms (sampling %.3f, shade "
+                       "%.3f; the rest: setup and clearing what the last frame wrote)\n",
+                       sizes[z].name, R[z].cpu[k], R[z].inproc[p][k], R[z].inproc_sample[p][k],
+                       R[z].inproc_shade[p][k]);
+    }
     printf("(cpus: where the workers may run; e2e: the RGB plane run-coded on the wire, as "
-           "btclient asks; raw e2e: the same frame with it raw; send = e2e - total; x = paired "
-           "ratio to the in-process render on the fastest of the workers' CPUs)\n");
-    for (int z = 0; z < 2; z++)
-        for (int k = 0; k < R[z].ncpu; k++)
-            printf("%-10s in-process (bt_renderer) on CPU %d: %.3f ms (sampling %.3f, shade %.3f; "
-                   "the rest: setup and clearing what the last frame wrote)\n",
-                   sizes[z].name, R[z].cpu[k], R[z].inproc[k], R[z].inproc_sample[k],
-                   R[z].inproc_shade[k]);
+           "btclient asks; raw e2e: the same frame with it raw, right after the burst; send = "
+           "e2e - total; x = paired ratio to the in-process render on the fastest of the "
+           "workers' CPUs, at the same place in its burst)\n");
 
-    printf("\n");
-    for (int z = 0; z < 2; z++)
-        for (int w = 2; w <= maxw; w++) {
-            double sp = paired(R[z].v[1][1], R[z].v[w][1], frames);
-            double ideal = capacity(&R[z], R[z].wmask[w]) / capacity(&R[z], R[z].wmask[1]);
-            printf("render stage, 1 vs %d workers at %s: %.3f / %.3f ms = %.2fx, paired %.2fx "
-                   "(target >= 1.8x for 2); the CPUs' in-process sampling speeds allow %.2fx: "
-                   "%.0f%% of it (1.8x of 2x is 90%%)\n",
-                   w, sizes[z].name, R[z].st[1].render, R[z].st[w].render,
-                   R[z].st[1].render / R[z].st[w].render, sp, ideal, 100 * sp / ideal);
+    for (int p = WARM; p >= COLD; p--) {
+        const char *ph = p == WARM ? "warm" : "cold";
+        printf("\n");
+        for (int z = 0; z < 2; z++)
+            for (int w = 2; w <= maxw; w++) {
+                double sp = paired(R[z].v[p][1][1], R[z].v[p][w][1], frames);
+                double ideal =
+                    capacity(&R[z], p, R[z].wmask[w]) / capacity(&R[z], p, R[z].wmask[1]);
+                printf("%s: render stage, 1 vs %d workers at %s: %.3f / %.3f ms = %.2fx, paired "
+                       "%.2fx (target >= 1.8x for 2); the CPUs' in-process sampling speeds "
+                       "allow %.2fx: %.0f%% of it (1.8x of 2x is 90%%)\n",
+                       ph, w, sizes[z].name, R[z].st[p][1].render, R[z].st[p][w].render,
+                       R[z].st[p][1].render / R[z].st[p][w].render, sp, ideal, 100 * sp / ideal);
+            }
+        printf("%s: merge share of a 1920x1080 frame, 2 workers: %.3f / %.3f ms = %.1f%% "
+               "(target <= 10%%)\n",
+               ph, R[0].st[p][2].merge, R[0].st[p][2].total,
+               100 * R[0].st[p][2].merge / R[0].st[p][2].total);
+        for (int w = 1; w <= maxw; w++) {
+            printf("%s: end to end 1920x1080 over loopback vs in process (one core, the "
+                   "workers'), %d worker%s: %.3f / %.3f ms = %.2fx, paired %.2fx (target <= 1.2x)",
+                   ph, w, w > 1 ? "s" : "", R[0].st[p][w].e2e, R[0].ref_med[p][w],
+                   R[0].st[p][w].e2e / R[0].ref_med[p][w],
+                   paired(R[0].v[p][w][6], R[0].ref[p][w], frames));
+            if (p == WARM)
+                printf("; raw plane %.2fx, paired %.2fx", R[0].raw_e2e[w] / R[0].ref_med[p][w],
+                       paired(R[0].raw[w], R[0].ref[p][w], frames));
+            printf("\n");
         }
-    printf("merge share of a 1920x1080 frame, 2 workers: %.3f / %.3f ms = %.1f%% (target <= 10%%)\n",
-           R[0].st[2].merge, R[0].st[2].total, 100 * R[0].st[2].merge / R[0].st[2].total);
-    for (int w = 1; w <= maxw; w++)
-        printf("end to end 1920x1080 over loopback vs in process (one core, the workers'), %d "
-               "worker%s: %.3f / %.3f ms = %.2fx, paired %.2fx (target <= 1.2x); raw plane %.2fx, "
-               "paired %.2fx\n",
-               w, w > 1 ? "s" : "", R[0].st[w].e2e, R[0].ref_med[w],
-               R[0].st[w].e2e / R[0].ref_med[w], paired(R[0].v[w][6], R[0].ref[w], frames),
-               R[0].raw_e2e[w] / R[0].ref_med[w], paired(R[0].raw[w], R[0].ref[w], frames));
+    }
     for (int z = 0; z < 2; z++)
         run_free(&R[z]);
 
