@@ -44,20 +44,26 @@ typedef struct render_info {
     bt_remote_stats rs;   /* remote only, with BT_WANT_STATS */
 } render_info;
 
-/* Renders scene s, or the server's current scene when s is NULL, into *f
- * (caller frees with bt_frame_free).  Returns 0, or -1 with err set. */
+/* Renders scene s, or the server's current scene when s is NULL, into *f,
+ * which holds what the last call left there (or is zeroed): a frame from
+ * the server is decoded over it (BT_WANT_OVER), which writes only what can
+ * have changed.  The caller frees f with bt_frame_free once done.  Returns
+ * 0, or -1 with err set. */
 static int render_one(const source *src, const bt_scene *s, bt_frame *f, render_info *info,
                       char err[BT_ERR_LEN])
 {
     memset(&info->rs, 0, sizeof info->rs);
     double t0 = bt_now_ms();
     int rc;
-    if (!src->conn)
+    unsigned want = src->want | BT_WANT_OVER;
+    if (!src->conn) {
+        bt_frame_free(f);
         rc = bt_render_frame(s, NULL, f, err);
-    else if (s)
-        rc = bt_conn_render(src->conn, s, src->want, f, &info->rs, err);
-    else
-        rc = bt_conn_render_current(src->conn, src->want, f, &info->rs, err);
+    } else if (s) {
+        rc = bt_conn_render(src->conn, s, want, f, &info->rs, err);
+    } else {
+        rc = bt_conn_render_current(src->conn, want, f, &info->rs, err);
+    }
     info->ms = bt_now_ms() - t0;
     return rc;
 }
@@ -190,11 +196,11 @@ static int cmd_render(const bt_cli *cli, const source *src)
     render_info info;
     double t0 = bt_now_ms();
     for (unsigned i = 0; i < cli->repeat; i++) {
-        bt_frame_free(&f);
         if (render_one(src, s, &f, &info, err) != 0) {
             if (progress)
                 fputc('\n', stderr);
             say("render failed: %s", err);
+            bt_frame_free(&f);
             free(times);
             return BT_EXIT_RUNTIME;
         }
@@ -269,10 +275,10 @@ static int cmd_orbit(const bt_cli *cli, const source *src)
     int progress = isatty(STDERR_FILENO);
     double t0 = bt_now_ms();
     int rc = BT_EXIT_OK;
+    bt_frame f = {0};
     for (unsigned k = 0; k < cli->orbit && rc == BT_EXIT_OK; k++) {
         bt_scene s = cli->scene;
         s.cam.eye = orbit_eye(&cli->scene, k, cli->orbit);
-        bt_frame f = {0};
         render_info info;
         if (render_one(src, &s, &f, &info, err) != 0) {
             say("orbit: render failed: %s", err);
@@ -292,10 +298,10 @@ static int cmd_orbit(const bt_cli *cli, const source *src)
                 rc = BT_EXIT_RUNTIME;
             }
         }
-        bt_frame_free(&f);
         if (progress)
             fprintf(stderr, "\rorbit: %u/%u frames", k + 1, cli->orbit);
     }
+    bt_frame_free(&f);
     if (progress)
         fputc('\n', stderr);
     if (anim && bt_anim_close(anim, err) != 0 && rc == BT_EXIT_OK) {
@@ -338,7 +344,8 @@ static int cmd_watch(const bt_cli *cli, const source *src)
 
     char err[BT_ERR_LEN];
     uint32_t known = 0;
-    int have = 0;
+    int have = 0, rc = BT_EXIT_OK;
+    bt_frame f = {0};
     while (!stop_requested) {
         if (have) {
             uint32_t gen;
@@ -347,24 +354,24 @@ static int cmd_watch(const bt_cli *cli, const source *src)
                 break;
             if (w < 0) {
                 say("watch: %s", err);
-                return BT_EXIT_RUNTIME;
+                rc = BT_EXIT_RUNTIME;
+                break;
             }
             if (w == 0)
                 continue;
         }
-        bt_frame f = {0};
         render_info info;
         if (render_one(src, NULL, &f, &info, err) != 0) {
             if (stop_requested)
                 break;
             say("watch: render failed: %s", err);
-            return BT_EXIT_RUNTIME;
+            rc = BT_EXIT_RUNTIME;
+            break;
         }
-        int wrc = write_frame(cli->out, &f, err);
-        bt_frame_free(&f);
-        if (wrc != 0) {
+        if (write_frame(cli->out, &f, err) != 0) {
             say("watch: %s", err);
-            return BT_EXIT_RUNTIME;
+            rc = BT_EXIT_RUNTIME;
+            break;
         }
         /* The frame's own generation, not the one the wait reported: a change
          * that raced the render is then still waited for, not skipped. */
@@ -373,8 +380,10 @@ static int cmd_watch(const bt_cli *cli, const source *src)
         printf("generation %u: wrote %s (%.1f ms)\n", known, cli->out, info.ms);
         fflush(stdout);
     }
-    fprintf(stderr, "%s: watch stopped\n", prog);
-    return BT_EXIT_OK;
+    bt_frame_free(&f);
+    if (rc == BT_EXIT_OK)
+        fprintf(stderr, "%s: watch stopped\n", prog);
+    return rc;
 }
 
 static int cmd_scene_set(const bt_cli *cli, bt_conn *c)

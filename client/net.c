@@ -33,6 +33,9 @@ struct bt_conn {
     bt_buf out;          /* one encoded request */
     bt_buf in;           /* one reply payload */
     bt_wire_frame *sink; /* set: a FRAME reply is decoded straight into it */
+    bt_frame *over;      /* set (BT_WANT_OVER): the caller's last frame, decoded over */
+    const uint8_t *last_rgb; /* the RGB plane of the last FRAME decoded, and the box */
+    uint32_t last_lit[4];    /* outside which it is black (bt_runs_decode_over) */
 };
 
 static int fail(char *err, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
@@ -244,6 +247,14 @@ static int recv_payload(bt_conn *c, uint32_t len, double deadline, char *err)
  * planes are allocated once the head agrees with len, which the header
  * parse has already held to the FRAME cap; pages no byte reached stay
  * untouched. */
+/* Frees what recv_frame allocated for wf, but not the caller's plane. */
+static void drop_frame(bt_wire_frame *wf, uint8_t *reuse)
+{
+    if (wf->rgb == reuse)
+        wf->rgb = NULL;
+    bt_wire_frame_free(wf);
+}
+
 static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *wf, char *err)
 {
     char derr[BT_ERR_LEN];
@@ -259,13 +270,22 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
         return fail(err, "bad FRAME reply from server: %s", derr);
     size_t px = (size_t)wf->width * wf->height;
     int runs = (wf->planes & BT_PLANE_RUNS) != 0;
-    wf->rgb = malloc(3 * px);
+    /* the caller's last frame, when it is the size of this one */
+    uint8_t *reuse = c->over && c->over->rgb && c->over->width == wf->width &&
+                             c->over->height == wf->height
+                         ? c->over->rgb
+                         : NULL;
+    uint32_t lit[4] = {0, 0, wf->width, wf->height};
+    if (reuse && reuse == c->last_rgb)
+        memcpy(lit, c->last_lit, sizeof lit);
+    c->last_rgb = NULL; /* until this frame is whole */
+    wf->rgb = reuse ? reuse : malloc(3 * px);
     wf->depth = (wf->planes & BT_PLANE_DEPTH) ? malloc(4 * px) : NULL;
     /* runs arrive into a buffer of their own (smaller than the plane, by
        the head's check), then expand into rgb */
     uint8_t *coded = runs ? malloc(wf->runs_len) : NULL;
     if (!wf->rgb || ((wf->planes & BT_PLANE_DEPTH) && !wf->depth) || (runs && !coded)) {
-        bt_wire_frame_free(wf);
+        drop_frame(wf, reuse);
         free(coded);
         return fail(err, "malloc for a %ux%u frame: %s", wf->width, wf->height, strerror(errno));
     }
@@ -278,19 +298,26 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
         src += take;
         have -= take;
         if (recv_exact(c, dst[k] + take, dn[k] - take, deadline, "reading a frame", err) < 0) {
-            bt_wire_frame_free(wf);
+            drop_frame(wf, reuse);
             free(coded);
             return -1;
         }
     }
     if (runs) {
-        int rc = bt_runs_decode(coded, wf->runs_len, wf->width, wf->height, wf->rgb, derr);
+        int rc = bt_runs_decode_over(coded, wf->runs_len, wf->width, wf->height, wf->rgb, lit,
+                                     derr);
         free(coded);
         if (rc < 0) {
-            bt_wire_frame_free(wf);
+            drop_frame(wf, reuse);
             return fail(err, "bad FRAME reply from server: %s", derr);
         }
+    } else {
+        lit[0] = lit[1] = 0; /* raw: anything anywhere */
+        lit[2] = wf->width;
+        lit[3] = wf->height;
     }
+    c->last_rgb = wf->rgb;
+    memcpy(c->last_lit, lit, sizeof lit);
     if (wf->depth)
         bt_dec_depth_plane(wf->depth, px);
     return 0;
@@ -490,16 +517,26 @@ static int take_frame(bt_conn *c, unsigned want, const bt_scene *s, bt_frame *ou
                       bt_remote_stats *rs, char *err)
 {
     bt_wire_frame wf = *c->sink;
+    uint8_t *mine = (want & BT_WANT_OVER) ? out->rgb : NULL; /* the caller's, kept on failure */
+    if (!(want & BT_WANT_OVER))
+        c->last_rgb = NULL; /* the plane is the caller's to free: do not know it again */
     if (((want & BT_WANT_DEPTH) && !(wf.planes & BT_PLANE_DEPTH)) ||
         ((want & BT_WANT_STATS) && !(wf.planes & BT_PLANE_STATS))) {
-        bt_wire_frame_free(&wf);
+        drop_frame(&wf, mine);
+        c->last_rgb = NULL;
         return fail(err, "server's FRAME lacks asked-for planes (asked 0x%x, got 0x%x)", want,
                     wf.planes);
     }
     if (s && (wf.width != s->cam.width || wf.height != s->cam.height)) {
-        bt_wire_frame_free(&wf);
+        drop_frame(&wf, mine);
+        c->last_rgb = NULL;
         return fail(err, "server's FRAME is %ux%u, the scene %ux%u", wf.width, wf.height,
                     s->cam.width, s->cam.height);
+    }
+    if (want & BT_WANT_OVER) { /* out held the last frame: let go of what is not reused */
+        if (out->rgb != wf.rgb)
+            free(out->rgb);
+        free(out->depth);
     }
     memset(out, 0, sizeof *out);
     out->width = wf.width;
@@ -542,11 +579,13 @@ int bt_conn_render(bt_conn *c, const bt_scene *s, unsigned want, bt_frame *out,
 {
     bt_wire_frame wf;
     c->sink = &wf;
+    c->over = (want & BT_WANT_OVER) ? out : NULL;
     int rc = bt_enc_render(&c->out, next_request(c), want_bits(want), s, err) < 0 ||
                      roundtrip(c, BT_MSG_FRAME, 0, err) < 0
                  ? -1
                  : take_frame(c, want, s, out, rs, err);
     c->sink = NULL;
+    c->over = NULL;
     return rc;
 }
 
@@ -555,11 +594,13 @@ int bt_conn_render_current(bt_conn *c, unsigned want, bt_frame *out, bt_remote_s
 {
     bt_wire_frame wf;
     c->sink = &wf;
+    c->over = (want & BT_WANT_OVER) ? out : NULL;
     int rc = bt_enc_want(&c->out, BT_MSG_RENDER_CURRENT, next_request(c), want_bits(want), err) < 0 ||
                      roundtrip(c, BT_MSG_FRAME, 0, err) < 0
                  ? -1
                  : take_frame(c, want, NULL, out, rs, err);
     c->sink = NULL;
+    c->over = NULL;
     return rc;
 }
 

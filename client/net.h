@@ -22,6 +22,13 @@ typedef struct bt_conn bt_conn;
 #define BT_WANT_DEPTH 0x1u /* the float32 depth plane */
 #define BT_WANT_STATS 0x2u /* per-frame statistics */
 #define BT_WANT_RAW 0x4u   /* the RGB plane as raw bytes on the wire (for measuring) */
+/* out holds the frame this connection returned last, unmodified (or is
+ * all zero): its RGB plane is decoded over in place when the size matches,
+ * writing only what can differ, as bt_renderer rewrites only what changed.
+ * For a caller rendering frame after frame; out is freed and refilled like
+ * any other frame when the size changes, and left as it was (its pixels
+ * unknown) when the call fails. */
+#define BT_WANT_OVER 0x8u
 
 /* The server's per-frame statistics (FRAME message). */
 typedef struct bt_remote_stats {

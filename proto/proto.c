@@ -884,10 +884,42 @@ size_t bt_runs_encode_rows(const uint8_t *rgb, uint32_t w, uint32_t ya, uint32_t
     return o;
 }
 
-int bt_runs_decode(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t *rgb,
-                   char err[BT_ERR_LEN])
+/* Zeroes the pixels [a, b) of a w-wide RGB8 plane that lie inside box
+ * (x0, y0, x1, y1), row by row; one memset when the box spans whole rows. */
+static void zero_in_box(uint8_t *rgb, uint32_t w, uint64_t a, uint64_t b, const uint32_t *box)
+{
+    if (a >= b || box[0] >= box[2] || box[1] >= box[3])
+        return;
+    if (box[0] == 0 && box[2] == w) {
+        uint64_t lo = (uint64_t)box[1] * w, hi = (uint64_t)box[3] * w;
+        lo = lo > a ? lo : a;
+        hi = hi < b ? hi : b;
+        if (lo < hi)
+            memset(rgb + 3 * lo, 0, 3 * (hi - lo));
+        return;
+    }
+    uint64_t ya = a / w, yb = (b - 1) / w;
+    ya = ya > box[1] ? ya : box[1];
+    yb = yb < box[3] - 1 ? yb : box[3] - 1;
+    for (uint64_t y = ya; y <= yb; y++) {
+        uint64_t lo = y * w + box[0], hi = y * w + box[2];
+        lo = lo > a ? lo : a;
+        hi = hi < b ? hi : b;
+        if (lo < hi)
+            memset(rgb + 3 * lo, 0, 3 * (hi - lo));
+    }
+}
+
+int bt_runs_decode_over(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t *rgb,
+                        uint32_t lit[4], char err[BT_ERR_LEN])
 {
     uint64_t total = (uint64_t)w * h, px = 0;
+    uint32_t was[4] = {lit[0], lit[1], lit[2] < w ? lit[2] : w, lit[3] < h ? lit[3] : h};
+    uint32_t box[4] = {w, h, 0, 0}; /* what the literal runs cover */
+    /* until the runs are whole, the plane is unknown: all of it may be lit */
+    lit[0] = lit[1] = 0;
+    lit[2] = w;
+    lit[3] = h;
     size_t o = 0;
     while (o < n) {
         if (n - o < 8)
@@ -897,7 +929,7 @@ int bt_runs_decode(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t 
         if (skip > total - px)
             return fail(err, "RGB runs pass the frame's %llu pixels",
                         (unsigned long long)total);
-        memset(rgb + 3 * px, 0, 3 * skip);
+        zero_in_box(rgb, w, px, px + skip, was);
         px += skip;
         if (cnt > total - px)
             return fail(err, "RGB runs pass the frame's %llu pixels",
@@ -905,14 +937,33 @@ int bt_runs_decode(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t 
         if (3 * cnt > n - o)
             return fail(err, "RGB run of %llu pixels runs past the plane's %zu bytes",
                         (unsigned long long)cnt, n);
-        memcpy(rgb + 3 * px, in + o, 3 * cnt);
+        if (cnt > 0) {
+            memcpy(rgb + 3 * px, in + o, 3 * cnt);
+            uint32_t ya = (uint32_t)(px / w), yb = (uint32_t)((px + cnt - 1) / w);
+            uint32_t xa = ya == yb ? (uint32_t)(px % w) : 0;
+            uint32_t xb = ya == yb ? (uint32_t)((px + cnt - 1) % w) + 1 : w;
+            box[0] = xa < box[0] ? xa : box[0];
+            box[1] = ya < box[1] ? ya : box[1];
+            box[2] = xb > box[2] ? xb : box[2];
+            box[3] = yb + 1 > box[3] ? yb + 1 : box[3];
+        }
         px += cnt;
         o += 3 * cnt;
     }
     if (px != total)
         return fail(err, "RGB runs cover %llu of the frame's %llu pixels", (unsigned long long)px,
                     (unsigned long long)total);
+    if (box[0] >= box[2]) /* nothing lit */
+        box[0] = box[1] = box[2] = box[3] = 0;
+    memcpy(lit, box, sizeof box);
     return 0;
+}
+
+int bt_runs_decode(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t *rgb,
+                   char err[BT_ERR_LEN])
+{
+    uint32_t lit[4] = {0, 0, w, h};
+    return bt_runs_decode_over(in, n, w, h, rgb, lit, err);
 }
 
 int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, uint32_t generation,

@@ -362,6 +362,16 @@ int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame 
  * not describe exactly w * h pixels in exactly n bytes. */
 int bt_runs_decode(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t *rgb,
                    char err[BT_ERR_LEN]);
+/* The same over a plane that already holds a frame whose pixels outside
+ * lit (x0, y0, x1, y1) are all black, as a receiver of frame after frame
+ * has: skipped pixels are written only inside lit, since the rest are
+ * black already (at 1080p the default scene lights 23% of the frame, and
+ * writing the other 77% was most of a decode).  On success lit becomes the
+ * box of the pixels the runs wrote; on failure the whole frame, as the
+ * plane's pixels are then unknown.  lit {0, 0, w, h} decodes as
+ * bt_runs_decode. */
+int bt_runs_decode_over(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uint8_t *rgb,
+                        uint32_t lit[4], char err[BT_ERR_LEN]);
 /* Turns a depth plane as it came off the wire into floats, in place. */
 void bt_dec_depth_plane(float *depth, size_t px);
 void bt_wire_frame_free(bt_wire_frame *f);

@@ -578,6 +578,39 @@ Test(cli, orbit_usage_errors_exit_2)
 /* Through a server: one frame at a time, the same frames as in-process (the
  * analytic method is per pixel, so tiling changes nothing); and a method
  * that refuses the scene comes back as the server's error, exit 1. */
+/* Frame after frame from a server, each decoded over the last
+ * (BT_WANT_OVER): the torus moves across the frame as the eye orbits, so
+ * every frame lights pixels the last left black and leaves black some it
+ * lit.  Each must match the in-process frame byte for byte. */
+Test(cli, orbit_through_a_server_frame_after_frame, .timeout = 180)
+{
+    static bt_srv srv;
+    char err[BT_SRVUTIL_ERR];
+    const char *args[] = {"--workers", "2", "--no-modbus", NULL};
+    cr_assert_eq(bt_srv_start(&srv, args, 20000, err), 0, "cannot start btserver: %s", err);
+    char host[32];
+    snprintf(host, sizeof host, "127.0.0.1:%d", srv.port);
+    static run_result r;
+    const char *view[] = {"--size", "240x150", "--axis", "1,0,2", "--target", "1.5,0,0",
+                          "--orbit", "7"};
+    btclient(&r, "--host", host, view[0], view[1], view[2], view[3], view[4], view[5], view[6],
+             view[7], "-o", in_work("s.ppm"), NULL);
+    cr_assert_eq(r.status, 0, "remote orbit: exit %d:\n%s", r.status, r.out);
+    btclient(&r, view[0], view[1], view[2], view[3], view[4], view[5], view[6], view[7], "-o",
+             in_work("t.ppm"), NULL);
+    cr_assert_eq(r.status, 0, "local orbit: exit %d:\n%s", r.status, r.out);
+    for (int k = 0; k < 7; k++) {
+        char a[64], b[64];
+        snprintf(a, sizeof a, "s_%03d.ppm", k);
+        snprintf(b, sizeof b, "t_%03d.ppm", k);
+        char pa[4096];
+        snprintf(pa, sizeof pa, "%s", in_work(a));
+        cr_expect(same_file(pa, in_work(b)), "frame %d differs from the in-process one", k);
+    }
+    cr_expect_eq(bt_srv_stop(&srv, SIGTERM, 20000), 0, "btserver did not stop");
+    bt_srv_cleanup(&srv);
+}
+
 Test(cli, orbit_through_a_server_and_method_errors)
 {
     static bt_srv srv;

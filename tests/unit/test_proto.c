@@ -1498,6 +1498,71 @@ Test(runs, round_trip_any_image)
     cr_expect_gt(refused, 5, "refused %d (dense colour must fall back to raw)", refused);
 }
 
+/* Frame after frame decoded over the last (bt_runs_decode_over), as a
+ * client receiving a stream does: each must come out exactly as encoded,
+ * whatever the last one lit, and lit must bound every non-black pixel.
+ * Frames are a few coloured rectangles, some wrapping past a row's end
+ * (runs that span rows), and some frames all black. */
+Test(runs, decode_over_the_last_frame)
+{
+    static const uint32_t sizes[][2] = {{1, 1}, {9, 4}, {37, 23}, {64, 64}, {301, 13}};
+    uint32_t seed = 777;
+    char err[BT_ERR_LEN];
+    int partial = 0;
+    for (size_t z = 0; z < sizeof sizes / sizeof sizes[0]; z++) {
+        uint32_t w = sizes[z][0], h = sizes[z][1];
+        size_t raw = 3 * (size_t)w * h;
+        uint8_t *rgb = malloc(raw), *out = malloc(raw + 64), *back = malloc(raw);
+        memset(back, 0, raw);
+        uint32_t lit[4] = {0, 0, w, h};
+        for (int f = 0; f < 60; f++) {
+            memset(rgb, 0, raw);
+            seed = seed * 1103515245u + 12345u;
+            int nrect = f % 7 == 3 ? 0 : 1 + (int)((seed >> 16) % 3);
+            for (int k = 0; k < nrect; k++) {
+                seed = seed * 1103515245u + 12345u;
+                uint32_t x0 = (seed >> 8) % w, y0 = (seed >> 16) % h;
+                seed = seed * 1103515245u + 12345u;
+                uint32_t rw = 1 + (seed >> 8) % w, rh = 1 + (seed >> 16) % (h < 4 ? h : h / 2);
+                for (uint32_t y = y0; y < y0 + rh && y < h; y++)
+                    for (uint32_t x = x0; x < x0 + rw && x < w; x++) {
+                        uint8_t *p = rgb + 3 * ((size_t)y * w + x);
+                        p[0] = (uint8_t)(x + f);
+                        p[1] = (uint8_t)y;
+                        p[2] = 1;
+                    }
+            }
+            size_t n = bt_runs_encode(rgb, w, h, NULL, out, raw + 64);
+            if (n == 0) /* no smaller than raw: what a sender would send raw */
+                continue;
+            if (lit[2] - lit[0] < w || lit[3] - lit[1] < h)
+                partial++;
+            cr_assert_eq(bt_runs_decode_over(out, n, w, h, back, lit, err), 0, "%ux%u frame %d: %s",
+                         w, h, f, err);
+            cr_assert_eq(memcmp(back, rgb, raw), 0, "%ux%u frame %d differs", w, h, f);
+            for (uint32_t y = 0; y < h; y++)
+                for (uint32_t x = 0; x < w; x++) {
+                    const uint8_t *p = rgb + 3 * ((size_t)y * w + x);
+                    if ((p[0] | p[1] | p[2]) && !(x >= lit[0] && x < lit[2] && y >= lit[1] &&
+                                                  y < lit[3]))
+                        cr_assert_fail("%ux%u frame %d: pixel %u,%u lit outside %u,%u-%u,%u", w,
+                                       h, f, x, y, lit[0], lit[1], lit[2], lit[3]);
+                }
+        }
+        /* runs that fail leave the whole frame unknown */
+        uint8_t bad[8] = {0, 0, 0, 1, 0, 0, 0, 0};
+        lit[0] = lit[1] = lit[2] = lit[3] = 0;
+        cr_expect_eq(bt_runs_decode_over(bad, sizeof bad, w, h, back, lit, err), w * h == 1 ? 0 : -1);
+        if (w * h > 1)
+            cr_expect(lit[0] == 0 && lit[1] == 0 && lit[2] == w && lit[3] == h,
+                      "after a failure lit is %u,%u-%u,%u", lit[0], lit[1], lit[2], lit[3]);
+        free(rgb);
+        free(out);
+        free(back);
+    }
+    cr_expect_gt(partial, 100, "decodes over a partly lit plane: %d", partial);
+}
+
 /* bt_enc_frame sends raw what runs would not make smaller, and says so. */
 Test(runs, frame_falls_back_to_raw)
 {

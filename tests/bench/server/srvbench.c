@@ -74,20 +74,20 @@ static void scene_at(bt_scene *s, uint32_t w, uint32_t h)
     s->cam.height = h;
 }
 
-/* One frame through c (as btclient --host receives it: client/net.c) into
- * the next slot of the sample arrays.  0, or -1 with a message. */
-static int one_remote(bt_conn *c, const bt_scene *s, double **v, int at)
+/* One frame through c (as btclient --host receives it: client/net.c,
+ * decoded over the connection's last frame f) into the next slot of the
+ * sample arrays.  0, or -1 with a message. */
+static int one_remote(bt_conn *c, const bt_scene *s, bt_frame *f, double **v, int at)
 {
     char err[BT_ERR_LEN];
-    bt_frame f;
     bt_remote_stats rs;
     double t0 = bt_ms();
-    if (bt_conn_render(c, s, BT_WANT_STATS, &f, &rs, err) != 0) { /* run-coded, as btclient */
+    /* run-coded, as btclient */
+    if (bt_conn_render(c, s, BT_WANT_STATS | BT_WANT_OVER, f, &rs, err) != 0) {
         fprintf(stderr, "srvbench: %s\n", err);
         return -1;
     }
     double e2e = bt_ms() - t0;
-    bt_frame_free(&f);
     if (at >= 0) {
         v[0][at] = rs.dispatch_ms;
         v[1][at] = rs.render_ms;
@@ -101,17 +101,15 @@ static int one_remote(bt_conn *c, const bt_scene *s, double **v, int at)
 }
 
 /* The same frame with the RGB plane raw on the wire: its end-to-end time. */
-static int one_raw(bt_conn *c, const bt_scene *s, double *e2e)
+static int one_raw(bt_conn *c, const bt_scene *s, bt_frame *f, double *e2e)
 {
     char err[BT_ERR_LEN];
-    bt_frame f;
     double t0 = bt_ms();
-    if (bt_conn_render(c, s, BT_WANT_RAW, &f, NULL, err) != 0) {
+    if (bt_conn_render(c, s, BT_WANT_RAW | BT_WANT_OVER, f, NULL, err) != 0) {
         fprintf(stderr, "srvbench: %s\n", err);
         return -1;
     }
     *e2e = bt_ms() - t0;
-    bt_frame_free(&f);
     return 0;
 }
 
@@ -139,6 +137,8 @@ static double one_inproc(bt_renderer *rd, const bt_scene *s, double *sample, dou
 typedef struct run {
     int n;              /* servers: 1..n workers */
     bt_conn *conn[17];  /* conn[w]: the server with w workers */
+    bt_conn *conn_raw[17]; /* a second connection to each, for the raw frames */
+    bt_frame got[17], got_raw[17]; /* the last frame on each, decoded over (BT_WANT_OVER) */
     /* [p]: COLD, the first frame of a burst, or WARM, its last */
     double *v[2][17][7]; /* per round: dispatch render merge shade send total e2e */
     double *raw[17];    /* per round: e2e with the RGB plane raw (after the burst) */
@@ -223,10 +223,11 @@ static int measure_all(run *R, const bt_scene *s, int frames, const cpu_set_t *a
         for (int w = 1; w <= R->n; w++) {
             for (int b = 0; b < BURST; b++) {
                 int p = b == 0 ? COLD : b == BURST - 1 ? WARM : -1;
-                if (one_remote(R->conn[w], s, p >= 0 ? R->v[p][w] : NULL, p >= 0 ? r : -1) != 0)
+                if (one_remote(R->conn[w], s, &R->got[w], p >= 0 ? R->v[p][w] : NULL,
+                               p >= 0 ? r : -1) != 0)
                     return -1;
             }
-            if (one_raw(R->conn[w], s, &e) != 0)
+            if (one_raw(R->conn_raw[w], s, &R->got_raw[w], &e) != 0)
                 return -1;
             if (r < 0)
                 continue;
@@ -277,8 +278,11 @@ static void run_free(run *R)
             free(R->ref[p][w]);
         }
     }
-    for (int w = 1; w <= R->n; w++)
+    for (int w = 1; w <= R->n; w++) {
         free(R->raw[w]);
+        bt_frame_free(&R->got[w]);
+        bt_frame_free(&R->got_raw[w]);
+    }
 }
 
 /* Sampling work per ms the CPUs in mask can do, from the in-process
@@ -432,7 +436,8 @@ int main(int argc, char **argv)
             R[z].ncpu = R[0].ncpu;
             memcpy(R[z].cpu, R[0].cpu, sizeof R[z].cpu);
             R[z].conn[w] = bt_conn_open(hp, IO_MS, cerr);
-            if (!R[z].conn[w]) {
+            R[z].conn_raw[w] = R[z].conn[w] ? bt_conn_open(hp, IO_MS, cerr) : NULL;
+            if (!R[z].conn[w] || !R[z].conn_raw[w]) {
                 fprintf(stderr, "srvbench: %s\n", cerr);
                 return 1;
             }
@@ -448,8 +453,10 @@ int main(int argc, char **argv)
         }
     }
     for (int w = 1; w <= maxw; w++) {
-        for (int z = 0; z < 2; z++)
+        for (int z = 0; z < 2; z++) {
             bt_conn_close(R[z].conn[w]);
+            bt_conn_close(R[z].conn_raw[w]);
+        }
         bt_srv_stop(&srvs[w], SIGTERM, 20000);
         bt_srv_cleanup(&srvs[w]);
     }
@@ -486,9 +493,10 @@ int main(int argc, char **argv)
                        R[z].inproc_shade[p][k]);
     }
     printf("(cpus: where the workers may run; e2e: the RGB plane run-coded on the wire, as "
-           "btclient asks; raw e2e: the same frame with it raw, right after the burst; send = "
-           "e2e - total; x = paired ratio to the in-process render on the fastest of the "
-           "workers' CPUs, at the same place in its burst)\n");
+           "btclient asks and decodes it, over its last frame; raw e2e: the same frame with it "
+           "raw, right after the burst, on a connection of its own; send = e2e - total; x = "
+           "paired ratio to the in-process render on the fastest of the workers' CPUs, at the "
+           "same place in its burst)\n");
 
     for (int p = WARM; p >= COLD; p--) {
         const char *ph = p == WARM ? "warm" : "cold";
