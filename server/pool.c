@@ -271,6 +271,14 @@ static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
     done->st.covered = covered;
 }
 
+/* The most depth-buffer bytes a worker asks back into the caches before
+ * sampling (bt_zbuf_prefetch).  Measured with srvbench on the 2-core VM,
+ * 1 worker, the first frame of a burst: the 1080p box (3.8 MB) took the
+ * render stage from 3.40-3.57 ms to 3.22-3.43 ms; 1440p (6.7 MB) gained
+ * nothing; the 4K box (15 MB) lost 0.45-2.2 ms, its lines pushed out again
+ * before the sampler reached them. */
+#define PREFETCH_MAX (8u << 20)
+
 static void worker_main(bt_pool *p, int slot, int chan)
 {
     char tag[32];
@@ -308,6 +316,8 @@ static void worker_main(bt_pool *p, int slot, int chan)
     bt_board *b = p->shm.board;
     bt_job job;
     bt_job_done done;
+    bt_rect warm[2] = {bt_rect_empty(), bt_rect_empty()}; /* per buffer: what its CLEAR */
+    uint32_t warm_w[2] = {0, 0};                          /* last covered, and the width */
     for (;;) {
         ssize_t n = read(chan, &job, sizeof job);
         if (n == 0)
@@ -324,8 +334,12 @@ static void worker_main(bt_pool *p, int slot, int chan)
         if (job.kind == BT_JOB_CLEAR) {
             if ((size_t)job.width * job.height <= p->shm.slot_px) {
                 bt_zbuf zb = bt_pool_zbuf(p, slot, (int)job.buf, job.width, job.height);
-                for (uint32_t k = 0; k < job.nrects && k < BT_DIRTY_MAX; k++)
+                warm[job.buf] = bt_rect_empty();
+                for (uint32_t k = 0; k < job.nrects && k < BT_DIRTY_MAX; k++) {
                     bt_zbuf_clear(&zb, job.rects[k]);
+                    warm[job.buf] = bt_rect_union(warm[job.buf], job.rects[k]);
+                }
+                warm_w[job.buf] = job.width;
             }
             continue;
         }
@@ -356,6 +370,15 @@ static void worker_main(bt_pool *p, int slot, int chan)
             memset(buf_base(p, slot, (int)job.buf) + job.init_from, 0xff,
                    (px - job.init_from) * sizeof(uint64_t));
         bt_zbuf zb = bt_pool_zbuf(p, slot, (int)job.buf, view.width, view.height);
+        /* The last frame in this buffer is the best guess of where this
+           one's samples land.  Since its CLEAR, other frames and processes
+           may have pushed those lines out of the caches, so they are asked
+           back first, unless there are too many to stay (PREFETCH_MAX). */
+        bt_rect wr = bt_rect_clip(warm[job.buf], bt_zbuf_full(&zb));
+        if (warm_w[job.buf] == view.width && !bt_rect_is_empty(wr) &&
+            (uint64_t)(wr.x1 - wr.x0) * (uint64_t)(wr.y1 - wr.y0) * sizeof(uint64_t) <=
+                PREFETCH_MAX)
+            bt_zbuf_prefetch(&zb, wr);
         int k;
         while (!atomic_load(&b->cancel) && (k = take(b, slot, job.epoch)) >= 0) {
             atomic_store(&b->owner[k], (int16_t)slot);

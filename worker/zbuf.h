@@ -138,6 +138,12 @@ static inline uint32_t bt_z_phi(uint64_t z) { return (uint32_t)z & (BT_PHI_STEPS
 void bt_zbuf_clear(bt_zbuf *zb, bt_rect r);
 /* dst = min(dst, src) over the rectangle; both buffers have the same size. */
 void bt_zbuf_merge(bt_zbuf *dst, const bt_zbuf *src, bt_rect r);
+/* Asks the caches for the rectangle's entries (clipped to the buffer), to
+ * be written: for a buffer about to be sampled into after other work has
+ * pushed it out.  Changes no entry.  Scattered writes into cold lines cost
+ * more than one sweep that brings them in: bt_renderer's clear just before
+ * sampling does the same as a side effect. */
+void bt_zbuf_prefetch(const bt_zbuf *zb, bt_rect r);
 static inline bt_rect bt_zbuf_full(const bt_zbuf *zb)
 {
     bt_rect r = {0, 0, (int32_t)zb->width, (int32_t)zb->height};
