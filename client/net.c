@@ -241,12 +241,6 @@ static int recv_payload(bt_conn *c, uint32_t len, double deadline, char *err)
     return 0;
 }
 
-/* Reads a FRAME payload of len bytes into *wf without staging it: the head
- * is decoded from the first bytes, then each plane is received straight
- * into its own buffer (the bytes that came with the head first).  The
- * planes are allocated once the head agrees with len, which the header
- * parse has already held to the FRAME cap; pages no byte reached stay
- * untouched. */
 /* Frees what recv_frame allocated for wf, but not the caller's plane. */
 static void drop_frame(bt_wire_frame *wf, uint8_t *reuse)
 {
@@ -254,6 +248,15 @@ static void drop_frame(bt_wire_frame *wf, uint8_t *reuse)
         wf->rgb = NULL;
     bt_wire_frame_free(wf);
 }
+
+/* Reads a FRAME payload of len bytes into *wf without staging it: the head
+ * is decoded from the first bytes, then each plane is received straight
+ * into its own buffer (the bytes that came with the head first).  The
+ * planes are allocated once the head agrees with len, which the header
+ * parse has already held to the FRAME cap; pages no byte reached stay
+ * untouched.  With BT_WANT_OVER the caller's plane of the same size is
+ * decoded over instead (c->over), and c->last_rgb / last_lit say what it
+ * then holds. */
 
 static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *wf, char *err)
 {
