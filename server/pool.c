@@ -316,8 +316,9 @@ static void worker_main(bt_pool *p, int slot, int chan)
     bt_board *b = p->shm.board;
     bt_job job;
     bt_job_done done;
-    bt_rect warm[2] = {bt_rect_empty(), bt_rect_empty()}; /* per buffer: what its CLEAR */
-    uint32_t warm_w[2] = {0, 0};                          /* last covered, and the width */
+    /* per buffer: the box its last CLEAR covered, and that frame's width */
+    bt_rect warm[2] = {bt_rect_empty(), bt_rect_empty()};
+    uint32_t warm_w[2] = {0, 0};
     for (;;) {
         ssize_t n = read(chan, &job, sizeof job);
         if (n == 0)

@@ -33,10 +33,11 @@ void bt_zbuf_prefetch(const bt_zbuf *zb, bt_rect r)
     r = bt_rect_clip(r, bt_zbuf_full(zb));
     if (bt_rect_is_empty(r))
         return;
-    const int32_t per_line = 64 / (int32_t)sizeof zb->px[0];
     for (int32_t y = r.y0; y < r.y1; y++) {
         const uint64_t *row = zb->px + (size_t)y * zb->width;
-        for (int32_t x = r.x0 & ~(per_line - 1); x < r.x1; x += per_line)
-            __builtin_prefetch(row + x, 1, 3);
+        /* every 64-byte line the span touches, wherever the row starts */
+        uintptr_t a = (uintptr_t)(row + r.x0) & ~(uintptr_t)63, e = (uintptr_t)(row + r.x1);
+        for (; a < e; a += 64)
+            __builtin_prefetch((const void *)a, 1, 3);
     }
 }

@@ -51,6 +51,9 @@
 #define BURST 3
 enum { COLD, WARM };
 
+/* Which figure frame b of a burst gives: COLD, WARM, or -1 (none). */
+static int burst_place(int b) { return b == 0 ? COLD : b == BURST - 1 ? WARM : -1; }
+
 static int cmp_d(const void *a, const void *b)
 {
     double x = *(const double *)a, y = *(const double *)b;
@@ -211,7 +214,7 @@ static int measure_all(run *R, const bt_scene *s, int frames, const cpu_set_t *a
             pin_to(R->cpu[k], all);
             for (int b = 0; b < BURST; b++) {
                 double sa, sh, t = one_inproc(&rd[k], s, &sa, &sh);
-                int p = b == 0 ? COLD : b == BURST - 1 ? WARM : -1;
+                int p = burst_place(b);
                 if (r >= 0 && p >= 0) {
                     R->in[p][k][r] = t;
                     R->in_sample[p][k][r] = sa;
@@ -222,7 +225,7 @@ static int measure_all(run *R, const bt_scene *s, int frames, const cpu_set_t *a
         pin_to(-1, all);
         for (int w = 1; w <= R->n; w++) {
             for (int b = 0; b < BURST; b++) {
-                int p = b == 0 ? COLD : b == BURST - 1 ? WARM : -1;
+                int p = burst_place(b);
                 if (one_remote(R->conn[w], s, &R->got[w], p >= 0 ? R->v[p][w] : NULL,
                                p >= 0 ? r : -1) != 0)
                     return -1;
