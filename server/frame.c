@@ -447,3 +447,88 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
     *covered += cov;
     *shown = live_all;
 }
+
+/* ---- the shade stage's split ------------------------------------------ */
+
+void bt_fr_cut_bands(const double *pre, uint32_t rows, const double *weight, int bands,
+                     uint32_t *end)
+{
+    double sum = 0;
+    int equal = 0;
+    for (int k = 0; k < bands; k++) {
+        if (!(weight[k] >= 0) || !isfinite(weight[k]))
+            equal = 1;
+        else
+            sum += weight[k];
+    }
+    if (!(sum > 0) || !isfinite(sum))
+        equal = 1;
+    double acc = 0, total = equal ? bands : sum;
+    uint32_t r = 0;
+    for (int k = 0; k < bands; k++) {
+        acc += equal ? 1.0 : weight[k];
+        if (k + 1 == bands) {
+            end[k] = rows;
+            break;
+        }
+        double goal = pre[rows] * (acc / total);
+        while (r < rows && pre[r] < goal)
+            r++;
+        end[k] = r;
+    }
+}
+
+#define RATE_KEEP 0.75 /* share of the running average a new band leaves */
+#define RATE_AREA 2.0  /* frames within this factor of area share a rate */
+
+static int similar_area(double a, double b) { return a <= b * RATE_AREA && b <= a * RATE_AREA; }
+
+void bt_shade_rate_add(bt_shade_rate *r, double start, double units, double ms, double area)
+{
+    double x = units / ms;
+    if (!(units > 0) || !(ms > 0) || !isfinite(x) || !(start >= 0) || !isfinite(start))
+        return;
+    if (r->rate > 0 && similar_area(area, r->area)) {
+        r->rate = RATE_KEEP * r->rate + (1 - RATE_KEEP) * x;
+        r->start = RATE_KEEP * r->start + (1 - RATE_KEEP) * start;
+    } else {
+        r->rate = x;
+        r->start = start;
+    }
+    r->area = area;
+}
+
+void bt_shade_split(const bt_shade_rate *const *r, int n, double units, double area,
+                    double *weight)
+{
+    for (int k = 0; k < n; k++)
+        weight[k] = 0;
+    for (int k = 0; k < n; k++)
+        if (!(r[k]->rate > 0) || !similar_area(area, r[k]->area))
+            return;
+    /* Shader k does rate_k (T - start_k) by time T; T is where that sums
+     * to units.  A shader starting after T drops out, and T is found again
+     * without it (the latest starters go first). */
+    int live[BT_FR_MAX_SHADERS], m = n < BT_FR_MAX_SHADERS ? n : BT_FR_MAX_SHADERS;
+    for (int k = 0; k < m; k++)
+        live[k] = 1;
+    for (;;) {
+        double sr = 0, srs = 0;
+        for (int k = 0; k < m; k++)
+            if (live[k]) {
+                sr += r[k]->rate;
+                srs += r[k]->rate * r[k]->start;
+            }
+        double T = (units + srs) / sr;
+        int late = -1;
+        for (int k = 0; k < m; k++)
+            if (live[k] && r[k]->start >= T && (late < 0 || r[k]->start > r[late]->start))
+                late = k;
+        if (late < 0) {
+            for (int k = 0; k < m; k++)
+                weight[k] = live[k] ? r[k]->rate * (T - r[k]->start) : 0;
+            return;
+        }
+        live[late] = 0;
+    }
+}

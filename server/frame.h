@@ -97,5 +97,40 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
                        uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
                        double *merge_ms, double *shade_ms, uint64_t *covered);
 
+#define BT_FR_MAX_SHADERS 65 /* the most workers (pool.h) and the parent */
+
+/* Cuts rows [0, rows) into `bands` runs, top to bottom, band k getting
+ * weight[k] / (sum of weights) of the cost: pre[y] is the cost of rows
+ * [0, y), non-decreasing, pre[rows] the total.  end[k] is one past band k's
+ * last row; end[bands - 1] = rows.  Band k ends at the first row where the
+ * running share reaches its goal, so it is off by at most one row's cost.
+ * A weight of 0 gets no rows; weights that are negative, not finite or
+ * all 0 count as equal. */
+void bt_fr_cut_bands(const double *pre, uint32_t rows, const double *weight, int bands,
+                     uint32_t *end);
+
+/* One shader of the shade stage, as measured on the last frames: when it
+ * starts on its rows (ms after the stage began: the parent first sends
+ * the jobs, a worker first wakes up) and how fast it works then, in
+ * row-cost units (pre[] above) per ms.  Running averages, forgotten when
+ * the area to shade changes a lot. */
+typedef struct bt_shade_rate {
+    double start;  /* ms */
+    double rate;   /* units per ms; 0: not measured */
+    double area;   /* pixels to shade of the frames it was measured on */
+} bt_shade_rate;
+
+/* Folds one band into r: it started `start` ms into the stage and did
+ * `units` of cost in `ms`, in a frame with `area` pixels to shade. */
+void bt_shade_rate_add(bt_shade_rate *r, double start, double units, double ms, double area);
+
+/* The split that lets n shaders finish together: given `units` of cost in
+ * all, weight[k] is shader k's share (for bt_fr_cut_bands).  Every weight
+ * is 0 (equal shares) unless each shader has been measured on frames of
+ * about this area; one that would start after the others are done gets 0
+ * rows. */
+void bt_shade_split(const bt_shade_rate *const *r, int n, double units, double area,
+                    double *weight);
+
 
 #endif

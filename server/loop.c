@@ -310,6 +310,18 @@ static void scratch_ready(bt_server *s, size_t n)
  * rows costs a wake-up per worker, more than it saves. */
 #define SHADE_SPLIT_MIN_PX (128u * 1024u)
 
+/* The cost of frame rows [a, b) (prefix costs pre[] over rows [y0, y0 +
+ * rows), nothing outside them). */
+static double band_units(const double *pre, uint32_t rows, uint32_t y0, uint32_t a, uint32_t b)
+{
+    uint32_t lo = a > y0 ? a - y0 : 0, hi = b > y0 ? b - y0 : 0;
+    if (lo > rows)
+        lo = rows;
+    if (hi > rows)
+        hi = rows;
+    return pre[hi] - pre[lo];
+}
+
 /* Every tile is in: the shade stage.  The rows that need painting (this
  * frame's rectangles and what the plane set's last frame painted) are cut
  * into one band per live worker plus one for the parent; the workers get
@@ -362,10 +374,19 @@ static void begin_shade(bt_server *s)
      * a worker on every core it would only slow one of them down. */
     int parent = nup == 0 || nup < s->ncpu;
     int bands = nup + parent;
-    /* Bands of about equal work: a row costs the width of the rectangles
-     * over it (the samples to shade), plus a little for its background. */
+    /* Bands of equal time: a row costs the width of the rectangles over it
+     * (the samples to shade), plus a little for its background; each
+     * shader gets a share of that cost in proportion to its measured speed
+     * (equal shares until every one has been measured on frames of about
+     * this size).  The CPUs need not be equally fast, and the parent reads
+     * the workers' samples from another core's cache. */
     static double rowcost[BT_WIRE_MAX_DIM + 1];
     uint32_t rows = y1 - y0;
+    double area = (double)rows * v->width;
+    uint32_t end[BT_POOL_MAX_WORKERS + 1];
+    for (int k = 0; k <= s->pool.n; k++)
+        s->fr_band_units[k] = 0;
+    s->fr_shade_area = area;
     if (bands > 1) {
         memset(rowcost, 0, (rows + 1) * sizeof rowcost[0]);
         for (int i = 0; i < s->pool.n; i++)
@@ -384,26 +405,30 @@ static void begin_shade(bt_server *s)
             acc += c;
         }
         rowcost[rows] = acc;
+        double weight[BT_FR_MAX_SHADERS];
+        const bt_shade_rate *rate[BT_FR_MAX_SHADERS];
+        for (int k = 0; k < bands; k++)
+            rate[k] = &s->shade_rate[k < nup ? who[k] : s->pool.n];
+        bt_shade_split(rate, bands, acc, area, weight);
+        bt_fr_cut_bands(rowcost, rows, weight, bands, end);
+    } else {
+        end[0] = rows;
     }
     /* The bands cover every row, the first from row 0 and the last to the
      * bottom (rows outside need cost nothing to shade, and little to code),
      * so that their runs join into the frame's. */
-    uint32_t at = 0, r = 0;
+    uint32_t at = 0;
     s->fr_npieces = 0;
     for (int k = 0; k < nup; k++) {
-        uint32_t e = v->height;
-        if (k + 1 < bands) { /* rows up to the next (k+1)/bands of the cost */
-            double goal = rowcost[rows] * (k + 1) / bands;
-            while (r < rows && rowcost[r] < goal)
-                r++;
-            e = y0 + r;
-        }
+        uint32_t e = k + 1 < bands ? y0 + end[k] : v->height;
         if (e > at && bt_pool_send_shade(&s->pool, who[k], &v->s, f->id, f->round,
                                          s->state.cur ^ 1, at, e, out->shown) != 0)
             e = at; /* gone: its rows fall to the next band */
         if (e > at) {
             s->fr_piece_of[who[k]] = s->fr_npieces;
             s->fr_pieces[s->fr_npieces++] = (bt_runs_piece){at, e, 0};
+            if (bands > 1)
+                s->fr_band_units[who[k]] = band_units(rowcost, rows, y0, at, e);
         }
         at = e;
     }
@@ -413,8 +438,10 @@ static void begin_shade(bt_server *s)
         if (bt_pool_up(&s->pool, order[k]))
             bt_pool_clear_other(&s->pool, order[k]);
     /* whatever is not handed out: the parent's */
+    if (bands > 1 && at < v->height)
+        s->fr_band_units[s->pool.n] = band_units(rowcost, rows, y0, at, v->height);
     bt_rect shown = out->shown;
-    double merge_ms = 0, shade_ms = 0;
+    double merge_ms = 0, shade_ms = 0, t_band = bt_now_ms();
     bt_fr_merge_shade(v, src, s->pool.n, s->pool.shm.scratch, out->rgb, out->depth, at,
                       v->height, &shown, &merge_ms, &shade_ms, &s->fr_covered);
     if (at < v->height)
@@ -423,6 +450,9 @@ static void begin_shade(bt_server *s)
             bt_planes_code_rows(out->rgb, v->width, at, v->height, shown, out->runs)};
     s->fr_shown = bt_rect_union(s->fr_shown, shown);
     s->fr_merge_ms = merge_ms;
+    if (s->fr_band_units[s->pool.n] > 0)
+        bt_shade_rate_add(&s->shade_rate[s->pool.n], t_band - s->fr_t_shade,
+                          s->fr_band_units[s->pool.n], bt_now_ms() - t_band, area);
 }
 
 /* The shade stage went wrong (a worker died in it or failed its rows):
@@ -448,6 +478,9 @@ static void shade_answer(bt_server *s, int slot, const bt_job_done *d)
     s->fr_shown = bt_rect_union(s->fr_shown, d->shown);
     s->fr_covered += d->st.covered;
     s->fr_pieces[s->fr_piece_of[slot]].len = (size_t)d->runs_len;
+    if (s->fr_band_units[slot] > 0)
+        bt_shade_rate_add(&s->shade_rate[slot], d->t_start - s->fr_t_shade, s->fr_band_units[slot],
+                          d->t_done - d->t_start, s->fr_shade_area);
     if (d->merge_ms > s->fr_merge_ms)
         s->fr_merge_ms = d->merge_ms;
 }

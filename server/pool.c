@@ -235,6 +235,7 @@ static void fault_shade(const bt_fault *f, uint32_t frame_id, uint32_t width)
 /* A SHADE job: rows of the merged frame into the shared planes. */
 static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
 {
+    done->t_start = bt_now_ms();
     bt_view view;
     if (bt_view_init(&view, &job->scene, &p->lim, done->err) != 0) {
         done->rc = -1;
@@ -269,6 +270,7 @@ static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
     done->merge_ms = merge_ms;
     done->st.shade_ms = merge_ms + shade_ms;
     done->st.covered = covered;
+    done->t_done = bt_now_ms();
 }
 
 /* The most depth-buffer bytes a worker asks back into the caches before

@@ -102,6 +102,8 @@ typedef struct bt_job_done {
     double merge_ms;        /* SHADE: of st.shade_ms, the part spent merging */
     bt_rect shown;          /* SHADE: what its rows painted (st.covered: pixels hit) */
     uint64_t runs_len;      /* SHADE: bytes of its rows' runs (bt_planes_code_rows; 0: none) */
+    double t_start, t_done; /* SHADE: bt_now_ms (one clock for all) when the job was read,
+                               and when its rows were coded */
     char err[BT_ERR_LEN];
 } bt_job_done;
 

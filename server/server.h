@@ -163,6 +163,12 @@ typedef struct bt_server {
     bt_runs_piece fr_pieces[BT_POOL_MAX_WORKERS + 1]; /* the bands' runs, top to bottom */
     int fr_npieces;
     int fr_piece_of[BT_POOL_MAX_WORKERS]; /* a SHADE job's band in fr_pieces, by slot */
+    /* how fast each shader went, by slot, the parent's last: the weights
+       of the next frames' split (bt_shade_rate, frame.h); this frame's
+       band cost of each (0: none) and its area to shade */
+    bt_shade_rate shade_rate[BT_POOL_MAX_WORKERS + 1];
+    double fr_band_units[BT_POOL_MAX_WORKERS + 1];
+    double fr_shade_area;
 
     /* last frame's stage times: dispatch, render, merge, shade, send, total (ms) */
     double stage_ms[6];

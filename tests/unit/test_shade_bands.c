@@ -1,7 +1,8 @@
 /* test_shade_bands.c - the server's shade stage without processes: rows of
  * a frame merged, shaded and run-coded band by band (bt_fr_merge_shade,
  * bt_planes_code_rows), the bands' runs joined (bt_planes_join_runs), and the
- * result against the in-process render, pixel by pixel.
+ * result against the in-process render, pixel by pixel; and the split of
+ * the rows between shaders by their measured speed.
  *
  * The samples come from bt_renderer (its depth buffer after a frame), so
  * the shading under test starts from exactly what the in-process path
@@ -9,6 +10,7 @@
  */
 #include <criterion/criterion.h>
 
+#include <math.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -170,4 +172,129 @@ Test(bands, a_missing_band_leaves_the_runs_unmade)
     bt_planes_join_runs(&g.set, overlong, 2);
     cr_expect_eq(g.set.runs_state, 0, "runs as long as the band's stretch are not runs");
     rig_free(&g);
+}
+
+/* ---- the split: bt_fr_cut_bands, bt_shade_split, bt_shade_rate_add ---- */
+
+/* pre[] of rows costing cost[y] */
+static void prefix(const double *cost, uint32_t rows, double *pre)
+{
+    pre[0] = 0;
+    for (uint32_t y = 0; y < rows; y++)
+        pre[y + 1] = pre[y] + cost[y];
+}
+
+Test(split, bands_take_their_weights_share_to_a_row)
+{
+    enum { ROWS = 700 };
+    double cost[ROWS], pre[ROWS + 1];
+    srand(7);
+    for (int trial = 0; trial < 200; trial++) {
+        double most = 0;
+        for (uint32_t y = 0; y < ROWS; y++) {
+            cost[y] = (rand() % 4 == 0) ? 0.1 : (double)(rand() % 2000); /* background rows too */
+            if (cost[y] > most)
+                most = cost[y];
+        }
+        prefix(cost, ROWS, pre);
+        int bands = 2 + trial % 4;
+        double w[8], sum = 0;
+        for (int k = 0; k < bands; k++)
+            sum += w[k] = (trial % 3 == 0) ? 1.0 : 0.2 + rand() % 100;
+        uint32_t end[8];
+        bt_fr_cut_bands(pre, ROWS, w, bands, end);
+        cr_assert_eq(end[bands - 1], ROWS);
+        double acc = 0;
+        uint32_t at = 0;
+        for (int k = 0; k < bands; k++) {
+            cr_assert_geq(end[k], at, "trial %d: band %d ends before it starts", trial, k);
+            acc += w[k];
+            if (k + 1 < bands) { /* the first row where the running share reaches its goal */
+                double goal = pre[ROWS] * acc / sum;
+                cr_assert_geq(pre[end[k]], goal - 1e-6 * pre[ROWS], "trial %d band %d", trial, k);
+                cr_assert(end[k] == 0 || pre[end[k] - 1] < goal, "trial %d band %d: a row too many",
+                          trial, k);
+                cr_assert_leq(pre[end[k]] - goal, most, "trial %d band %d", trial, k);
+            }
+            at = end[k];
+        }
+    }
+}
+
+Test(split, zero_weights_get_no_rows_and_bad_ones_count_as_equal)
+{
+    enum { ROWS = 100 };
+    double cost[ROWS], pre[ROWS + 1];
+    for (int y = 0; y < ROWS; y++)
+        cost[y] = 1;
+    prefix(cost, ROWS, pre);
+    uint32_t end[3];
+    bt_fr_cut_bands(pre, ROWS, (double[]){1, 3}, 2, end);
+    cr_assert_eq(end[0], 25);
+    bt_fr_cut_bands(pre, ROWS, (double[]){0, 1}, 2, end);
+    cr_assert_eq(end[0], 0);
+    bt_fr_cut_bands(pre, ROWS, (double[]){1, 0}, 2, end);
+    cr_assert_eq(end[0], ROWS);
+    cr_assert_eq(end[1], ROWS);
+    bt_fr_cut_bands(pre, ROWS, (double[]){1, 0, 1}, 3, end);
+    cr_assert_eq(end[0], 50);
+    cr_assert_eq(end[1], 50);
+    const double bad[][2] = {{0, 0}, {-1, 3}, {NAN, 1}, {INFINITY, 1}};
+    for (int i = 0; i < 4; i++) {
+        bt_fr_cut_bands(pre, ROWS, bad[i], 2, end);
+        cr_assert_eq(end[0], 50, "weights %g %g", bad[i][0], bad[i][1]);
+        cr_assert_eq(end[1], ROWS);
+    }
+}
+
+Test(split, shaders_finish_together)
+{
+    bt_shade_rate a = {0}, b = {0}, c = {0};
+    const bt_shade_rate *r[3] = {&a, &b, &c};
+    double w[3];
+    /* unmeasured: equal shares */
+    bt_shade_rate_add(&a, 0.0, 100, 1.0, 1000);
+    bt_shade_split(r, 2, 300, 1000, w);
+    cr_assert(w[0] == 0 && w[1] == 0);
+    /* twice as fast, both starting at once: twice the share */
+    bt_shade_rate_add(&b, 0.0, 50, 1.0, 1000);
+    bt_shade_split(r, 2, 300, 1000, w);
+    cr_assert_float_eq(w[0], 200, 1e-9);
+    cr_assert_float_eq(w[1], 100, 1e-9);
+    /* the same speed, one starting 1 ms late: both finish at T */
+    bt_shade_rate c0 = {1.0, 100, 1000}, c1 = {0.0, 100, 1000};
+    const bt_shade_rate *q[2] = {&c0, &c1};
+    bt_shade_split(q, 2, 300, 1000, w);
+    cr_assert_float_eq(w[0] + w[1], 300, 1e-9);
+    cr_assert_float_eq(w[0] / 100 + 1.0, w[1] / 100 + 0.0, 1e-9);
+    /* one that would start after the others are done gets nothing */
+    c0.start = 5.0;
+    bt_shade_split(q, 2, 300, 1000, w);
+    cr_assert_eq(w[0], 0);
+    cr_assert_float_eq(w[1], 300, 1e-9);
+    /* a frame of another size: its fixed costs weigh differently, equal shares */
+    bt_shade_split(q, 2, 300, 5000, w);
+    cr_assert(w[0] == 0 && w[1] == 0);
+    /* three shaders, one of them unmeasured: equal shares */
+    bt_shade_split(r, 3, 300, 1000, w);
+    cr_assert(w[0] == 0 && w[1] == 0 && w[2] == 0);
+}
+
+Test(split, rates_average_and_forget)
+{
+    bt_shade_rate r = {0};
+    bt_shade_rate_add(&r, 0.1, 400, 2.0, 1000); /* 200 a ms */
+    cr_assert_float_eq(r.rate, 200, 1e-9);
+    cr_assert_float_eq(r.start, 0.1, 1e-12);
+    bt_shade_rate_add(&r, 0.3, 600, 1.0, 1500); /* 600 a ms, a similar frame */
+    cr_assert(r.rate > 200 && r.rate < 600, "%g", r.rate);
+    cr_assert(r.start > 0.1 && r.start < 0.3, "%g", r.start);
+    double before = r.rate;
+    const double bad[][3] = {{0.1, 0, 1}, {0.1, 10, 0}, {-1, 10, 1}, {NAN, 10, 1}, {0.1, INFINITY, 1}};
+    for (int i = 0; i < 5; i++)
+        bt_shade_rate_add(&r, bad[i][0], bad[i][1], bad[i][2], 1500);
+    cr_assert_eq(r.rate, before, "a bad measurement changed the rate");
+    bt_shade_rate_add(&r, 0.05, 100, 1.0, 10000); /* another size: starts over */
+    cr_assert_float_eq(r.rate, 100, 1e-9);
+    cr_assert_float_eq(r.start, 0.05, 1e-12);
 }
