@@ -2,8 +2,9 @@
  *
  * main() parses (client/cli.c), opens a connection if --host was given, and
  * then works with a frame source: render_one() is the only place that knows
- * whether a frame comes from bt_render_frame or from a bt_conn, so timing,
- * statistics and the image writer are the same on both paths.
+ * whether a frame comes from a bt_renderer in this process or from a
+ * bt_conn, so timing, statistics and the image writer are the same on both
+ * paths.
  */
 #include <malloc.h>
 #include <errno.h>
@@ -32,10 +33,13 @@ static void say(const char *fmt, const char *msg)
 
 /* ---- the frame source ----------------------------------------------------- */
 
-/* Where frames come from.  conn == NULL: this process. */
+/* Where frames come from.  conn == NULL: this process, with one renderer
+ * for every frame of the run, which keeps its buffers and rewrites only
+ * what changed (--repeat, --orbit). */
 typedef struct source {
     bt_conn *conn;
-    unsigned want; /* BT_WANT_* for remote renders */
+    unsigned want;   /* BT_WANT_* for remote renders */
+    bt_renderer rd;  /* in process */
 } source;
 
 /* What one render reports besides the frame. */
@@ -47,9 +51,10 @@ typedef struct render_info {
 /* Renders scene s, or the server's current scene when s is NULL, into *f,
  * which holds what the last call left there (or is zeroed): a frame from
  * the server is decoded over it (BT_WANT_OVER), which writes only what can
- * have changed.  The caller frees f with bt_frame_free once done.  Returns
- * 0, or -1 with err set. */
-static int render_one(const source *src, const bt_scene *s, bt_frame *f, render_info *info,
+ * have changed; in process, *f shows the renderer's frame.  Either way the
+ * caller lets go of f with release_frame once done.  Returns 0, or -1 with
+ * err set. */
+static int render_one(source *src, const bt_scene *s, bt_frame *f, render_info *info,
                       char err[BT_ERR_LEN])
 {
     memset(&info->rs, 0, sizeof info->rs);
@@ -57,8 +62,12 @@ static int render_one(const source *src, const bt_scene *s, bt_frame *f, render_
     int rc;
     unsigned want = src->want | BT_WANT_OVER;
     if (!src->conn) {
-        bt_frame_free(f);
-        rc = bt_render_frame(s, NULL, f, err);
+        const bt_frame *rf = bt_renderer_frame(&src->rd, s, NULL, err);
+        rc = rf ? 0 : -1;
+        if (rf)
+            *f = *rf;
+        else
+            memset(f, 0, sizeof *f);
     } else if (s) {
         rc = bt_conn_render(src->conn, s, want, f, &info->rs, err);
     } else {
@@ -66,6 +75,16 @@ static int render_one(const source *src, const bt_scene *s, bt_frame *f, render_
     }
     info->ms = bt_now_ms() - t0;
     return rc;
+}
+
+/* Done with f: a remote frame's planes are f's own, an in-process frame's
+ * are the renderer's. */
+static void release_frame(const source *src, bt_frame *f)
+{
+    if (src->conn)
+        bt_frame_free(f);
+    else
+        memset(f, 0, sizeof *f);
 }
 
 /* ---- writing -------------------------------------------------------------- */
@@ -178,7 +197,7 @@ static int check_scene(const bt_scene *s, int remote)
     return -1;
 }
 
-static int cmd_render(const bt_cli *cli, const source *src)
+static int cmd_render(const bt_cli *cli, source *src)
 {
     char err[BT_ERR_LEN];
     const bt_scene *s = cli->current ? NULL : &cli->scene;
@@ -200,7 +219,7 @@ static int cmd_render(const bt_cli *cli, const source *src)
             if (progress)
                 fputc('\n', stderr);
             say("render failed: %s", err);
-            bt_frame_free(&f);
+            release_frame(src, &f);
             free(times);
             return BT_EXIT_RUNTIME;
         }
@@ -224,7 +243,7 @@ static int cmd_render(const bt_cli *cli, const source *src)
         print_stats(src, &f, &info);
     if (cli->repeat > 1)
         print_repeat(src, times, cli->repeat, wall);
-    bt_frame_free(&f);
+    release_frame(src, &f);
     free(times);
     return rc;
 }
@@ -258,7 +277,7 @@ static int frame_path(char *buf, size_t cap, const char *path, unsigned k, unsig
     return w > 0 && (size_t)w < cap ? 0 : -1;
 }
 
-static int cmd_orbit(const bt_cli *cli, const source *src)
+static int cmd_orbit(const bt_cli *cli, source *src)
 {
     char err[BT_ERR_LEN];
     if (check_scene(&cli->scene, src->conn != NULL) != 0)
@@ -301,7 +320,7 @@ static int cmd_orbit(const bt_cli *cli, const source *src)
         if (progress)
             fprintf(stderr, "\rorbit: %u/%u frames", k + 1, cli->orbit);
     }
-    bt_frame_free(&f);
+    release_frame(src, &f);
     if (progress)
         fputc('\n', stderr);
     if (anim && bt_anim_close(anim, err) != 0 && rc == BT_EXIT_OK) {
@@ -327,7 +346,7 @@ static void on_stop(int sig)
 /* --watch: one render per scene generation.  The wait is held by the server
  * (no polling); it is bounded only so a signal that lands between two calls
  * is noticed within a second. */
-static int cmd_watch(const bt_cli *cli, const source *src)
+static int cmd_watch(const bt_cli *cli, source *src)
 {
     struct sigaction sa;
     memset(&sa, 0, sizeof sa);
@@ -380,7 +399,7 @@ static int cmd_watch(const bt_cli *cli, const source *src)
         printf("generation %u: wrote %s (%.1f ms)\n", known, cli->out, info.ms);
         fflush(stdout);
     }
-    bt_frame_free(&f);
+    release_frame(src, &f);
     if (rc == BT_EXIT_OK)
         fprintf(stderr, "%s: watch stopped\n", prog);
     return rc;
@@ -474,7 +493,8 @@ int main(int argc, char **argv)
         return BT_EXIT_OK;
     }
 
-    source src = {NULL, 0};
+    source src = {.conn = NULL};
+    bt_renderer_init(&src.rd);
     if (cli.host && cli.token_file) { /* the connection takes it from BT_TOKEN */
         uint8_t tok[BT_MAX_TOKEN];
         char text[BT_MAX_TOKEN + 1];
@@ -516,5 +536,6 @@ int main(int argc, char **argv)
         rc = cmd_render(&cli, &src);
     if (src.conn)
         bt_conn_close(src.conn);
+    bt_renderer_free(&src.rd);
     return rc;
 }

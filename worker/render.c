@@ -369,7 +369,9 @@ const bt_frame *bt_renderer_frame(bt_renderer *rd, const bt_scene *s, const bt_l
     bt_tile t = {0, 0, 0, 0};
     bt_domain(&v, &t.u1, &t.v1);
     int rc = bt_render_tile(&v, &t, &rd->zb, st, err);
-    rd->dirty = st->bbox;
+    /* a tile that failed may have written anywhere, and stats.bbox need not
+       say where: the next frame clears it all */
+    rd->dirty = rc != 0 ? bt_zbuf_full(&rd->zb) : st->bbox;
     if (rc != 0)
         return NULL;
     /* Rewrite what the last frame showed and what this one covers. */
