@@ -310,6 +310,8 @@ static void scratch_ready(bt_server *s, size_t n)
  * rows costs a wake-up per worker, more than it saves. */
 #define SHADE_SPLIT_MIN_PX (128u * 1024u)
 
+_Static_assert(BT_FR_MAX_SHADERS == BT_POOL_MAX_WORKERS + 1, "a shader per worker, and the parent");
+
 /* The cost of frame rows [a, b) (prefix costs pre[] over rows [y0, y0 +
  * rows), nothing outside them). */
 static double band_units(const double *pre, uint32_t rows, uint32_t y0, uint32_t a, uint32_t b)
@@ -383,7 +385,7 @@ static void begin_shade(bt_server *s)
     static double rowcost[BT_WIRE_MAX_DIM + 1];
     uint32_t rows = y1 - y0;
     double area = (double)rows * v->width;
-    uint32_t end[BT_POOL_MAX_WORKERS + 1];
+    uint32_t end[BT_FR_MAX_SHADERS];
     for (int k = 0; k <= s->pool.n; k++)
         s->fr_band_units[k] = 0;
     s->fr_shade_area = area;
