@@ -12,6 +12,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "tests/lib/refcmp.h"
 #include "worker/render.h"
 #include "worker/scene.h"
 #include "worker/vec.h"
@@ -42,15 +43,6 @@ static void expect_fresh(bt_renderer *rd, const bt_scene *s, const char *what, i
     bt_frame_free(&want);
 }
 
-static bt_scene base(uint32_t w, uint32_t h)
-{
-    bt_scene s;
-    bt_scene_default(&s);
-    s.cam.width = w;
-    s.cam.height = h;
-    return s;
-}
-
 /* the eye turned by angle a about the z axis through the target */
 static void turn(bt_scene *s, double a)
 {
@@ -62,7 +54,7 @@ Test(renderer, an_orbit_frame_after_frame)
 {
     bt_renderer rd;
     bt_renderer_init(&rd);
-    bt_scene s = base(320, 240);
+    bt_scene s = bt_cmp_fig43(320, 240, BT_METHOD_BACKTRACE);
     for (int k = 0; k < 12; k++) {
         expect_fresh(&rd, &s, "orbit", k);
         turn(&s, 2 * M_PI / 12);
@@ -70,7 +62,7 @@ Test(renderer, an_orbit_frame_after_frame)
     /* closer and closer, then away: the torus grows past the frame, shrinks to a few pixels */
     for (int k = 0; k < 8; k++) {
         double f = k < 4 ? 1.0 - 0.2 * k : 1.0 + 3.0 * (k - 3);
-        s = base(320, 240);
+        s = bt_cmp_fig43(320, 240, BT_METHOD_BACKTRACE);
         s.cam.eye = v3_scale(s.cam.eye, f);
         expect_fresh(&rd, &s, "dolly", k);
     }
@@ -87,8 +79,7 @@ Test(renderer, sizes_methods_and_objects_change_between_frames)
     int k = 0;
     for (int m = 0; m < 5; m++)
         for (int z = 0; z < 5; z++, k++) {
-            bt_scene s = base(sizes[z][0], sizes[z][1]);
-            s.method = methods[m];
+            bt_scene s = bt_cmp_fig43(sizes[z][0], sizes[z][1], methods[m]);
             turn(&s, 0.3 * k);
             if (k % 3 == 1) { /* a sphere through the ring and a floor */
                 s.nspheres = 1;
@@ -105,7 +96,7 @@ Test(renderer, a_failed_frame_leaves_the_next_one_whole)
 {
     bt_renderer rd;
     bt_renderer_init(&rd);
-    bt_scene s = base(160, 120);
+    bt_scene s = bt_cmp_fig43(160, 120, BT_METHOD_BACKTRACE);
     expect_fresh(&rd, &s, "before", 0);
     /* the eye 1.5e-5 inside a tube of radius 3e-5: backtrace gives up on
        its work bound (test_fuzz_regress.c), after writing samples */
