@@ -28,6 +28,7 @@ void bt_scene_default(bt_scene *s)
     s->light = v3(0, 0, 10);
     s->method = BT_METHOD_BACKTRACE;
     s->policy = BT_POLICY_DEPTH;
+    s->aa = 1;
 }
 
 void bt_limits_default(bt_limits *l)
@@ -183,6 +184,8 @@ int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_L
         return bt_fail(err, "method: unknown method %d", (int)s->method);
     if ((unsigned)s->policy >= BT_POLICY_COUNT)
         return bt_fail(err, "policy: unknown policy %d", (int)s->policy);
+    if (s->aa > BT_MAX_AA)
+        return bt_fail(err, "aa: must be in 1..%u, got %u", BT_MAX_AA, s->aa);
     return 0;
 }
 

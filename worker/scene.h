@@ -95,6 +95,11 @@ typedef struct bt_scene {
     bt_vec3 light;    /* point light position; Lambert shading, no ambient */
     bt_method method; /* renders the tori; spheres and planes are per pixel */
     bt_policy policy;
+    /* Anti-aliasing (render.h, edge.h): each pixel is the box-filtered image
+     * over its square, from aa x aa rays in the pixels where the picture
+     * changes inside the square.  1 (or 0, as in a zeroed scene): one ray per
+     * pixel.  Wire value too (the scene's byte 181 from protocol version 3). */
+    uint32_t aa;
     /* Zero in a zeroed scene: one torus and nothing else, as before. */
     uint32_t more_tori;  /* tori[1 .. more_tori] are in use too */
     uint32_t nspheres, nplanes;
@@ -108,6 +113,10 @@ static inline int bt_scene_single(const bt_scene *s)
 {
     return s->more_tori == 0 && s->nspheres == 0 && s->nplanes == 0;
 }
+
+#define BT_MAX_AA 8
+/* The scene's anti-aliasing level, 1..BT_MAX_AA (0 counts as 1). */
+static inline uint32_t bt_scene_aa(const bt_scene *s) { return s->aa ? s->aa : 1; }
 
 /* Caps on image size; a server sets its own from --max-pixels. */
 typedef struct bt_limits {
