@@ -147,6 +147,17 @@ static int set_policy(bt_cli *c, const char *flag, const char *v, char *err)
     return 0;
 }
 
+static int set_aa(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    unsigned long u;
+    const char *e;
+    if (bt_take_uint(v, BT_MAX_AA, &u, &e) != 0 || *e || u == 0)
+        return fail(err, "%s: expected an anti-aliasing level in 1..%u, got '%s'", flag, BT_MAX_AA,
+                    v);
+    c->scene.aa = (uint32_t)u;
+    return 0;
+}
+
 /* ---- --orbit (an animation: frames with the eye orbiting the target) ---- */
 
 static int set_orbit(bt_cli *c, const char *flag, const char *v, char *err)
@@ -287,6 +298,10 @@ static const opt opts[] = {
     {"--policy", NULL, "NAME", set_policy, 0, BT_SF_POLICY, WHERE_SCENE, SEC_SCENE,
      "collision policy of the paper method: depth, center\n"
      "or first"},
+    {"--aa", NULL, "N", set_aa, 0, BT_SF_AA, WHERE_SCENE, SEC_SCENE,
+     "anti-aliasing, 1..8: each pixel is the average of the\n"
+     "picture over its square, from N x N exact rays where an\n"
+     "edge crosses it (1, the default: one ray per pixel)"},
     {"--out", "-o", "FILE", set_out, 0, 0, WHERE_RENDER, SEC_OUTPUT,
      "output image (default " BT_CLI_DEFAULT_OUT "); the format follows\n"
      "the extension: " BT_IMAGE_EXTENSIONS "; .exr holds\n"
@@ -498,12 +513,16 @@ static void fmt_field(char *buf, size_t cap, const bt_scene *s, unsigned mask)
         break;
     case BT_SF_METHOD: snprintf(buf, cap, "%s", bt_method_name(s->method)); break;
     case BT_SF_POLICY: snprintf(buf, cap, "%s", bt_policy_name(s->policy)); break;
+    case BT_SF_AA: snprintf(buf, cap, "%u", bt_scene_aa(s)); break;
     default: snprintf(buf, cap, "?"); break;
     }
 }
 
 /* A flag of one field of the first torus or the camera (what fmt_field prints). */
-static int field_flag(const opt *o) { return o->mask && o->mask < BT_SF_OBJECTS; }
+static int field_flag(const opt *o)
+{
+    return o->mask && o->mask != BT_SF_OBJECTS && o->mask != BT_SF_ALL;
+}
 
 void bt_cli_print_scene(FILE *f, const bt_scene *s)
 {
@@ -564,6 +583,7 @@ void bt_cli_apply(bt_scene *dst, const bt_scene *src, unsigned m)
     if (m & BT_SF_COLOR) memcpy(dst->torus.color, src->torus.color, sizeof dst->torus.color);
     if (m & BT_SF_METHOD) dst->method = src->method;
     if (m & BT_SF_POLICY) dst->policy = src->policy;
+    if (m & BT_SF_AA) dst->aa = src->aa;
     if (m & BT_SF_OBJECTS) {
         /* the whole list after the first torus */
         dst->more_tori = src->more_tori;
@@ -582,7 +602,7 @@ const char *bt_cli_flag_for(const char *msg)
         {"eye", "--eye"}, {"target", "--target"}, {"up", "--up"}, {"fov", "--fov"},
         {"R", "--torus"}, {"r", "--torus"}, {"R, r", "--torus"},
         {"center", "--center"}, {"axis", "--axis"}, {"light", "--light"},
-        {"color", "--color"}, {"method", "--method"}, {"policy", "--policy"},
+        {"color", "--color"}, {"method", "--method"}, {"policy", "--policy"}, {"aa", "--aa"},
         {"tori", "--torus"}, {"torus", "--torus"}, {"spheres", "--sphere"},
         {"sphere", "--sphere"}, {"plane", "--plane"},
     };

@@ -49,7 +49,8 @@ typedef enum bt_cli_cmd {
 #define BT_SF_OBJECTS (1u << 12) /* the tori after the first, the spheres and planes:
                                     --sphere, --plane, a second --torus, and
                                     --center/--axis/--color of those */
-#define BT_SF_ALL ((1u << 13) - 1u) /* --scene FILE: everything */
+#define BT_SF_AA     (1u << 13) /* --aa */
+#define BT_SF_ALL ((1u << 14) - 1u) /* --scene FILE: everything */
 
 typedef struct bt_cli {
     bt_cli_cmd cmd;

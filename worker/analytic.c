@@ -31,6 +31,7 @@
  */
 #include "render.h"
 #include "sampling.h"
+#include "hit.h"
 
 #include <float.h>
 #include <math.h>
@@ -264,7 +265,7 @@ static inline void implicit_along(bt_vec3 o, bt_vec3 d, double s, double R2, dou
 
 /* Nearest t > 0 where the ray (o, d) in the torus frame meets the surface;
  * returns 0 and sets *t, or -1 for a miss. */
-static int torus_hit(bt_vec3 o, bt_vec3 d, double R, double r, double *t)
+int bt_torus_ray(bt_vec3 o, bt_vec3 d, double R, double r, double *t)
 {
     double t0, t1;
     if (clip_bound(o, d, R, r, &t0, &t1) != 0)
@@ -314,7 +315,7 @@ static int torus_hit(bt_vec3 o, bt_vec3 d, double R, double r, double *t)
  * centre rays can meet the bound.  The bound is the box |x|, |y| <= R + r,
  * |z| <= r in the torus frame; when all 8 corners lie in front of the eye its
  * image is the convex hull of theirs.  Otherwise nothing is skipped. */
-static bt_rect screen_box(const bt_view *v)
+bt_rect bt_torus_screen_rect(const bt_view *v)
 {
     bt_rect all = {0, 0, (int32_t)v->width, (int32_t)v->height};
     double Rb = v->R + v->r;
@@ -344,7 +345,7 @@ int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *
 {
     (void)err;
     bt_rect tr = {(int32_t)t->u0, (int32_t)t->v0, (int32_t)t->u1, (int32_t)t->v1};
-    bt_rect span = bt_rect_clip(screen_box(v), tr);
+    bt_rect span = bt_rect_clip(bt_torus_screen_rect(v), tr);
     if (bt_rect_is_empty(span))
         return 0;
     const uint32_t i0 = (uint32_t)span.x0, i1 = (uint32_t)span.x1;
@@ -369,7 +370,7 @@ int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *
             bt_vec3 d = v3_norm(v3_lin(row, 1.0, right, px));
             rays++;
             double th;
-            if (torus_hit(o, d, R, r, &th) != 0)
+            if (bt_torus_ray(o, d, R, r, &th) != 0)
                 continue;
             bt_vec3 pl = v3_lin(o, 1.0, d, th);
             /* zbuf.h: the low bits are the hit's (theta, phi), in the local frame */
@@ -393,7 +394,7 @@ int bt_analytic_pixel(const bt_view *v, const bt_local_cam *lc, uint32_t i, uint
     bt_vec3 row = v3_lin(lc->fwd, v->focal, lc->up, -py);
     bt_vec3 d = v3_norm(v3_lin(row, 1.0, lc->right, px));
     double th;
-    if (torus_hit(lc->eye, d, v->R, v->r, &th) != 0)
+    if (bt_torus_ray(lc->eye, d, v->R, v->r, &th) != 0)
         return 0;
     *z = bt_z_pack((float)th, bt_local_point_bits(v3_lin(lc->eye, 1.0, d, th), v->R, v->r) | v->zobj);
     return 1;

@@ -3,6 +3,7 @@
  * pixel, all combined by per-pixel depth in the one buffer (zbuf.h carries
  * each entry's object index).  The domain layout is in render.h. */
 #include "render.h"
+#include "hit.h"
 
 #include <stdio.h>
 #include <stdlib.h>
@@ -41,8 +42,7 @@ void bt_multi_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
         *nv = sec[k].nv > *nv ? sec[k].nv : *nv;
 }
 
-/* Nearest hit t > 0 of the ray eye + t d (d unit) with sphere k, or -1. */
-static double sphere_hit(const bt_sphere *sp, bt_vec3 eye, bt_vec3 d)
+double bt_sphere_ray(const bt_sphere *sp, bt_vec3 eye, bt_vec3 d)
 {
     bt_vec3 oc = v3_sub(eye, sp->center);
     double b = v3_dot(d, oc), c = v3_dot(oc, oc) - sp->radius * sp->radius;
@@ -56,7 +56,7 @@ static double sphere_hit(const bt_sphere *sp, bt_vec3 eye, bt_vec3 d)
     return lo > 0.0 ? lo : hi > 0.0 ? hi : -1.0; /* the far side from inside */
 }
 
-static double plane_hit(const bt_plane *pl, bt_vec3 eye, bt_vec3 d)
+double bt_plane_ray(const bt_plane *pl, bt_vec3 eye, bt_vec3 d)
 {
     double den = v3_dot(pl->normal, d);
     if (den == 0.0)
@@ -65,8 +65,6 @@ static double plane_hit(const bt_plane *pl, bt_vec3 eye, bt_vec3 d)
     return t > 0.0 ? t : -1.0;
 }
 
-/* Depths beyond this square to +inf in float: such a hit is not kept. */
-#define MAX_DEPTH 1e18
 
 /* Pixels [u0, u1) x [v0, v1) of the sphere-and-plane section. */
 static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st)
@@ -80,9 +78,9 @@ static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats
             bt_vec3 d = bt_view_ray(v, i, j);
             uint64_t best = BT_Z_EMPTY;
             for (uint32_t k = 0; k < s->nspheres + s->nplanes; k++) {
-                double th = k < s->nspheres ? sphere_hit(&s->spheres[k], v->eye, d)
-                                            : plane_hit(&s->planes[k - s->nspheres], v->eye, d);
-                if (th > 0.0 && th < MAX_DEPTH) {
+                double th = k < s->nspheres ? bt_sphere_ray(&s->spheres[k], v->eye, d)
+                                            : bt_plane_ray(&s->planes[k - s->nspheres], v->eye, d);
+                if (th > 0.0 && th < BT_MAX_HIT_DEPTH) {
                     uint64_t z = bt_z_pack((float)th, bt_obj_bits(BT_MAX_TORI + k));
                     best = z < best ? z : best;
                 }

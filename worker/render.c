@@ -1,6 +1,8 @@
 /* render.c - method dispatch, statistics, deferred shading, in-process frames. */
 #include "render.h"
 #include "sampling.h"
+#include "shade.h"
+#include "edge.h"
 
 #include <errno.h>
 #include <stdio.h>
@@ -101,13 +103,10 @@ int bt_render_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st
     return rc;
 }
 
-/* cos and sin at every quantised theta (zbuf.h; phi's steps are every
- * other one), filled on first use.  The project has no threads; each worker
- * process fills its own copy. */
-static float cos_tab[BT_THETA_STEPS], sin_tab[BT_THETA_STEPS];
-static int tabs_ready;
+float bt_cos_tab[BT_THETA_STEPS], bt_sin_tab[BT_THETA_STEPS];
+static int tabs_ready; /* no threads: each worker process fills its own copy */
 
-static void fill_tables(void)
+void bt_shade_tables(void)
 {
     if (tabs_ready)
         return;
@@ -117,8 +116,8 @@ static void fill_tables(void)
     for (uint32_t i0 = 0; i0 < BT_THETA_STEPS; i0 += 256) {
         double c = cos(i0 * step), sn = sin(i0 * step);
         for (uint32_t i = i0; i < i0 + 256; i++) {
-            cos_tab[i] = (float)c;
-            sin_tab[i] = (float)sn;
+            bt_cos_tab[i] = (float)c;
+            bt_sin_tab[i] = (float)sn;
             double cn = c * cd - sn * sd;
             sn = sn * cd + c * sd;
             c = cn;
@@ -126,52 +125,23 @@ static void fill_tables(void)
     }
     tabs_ready = 1;
 }
-#define PHI_TAB_SHIFT 1 /* phi step k is theta-table entry k << 1 */
 
-/* One torus's shading constants, in float, relative to its centre. */
-typedef struct tshade {
-    float b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z;
-    float ex, ey, ez, lx, ly, lz, R, r;
-    float col[3];
-} tshade;
-
-static void tshade_init(tshade *T, const bt_view *v, uint32_t k)
+void bt_tshade_init(bt_tshade *T, const bt_view *v, uint32_t k)
 {
     const bt_torus *t = &v->s.tori[k];
     bt_vec3 b1, b2, b3;
     bt_torus_basis(t, &b1, &b2, &b3);
-    *T = (tshade){(float)b1.x, (float)b1.y, (float)b1.z, (float)b2.x, (float)b2.y, (float)b2.z,
-                  (float)b3.x, (float)b3.y, (float)b3.z,
-                  (float)(v->eye.x - t->center.x), (float)(v->eye.y - t->center.y),
-                  (float)(v->eye.z - t->center.z), (float)(v->s.light.x - t->center.x),
-                  (float)(v->s.light.y - t->center.y), (float)(v->s.light.z - t->center.z),
-                  (float)t->R, (float)t->r, {t->color[0], t->color[1], t->color[2]}};
+    *T = (bt_tshade){(float)b1.x, (float)b1.y, (float)b1.z, (float)b2.x, (float)b2.y, (float)b2.z,
+                     (float)b3.x, (float)b3.y, (float)b3.z,
+                     (float)(v->eye.x - t->center.x), (float)(v->eye.y - t->center.y),
+                     (float)(v->eye.z - t->center.z), (float)(v->s.light.x - t->center.x),
+                     (float)(v->s.light.y - t->center.y), (float)(v->s.light.z - t->center.z),
+                     (float)t->R, (float)t->r, {t->color[0], t->color[1], t->color[2]}};
 }
 
-/* The Lambert factor of the torus point at (theta, phi), seen from the eye
- * (paper 2.1: n = u cos phi + b3 sin phi, x = u (R + r cos phi) + b3 r sin phi). */
-static inline float torus_lambert(const tshade *T, float ct, float st, float cp, float sp)
+float bt_prim_lambert(const bt_view *v, uint32_t obj, bt_vec3 p)
 {
-    float ux = T->b1x * ct + T->b2x * st, uy = T->b1y * ct + T->b2y * st,
-          uz = T->b1z * ct + T->b2z * st;
-    float nx = ux * cp + T->b3x * sp, ny = uy * cp + T->b3y * sp, nz = uz * cp + T->b3z * sp;
-    float rc = T->R + T->r * cp, rs = T->r * sp;
-    float px = ux * rc + T->b3x * rs, py = uy * rc + T->b3y * rs, pz = uz * rc + T->b3z * rs;
-    float Lx = T->lx - px, Ly = T->ly - py, Lz = T->lz - pz;
-    float k = (nx * Lx + ny * Ly + nz * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
-    /* shade the side that faces the eye */
-    float away = nx * (px - T->ex) + ny * (py - T->ey) + nz * (pz - T->ez);
-    k = away > 0.0f ? -k : k;
-    k = k > 0.0f ? k : 0.0f; /* also turns NaN (light on the point) into 0 */
-    return k < 1.0f ? k : 1.0f; /* float error in huge scenes */
-}
-
-/* The same for a sphere or plane hit at distance d along the centre ray of
- * pixel (i, j): the point is rebuilt from the ray, the normal from the
- * object. */
-static float prim_lambert(const bt_view *v, uint32_t obj, uint32_t i, uint32_t j, double d)
-{
-    bt_vec3 p = v3_add(v->eye, v3_scale(bt_view_ray(v, i, j), d)), n;
+    bt_vec3 n;
     uint32_t k = obj - BT_MAX_TORI;
     if (k < v->s.nspheres)
         n = v3_scale(v3_sub(p, v->s.spheres[k].center), 1.0 / v->s.spheres[k].radius);
@@ -185,136 +155,223 @@ static float prim_lambert(const bt_view *v, uint32_t obj, uint32_t i, uint32_t j
     return (float)(kk < 1.0 ? kk : 1.0);
 }
 
-static const uint8_t *prim_color(const bt_view *v, uint32_t obj)
+const uint8_t *bt_prim_color(const bt_view *v, uint32_t obj)
 {
     uint32_t k = obj - BT_MAX_TORI;
     return k < v->s.nspheres ? v->s.spheres[k].color : v->s.planes[k - v->s.nspheres].color;
 }
 
-/* Pixels [a, b) of row j, with any object in the entries. */
-static uint64_t shade_multi(const bt_view *v, const tshade *T, const uint64_t *row, uint32_t j,
-                            int32_t a, int32_t b, uint8_t *out, float *drow)
+float bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, bt_vec3 dir, float rgb[3])
+{
+    uint32_t obj = bt_z_obj(z);
+    const uint8_t *col;
+    float k, away;
+    if (obj < BT_MAX_TORI) {
+        uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
+        k = bt_torus_lambert(&T[obj], bt_cos_tab[tq], bt_sin_tab[tq], bt_cos_tab[pq],
+                             bt_sin_tab[pq], &away);
+        col = v->s.tori[obj].color;
+    } else {
+        k = bt_prim_lambert(v, obj, v3_add(v->eye, v3_scale(dir, bt_z_depth(z))));
+        col = bt_prim_color(v, obj);
+    }
+    for (int ch = 0; ch < 3; ch++)
+        rgb[ch] = (float)col[ch] * k;
+    return k;
+}
+
+/* Background over pixels [a, b) of row j. */
+static void shade_background(const bt_shade_out *o, size_t row0, int32_t a, int32_t b)
+{
+    if (a >= b)
+        return;
+    memset(o->rgb + 3 * (row0 + (size_t)a), 0, 3 * (size_t)(b - a));
+    for (int32_t x = a; x < b; x++) {
+        if (o->depth)
+            o->depth[row0 + (size_t)x] = INFINITY;
+        if (o->alpha)
+            o->alpha[row0 + (size_t)x] = 0.0f;
+        if (o->lin)
+            o->lin[3 * (row0 + (size_t)x)] = o->lin[3 * (row0 + (size_t)x) + 1] =
+                o->lin[3 * (row0 + (size_t)x) + 2] = 0.0f;
+    }
+}
+
+/* edge.h's marks of torus entry z, from its table values. */
+static uint8_t torus_mark(const bt_edge_marks *m, const bt_tshade *T, uint64_t z)
+{
+    uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
+    uint32_t dbits = (uint32_t)(z >> 32);
+    float cp = bt_cos_tab[pq], away, d2;
+    memcpy(&d2, &dbits, sizeof d2);
+    bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &away);
+    float k = fmaxf(1.0f / T->r, fabsf(cp) / fabsf(T->R + T->r * cp));
+    return bt_edge_mark(m, k, away * away / d2, d2);
+}
+
+/* Pixels [a, b) of row j, with any object in the entries; with marks
+ * (key, mark not NULL) also edge.h's key and marks of each, from key[0]
+ * and mark[0] for pixel a. */
+static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t *row, uint32_t j,
+                            int32_t a, int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
+                            uint8_t *key, uint8_t *mark)
 {
     uint64_t covered = 0;
+    size_t row0 = (size_t)j * v->width;
     for (int32_t x = a; x < b; x++) {
         uint64_t z = row[x];
-        uint8_t *o = out + 3 * (size_t)x;
         if (z == BT_Z_EMPTY) {
-            o[0] = o[1] = o[2] = 0;
-            if (drow)
-                drow[x] = INFINITY;
+            shade_background(o, row0, x, x + 1);
             continue;
         }
         covered++;
-        uint32_t obj = bt_z_obj(z), dbits = (uint32_t)(z >> 32);
-        float d2, k;
-        memcpy(&d2, &dbits, sizeof d2);
-        float d = sqrtf(d2);
-        const uint8_t *col;
-        if (obj < BT_MAX_TORI) {
-            uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << PHI_TAB_SHIFT;
-            k = torus_lambert(&T[obj], cos_tab[tq], sin_tab[tq], cos_tab[pq], sin_tab[pq]);
-            col = v->s.tori[obj].color;
-        } else {
-            k = prim_lambert(v, obj, (uint32_t)x, j, d);
-            col = prim_color(v, obj);
+        float c[3];
+        bt_entry_shade(v, T, z, bt_view_ray(v, (uint32_t)x, j), c);
+        if (key) {
+            uint32_t obj = bt_z_obj(z);
+            key[x - a] = (uint8_t)(obj + 1);
+            if (obj < BT_MAX_TORI)
+                mark[x - a] = torus_mark(m, &T[obj], z);
         }
-        for (int ch = 0; ch < 3; ch++)
-            o[ch] = (uint8_t)((float)col[ch] * k + 0.5f);
-        if (drow)
-            drow[x] = d;
+        size_t px = row0 + (size_t)x;
+        for (int ch = 0; ch < 3; ch++) {
+            o->rgb[3 * px + ch] = (uint8_t)(c[ch] + 0.5f);
+            if (o->lin)
+                o->lin[3 * px + ch] = c[ch] * (1.0f / 255.0f);
+        }
+        if (o->depth)
+            o->depth[px] = bt_z_depth(z);
+        if (o->alpha)
+            o->alpha[px] = 1.0f;
     }
     return covered;
 }
 
-uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
-                         uint8_t *rgb, float *depth)
+/* One torus: the live span [a, b) of row j in chunks: gather the table
+ * values (scalar), then the arithmetic over plain arrays (the compiler
+ * vectorises it), then the bytes.  Empty pixels ride along and come out
+ * black. */
+static uint64_t shade_single(const bt_tshade *T, const uint64_t *row, size_t row0, int32_t a,
+                             int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
+                             uint8_t *key, uint8_t *mark)
 {
-    fill_tables();
+    const float inv_r = 1.0f / T->r;
     const float inf = INFINITY;
+    const float cr = T->col[0], cg = T->col[1], cb = T->col[2];
+    uint64_t covered = 0;
+    enum { CH = 64 };
+    for (int32_t c0 = a; c0 < b; c0 += CH) {
+        int n = b - c0 < CH ? b - c0 : CH;
+        /* a chunk with no sample (the hole, the corners) is background:
+         * EMPTY is all ones, so their AND is all ones only then */
+        uint64_t all = BT_Z_EMPTY;
+        for (int q = 0; q < n; q++)
+            all &= row[c0 + q];
+        if (all == BT_Z_EMPTY) {
+            shade_background(o, row0, c0, c0 + n);
+            continue;
+        }
+        float tct[CH], tst[CH], tcp[CH], tsp[CH], d2[CH], kk[CH], aw[CH];
+        int32_t hit[CH];
+        for (int q = 0; q < n; q++) {
+            uint64_t z = row[c0 + q];
+            int h = z != BT_Z_EMPTY;
+            uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
+            uint32_t dbits = (uint32_t)(z >> 32);
+            hit[q] = h;
+            covered += (uint64_t)h;
+            tct[q] = bt_cos_tab[tq];
+            tst[q] = bt_sin_tab[tq];
+            tcp[q] = bt_cos_tab[pq];
+            tsp[q] = bt_sin_tab[pq];
+            memcpy(&d2[q], &dbits, sizeof dbits);
+        }
+        for (int q = 0; q < n; q++) {
+            float k = bt_torus_lambert(T, tct[q], tst[q], tcp[q], tsp[q], &aw[q]);
+            kk[q] = hit[q] ? k : 0.0f;
+        }
+        if (key) {
+            uint8_t *kq = key + (c0 - a), *mq = mark + (c0 - a);
+            for (int q = 0; q < n; q++) {
+                float k = fmaxf(inv_r, fabsf(tcp[q]) / fabsf(T->R + T->r * tcp[q]));
+                uint8_t mk = bt_edge_mark(m, k, aw[q] * aw[q] / d2[q], d2[q]);
+                kq[q] = (uint8_t)hit[q];
+                mq[q] = hit[q] ? mk : 0;
+            }
+        }
+        for (int q = 0; q < n; q++)
+            d2[q] = hit[q] ? sqrtf(d2[q]) : inf;
+        uint8_t *out = o->rgb + 3 * (row0 + (size_t)c0);
+        for (int q = 0; q < n; q++) {
+            out[3 * q] = (uint8_t)(cr * kk[q] + 0.5f);
+            out[3 * q + 1] = (uint8_t)(cg * kk[q] + 0.5f);
+            out[3 * q + 2] = (uint8_t)(cb * kk[q] + 0.5f);
+        }
+        if (o->depth)
+            memcpy(o->depth + row0 + c0, d2, (size_t)n * sizeof(float));
+        if (o->lin) {
+            float *lo = o->lin + 3 * (row0 + (size_t)c0);
+            for (int q = 0; q < n; q++) {
+                lo[3 * q] = cr * kk[q] * (1.0f / 255.0f);
+                lo[3 * q + 1] = cg * kk[q] * (1.0f / 255.0f);
+                lo[3 * q + 2] = cb * kk[q] * (1.0f / 255.0f);
+            }
+        }
+        if (o->alpha)
+            for (int q = 0; q < n; q++)
+                o->alpha[row0 + (size_t)c0 + q] = hit[q] ? 1.0f : 0.0f;
+    }
+    return covered;
+}
+
+uint64_t bt_shade_region_ex(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
+                            const bt_zlook *outside, const bt_shade_out *o)
+{
+    bt_shade_tables();
     const int single = bt_scene_single(&v->s);
-    tshade T[BT_MAX_TORI];
-    for (uint32_t k = 0; k < (single ? 1 : bt_scene_ntori(&v->s)); k++)
-        tshade_init(&T[k], v, k);
-    const float cr = T[0].col[0], cg = T[0].col[1], cb = T[0].col[2];
+    bt_tshade T[BT_MAX_TORI];
+    for (uint32_t k = 0; k < bt_scene_ntori(&v->s); k++)
+        bt_tshade_init(&T[k], v, k);
     uint64_t covered = 0;
     bt_zbuf frame = {NULL, v->width, v->height};
     region = bt_rect_clip(region, bt_zbuf_full(&frame));
     live = bt_rect_clip(live, region);
+    bt_edge_marks m;
+    if (bt_edge_marks_init(&m, v, region, live) != 0)
+        memset(&m, 0, sizeof m);
+    const int32_t bw = m.box.x1 - m.box.x0;
     for (int32_t j = region.y0; j < region.y1; j++) {
         const uint64_t *row = zb->px + (size_t)j * v->width;
-        uint8_t *out = rgb + (size_t)j * v->width * 3;
-        float *drow = depth ? depth + (size_t)j * v->width : NULL;
+        size_t row0 = (size_t)j * v->width;
         /* pixels outside `live` are background without a look at the buffer */
-        int32_t a = region.x0, b = region.x1;
+        int32_t a, b;
         if (j >= live.y0 && j < live.y1 && !bt_rect_is_empty(live)) {
             a = live.x0;
             b = live.x1;
         } else {
             a = b = region.x1;
         }
-        memset(out + 3 * (size_t)region.x0, 0, 3 * (size_t)(a - region.x0));
-        memset(out + 3 * (size_t)b, 0, 3 * (size_t)(region.x1 - b));
-        if (drow) {
-            for (int32_t x = region.x0; x < a; x++)
-                drow[x] = inf;
-            for (int32_t x = b; x < region.x1; x++)
-                drow[x] = inf;
+        shade_background(o, row0, region.x0, a);
+        shade_background(o, row0, b, region.x1);
+        uint8_t *key = NULL, *mark = NULL;
+        if (m.key && a < b) { /* live's rows lie inside box */
+            key = m.key + (size_t)(j - m.box.y0 + 1) * (size_t)m.stride + (size_t)(a - m.box.x0 + 1);
+            mark = m.mark + (size_t)(j - m.box.y0) * (size_t)bw + (size_t)(a - m.box.x0);
         }
-        if (!single) {
-            covered += shade_multi(v, T, row, (uint32_t)j, a, b, out, drow);
-            continue;
-        }
-        /* One torus: the live span in chunks: gather the table values
-         * (scalar), then the arithmetic over plain arrays (the compiler
-         * vectorises it), then the bytes.  Empty pixels ride along and come
-         * out black. */
-        enum { CH = 64 };
-        for (int32_t c0 = a; c0 < b; c0 += CH) {
-            int n = b - c0 < CH ? b - c0 : CH;
-            /* a chunk with no sample (the hole, the corners) is background:
-             * EMPTY is all ones, so their AND is all ones only then */
-            uint64_t all = BT_Z_EMPTY;
-            for (int q = 0; q < n; q++)
-                all &= row[c0 + q];
-            if (all == BT_Z_EMPTY) {
-                memset(out + 3 * (size_t)c0, 0, 3 * (size_t)n);
-                if (drow)
-                    for (int q = 0; q < n; q++)
-                        drow[c0 + q] = inf;
-                continue;
-            }
-            float tct[CH], tst[CH], tcp[CH], tsp[CH], d2[CH], kk[CH];
-            int32_t hit[CH];
-            for (int q = 0; q < n; q++) {
-                uint64_t z = row[c0 + q];
-                int h = z != BT_Z_EMPTY;
-                uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << PHI_TAB_SHIFT;
-                uint32_t dbits = (uint32_t)(z >> 32);
-                hit[q] = h;
-                covered += (uint64_t)h;
-                tct[q] = cos_tab[tq];
-                tst[q] = sin_tab[tq];
-                tcp[q] = cos_tab[pq];
-                tsp[q] = sin_tab[pq];
-                memcpy(&d2[q], &dbits, sizeof dbits);
-            }
-            for (int q = 0; q < n; q++) {
-                float k = torus_lambert(&T[0], tct[q], tst[q], tcp[q], tsp[q]);
-                kk[q] = hit[q] ? k : 0.0f;
-                d2[q] = hit[q] ? sqrtf(d2[q]) : inf;
-            }
-            uint8_t *o = out + 3 * (size_t)c0;
-            for (int q = 0; q < n; q++) {
-                o[3 * q] = (uint8_t)(cr * kk[q] + 0.5f);
-                o[3 * q + 1] = (uint8_t)(cg * kk[q] + 0.5f);
-                o[3 * q + 2] = (uint8_t)(cb * kk[q] + 0.5f);
-            }
-            if (drow)
-                memcpy(drow + c0, d2, (size_t)n * sizeof(float));
-        }
+        covered += single ? shade_single(&T[0], row, row0, a, b, o, &m, key, mark)
+                          : shade_multi(v, T, row, (uint32_t)j, a, b, o, &m, key, mark);
     }
-    return covered;
+    /* the pixels one entry cannot stand for (edge.h) */
+    int64_t delta = bt_edge_pass(v, zb, region, live, outside, &m, o);
+    bt_edge_marks_free(&m);
+    return (uint64_t)((int64_t)covered + delta);
+}
+
+uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
+                         uint8_t *rgb, float *depth)
+{
+    bt_shade_out o = {rgb, depth, NULL, NULL};
+    return bt_shade_region_ex(v, zb, region, live, NULL, &o);
 }
 
 uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1, uint8_t *rgb,
@@ -374,12 +431,19 @@ const bt_frame *bt_renderer_frame(bt_renderer *rd, const bt_scene *s, const bt_l
     rd->dirty = rc != 0 ? bt_zbuf_full(&rd->zb) : st->bbox;
     if (rc != 0)
         return NULL;
-    /* Rewrite what the last frame showed and what this one covers. */
+    /* Rewrite what the last frame showed and what this one covers: its
+     * samples and the pixels around them, which an edge ray may reach. */
     double t0 = bt_now_ms();
-    st->covered = bt_shade_region(&v, &rd->zb, bt_rect_union(rd->shown, st->bbox), st->bbox,
-                                  rd->frame.rgb, rd->frame.depth);
+    bt_rect paint = bt_rect_is_empty(st->bbox)
+                        ? st->bbox
+                        : bt_rect_clip((bt_rect){st->bbox.x0 - 1, st->bbox.y0 - 1, st->bbox.x1 + 1,
+                                                 st->bbox.y1 + 1},
+                                       bt_zbuf_full(&rd->zb));
+    bt_shade_out o = {rd->frame.rgb, rd->frame.depth, NULL, NULL};
+    st->covered = bt_shade_region_ex(&v, &rd->zb, bt_rect_union(rd->shown, paint), st->bbox, NULL,
+                                     &o);
     st->shade_ms = bt_now_ms() - t0;
-    rd->shown = st->bbox;
+    rd->shown = paint;
     return &rd->frame;
 }
 

@@ -64,17 +64,49 @@ void bt_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
 int bt_render_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
                    char err[BT_ERR_LEN]);
 
-/* Shades the rows [y0, y1) of a merged buffer: Lambert, colour * max(0,
- * cos incidence) rounded, background black.  rgb has 3 * width bytes per row;
+/* Where shading writes: frame-sized planes, row-major.  Only rgb is
+ * required.  With anti-aliasing (scene.h aa > 1) a pixel is the average
+ * over its square (a box filter); background counts as black, so the
+ * colours are premultiplied by the coverage. */
+typedef struct bt_shade_out {
+    uint8_t *rgb;  /* 3 bytes a pixel: the linear value * 255, rounded */
+    float *depth;  /* distance from the eye to the nearest surface seen in the pixel
+                      (to the sample; on an edge pixel, the nearest of its rays);
+                      +inf where nothing is seen */
+    float *alpha;  /* coverage in [0, 1]: 1 inside, fractional on edges, 0 background */
+    float *lin;    /* 3 floats a pixel: the value before rounding, in [0, 1] */
+} bt_shade_out;
+
+/* The merged entry of any pixel of the frame, for shading that reads past
+ * the rectangle its buffer holds (the server: the nearest over every
+ * worker's buffer, render.h's merge).  Pixels outside the frame are never
+ * asked for. */
+typedef struct bt_zlook {
+    uint64_t (*at)(const void *ctx, int32_t x, int32_t y);
+    const void *ctx;
+} bt_zlook;
+
+/* Shades the pixels of `region` (clipped to the frame) into o.  zb holds
+ * the merged entries inside region, EMPTY outside `live` (a rectangle
+ * inside region holding every entry of it); the exact pass (edge.h) also
+ * reads the neighbours just outside region: from `outside`, or from zb
+ * when outside is NULL (zb then holds the whole merged frame).  Nothing
+ * outside region is written, so processes may shade disjoint regions of
+ * one frame side by side.  Returns the covered pixels of region (alpha >
+ * 0). */
+uint64_t bt_shade_region_ex(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
+                            const bt_zlook *outside, const bt_shade_out *o);
+
+/* Shades the rows [y0, y1) of a merged frame (zb holds all of it): Lambert,
+ * colour * max(0, cos incidence) rounded, background black.  rgb has 3 * width bytes per row;
  * depth (may be NULL) one float per pixel, +inf where nothing was hit.
  * Returns the number of covered pixels in those rows. */
 uint64_t bt_shade(const bt_view *v, const bt_zbuf *zb, uint32_t y0, uint32_t y1, uint8_t *rgb,
                   float *depth);
 
-/* The same for the pixels of `region`, reading the buffer only inside `live`
- * (a rectangle holding every written pixel, e.g. the union of the tiles'
- * stats.bbox); the rest of region is written as background.  bt_shade is
- * this over whole rows. */
+/* bt_shade_region_ex with rgb and depth only and zb holding the whole
+ * merged frame (every entry outside `live` EMPTY).  bt_shade is this over
+ * whole rows. */
 uint64_t bt_shade_region(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
                          uint8_t *rgb, float *depth);
 

@@ -186,6 +186,14 @@ int bt_scene_validate(const bt_scene *s, const bt_limits *lim, char err[BT_ERR_L
         return bt_fail(err, "policy: unknown policy %d", (int)s->policy);
     if (s->aa > BT_MAX_AA)
         return bt_fail(err, "aa: must be in 1..%u, got %u", BT_MAX_AA, s->aa);
+    if (bt_scene_aa(s) > 1 && (s->method == BT_METHOD_CONSTGRID || s->method == BT_METHOD_ITERATIVE))
+        return bt_fail(err, "aa: method %s draws only what its precondition covers (paper %s) "
+                            "and is not anti-aliased; use aa 1",
+                       bt_method_name(s->method), s->method == BT_METHOD_CONSTGRID ? "2.3" : "2.4");
+    if (bt_scene_aa(s) > 1 && s->method == BT_METHOD_PAPER && s->policy != BT_POLICY_DEPTH)
+        return bt_fail(err, "aa: policy %s keeps the paper's table as written (3.1) and is not "
+                            "anti-aliased; use aa 1 or policy depth",
+                       bt_policy_name(s->policy));
     return 0;
 }
 

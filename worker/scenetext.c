@@ -209,9 +209,16 @@ static int setting_line(bt_scene *s, char **w, int n, char *msg)
     } else if (strcmp(k, "policy") == 0) {
         if (bt_policy_parse(v, &s->policy) != 0)
             return bt_fail(msg, "policy: unknown policy '%s' (depth, center, first)", v);
+    } else if (strcmp(k, "aa") == 0) {
+        unsigned long u;
+        const char *e;
+        if (bt_take_uint(v, BT_MAX_AA, &u, &e) != 0 || *e || u == 0)
+            return bt_fail(msg, "aa: expected an anti-aliasing level in 1..%u, got '%s'", BT_MAX_AA,
+                           v);
+        s->aa = (uint32_t)u;
     } else {
         return bt_fail(msg, "unknown keyword '%s' (size, eye, target, up, fov, light, method, "
-                         "policy, torus, sphere, plane)", k);
+                         "policy, aa, torus, sphere, plane)", k);
     }
     return 0;
 }

@@ -1,0 +1,352 @@
+/* edge.c - the exact pass (contract and reasoning in edge.h). */
+#include "edge.h"
+#include "hit.h"
+
+#include <stdlib.h>
+#include <string.h>
+
+#include <stdio.h>
+static long dbg_px;
+typedef struct edge_ctx {
+    const bt_view *v;
+    const bt_zbuf *zb;
+    bt_rect region, live;
+    const bt_zlook *outside;
+    const bt_shade_out *o;
+    uint32_t n;          /* rays per side */
+    int all;             /* aa > 1: every flagged pixel; else torus samples only */
+    uint32_t ntori, nprims;
+    bt_local_cam lc[BT_MAX_TORI];
+    bt_vec3 light[BT_MAX_TORI]; /* the light in each torus's frame */
+    bt_rect sbox[BT_MAX_TORI];  /* where each torus may be seen (hit.h) */
+    double R[BT_MAX_TORI], r[BT_MAX_TORI];
+} edge_ctx;
+
+int bt_edge_wanted(const bt_scene *s)
+{
+    switch (s->method) {
+    case BT_METHOD_BACKTRACE:
+    case BT_METHOD_HYBRID:
+        return 1;
+    case BT_METHOD_PAPER:
+        return s->policy == BT_POLICY_DEPTH;
+    case BT_METHOD_ANALYTIC:
+    case BT_METHOD_MARCH:
+        return bt_scene_aa(s) > 1;
+    default:
+        return 0;
+    }
+}
+
+static inline int in_rect(bt_rect r, int32_t x, int32_t y)
+{
+    return x >= r.x0 && x < r.x1 && y >= r.y0 && y < r.y1;
+}
+
+/* The merged entry of any pixel (edge.h: EMPTY outside the frame). */
+static uint64_t entry_at(const edge_ctx *c, int32_t x, int32_t y)
+{
+    const bt_view *v = c->v;
+    if (x < 0 || y < 0 || x >= (int32_t)v->width || y >= (int32_t)v->height)
+        return BT_Z_EMPTY;
+    if (in_rect(c->region, x, y))
+        return in_rect(c->live, x, y) ? c->zb->px[(size_t)y * v->width + (size_t)x] : BT_Z_EMPTY;
+    if (c->outside)
+        return c->outside->at(c->outside->ctx, x, y);
+    return c->zb->px[(size_t)y * v->width + (size_t)x];
+}
+
+/* Object index + 1, or 0 for an empty entry. */
+static inline uint8_t key_of(uint64_t z)
+{
+    return z == BT_Z_EMPTY ? 0 : (uint8_t)(bt_z_obj(z) + 1);
+}
+
+/* Lambert at the local point p of torus k (its frame: centre at the
+ * origin, axis z), the side facing the eye: the same rule as shade.h,
+ * from the exact point instead of the quantised parameters. */
+static float torus_lambert_at(const edge_ctx *c, uint32_t k, bt_vec3 p)
+{
+    double R = c->R[k], r = c->r[k], rho = sqrt(p.x * p.x + p.y * p.y);
+    /* the tube circle's centre: on p's side of the axis, or on the far side
+     * for the lemon of a spindle torus (view.h, bt_local_point_bits) */
+    double side = (r > R && v3_dot(p, p) < r * r - R * R) ? -1.0 : 1.0;
+    bt_vec3 n = rho > 0.0 ? v3(p.x - side * R * p.x / rho, p.y - side * R * p.y / rho, p.z)
+                          : v3(0.0, 0.0, p.z);
+    double nl = v3_len(n);
+    if (!(nl > 0.0))
+        return 0.0f;
+    n = v3_scale(n, 1.0 / nl);
+    bt_vec3 L = v3_sub(c->light[k], p);
+    double kk = v3_dot(n, L) / v3_len(L);
+    if (v3_dot(n, v3_sub(p, c->lc[k].eye)) > 0.0)
+        kk = -kk;
+    kk = kk > 0.0 ? kk : 0.0; /* NaN too */
+    return (float)(kk < 1.0 ? kk : 1.0);
+}
+
+/* The ray through screen point (sx, sy), intersected with the tori in
+ * `tori` (a bit per torus) and every sphere and plane: 0 for a miss, else
+ * 1 with the nearest hit's distance and its colour (0..255, unrounded). */
+static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, float *depth, float rgb[3])
+{
+    const bt_view *v = c->v;
+    const bt_scene *s = &v->s;
+    double px = sx - v->cx, py = sy - v->cy;
+    double best = INFINITY;
+    int who = -1; /* torus index, or BT_MAX_TORI + prim */
+    bt_vec3 bestp = v3(0, 0, 0);
+    for (uint32_t k = 0; k < c->ntori; k++) {
+        if (!(tori >> k & 1u))
+            continue;
+        const bt_local_cam *lc = &c->lc[k];
+        bt_vec3 d = v3_norm(v3_add(v3_scale(lc->fwd, v->focal), v3_lin(lc->right, px, lc->up, -py)));
+        double t;
+        if (bt_torus_ray(lc->eye, d, c->R[k], c->r[k], &t) != 0 || !(t < best))
+            continue;
+        best = t;
+        who = (int)k;
+        bestp = v3_lin(lc->eye, 1.0, d, t);
+    }
+    bt_vec3 dir = v3_norm(v3_add(v3_scale(v->fwd, v->focal), v3_lin(v->right, px, v->up, -py)));
+    for (uint32_t k = 0; k < c->nprims; k++) {
+        double t = k < s->nspheres ? bt_sphere_ray(&s->spheres[k], v->eye, dir)
+                                   : bt_plane_ray(&s->planes[k - s->nspheres], v->eye, dir);
+        if (t > 0.0 && t < best) {
+            best = t;
+            who = (int)(BT_MAX_TORI + k);
+        }
+    }
+    if (who < 0 || !(best < BT_MAX_HIT_DEPTH))
+        return 0;
+    float kk;
+    const uint8_t *col;
+    if (who < BT_MAX_TORI) {
+        kk = torus_lambert_at(c, (uint32_t)who, bestp);
+        col = s->tori[who].color;
+    } else {
+        kk = bt_prim_lambert(v, (uint32_t)who, v3_add(v->eye, v3_scale(dir, best)));
+        col = bt_prim_color(v, (uint32_t)who);
+    }
+    for (int ch = 0; ch < 3; ch++)
+        rgb[ch] = (float)col[ch] * kk;
+    *depth = (float)best;
+    return 1;
+}
+
+/* Renders pixel (x, y) from its n x n rays into the output planes.  Returns
+ * 1 when something was hit. */
+static int resolve(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori)
+{
+    const bt_view *v = c->v;
+    const uint32_t n = c->n;
+    float sum[3] = {0, 0, 0}, dmin = INFINITY;
+    uint32_t hits = 0;
+    for (uint32_t a = 0; a < n; a++)
+        for (uint32_t b = 0; b < n; b++) {
+            /* the sheared grid of edge.h */
+            double sx = x + (a + (b + 0.5) / n) / n, sy = y + (b + (a + 0.5) / n) / n;
+            float rgb[3], d;
+            if (!cast(c, sx, sy, tori, &d, rgb))
+                continue;
+            for (int ch = 0; ch < 3; ch++)
+                sum[ch] += rgb[ch];
+            dmin = d < dmin ? d : dmin;
+            hits++;
+        }
+    const float inv = 1.0f / (float)(n * n);
+    size_t px = (size_t)y * v->width + (size_t)x;
+    const bt_shade_out *o = c->o;
+    for (int ch = 0; ch < 3; ch++) {
+        float m = sum[ch] * inv;
+        o->rgb[3 * px + ch] = (uint8_t)(m + 0.5f);
+        if (o->lin)
+            o->lin[3 * px + ch] = m * (1.0f / 255.0f);
+    }
+    if (o->depth)
+        o->depth[px] = dmin;
+    if (o->alpha)
+        o->alpha[px] = (float)hits * inv;
+    return hits > 0;
+}
+
+/* Pixel (x, y), a candidate (its neighbourhood holds two objects, or the
+ * shading marked it), given its 3 x 3 neighbourhood's entries (row-major;
+ * the centre is its own) and its marks: applies edge.h's rules and
+ * resolves it.  Returns the change in coverage. */
+static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], uint8_t mark)
+{
+    const uint64_t e = z9[4];
+    if (!c->all && (e == BT_Z_EMPTY || bt_z_obj(e) >= BT_MAX_TORI))
+        return 0; /* aa 1: only a torus sample can be on the wrong surface */
+    uint8_t lo = 255, hi = 0;
+    for (int q = 0; q < 9; q++) {
+        uint8_t k = key_of(z9[q]);
+        lo = k < lo ? k : lo;
+        hi = k > hi ? k : hi;
+    }
+    if (hi == 0)
+        return 0; /* background all round */
+    if (lo == hi && !(mark & BT_EDGE_STEEP)) {
+        /* one object all round: an edge only where a grazing sample sits
+         * beside a jump in depth to another part of the same torus */
+        if (!(mark & BT_EDGE_GRAZE))
+            return 0;
+        float d = bt_z_depth(e), tol = (float)BT_EDGE_JUMP * d;
+        int jump = 0;
+        for (int q = 0; q < 9; q++)
+            jump |= fabsf(bt_z_depth(z9[q]) - d) > tol;
+        if (!jump)
+            return 0;
+    }
+    /* every torus that may be seen here, not only those sampled around:
+     * one may show at the centre and nowhere else in the neighbourhood */
+    uint32_t tori = 0;
+    for (uint32_t k = 0; k < c->ntori; k++)
+        if (in_rect(c->sbox[k], x, y))
+            tori |= 1u << k;
+    int was = e != BT_Z_EMPTY;
+    dbg_px++;
+    return resolve(c, x, y, tori) - was;
+}
+
+int bt_edge_marks_init(bt_edge_marks *m, const bt_view *v, bt_rect region, bt_rect live)
+{
+    memset(m, 0, sizeof *m);
+    if (!bt_edge_wanted(&v->s) || bt_rect_is_empty(live))
+        return 0;
+    m->box = bt_rect_clip((bt_rect){live.x0 - 1, live.y0 - 1, live.x1 + 1, live.y1 + 1}, region);
+    m->stride = m->box.x1 - m->box.x0 + 2;
+    size_t bw = (size_t)(m->box.x1 - m->box.x0), bh = (size_t)(m->box.y1 - m->box.y0);
+    m->key = calloc((bw + 2) * (bh + 2), 1);
+    m->mark = calloc(bw * bh, 1);
+    if (!m->key || !m->mark) {
+        bt_edge_marks_free(m);
+        return -1;
+    }
+    const double aa = bt_scene_aa(&v->s);
+    m->graze = (float)(2.0 * (aa > 1 ? BT_EDGE_REACH : BT_EDGE_REACH_CENTRE) / v->focal);
+    m->turn2 = (float)(v->focal * BT_EDGE_TURN * v->focal * BT_EDGE_TURN);
+    return 0;
+}
+
+void bt_edge_marks_free(bt_edge_marks *m)
+{
+    free(m->key);
+    free(m->mark);
+    m->key = m->mark = NULL;
+}
+
+int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
+                     const bt_zlook *outside, const bt_edge_marks *m, const bt_shade_out *o)
+{
+    if (!bt_edge_wanted(&v->s) || bt_rect_is_empty(region) || getenv("BT_EDGE_OFF"))
+        return 0;
+    edge_ctx c;
+    memset(&c, 0, sizeof c);
+    c.v = v;
+    c.zb = zb;
+    c.region = region;
+    c.live = live;
+    c.outside = outside;
+    c.o = o;
+    c.n = bt_scene_aa(&v->s);
+    c.all = c.n > 1;
+    c.ntori = bt_scene_ntori(&v->s);
+    c.nprims = v->s.nspheres + v->s.nplanes;
+    for (uint32_t k = 0; k < c.ntori; k++) {
+        bt_view vk;
+        bt_view_torus(v, k, &vk);
+        bt_view_local_cam(&vk, &c.lc[k]);
+        bt_vec3 l = v3_sub(v->s.light, vk.c);
+        c.light[k] = v3(v3_dot(l, vk.b1), v3_dot(l, vk.b2), v3_dot(l, vk.b3));
+        c.R[k] = vk.R;
+        c.r[k] = vk.r;
+        c.sbox[k] = bt_torus_screen_rect(&vk);
+    }
+    int64_t delta = 0;
+    const bt_rect box = m->key ? m->box : (bt_rect){0, 0, 0, 0};
+
+    if (!bt_rect_is_empty(box)) {
+        /* the apron: keys of the pixels around box that lie outside region
+         * (inside region they are background) */
+        const int32_t S = m->stride, bw = box.x1 - box.x0;
+        for (int32_t y = box.y0 - 1; y <= box.y1; y++)
+            for (int32_t x = box.x0 - 1; x <= box.x1; x++) {
+                if (y >= box.y0 && y < box.y1 && x == box.x0) {
+                    x = box.x1 - 1; /* on to the right column */
+                    continue;
+                }
+                if (!in_rect(region, x, y))
+                    m->key[(size_t)(y - box.y0 + 1) * (size_t)S + (size_t)(x - box.x0 + 1)] =
+                        key_of(entry_at(&c, x, y));
+            }
+        /* candidates: two keys in the 3 x 3, or a mark; a row at a time,
+         * first as bytes (the compiler vectorises these loops), then
+         * scanned a word at a time */
+        uint8_t *vlo = malloc(3 * (size_t)S + 8);
+        if (!vlo)
+            return 0; /* the frame keeps its entries' shading */
+        uint8_t *vhi = vlo + S, *cand = vhi + S;
+        for (int32_t y = box.y0; y < box.y1; y++) {
+            const uint8_t *k0 = m->key + (size_t)(y - box.y0) * (size_t)S, *k1 = k0 + S,
+                          *k2 = k1 + S;
+            for (int32_t q = 0; q < S; q++) {
+                uint8_t a = k0[q], b = k1[q], d = k2[q];
+                uint8_t l = a < b ? a : b, h = a > b ? a : b;
+                vlo[q] = l < d ? l : d;
+                vhi[q] = h > d ? h : d;
+            }
+            const uint8_t *mk = m->mark + (size_t)(y - box.y0) * (size_t)bw;
+            for (int32_t q = 0; q < bw; q++) {
+                uint8_t l = vlo[q] < vlo[q + 1] ? vlo[q] : vlo[q + 1];
+                uint8_t h = vhi[q] > vhi[q + 1] ? vhi[q] : vhi[q + 1];
+                l = vlo[q + 2] < l ? vlo[q + 2] : l;
+                h = vhi[q + 2] > h ? vhi[q + 2] : h;
+                cand[q] = (uint8_t)((l != h) | (mk[q] != 0));
+            }
+            memset(cand + bw, 0, 8);
+            for (int32_t q = 0; q < bw; q += 8) {
+                uint64_t w8;
+                memcpy(&w8, cand + q, 8);
+                if (w8 == 0)
+                    continue;
+                for (int32_t t = q; t < q + 8 && t < bw; t++) {
+                    if (!cand[t])
+                        continue;
+                    int32_t x = box.x0 + t;
+                    uint64_t z9[9];
+                    for (int u = 0; u < 9; u++)
+                        z9[u] = entry_at(&c, x + u % 3 - 1, y + u / 3 - 1);
+                    delta += check(&c, x, y, z9, mk[t]);
+                }
+            }
+        }
+        free(vlo);
+    }
+
+    /* The region's border outside the box: empty itself, but a neighbour
+     * outside region may hold an entry. */
+    for (int32_t y = region.y0; y < region.y1; y++) {
+        int edge_row = y == region.y0 || y == region.y1 - 1;
+        for (int32_t x = region.x0; x < region.x1; x++) {
+            if (!edge_row && x != region.x0 && x != region.x1 - 1) {
+                x = region.x1 - 2; /* on to the last column */
+                continue;
+            }
+            if (in_rect(box, x, y))
+                continue;
+            uint64_t z9[9], all = BT_Z_EMPTY;
+            for (int q = 0; q < 9; q++) {
+                int32_t xx = x + q % 3 - 1, yy = y + q / 3 - 1;
+                z9[q] = in_rect(region, xx, yy) ? BT_Z_EMPTY : entry_at(&c, xx, yy);
+                all &= z9[q];
+            }
+            if (all != BT_Z_EMPTY)
+                delta += check(&c, x, y, z9, 0);
+        }
+    }
+    if (getenv("BT_EDGE_DEBUG")) fprintf(stderr, "edge px %ld\n", dbg_px);
+    dbg_px = 0;
+    return delta;
+}

@@ -1,0 +1,26 @@
+/* hit.h - exact ray-object intersections: the per-pixel reference (analytic.c),
+ * the per-pixel objects (gsdf.c) and the exact pass (edge.c) share them. */
+#ifndef BT_HIT_H
+#define BT_HIT_H
+
+#include "view.h"
+
+/* Nearest t > 0 where the ray o + t d (torus frame: centre at the origin,
+ * axis z; d unit) meets the torus surface of radii R, r; 0 and *t, or -1
+ * for a miss (analytic.c states the method). */
+int bt_torus_ray(bt_vec3 o, bt_vec3 d, double R, double r, double *t);
+
+/* The pixels whose centre rays may meet the torus of view v (its torus
+ * fields, view.h bt_view_torus), with a pixel of margin: the image of its
+ * bounding box, or the whole frame when the box reaches behind the eye. */
+bt_rect bt_torus_screen_rect(const bt_view *v);
+
+/* Nearest t > 0 of the ray eye + t d (d unit) with the sphere or plane, or
+ * -1 for a miss (from inside a sphere: its far side). */
+double bt_sphere_ray(const bt_sphere *sp, bt_vec3 eye, bt_vec3 d);
+double bt_plane_ray(const bt_plane *pl, bt_vec3 eye, bt_vec3 d);
+
+/* Depths beyond this square to +inf in float: such a hit is not kept. */
+#define BT_MAX_HIT_DEPTH 1e18
+
+#endif
