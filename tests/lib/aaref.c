@@ -680,6 +680,24 @@ void bt_aa_count_wrong(const uint8_t *rgb, const bt_aacentre *c, bt_aa_wrong *ou
         }
 }
 
+int bt_aa_write_ppm(const char *path, uint32_t w, uint32_t h, const uint8_t *rgb,
+                    char err[BT_ERR_LEN])
+{
+    FILE *f = fopen(path, "wb");
+    if (!f) {
+        if (err)
+            snprintf(err, BT_ERR_LEN, "fopen %s failed", path);
+        return -1;
+    }
+    fprintf(f, "P6\n%u %u\n255\n", w, h);
+    size_t n = (size_t)w * h * 3;
+    int ok = fwrite(rgb, 1, n, f) == n;
+    ok &= fclose(f) == 0;
+    if (!ok && err)
+        snprintf(err, BT_ERR_LEN, "write %s failed", path);
+    return ok ? 0 : -1;
+}
+
 /* ------------------------------------------------------------ the scenes */
 
 /* splitmix64: small, fixed, ours */
@@ -734,6 +752,15 @@ static double dist_for(double rad, double fov_deg, double fill)
     return rad / (fill * tan(0.5 * fov_deg * M_PI / 180.0));
 }
 
+/* A light d0..d1 from c, on the side of the eye (whose direction from c is
+ * the unit eye_dir) but up to about 60 degrees off it: lit faces, and shading
+ * that differs from the light-at-the-eye scenes. */
+static bt_vec3 light_near(rng *g, bt_vec3 c, bt_vec3 eye_dir, double d0, double d1)
+{
+    bt_vec3 l = v3_norm(v3_add(eye_dir, v3_scale(unit(g), 0.9)));
+    return v3_add(c, v3_scale(l, U(g, d0, d1)));
+}
+
 static void base_scene(bt_scene *s, uint32_t w, uint32_t h)
 {
     bt_scene_default(s);
@@ -774,13 +801,12 @@ static void one_torus(rng *g, bt_scene *s, int grazing, int fat)
     /* the light at the eye leaves a fat torus without contrast at its
      * silhouette (and without an inner one): only the thinner ones get it */
     double at_eye = U(g, 0, 1);
-    s->light = at_eye < 0.35 && !fat ? s->cam.eye
-                                     : v3_add(t->center, v3_scale(unit(g), U(g, 6, 20)));
+    s->light = at_eye < 0.35 && !fat ? s->cam.eye : light_near(g, t->center, dir, 6, 20);
 }
 
-/* 2-3 tori, interlocked as chain links or apart, a sphere, often a floor,
- * all in a random frame. */
-static void several(rng *g, bt_scene *s, int interlocked)
+/* 2-3 tori, interlocked as chain links or apart, a sphere, and a floor if
+ * floor_too, all in a random frame. */
+static void several(rng *g, bt_scene *s, int interlocked, int floor_too)
 {
     bt_vec3 e1 = unit(g), e2 = v3_norm(v3_cross(e1, unit_away(g, e1))), e3 = v3_cross(e1, e2);
     bt_vec3 o = v3(U(g, -1, 1), U(g, -1, 1), U(g, -1, 1));
@@ -819,9 +845,9 @@ static void several(rng *g, bt_scene *s, int interlocked)
     s->cam.target = v3_add(mid, v3_scale(unit(g), U(g, 0, 0.5) * R));
     s->cam.up = unit_away(g, v3_norm(v3_sub(s->cam.target, s->cam.eye)));
     s->cam.fov_deg = fov;
-    s->light = U(g, 0, 1) < 0.3 ? s->cam.eye : v3_add(mid, v3_scale(unit(g), U(g, 8, 20)));
+    s->light = U(g, 0, 1) < 0.3 ? s->cam.eye : light_near(g, mid, dir, 8, 20);
     /* a floor below everything, seen from its upper side */
-    if (U(g, 0, 1) < 0.7) {
+    if (floor_too) {
         bt_vec3 n = v3_norm(v3_add(dir, v3_scale(unit(g), 0.6)));
         double lowest = INFINITY;
         for (uint32_t k = 0; k < nt; k++)
@@ -874,7 +900,7 @@ uint32_t bt_aa_cases(bt_aa_case *out, uint32_t max, uint32_t w, uint32_t h)
         memset(c, 0, sizeof *c);
         int inter = k % 3 != 2;
         base_scene(&c->s, w, h);
-        several(&g, &c->s, inter);
+        several(&g, &c->s, inter, k % 3 != 1);
         snprintf(c->name, sizeof c->name, "multi%d-%ut%s%s", k, bt_scene_ntori(&c->s),
                  inter ? "-links" : "", c->s.nplanes ? "-floor" : "");
     }

@@ -134,6 +134,10 @@ typedef struct bt_aa_wrong {
 /* Counts the wrong pixels of an aa-1 frame against the centre-ray frame. */
 void bt_aa_count_wrong(const uint8_t *rgb, const bt_aacentre *c, bt_aa_wrong *out);
 
+/* Writes a binary PPM (P6) of w x h RGB8 pixels; 0, or -1 with err. */
+int bt_aa_write_ppm(const char *path, uint32_t w, uint32_t h, const uint8_t *rgb,
+                    char err[BT_ERR_LEN]);
+
 /* ------------------------------------------------------------ the scenes */
 
 typedef struct bt_aa_case {

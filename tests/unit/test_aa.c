@@ -15,6 +15,9 @@
  *                 starting "test_aa:";
  *   issue:        the issue's own example scene and pixel.
  *
+ * BT_AA_DUMP=DIR writes, per scene, the reference and the --aa 4 frames of
+ * the accuracy runs as PPM files into DIR (for looking at the edges).
+ *
  * Where the centre-ray reference is ill-conditioned.  The exact caster
  * decides hit or miss, and near or far sheet, by the sign of the torus
  * quartic between its critical points; the decision is only as good as
@@ -174,10 +177,24 @@ static void print_row(const char *ref, const char *what, const tally *t)
     char wrong[32] = "-";
     if (t->have_wrong)
         snprintf(wrong, sizeof wrong, "%llu", (unsigned long long)t->wrong);
-    fprintf(stderr, "test_aa: %-8s %-16s %2d scenes  mean %6.2f  worst %6.2f (%-22s)  off>24 %6llu  "
-                    "wrong@aa1 %s\n",
+    fprintf(stderr,
+            "test_aa: %-8s %-16s %2d scenes  mean %6.2f  worst %6.2f (%-22s)  off>24 %6llu  "
+            "wrong@aa1 %s\n",
             ref, what, t->n, tally_mean(t), t->worst, t->n ? cases[t->worst_q].name : "-",
             (unsigned long long)t->off, wrong);
+}
+
+/* Into $BT_AA_DUMP, if set: <dir>/<ref>-<scene>-<what>.ppm */
+static void dump(const char *refname, uint32_t q, const char *what, const uint8_t *rgb,
+                 uint32_t w, uint32_t h)
+{
+    const char *dir = getenv("BT_AA_DUMP");
+    if (!dir || !*dir)
+        return;
+    char path[4096], err[BT_ERR_LEN] = "";
+    snprintf(path, sizeof path, "%s/%s-%s-%s.ppm", dir, refname, cases[q].name, what);
+    if (bt_aa_write_ppm(path, w, h, rgb, err) != 0)
+        fprintf(stderr, "test_aa: BT_AA_DUMP: %s\n", err);
 }
 
 enum { NLEV = 4 };
@@ -217,8 +234,14 @@ static void accuracy(const char *refname, int (*make_ref)(const bt_scene *, bt_a
             }
             bt_aaref_free(&y);
         }
-        fprintf(stderr, "test_aa: %-8s %-22s %ux%u edge pixels %5llu (%.0f ms)", refname,
-                cases[q].name, ref.width, ref.height, (unsigned long long)sc.edge, ref.ms);
+        dump(refname, q, "ref", ref.rgb, ref.width, ref.height);
+        /* one line per scene, written at once: the other test's process
+         * writes to the same stderr */
+        char line[512];
+        int len = snprintf(line, sizeof line,
+                           "test_aa: %-8s %-22s %ux%u edge pixels %5llu (%.0f ms)", refname,
+                           cases[q].name, ref.width, ref.height, (unsigned long long)sc.edge,
+                           ref.ms);
         for (int k = 0; k < NACC; k++)
             for (int l = 0; l < NLEV; l++) {
                 bt_frame f;
@@ -230,8 +253,12 @@ static void accuracy(const char *refname, int (*make_ref)(const bt_scene *, bt_a
                 }
                 bt_aa_score_frame(f.rgb, &ref, &sc);
                 tally_add(&meth[k][l], &sc, (int)q);
-                if (levels[l] == 4)
-                    fprintf(stderr, "  %s@4 %.2f", bt_method_name(acc_methods[k]), sc.mean);
+                if (levels[l] == 4) {
+                    if (len > 0 && (size_t)len < sizeof line)
+                        len += snprintf(line + len, sizeof line - (size_t)len, "  %s@4 %.2f",
+                                        bt_method_name(acc_methods[k]), sc.mean);
+                    dump(refname, q, bt_method_name(acc_methods[k]), f.rgb, f.width, f.height);
+                }
                 if (levels[l] == 1) {
                     bt_aa_count_wrong(f.rgb, &c, &w);
                     meth[k][l].wrong += w.wrong;
@@ -239,7 +266,7 @@ static void accuracy(const char *refname, int (*make_ref)(const bt_scene *, bt_a
                 }
                 bt_frame_free(&f);
             }
-        fprintf(stderr, "\n");
+        fprintf(stderr, "%s\n", line);
         bt_aacentre_free(&c);
         bt_aaref_free(&ref);
     }
