@@ -342,7 +342,8 @@ void bt_scene_put(uint8_t out[BT_SCENE_WIRE_SIZE], const bt_scene *s)
     out[178] = s->torus.color[2];
     out[179] = (uint8_t)s->method;
     out[180] = (uint8_t)s->policy;
-    out[181] = out[182] = out[183] = 0;
+    out[181] = (uint8_t)bt_scene_aa(s);
+    out[182] = out[183] = 0;
 }
 
 int bt_scene_get(const uint8_t in[BT_SCENE_WIRE_SIZE], bt_scene *s, char err[BT_ERR_LEN])
@@ -351,9 +352,12 @@ int bt_scene_get(const uint8_t in[BT_SCENE_WIRE_SIZE], bt_scene *s, char err[BT_
         return fail(err, "scene method %u out of range 0..%d", in[179], BT_METHOD_COUNT - 1);
     if (in[180] >= BT_POLICY_COUNT)
         return fail(err, "scene policy %u out of range 0..%d", in[180], BT_POLICY_COUNT - 1);
-    if (in[181] || in[182] || in[183])
-        return fail(err, "scene reserved bytes 181..183 are not zero");
+    if (in[181] > BT_MAX_AA)
+        return fail(err, "scene aa %u out of range 0..%u", in[181], BT_MAX_AA);
+    if (in[182] || in[183])
+        return fail(err, "scene reserved bytes 182..183 are not zero");
     memset(s, 0, sizeof *s);
+    s->aa = in[181] ? in[181] : 1;
     s->cam.eye = get_vec(in + 0);
     s->cam.target = get_vec(in + 24);
     s->cam.up = get_vec(in + 48);

@@ -31,12 +31,12 @@
 #define BT_PROTO_MAGIC 0x42545250u /* "BTRP" as the first four bytes of every message */
 /* The release of btserver and btclient, which both print with --version. */
 #define BT_VERSION "0.1.0"
-#define BT_PROTO_VERSION 2u        /* the version this codec speaks (header byte 4) */
+#define BT_PROTO_VERSION 3u        /* the version this codec speaks (header byte 4) */
 /* The oldest version this codec accepts.  Version 2 added the object list
- * to every scene; a version 1 peer is refused with ERROR BAD_VERSION (whose
- * layout is frozen, so it can read why) rather than shown a scene cut down
- * to its first torus. */
-#define BT_PROTO_MIN_VERSION 2u
+ * to every scene, version 3 its anti-aliasing level (scene byte 181); an
+ * older peer is refused with ERROR BAD_VERSION (whose layout is frozen, so
+ * it can read why) rather than shown a scene without them. */
+#define BT_PROTO_MIN_VERSION 3u
 #define BT_DEFAULT_PORT 7878       /* TCP port when "HOST" carries none */
 
 #define BT_HDR_SIZE 16u /* bytes of the fixed header on the wire */

@@ -306,10 +306,81 @@ static int by_x0(const void *a, const void *b)
     return (p->src > q->src) - (p->src < q->src);
 }
 
+/* The merged entry of any pixel: the nearest over the sources whose
+ * rectangles hold it (render.h bt_zlook), for the exact pass's neighbours
+ * outside the rows or segment being shaded. */
+typedef struct merged_look {
+    const bt_fr_src *src;
+    int n;
+    uint32_t width;
+} merged_look;
+
+static uint64_t merged_at(const void *ctx, int32_t x, int32_t y)
+{
+    const merged_look *m = ctx;
+    uint64_t best = BT_Z_EMPTY;
+    for (int s = 0; s < m->n; s++)
+        for (int i = 0; i < m->src[s].n; i++) {
+            bt_rect r = m->src[s].rects[i];
+            if (x >= r.x0 && x < r.x1 && y >= r.y0 && y < r.y1) {
+                uint64_t z = m->src[s].zb.px[(size_t)y * m->width + (size_t)x];
+                best = z < best ? z : best;
+                break;
+            }
+        }
+    return best;
+}
+
+static void merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
+                        uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
+                        double *merge_ms, double *shade_ms, uint64_t *covered);
+
 void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
                        uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
                        double *merge_ms, double *shade_ms, uint64_t *covered)
 {
+    if (bt_scene_aa(&v->s) == 1) {
+        merge_shade(v, src, n, scratch, rgb, depth, y0, y1, shown, merge_ms, shade_ms, covered);
+        return;
+    }
+    /* Anti-aliased: an edge pixel next to a source's rectangle may be
+     * partly covered with no entry of its own (edge.h), so every rectangle
+     * grows by one pixel: still a bound of where its source's entries are,
+     * and now of what must be painted. */
+    int nrect = 0;
+    for (int s = 0; s < n; s++)
+        nrect += src[s].n;
+    bt_fr_src *grown = malloc((size_t)(n > 0 ? n : 1) * sizeof *grown);
+    bt_rect *rects = malloc((size_t)(nrect > 0 ? nrect : 1) * sizeof *rects);
+    if (!grown || !rects) { /* cannot happen in practice: edges then keep what they cover */
+        free(grown);
+        free(rects);
+        merge_shade(v, src, n, scratch, rgb, depth, y0, y1, shown, merge_ms, shade_ms, covered);
+        return;
+    }
+    bt_zbuf frame = {NULL, v->width, v->height};
+    for (int s = 0, k = 0; s < n; s++) {
+        grown[s] = (bt_fr_src){src[s].zb, rects + k, src[s].n};
+        for (int i = 0; i < src[s].n; i++, k++) {
+            bt_rect r = src[s].rects[i];
+            rects[k] = bt_rect_is_empty(r) ? r
+                                           : bt_rect_clip((bt_rect){r.x0 - 1, r.y0 - 1, r.x1 + 1,
+                                                                    r.y1 + 1},
+                                                          bt_zbuf_full(&frame));
+        }
+    }
+    merge_shade(v, grown, n, scratch, rgb, depth, y0, y1, shown, merge_ms, shade_ms, covered);
+    free(grown);
+    free(rects);
+}
+
+static void merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
+                        uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
+                        double *merge_ms, double *shade_ms, uint64_t *covered)
+{
+    const merged_look mlook = {src, n, v->width};
+    const bt_zlook look = {merged_at, &mlook};
+    const bt_shade_out out = {rgb, depth, NULL, NULL};
     if (y1 > v->height)
         y1 = v->height;
     if (y0 > y1)
@@ -334,7 +405,7 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
         for (int s = 0; s < n; s++)
             for (int i = 0; i < src[s].n; i++)
                 bt_zbuf_merge(&P, &src[s].zb, bt_rect_clip(src[s].rects[i], band));
-        *covered += bt_shade_region(v, &P, band, band, rgb, depth);
+        *covered += bt_shade_region_ex(v, &P, band, band, &look, &out);
         bt_zbuf_clear(&P, band);
         *shown = band;
         return;
@@ -419,9 +490,9 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
             bt_rect seg = {xa, ya, xb, yb};
             if (k == 0) {
                 bt_rect none = bt_rect_empty();
-                bt_shade_region(v, &P, seg, none, rgb, depth);
+                cov += bt_shade_region_ex(v, &P, seg, none, &look, &out);
             } else if (k == 1) {
-                cov += bt_shade_region(v, &src[one].zb, seg, seg, rgb, depth);
+                cov += bt_shade_region_ex(v, &src[one].zb, seg, seg, &look, &out);
             } else {
                 for (int32_t y = ya; y < yb; y += BAND_ROWS) {
                     int32_t ye = y + BAND_ROWS < yb ? y + BAND_ROWS : yb;
@@ -431,7 +502,7 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
                         if (sp[i].x0 <= xa && xb <= sp[i].x1)
                             bt_zbuf_merge(&P, &src[sp[i].src].zb, piece);
                     double b = bt_now_ms();
-                    cov += bt_shade_region(v, &P, piece, piece, rgb, depth);
+                    cov += bt_shade_region_ex(v, &P, piece, piece, &look, &out);
                     double d = bt_now_ms();
                     bt_zbuf_clear(&P, piece);
                     tm += (b - a) + (bt_now_ms() - d);

@@ -446,6 +446,7 @@ static void refresh(bt_mb *m)
     h[BT_MB_HR_HEIGHT] = sat16(s->cam.height);
     h[BT_MB_HR_METHOD] = (uint16_t)s->method;
     h[BT_MB_HR_POLICY] = (uint16_t)s->policy;
+    h[BT_MB_HR_AA] = (uint16_t)bt_scene_aa(s);
 
     bt_mb_status ss;
     memset(&ss, 0, sizeof ss);
@@ -481,7 +482,8 @@ static int scene_same(const bt_scene *a, const bt_scene *b)
         if (*float_field(&x, k) != *float_field(&y, k))
             return 0;
     return memcmp(a->torus.color, b->torus.color, 3) == 0 && a->cam.width == b->cam.width &&
-           a->cam.height == b->cam.height && a->method == b->method && a->policy == b->policy;
+           a->cam.height == b->cam.height && a->method == b->method && a->policy == b->policy &&
+           bt_scene_aa(a) == bt_scene_aa(b);
 }
 
 /* Applies holding registers [addr, addr + qty) with the big-endian values
@@ -535,6 +537,13 @@ static int write_holding(bt_mb *m, unsigned addr, unsigned qty, const uint8_t *d
             return BT_MB_EX_ILLEGAL_VALUE;
         }
         s.policy = (bt_policy)v[BT_MB_HR_POLICY];
+    }
+    if (w[BT_MB_HR_AA]) {
+        if (v[BT_MB_HR_AA] < 1 || v[BT_MB_HR_AA] > BT_MAX_AA) {
+            snprintf(why, BT_ERR_LEN, "aa: %u is not in 1..%u", v[BT_MB_HR_AA], BT_MAX_AA);
+            return BT_MB_EX_ILLEGAL_VALUE;
+        }
+        s.aa = v[BT_MB_HR_AA];
     }
     if (bt_scene_validate(&s, &m->st->lim, why) != 0)
         return BT_MB_EX_ILLEGAL_VALUE;

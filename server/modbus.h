@@ -74,7 +74,8 @@ enum {
     BT_MB_HR_HEIGHT = 46,
     BT_MB_HR_METHOD = 47,    /* bt_method */
     BT_MB_HR_POLICY = 48,    /* bt_policy (added after the map) */
-    BT_MB_HR_COUNT = 49
+    BT_MB_HR_AA = 49,        /* anti-aliasing level 1..BT_MAX_AA (added) */
+    BT_MB_HR_COUNT = 50
 };
 
 /* Input registers (3xxxx): status, read only. */

@@ -87,7 +87,8 @@ static float torus_lambert_at(const edge_ctx *c, uint32_t k, bt_vec3 p)
 
 /* The ray through screen point (sx, sy), intersected with the tori in
  * `tori` (a bit per torus) and every sphere and plane: 0 for a miss, else
- * 1 with the nearest hit's distance and its colour (0..255, unrounded). */
+ * the nearest hit's object + 1, with its distance and its colour (0..255,
+ * unrounded). */
 static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, float *depth, float rgb[3])
 {
     const bt_view *v = c->v;
@@ -131,30 +132,53 @@ static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, float *d
     for (int ch = 0; ch < 3; ch++)
         rgb[ch] = (float)col[ch] * kk;
     *depth = (float)best;
-    return 1;
+    return who + 1;
 }
 
 /* Renders pixel (x, y) from its n x n rays into the output planes.  Returns
  * 1 when something was hit. */
-static int resolve(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori)
+static int resolve(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori, uint64_t e,
+                   int probe)
 {
     const bt_view *v = c->v;
     const uint32_t n = c->n;
-    float sum[3] = {0, 0, 0}, dmin = INFINITY;
-    uint32_t hits = 0;
-    for (uint32_t a = 0; a < n; a++)
-        for (uint32_t b = 0; b < n; b++) {
-            /* the sheared grid of edge.h */
-            double sx = x + (a + (b + 0.5) / n) / n, sy = y + (b + (a + 0.5) / n) / n;
-            float rgb[3], d;
-            if (!cast(c, sx, sy, tori, &d, rgb))
-                continue;
-            for (int ch = 0; ch < 3; ch++)
-                sum[ch] += rgb[ch];
-            dmin = d < dmin ? d : dmin;
-            hits++;
+    float sum[3] = {0, 0, 0}, dmin = INFINITY, dmax = 0.0f;
+    uint32_t hits = 0, rays = 0;
+    int first = -1, same = 1;
+    /* The four corner sub-squares first (n >= 4, and not where the shade
+     * turns fast inside the pixel).  When they see one object at about
+     * one depth, and it is the pixel's own, no edge crosses the pixel's
+     * inside: their average stands for it. */
+    probe = probe && n >= 4;
+    for (int pass = probe ? 0 : 1; pass < 2; pass++) {
+        for (uint32_t a = 0; a < n; a++)
+            for (uint32_t b = 0; b < n; b++) {
+                int corner = (a == 0 || a == n - 1) && (b == 0 || b == n - 1);
+                if (probe && corner != (pass == 0))
+                    continue;
+                /* the centres of an n x n grid of sub-squares (edge.h) */
+                double sx = x + (a + 0.5) / n, sy = y + (b + 0.5) / n;
+                float rgb[3], d;
+                int who = cast(c, sx, sy, tori, &d, rgb);
+                rays++;
+                if (first < 0)
+                    first = who;
+                same &= who == first;
+                if (!who)
+                    continue;
+                for (int ch = 0; ch < 3; ch++)
+                    sum[ch] += rgb[ch];
+                dmin = d < dmin ? d : dmin;
+                dmax = d > dmax ? d : dmax;
+                hits++;
+            }
+        if (pass == 0) {
+            int own = e == BT_Z_EMPTY ? first == 0 : first == (int)bt_z_obj(e) + 1;
+            if (same && own && (first == 0 || dmax - dmin <= (float)BT_EDGE_JUMP * dmin))
+                break;
         }
-    const float inv = 1.0f / (float)(n * n);
+    }
+    const float inv = 1.0f / (float)rays;
     size_t px = (size_t)y * v->width + (size_t)x;
     const bt_shade_out *o = c->o;
     for (int ch = 0; ch < 3; ch++) {
@@ -207,7 +231,7 @@ static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], 
             tori |= 1u << k;
     int was = e != BT_Z_EMPTY;
     dbg_px++;
-    return resolve(c, x, y, tori) - was;
+    return resolve(c, x, y, tori, e, !(mark & BT_EDGE_STEEP)) - was;
 }
 
 int bt_edge_marks_init(bt_edge_marks *m, const bt_view *v, bt_rect region, bt_rect live)

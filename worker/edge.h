@@ -14,10 +14,11 @@
  * So those pixels get N x N rays (one through the centre at N = 1), each
  * intersected exactly (hit.h) with the objects seen in the pixel's 3 x 3
  * neighbourhood and with every sphere and plane, shaded like an entry
- * (shade.h) and averaged with equal weights: a box filter.  The rays sit on
- * a sheared N x N grid: one per cell of the N x N grid and one in each of
- * the N^2 columns and N^2 rows, so an edge near the horizontal or the
- * vertical is measured in steps of 1 / N^2, not 1 / N.
+ * (shade.h) and averaged with equal weights: a box filter, sampled at the
+ * centres of the N x N sub-squares.  (A sheared grid, N^2 distinct columns
+ * and rows, measured worse against the box-filtered references of
+ * tests/unit/test_aa.c: 1.51 levels of mean edge error at N = 4 against
+ * 0.85 for this grid.)
  *
  * Which pixels (P, its entry e):
  *   1. two entries of P's 3 x 3 neighbourhood differ in object (an empty

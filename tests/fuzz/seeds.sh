@@ -91,7 +91,7 @@ done
 
 # Modbus TCP: tid, protocol 0, length, unit 1, PDU.
 m=$out/modbus
-hex 0001 0000 0006 01 03 0000 0031 >"$m/fc03_all_holding"      # 49 registers
+hex 0001 0000 0006 01 03 0000 0032 >"$m/fc03_all_holding"      # 50 registers
 hex 0002 0000 0006 01 04 0000 0010 >"$m/fc04_all_input"
 hex 0003 0000 0006 01 01 0000 0001 >"$m/fc01_coil"
 hex 0004 0000 0006 01 02 0000 0001 >"$m/fc02_discrete"

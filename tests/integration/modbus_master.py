@@ -119,11 +119,11 @@ def main():
 
     # exceptions; none of them changes anything
     g3 = generation(c)
-    before = holding(c, 0, 49)
+    before = holding(c, 0, 50)
     exc(c.mask_write_register(45, 0xFFFF, 0, slave=UNIT), 1, "FC22 mask write")
     exc(c.read_exception_status(slave=UNIT), 1, "FC07 read exception status")
     exc(c.readwrite_registers(read_address=0, read_count=1, write_address=45, write_registers=[1], slave=UNIT), 1, "FC23 read/write")
-    exc(c.read_holding_registers(0, 50, slave=UNIT), 2, "read holding 0..49")
+    exc(c.read_holding_registers(0, 51, slave=UNIT), 2, "read holding 0..50")
     exc(c.read_input_registers(16, 1, slave=UNIT), 2, "read input 16")
     exc(c.read_coils(1, 1, slave=UNIT), 2, "read coil 1")
     exc(c.write_register(100, 1, slave=UNIT), 2, "write holding 100")
@@ -136,7 +136,7 @@ def main():
     exc(c.write_register(45, 20000, slave=UNIT), 3, "width = 20000")
     exc(c.write_register(47, 7, slave=UNIT), 3, "method = 7")
     exc(c.write_registers(42, [1, 2, 300], slave=UNIT), 3, "blue = 300 (red, green not applied)")
-    if holding(c, 0, 49) != before or generation(c) != g3:
+    if holding(c, 0, 50) != before or generation(c) != g3:
         fail("a refused write changed the scene")
     ok("refused writes changed nothing")
 

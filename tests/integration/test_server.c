@@ -177,6 +177,24 @@ static void identical_with(int workers)
         }
     /* 15 of the 30 asked for runs; most scenes code smaller */
     cr_expect_geq(coded, 10, "%d of 15 frames came run-coded", coded);
+    /* anti-aliased: the exact pass reads across the workers' buffers and
+     * the shaders' bands, and must not depend on either */
+    static const struct { bt_method m; uint32_t aa; } aa_cases[] = {
+        {BT_METHOD_BACKTRACE, 4}, {BT_METHOD_BACKTRACE, 2}, {BT_METHOD_ANALYTIC, 3},
+        {BT_METHOD_PAPER, 4}, {BT_METHOD_MARCH, 2}, {BT_METHOD_BACKTRACE, 8},
+    };
+    for (int k = 0; k < 6; k++) {
+        bt_scene s;
+        bt_frame ref;
+        scene(k, aa_cases[k].m, BT_POLICY_DEPTH, &s);
+        s.aa = aa_cases[k].aa;
+        reference(&s, &ref);
+        char what[96];
+        snprintf(what, sizeof what, "%d workers, scene %d, %s, aa %u", workers, k,
+                 bt_method_name(s.method), s.aa);
+        expect_frame(fd, rid++, &s, &ref, what);
+        bt_frame_free(&ref);
+    }
     cr_expect_eq(w_stat(fd, "workers", IO_MS), workers);
     cr_expect_eq(w_stat(fd, "workers_alive", IO_MS), workers);
     close(fd);

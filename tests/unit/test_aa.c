@@ -419,3 +419,67 @@ Test(aa, exclusion_rule_marks_a_tangent_ray)
         bt_aacentre_free(&c);
     }
 }
+
+/* ---- the exact pass does not depend on how the frame is cut ----------- */
+
+/* One frame of scene q at aa, with its domain cut into `cuts` tiles (theta
+ * slices or row bands, render.h) sampled into one buffer, and shaded in
+ * `bands` bands of rows, each only reading the others' rows as its
+ * neighbours: the server's way, in one process. */
+static void cut_frame(const bt_scene *s, uint32_t cuts, uint32_t bands, uint8_t *rgb, float *depth,
+                      float *alpha, float *lin)
+{
+    bt_view v;
+    char err[BT_ERR_LEN];
+    cr_assert_eq(bt_view_init(&v, s, NULL, err), 0, "%s", err);
+    size_t n = (size_t)v.width * v.height;
+    bt_zbuf zb = {malloc(n * sizeof(uint64_t)), v.width, v.height};
+    cr_assert(zb.px);
+    bt_zbuf_clear(&zb, bt_zbuf_full(&zb));
+    uint32_t nu, nv;
+    bt_domain(&v, &nu, &nv);
+    bt_stats st;
+    bt_stats_init(&st);
+    for (uint32_t c = 0; c < cuts; c++) {
+        bt_tile t = {nu * c / cuts, nu * (c + 1) / cuts, 0, nv};
+        cr_assert_eq(bt_render_tile(&v, &t, &zb, &st, err), 0, "%s", err);
+    }
+    bt_shade_out o = {rgb, depth, alpha, lin};
+    for (uint32_t b = 0; b < bands; b++) {
+        bt_rect r = {0, (int32_t)(v.height * b / bands), (int32_t)v.width,
+                     (int32_t)(v.height * (b + 1) / bands)};
+        bt_shade_region_ex(&v, &zb, r, bt_rect_clip(st.bbox, r), NULL, &o);
+    }
+    free(zb.px);
+}
+
+Test(aa, frames_do_not_depend_on_tiles_or_bands, .timeout = 300)
+{
+    load_cases();
+    static const uint32_t aas[] = {1, 4, 8};
+    for (uint32_t q = 0; q < ncases; q += 3)
+        for (size_t a = 0; a < sizeof aas / sizeof aas[0]; a++) {
+            bt_scene s = cases[q].s;
+            s.aa = aas[a];
+            size_t n = (size_t)s.cam.width * s.cam.height;
+            uint8_t *rgb1 = malloc(3 * n), *rgb2 = malloc(3 * n);
+            float *d1 = malloc(n * 4), *d2 = malloc(n * 4), *a1 = malloc(n * 4), *a2 = malloc(n * 4);
+            float *l1 = malloc(12 * n), *l2 = malloc(12 * n);
+            cut_frame(&s, 1, 1, rgb1, d1, a1, l1);
+            cut_frame(&s, 7, 5, rgb2, d2, a2, l2);
+            cr_expect_eq(memcmp(rgb1, rgb2, 3 * n), 0, "%s aa %u: RGB differs", cases[q].name,
+                         s.aa);
+            cr_expect_eq(memcmp(d1, d2, 4 * n), 0, "%s aa %u: depth differs", cases[q].name, s.aa);
+            cr_expect_eq(memcmp(a1, a2, 4 * n), 0, "%s aa %u: alpha differs", cases[q].name, s.aa);
+            cr_expect_eq(memcmp(l1, l2, 12 * n), 0, "%s aa %u: linear differs", cases[q].name,
+                         s.aa);
+            /* the frame's own renderer agrees too */
+            bt_frame f;
+            char err[BT_ERR_LEN];
+            cr_assert_eq(bt_render_frame(&s, NULL, &f, err), 0, "%s", err);
+            cr_expect_eq(memcmp(f.rgb, rgb1, 3 * n), 0, "%s aa %u: bt_render_frame differs",
+                         cases[q].name, s.aa);
+            bt_frame_free(&f);
+            free(rgb1), free(rgb2), free(d1), free(d2), free(a1), free(a2), free(l1), free(l2);
+        }
+}

@@ -263,6 +263,25 @@ Test(modbus_map, holding_registers_show_the_scene)
     cr_assert_eq(h[46], d.cam.height);
     cr_assert_eq(h[47], (uint16_t)d.method);
     cr_assert_eq(h[48], (uint16_t)d.policy);
+    cr_assert_eq(h[49], 1, "aa");
+}
+
+/* Register 49 is the anti-aliasing level: 1..BT_MAX_AA, and only where
+ * the method takes it. */
+Test(modbus_map, aa_register)
+{
+    cr_assert_eq(write_reg(49, 4), 0);
+    cr_assert_eq(st.scene.aa, 4u);
+    uint16_t h[BT_MB_HR_COUNT];
+    read_regs(0x03, 0, BT_MB_HR_COUNT, h);
+    cr_assert_eq(h[49], 4);
+    uint32_t gen = st.generation;
+    cr_assert_eq(write_reg(49, 0), 3, "aa 0");
+    cr_assert_eq(write_reg(49, BT_MAX_AA + 1), 3, "aa 9");
+    cr_assert_eq(write_reg(47, BT_METHOD_CONSTGRID), 3, "constgrid refuses aa 4");
+    cr_assert_eq(st.generation, gen);
+    cr_assert_eq(write_reg(49, 1), 0);
+    cr_assert_eq(write_reg(47, BT_METHOD_CONSTGRID), 0, "constgrid at aa 1");
 }
 
 Test(modbus_map, float_write_and_the_123456_value)
@@ -376,9 +395,9 @@ Test(modbus_map, half_floats_get_02)
 
 Test(modbus_map, addresses_outside_get_02)
 {
-    uint8_t a[5] = {0x03, 0, 40, 0, 10};
+    uint8_t a[5] = {0x03, 0, 41, 0, 10};
     expect_ex(a, 5, 2);
-    uint8_t b[5] = {0x03, 0, 49, 0, 1};
+    uint8_t b[5] = {0x03, 0, 50, 0, 1};
     expect_ex(b, 5, 2);
     uint8_t c[5] = {0x04, 0, BT_MB_IR_COUNT, 0, 1};
     expect_ex(c, 5, 2);
@@ -388,7 +407,7 @@ Test(modbus_map, addresses_outside_get_02)
     expect_ex(e, 5, 2);
     uint8_t f[5] = {0x05, 0, 1, 0xFF, 0};
     expect_ex(f, 5, 2);
-    uint8_t g[5] = {0x06, 0, 49, 0, 1};
+    uint8_t g[5] = {0x06, 0, 50, 0, 1};
     expect_ex(g, 5, 2);
     uint8_t h[5] = {0x03, 0xFF, 0xFF, 0, 1};
     expect_ex(h, 5, 2);

@@ -96,6 +96,15 @@ static void v_set_scene(bt_buf *b)
     cr_assert_eq(bt_enc_set_scene(b, 7, &s, NULL), 0);
 }
 
+static void v_set_scene_aa(bt_buf *b)
+{
+    bt_scene s = vec_scene();
+    s.cam.width = 640;
+    s.cam.height = 360;
+    s.aa = 4;
+    cr_assert_eq(bt_enc_set_scene(b, 8, &s, NULL), 0);
+}
+
 /* Two links, a sphere and a plane: every kind of record in the object list. */
 static bt_scene vec_objects(void) { return bt_test_chain(2, 1, 320, 200); }
 
@@ -184,6 +193,7 @@ static const vector vectors[] = {
     {"ERROR fatal", v_error_fatal},
     {"SET_SCENE with objects", v_set_scene_objects},
     {"FRAME run-coded", v_frame_runs},
+    {"SET_SCENE with aa 4", v_set_scene_aa},
 };
 #define NVEC (sizeof vectors / sizeof vectors[0])
 
@@ -679,11 +689,22 @@ Test(hostile, enums_out_of_range)
     p[4 + 180] = BT_POLICY_COUNT;
     cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), -1);
     cr_assert(strstr(err, "policy"), "%s", err);
-    for (int r = 181; r < 184; r++) {
+    for (int r = 182; r < 184; r++) {
         scene_payload(p);
         p[4 + r] = 1;
         cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), -1, "reserved byte %d", r);
     }
+    /* byte 181 is the anti-aliasing level: 0 (as 1) to BT_MAX_AA */
+    scene_payload(p);
+    p[4 + 181] = 0;
+    cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), 0, "%s", err);
+    cr_assert_eq(s.aa, 1);
+    p[4 + 181] = BT_MAX_AA;
+    cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), 0, "%s", err);
+    cr_assert_eq(s.aa, BT_MAX_AA);
+    p[4 + 181] = BT_MAX_AA + 1;
+    cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), -1);
+    cr_assert(strstr(err, "aa"), "%s", err);
     scene_payload(p);
     p[3] |= 0x08; /* an output bit nobody defined */
     cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), -1);
