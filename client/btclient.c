@@ -92,8 +92,10 @@ static void release_frame(const source *src, bt_frame *f)
 /* Writes f to path through a temporary file in the same directory and
  * rename(): a reader (a display following --watch) sees the old file or the
  * new one, never half of one.  The temporary name keeps the extension, since
- * the writer picks the format from it. */
-static int write_frame(const char *path, const bt_frame *f, char err[BT_ERR_LEN])
+ * the writer picks the format from it.  s (NULL: unknown, the server's
+ * current scene) gives the file its camera and scene metadata. */
+static int write_frame(const bt_cli *cli, const char *path, const bt_frame *f, const bt_scene *s,
+                       char err[BT_ERR_LEN])
 {
     const char *slash = strrchr(path, '/');
     const char *base = slash ? slash + 1 : path;
@@ -108,7 +110,35 @@ static int write_frame(const char *path, const bt_frame *f, char err[BT_ERR_LEN]
         return -1;
     }
     char msg[BT_ERR_LEN];
-    if (bt_image_write(tmp, f->width, f->height, f->rgb, f->depth, msg) != 0) {
+    bt_image_desc d;
+    memset(&d, 0, sizeof d);
+    d.width = f->width;
+    d.height = f->height;
+    d.rgb = f->rgb;
+    d.depth = f->depth;
+    d.lin = f->lin;
+    d.alpha = f->alpha;
+    d.with_alpha = cli->alpha;
+    d.srgb = cli->srgb;
+    char *flags = NULL;
+    size_t flags_len = 0;
+    if (s) {
+        bt_view v;
+        if (bt_view_init(&v, s, NULL, NULL) == 0) {
+            bt_view_exr_matrices(&v, d.world_to_camera, d.world_to_ndc);
+            d.has_camera = 1;
+        }
+        FILE *mf = open_memstream(&flags, &flags_len);
+        if (mf) {
+            bt_cli_print_scene(mf, s);
+            if (fclose(mf) == 0 && flags_len > 0 && flags[flags_len - 1] == '\n')
+                flags[flags_len - 1] = '\0';
+        }
+        d.scene_flags = flags;
+    }
+    int wrc = bt_image_write_desc(tmp, &d, msg);
+    free(flags);
+    if (wrc != 0) {
         snprintf(err, BT_ERR_LEN, "cannot write %.100s: %.140s", path, msg);
         unlink(tmp);
         return -1;
@@ -235,7 +265,7 @@ static int cmd_render(const bt_cli *cli, source *src)
         fputc('\n', stderr);
 
     int rc = BT_EXIT_OK;
-    if (write_frame(cli->out, &f, err) != 0) {
+    if (write_frame(cli, cli->out, &f, s, err) != 0) {
         say("%s", err);
         rc = BT_EXIT_RUNTIME;
     }
@@ -312,7 +342,7 @@ static int cmd_orbit(const bt_cli *cli, source *src)
             if (frame_path(path, sizeof path, cli->out, k, cli->orbit) != 0) {
                 say("%s: path too long", cli->out);
                 rc = BT_EXIT_RUNTIME;
-            } else if (write_frame(path, &f, err) != 0) {
+            } else if (write_frame(cli, path, &f, &s, err) != 0) {
                 say("%s", err);
                 rc = BT_EXIT_RUNTIME;
             }
@@ -387,7 +417,7 @@ static int cmd_watch(const bt_cli *cli, source *src)
             rc = BT_EXIT_RUNTIME;
             break;
         }
-        if (write_frame(cli->out, &f, err) != 0) {
+        if (write_frame(cli, cli->out, &f, NULL, err) != 0) {
             say("watch: %s", err);
             rc = BT_EXIT_RUNTIME;
             break;
@@ -495,6 +525,9 @@ int main(int argc, char **argv)
 
     source src = {.conn = NULL};
     bt_renderer_init(&src.rd);
+    /* the float planes: for EXR, alpha and the sRGB encoding (image.h) */
+    if (cli.alpha || cli.srgb || (cli.out && bt_image_is_exr(cli.out)))
+        src.rd.planes = BT_FRAME_LINEAR;
     if (cli.host && cli.token_file) { /* the connection takes it from BT_TOKEN */
         uint8_t tok[BT_MAX_TOKEN];
         char text[BT_MAX_TOKEN + 1];

@@ -10,6 +10,7 @@
 #include <stdarg.h>
 #include <stdlib.h>
 #include <string.h>
+#include <strings.h>
 
 #include "client/image.h"
 #include "worker/scenetext.h"
@@ -314,6 +315,13 @@ static const opt opts[] = {
      "the up axis (360/N degrees a frame, starting at --eye);\n"
      "-o X.gif writes one animated GIF (20 frames/s), any\n"
      "other extension numbered files X_000.png, X_001.png..."},
+    {"--alpha", NULL, NULL, SW(alpha), 0, WHERE_RENDER, SEC_OUTPUT,
+     "write the coverage as a straight alpha channel into\n"
+     ".png and .tif (.exr always has A, premultiplied)"},
+    {"--srgb", NULL, NULL, SW(srgb), 0, WHERE_RENDER, SEC_OUTPUT,
+     "encode .png .tif .jpg .ppm with the sRGB curve and\n"
+     "label them sRGB (default: the linear shading * 255,\n"
+     "labelled linear)"},
     {"--stats", NULL, NULL, SW(stats), 0, WHERE_RENDER, SEC_OUTPUT,
      "print samples, covered pixels and stage times of the\n"
      "(last) frame"},
@@ -461,6 +469,12 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         return fail(err, "scene set: give at least one scene flag (see --help)");
     if (c->watch && c->repeat > 1)
         return fail(err, "--watch: does not go with --repeat");
+    if (c->alpha) {
+        const char *dot = strrchr(c->out, '.');
+        if (!dot || (strcasecmp(dot, ".png") && strcasecmp(dot, ".tif") && strcasecmp(dot, ".tiff") &&
+                     strcasecmp(dot, ".exr")))
+            return fail(err, "--alpha: %s cannot hold alpha; use .png, .tif or .exr", c->out);
+    }
     return check_orbit(c, err);
 }
 

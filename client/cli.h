@@ -63,6 +63,8 @@ typedef struct bt_cli {
     const char *token_file; /* --token-file; NULL: $BT_TOKEN, if set */
     int stats;           /* --stats */
     int depth;           /* --depth */
+    int alpha;           /* --alpha: coverage as A in PNG and TIFF */
+    int srgb;            /* --srgb: 8-bit files sRGB-encoded */
     int current;         /* --current */
     int watch;           /* --watch */
     int help;            /* --help: print help, do nothing else */

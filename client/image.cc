@@ -8,6 +8,7 @@
 
 #include <OpenImageIO/imageio.h>
 
+#include <cmath>
 #include <cstdio>
 #include <cstring>
 #include <exception>
@@ -75,19 +76,157 @@ int check_path(const char *path, char *err)
     return 0;
 }
 
-int write_image(const char *path, uint32_t w, uint32_t h, const uint8_t *rgb, const float *depth,
-                char *err)
+// ---- colour labels --------------------------------------------------------
+
+void put_be32(std::vector<unsigned char> &v, size_t at, uint32_t x)
+{
+    v[at] = (unsigned char)(x >> 24);
+    v[at + 1] = (unsigned char)(x >> 16);
+    v[at + 2] = (unsigned char)(x >> 8);
+    v[at + 3] = (unsigned char)x;
+}
+
+// An ICC (version 2.1) display profile for linear values in the sRGB
+// primaries: the sRGB profile's D50-adapted colourants with identity tone
+// curves.  TIFF and JPEG have no gamma field of their own; this is how a
+// viewer learns that the bytes are linear, not sRGB-encoded.
+std::vector<unsigned char> linear_icc()
+{
+    struct tag { const char *sig; std::vector<unsigned char> data; };
+    auto xyz = [](double X, double Y, double Z) {
+        std::vector<unsigned char> d(20, 0);
+        std::memcpy(d.data(), "XYZ ", 4);
+        const double c[3] = {X, Y, Z};
+        for (int k = 0; k < 3; k++) {
+            int32_t f = (int32_t)(c[k] * 65536.0 + 0.5); // s15Fixed16
+            put_be32(d, 8 + 4 * (size_t)k, (uint32_t)f);
+        }
+        return d;
+    };
+    std::vector<unsigned char> curve(12, 0); // curveType, 0 entries: identity
+    std::memcpy(curve.data(), "curv", 4);
+    const char *name = "backtrace linear sRGB primaries";
+    std::vector<unsigned char> desc(12 + std::strlen(name) + 1 + 12 + 67, 0);
+    std::memcpy(desc.data(), "desc", 4);
+    put_be32(desc, 8, (uint32_t)std::strlen(name) + 1);
+    std::memcpy(desc.data() + 12, name, std::strlen(name));
+    std::vector<unsigned char> cprt(8 + 10, 0);
+    std::memcpy(cprt.data(), "text", 4);
+    std::memcpy(cprt.data() + 8, "no rights", 9);
+    std::vector<tag> tags = {
+        {"desc", desc}, {"cprt", cprt}, {"wtpt", xyz(0.9642, 1.0, 0.8249)},
+        {"rXYZ", xyz(0.4361, 0.2225, 0.0139)}, {"gXYZ", xyz(0.3851, 0.7169, 0.0971)},
+        {"bXYZ", xyz(0.1431, 0.0606, 0.7141)}, {"rTRC", curve}, {"gTRC", curve},
+        {"bTRC", curve},
+    };
+    size_t off = 128 + 4 + 12 * tags.size();
+    std::vector<unsigned char> icc(off, 0);
+    put_be32(icc, 128, (uint32_t)tags.size());
+    for (size_t k = 0; k < tags.size(); k++) {
+        while (icc.size() % 4)
+            icc.push_back(0);
+        size_t at = icc.size();
+        std::memcpy(icc.data() + 132 + 12 * k, tags[k].sig, 4);
+        put_be32(icc, 132 + 12 * k + 4, (uint32_t)at);
+        put_be32(icc, 132 + 12 * k + 8, (uint32_t)tags[k].data.size());
+        icc.insert(icc.end(), tags[k].data.begin(), tags[k].data.end());
+    }
+    put_be32(icc, 0, (uint32_t)icc.size());
+    put_be32(icc, 8, 0x02100000u);            // version 2.1
+    std::memcpy(icc.data() + 12, "mntr", 4);  // display device
+    std::memcpy(icc.data() + 16, "RGB ", 4);
+    std::memcpy(icc.data() + 20, "XYZ ", 4);  // connection space
+    std::memcpy(icc.data() + 36, "acsp", 4);
+    put_be32(icc, 68, (uint32_t)(int32_t)(0.9642 * 65536.0 + 0.5)); // D50 illuminant
+    put_be32(icc, 72, 65536u);
+    put_be32(icc, 76, (uint32_t)(int32_t)(0.8249 * 65536.0 + 0.5));
+    return icc;
+}
+
+// The sRGB transfer function of a linear value in [0, 1].
+float srgb_encode(float v)
+{
+    v = v < 0.0f ? 0.0f : v > 1.0f ? 1.0f : v;
+    return v <= 0.0031308f ? 12.92f * v : 1.055f * std::pow(v, 1.0f / 2.4f) - 0.055f;
+}
+
+// ---- writing ---------------------------------------------------------------
+
+// The frame's linear value of channel c of pixel i, and its coverage: from
+// the renderer's planes when it kept them, else from the 8-bit frame
+// (value / 255) and the depth plane (covered where finite) or, with
+// neither, from whether the pixel is black.
+float lin_of(const bt_image_desc *d, size_t i, int c)
+{
+    return d->lin ? d->lin[3 * i + (size_t)c] : d->rgb[3 * i + (size_t)c] * (1.0f / 255.0f);
+}
+
+float alpha_of(const bt_image_desc *d, size_t i)
+{
+    if (d->alpha)
+        return d->alpha[i];
+    if (d->depth)
+        return std::isfinite(d->depth[i]) ? 1.0f : 0.0f;
+    return (d->rgb[3 * i] | d->rgb[3 * i + 1] | d->rgb[3 * i + 2]) ? 1.0f : 0.0f;
+}
+
+bool accepts_alpha(const char *path)
+{
+    const char *ext = extension_of(path);
+    return strcasecmp(ext, ".png") == 0 || strcasecmp(ext, ".tif") == 0 ||
+           strcasecmp(ext, ".tiff") == 0 || strcasecmp(ext, ".exr") == 0;
+}
+
+// The labels and metadata every file carries that its format can hold.
+void describe(OIIO::ImageSpec &spec, const char *path, const bt_image_desc *d, bool exr)
+{
+    using namespace OIIO;
+    spec.attribute("Software", "backtrace btclient");
+    if (exr) {
+        if (d->scene_flags && *d->scene_flags)
+            spec.attribute("backtrace:scene", std::string("btclient ") + d->scene_flags);
+        // the shading is linear in the sRGB (Rec. 709) primaries, white D65
+        const float chroma[8] = {0.64f, 0.33f, 0.30f, 0.60f, 0.15f, 0.06f, 0.3127f, 0.3290f};
+        spec.attribute("chromaticities", TypeDesc(TypeDesc::FLOAT, 8), chroma);
+        spec.attribute("oiio:ColorSpace", "Linear");
+        if (d->has_camera) {
+            spec.attribute("worldToCamera", TypeMatrix44, d->world_to_camera);
+            spec.attribute("worldToNDC", TypeMatrix44, d->world_to_ndc);
+        }
+        return;
+    }
+    const bool png = strcasecmp(extension_of(path), ".png") == 0;
+    if (d->srgb) {
+        spec.attribute("oiio:ColorSpace", "sRGB");
+    } else if (png) {
+        // PNG states linear values with gAMA 1.0
+        spec.attribute("oiio:ColorSpace", "Linear");
+    } else {
+        std::vector<unsigned char> icc = linear_icc();
+        spec.attribute("ICCProfile", TypeDesc(TypeDesc::UINT8, (int)icc.size()), icc.data());
+        spec.attribute("oiio:ColorSpace", "Linear");
+    }
+}
+
+int write_image(const char *path, const bt_image_desc *d, char *err)
 {
     using namespace OIIO;
     if (check_path(path, err) != 0)
         return -1;
-    if (!rgb || w == 0 || h == 0 || w > INT32_MAX || h > INT32_MAX) {
+    const uint32_t w = d->width, h = d->height;
+    if (!d->rgb || w == 0 || h == 0 || w > INT32_MAX || h > INT32_MAX) {
         set_err(err, std::string(path) + ": no image to write (" + std::to_string(w) + "x" +
                          std::to_string(h) + ")");
         return -1;
     }
     const bool exr = kind_of(path) == Kind::Exr;
-    const bool with_z = exr && depth;
+    if (d->with_alpha && !accepts_alpha(path)) {
+        set_err(err, std::string(path) + ": " + extension_of(path) +
+                         " cannot hold alpha: use .png, .tif or .exr");
+        return -1;
+    }
+    const bool with_z = exr && d->depth;
+    const bool with_a = exr || d->with_alpha;
 
     auto out = ImageOutput::create(path);
     if (!out) {
@@ -95,39 +234,68 @@ int write_image(const char *path, uint32_t w, uint32_t h, const uint8_t *rgb, co
         return -1;
     }
 
-    const int nch = with_z ? 4 : 3;
-    ImageSpec spec(int(w), int(h), nch, exr ? TypeDesc::FLOAT : TypeDesc::UINT8);
+    // EXR: R, G, B, A as half (premultiplied, as OpenEXR has it), Z as
+    // float.  8-bit formats: R, G, B and with --alpha a straight A.
+    const int nch = 3 + (with_a ? 1 : 0) + (with_z ? 1 : 0);
+    ImageSpec spec(int(w), int(h), nch, exr ? TypeDesc::HALF : TypeDesc::UINT8);
     spec.channelnames = {"R", "G", "B"};
+    if (with_a) {
+        spec.channelnames.push_back("A");
+        spec.alpha_channel = 3;
+    }
     if (with_z) {
         spec.channelnames.push_back("Z");
-        spec.z_channel = 3;
+        spec.z_channel = nch - 1;
+        spec.channelformats.assign(size_t(nch), TypeDesc::HALF);
+        spec.channelformats[size_t(nch - 1)] = TypeDesc::FLOAT;
     }
-    spec.attribute("Software", "backtrace btclient");
+    if (!exr && with_a)
+        spec.attribute("oiio:UnassociatedAlpha", 1); // the bytes below are straight
+    describe(spec, path, d, exr);
 
     if (!out->open(path, spec)) {
         set_err(err, std::string(path) + ": " + one_line(out->geterror()));
         return -1;
     }
 
+    // One row at a time, so a 4K frame needs no second full-size copy.
     bool ok = true;
-    if (!exr) {
-        ok = out->write_image(TypeDesc::UINT8, rgb);
-    } else {
-        // Converted one row at a time so a 4K frame does not need a second
-        // full-size float copy; OpenEXR scanline files take rows in order.
+    if (exr) {
         std::vector<float> row(size_t(w) * size_t(nch));
         for (uint32_t y = 0; ok && y < h; y++) {
-            const uint8_t *src = rgb + size_t(y) * w * 3;
-            const float *zsrc = with_z ? depth + size_t(y) * w : nullptr;
             for (uint32_t x = 0; x < w; x++) {
+                size_t i = size_t(y) * w + x;
                 float *px = &row[size_t(x) * nch];
-                px[0] = src[3 * x] / 255.0f;
-                px[1] = src[3 * x + 1] / 255.0f;
-                px[2] = src[3 * x + 2] / 255.0f;
-                if (zsrc)
-                    px[3] = zsrc[x];
+                for (int c = 0; c < 3; c++)
+                    px[c] = lin_of(d, i, c);
+                px[3] = alpha_of(d, i);
+                if (with_z) // the background: far, but finite (image.h)
+                    px[4] = std::isfinite(d->depth[i]) ? d->depth[i] : BT_IMAGE_Z_BACKGROUND;
             }
             ok = out->write_scanline(int(y), 0, TypeDesc::FLOAT, row.data());
+        }
+    } else if (!with_a && !d->srgb) {
+        ok = out->write_image(TypeDesc::UINT8, d->rgb); // today's bytes
+    } else {
+        std::vector<unsigned char> row(size_t(w) * size_t(nch));
+        for (uint32_t y = 0; ok && y < h; y++) {
+            for (uint32_t x = 0; x < w; x++) {
+                size_t i = size_t(y) * w + x;
+                unsigned char *px = &row[size_t(x) * nch];
+                float a = with_a ? alpha_of(d, i) : 1.0f;
+                for (int c = 0; c < 3; c++) {
+                    float v;
+                    if (!with_a && !d->srgb)
+                        v = d->rgb[3 * i + (size_t)c] / 255.0f;
+                    else
+                        v = lin_of(d, i, c) / (a > 0.0f ? a : 1.0f); // straight colour
+                    v = d->srgb ? srgb_encode(v) : (v > 1.0f ? 1.0f : v);
+                    px[c] = (unsigned char)(v * 255.0f + 0.5f);
+                }
+                if (with_a)
+                    px[3] = (unsigned char)(a * 255.0f + 0.5f);
+            }
+            ok = out->write_scanline(int(y), 0, TypeDesc::UINT8, row.data());
         }
     }
     if (!ok) {
@@ -168,8 +336,19 @@ extern "C" int bt_image_is_exr(const char *path)
 extern "C" int bt_image_write(const char *path, uint32_t width, uint32_t height,
                               const uint8_t *rgb, const float *depth, char err[BT_ERR_LEN])
 {
+    bt_image_desc d;
+    std::memset(&d, 0, sizeof d);
+    d.width = width;
+    d.height = height;
+    d.rgb = rgb;
+    d.depth = depth;
+    return bt_image_write_desc(path, &d, err);
+}
+
+extern "C" int bt_image_write_desc(const char *path, const bt_image_desc *d, char err[BT_ERR_LEN])
+{
     try {
-        return write_image(path, width, height, rgb, depth, err);
+        return write_image(path, d, err);
     } catch (const std::bad_alloc &) {
         set_err(err, std::string(path ? path : "image") + ": out of memory");
     } catch (const std::exception &e) {

@@ -6,11 +6,21 @@
  * ever crosses this boundary.
  *
  * The file format follows the extension of the path, case-insensitively:
- *   .png .tif/.tiff .jpg/.jpeg .ppm   RGB, 8 bits per channel;
- *   .exr                              float R, G, B (linear: value / 255) and,
- *                                     when a depth plane is given, a float Z
- *                                     channel (distance from the eye, +inf
- *                                     where nothing was hit).
+ *   .png .tif/.tiff .jpg/.jpeg .ppm   RGB, 8 bits per channel, the shading's
+ *                                     linear values * 255 (labelled linear:
+ *                                     PNG gAMA 1.0, TIFF and JPEG an ICC
+ *                                     profile; PPM has no label), or with
+ *                                     srgb the sRGB encoding of them
+ *                                     (labelled sRGB); with_alpha adds a
+ *                                     straight 8-bit A to PNG and TIFF;
+ *   .exr                              half R, G, B, A (linear, premultiplied
+ *                                     by the coverage A, sRGB primaries in
+ *                                     chromaticities) and, with a depth plane,
+ *                                     a float Z: the distance from the eye
+ *                                     along the pixel's ray, and
+ *                                     BT_IMAGE_Z_BACKGROUND where nothing was
+ *                                     hit; with the scene's camera, the
+ *                                     standard worldToCamera and worldToNDC.
  * Any other extension is refused before anything is written.
  */
 #ifndef BT_CLIENT_IMAGE_H
@@ -40,6 +50,32 @@ int bt_image_is_exr(const char *path);
  * partly written: callers wanting atomicity write elsewhere and rename). */
 int bt_image_write(const char *path, uint32_t width, uint32_t height, const uint8_t *rgb,
                    const float *depth, char err[BT_ERR_LEN]);
+
+/* EXR Z of background pixels: farther than anything a scene holds (its
+ * coordinates are within 1e6), and finite, so a compositor's arithmetic on
+ * it (a blur, a difference, 1 / Z) stays finite where +inf would give NaN;
+ * any min-Z merge (oiiotool --zover) puts it behind everything. */
+#define BT_IMAGE_Z_BACKGROUND 1e10f
+
+/* Everything a file may carry.  Only width, height and rgb are required. */
+typedef struct bt_image_desc {
+    uint32_t width, height;
+    const uint8_t *rgb;        /* 3 bytes a pixel, row-major, row 0 on top */
+    const float *depth;        /* 1 float a pixel, +inf for background; EXR only */
+    const float *lin;          /* 3 floats a pixel, the value before rounding
+                                  (bt_frame.lin); NULL: rgb / 255 */
+    const float *alpha;        /* 1 float a pixel, coverage; NULL: from depth */
+    int with_alpha;            /* --alpha: an A channel in PNG and TIFF too */
+    int srgb;                  /* --srgb: 8-bit formats sRGB-encoded */
+    int has_camera;            /* the matrices below are set (EXR) */
+    float world_to_camera[16]; /* view.h bt_view_exr_matrices */
+    float world_to_ndc[16];
+    const char *scene_flags;   /* the scene as btclient flags, or NULL: EXR metadata */
+} bt_image_desc;
+
+/* Writes d to path, replacing any file there.  0, or -1 with err set (as
+ * bt_image_write; with_alpha on a format without alpha is refused). */
+int bt_image_write_desc(const char *path, const bt_image_desc *d, char err[BT_ERR_LEN]);
 
 /* Animations (btclient --orbit): a .gif file holds the frames as
  * subimages, written one at a time (OpenImageIO's AppendSubimage), at fps

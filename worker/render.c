@@ -390,9 +390,11 @@ void bt_renderer_init(bt_renderer *rd)
 
 void bt_renderer_free(bt_renderer *rd)
 {
+    unsigned planes = rd->planes;
     free(rd->zb.px);
     bt_frame_free(&rd->frame);
     bt_renderer_init(rd);
+    rd->planes = planes;
 }
 
 const bt_frame *bt_renderer_frame(bt_renderer *rd, const bt_scene *s, const bt_limits *lim,
@@ -408,7 +410,12 @@ const bt_frame *bt_renderer_frame(bt_renderer *rd, const bt_scene *s, const bt_l
         rd->zb.px = malloc(n * sizeof(uint64_t));
         rd->frame.rgb = malloc(n * 3);
         rd->frame.depth = malloc(n * sizeof(float));
-        if (!rd->zb.px || !rd->frame.rgb || !rd->frame.depth) {
+        if (rd->planes & BT_FRAME_LINEAR) {
+            rd->frame.lin = malloc(3 * n * sizeof(float));
+            rd->frame.alpha = malloc(n * sizeof(float));
+        }
+        if (!rd->zb.px || !rd->frame.rgb || !rd->frame.depth ||
+            ((rd->planes & BT_FRAME_LINEAR) && (!rd->frame.lin || !rd->frame.alpha))) {
             bt_renderer_free(rd);
             if (err)
                 snprintf(err, BT_ERR_LEN, "out of memory for a %ux%u frame", v.width, v.height);
@@ -439,7 +446,7 @@ const bt_frame *bt_renderer_frame(bt_renderer *rd, const bt_scene *s, const bt_l
                         : bt_rect_clip((bt_rect){st->bbox.x0 - 1, st->bbox.y0 - 1, st->bbox.x1 + 1,
                                                  st->bbox.y1 + 1},
                                        bt_zbuf_full(&rd->zb));
-    bt_shade_out o = {rd->frame.rgb, rd->frame.depth, NULL, NULL};
+    bt_shade_out o = {rd->frame.rgb, rd->frame.depth, rd->frame.alpha, rd->frame.lin};
     st->covered = bt_shade_region_ex(&v, &rd->zb, bt_rect_union(rd->shown, paint), st->bbox, NULL,
                                      &o);
     st->shade_ms = bt_now_ms() - t0;
@@ -465,6 +472,9 @@ void bt_frame_free(bt_frame *f)
 {
     free(f->rgb);
     free(f->depth);
+    free(f->lin);
+    free(f->alpha);
     f->rgb = NULL;
     f->depth = NULL;
+    f->lin = f->alpha = NULL;
 }

@@ -116,6 +116,9 @@ typedef struct bt_frame {
     uint8_t *rgb;    /* 3 * width * height, owned */
     float *depth;    /* width * height, owned; +inf for background */
     bt_stats stats;
+    /* With bt_renderer's BT_FRAME_LINEAR, else NULL (bt_shade_out): */
+    float *lin;      /* 3 * width * height: the value before rounding, 0..1 */
+    float *alpha;    /* width * height: coverage */
 } bt_frame;
 
 /* Validates s, renders its whole domain as one tile and shades it.  On
@@ -126,11 +129,13 @@ void bt_frame_free(bt_frame *f);
 /* A renderer that keeps its buffers between frames of the same size, and
  * clears and reshades only the rectangles the frames touched: what a
  * real-time loop, `btclient --repeat` and the benchmark use. */
+#define BT_FRAME_LINEAR 1u /* also the frame's lin and alpha planes */
 typedef struct bt_renderer {
     bt_zbuf zb;
     bt_frame frame;  /* the last frame; valid until the next call */
     bt_rect dirty;   /* pixels of zb the last frame wrote */
     bt_rect shown;   /* pixels of frame the last frame painted non-background */
+    unsigned planes; /* BT_FRAME_*: set by the caller before the first frame */
 } bt_renderer;
 
 void bt_renderer_init(bt_renderer *rd);

@@ -73,3 +73,35 @@ bt_rect bt_view_screen_box(const bt_view *v, double x0, double x1, double y0, do
                  clamp_px(ceil(x1) + 1.0, v->width), clamp_px(ceil(y1) + 1.0, v->height)};
     return r;
 }
+
+void bt_view_exr_matrices(const bt_view *v, float world_to_camera[16], float world_to_ndc[16])
+{
+    /* camera: rows 0..2 hold each world axis's coordinates in (right, up,
+     * fwd), row 3 the translation -eye in that frame */
+    double M[4][4] = {{0}}, P[4][4] = {{0}}, N[4][4] = {{0}};
+    const bt_vec3 ax[3] = {v->right, v->up, v->fwd};
+    for (int j = 0; j < 3; j++) {
+        M[0][j] = ax[j].x;
+        M[1][j] = ax[j].y;
+        M[2][j] = ax[j].z;
+        M[3][j] = -v3_dot(v->eye, ax[j]);
+    }
+    M[3][3] = 1.0;
+    /* camera to NDC (view.h): sx = cx + focal x / z, sy = cy - focal y / z,
+     * over the width and height; w = z */
+    P[0][0] = v->focal / v->width;
+    P[2][0] = v->cx / v->width;
+    P[1][1] = -v->focal / v->height;
+    P[2][1] = v->cy / v->height;
+    P[2][2] = 1.0;
+    P[2][3] = 1.0;
+    for (int i = 0; i < 4; i++)
+        for (int j = 0; j < 4; j++)
+            for (int k = 0; k < 4; k++)
+                N[i][j] += M[i][k] * P[k][j];
+    for (int i = 0; i < 4; i++)
+        for (int j = 0; j < 4; j++) {
+            world_to_camera[4 * i + j] = (float)M[i][j];
+            world_to_ndc[4 * i + j] = (float)N[i][j];
+        }
+}

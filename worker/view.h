@@ -64,6 +64,14 @@ uint32_t bt_local_point_bits(bt_vec3 p, double R, double r);
  * image. */
 bt_rect bt_view_screen_box(const bt_view *v, double x0, double x1, double y0, double y1);
 
+/* The camera as OpenEXR's standard attributes state it (and RenderMan):
+ * 4 x 4 matrices, row-major, applied to row vectors (p' = [p 1] M, then
+ * divided by its w).  worldToCamera maps a world point into the camera
+ * frame (x right, y up, z along the view: a left-handed frame, objects in
+ * front at z > 0); worldToNDC into the image, (0, 0) the top left corner
+ * and (1, 1) the bottom right, z to be discarded. */
+void bt_view_exr_matrices(const bt_view *v, float world_to_camera[16], float world_to_ndc[16]);
+
 /* Signed distance from p to the torus surface (negative inside the solid). */
 double bt_torus_sdf(const bt_view *v, bt_vec3 p);
 

@@ -483,3 +483,51 @@ Test(aa, frames_do_not_depend_on_tiles_or_bands, .timeout = 300)
             free(rgb1), free(rgb2), free(d1), free(d2), free(a1), free(a2), free(l1), free(l2);
         }
 }
+
+/* ---- the camera matrices written into EXR files ------------------------ */
+
+/* Every pixel centre the analytic method hits maps back to itself through
+ * worldToNDC, and lies at its depth in front of the camera through
+ * worldToCamera (OpenEXR's row-vector convention, view.h). */
+Test(aa, exr_camera_matrices_map_hits_to_their_pixels)
+{
+    load_cases();
+    for (uint32_t q = 0; q < ncases; q += 4) {
+        bt_scene s = cases[q].s;
+        s.method = BT_METHOD_ANALYTIC;
+        bt_view v;
+        char err[BT_ERR_LEN];
+        cr_assert_eq(bt_view_init(&v, &s, NULL, err), 0, "%s", err);
+        float c[16], n[16];
+        bt_view_exr_matrices(&v, c, n);
+        bt_frame f;
+        cr_assert_eq(bt_render_frame(&s, NULL, &f, err), 0, "%s", err);
+        uint32_t checked = 0;
+        double worst = 0;
+        for (uint32_t j = 0; j < v.height; j++)
+            for (uint32_t i = 0; i < v.width; i++) {
+                float d = f.depth[(size_t)j * v.width + i];
+                if (!isfinite(d))
+                    continue;
+                bt_vec3 p = v3_add(v.eye, v3_scale(bt_view_ray(&v, i, j), d));
+                double h[4] = {p.x, p.y, p.z, 1.0}, cam[4] = {0}, ndc[4] = {0};
+                for (int b = 0; b < 4; b++)
+                    for (int a = 0; a < 4; a++) {
+                        cam[b] += h[a] * c[4 * a + b];
+                        ndc[b] += h[a] * n[4 * a + b];
+                    }
+                cr_assert_gt(cam[2], 0.0, "%s (%u,%u): behind the camera", cases[q].name, i, j);
+                double len = sqrt(cam[0] * cam[0] + cam[1] * cam[1] + cam[2] * cam[2]);
+                cr_assert_lt(fabs(len - d), 1e-4 * d + 1e-4, "%s (%u,%u): camera distance %g, depth %g",
+                             cases[q].name, i, j, len, (double)d);
+                double sx = ndc[0] / ndc[3] * v.width, sy = ndc[1] / ndc[3] * v.height;
+                double e = fmax(fabs(sx - (i + 0.5)), fabs(sy - (j + 0.5)));
+                worst = fmax(worst, e);
+                checked++;
+            }
+        cr_assert_gt(checked, 100, "%s: only %u pixels hit", cases[q].name, checked);
+        cr_expect_lt(worst, 1e-2, "%s: worldToNDC misses the pixel centre by %g pixels",
+                     cases[q].name, worst);
+        bt_frame_free(&f);
+    }
+}

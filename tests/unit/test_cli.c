@@ -7,6 +7,7 @@
  * correctness of the pictures is the renderer tests' business.
  */
 #include <criterion/criterion.h>
+#include <math.h>
 
 #include <dirent.h>
 #include <errno.h>
@@ -312,7 +313,93 @@ Test(cli, writes_png) { expect_image("a.png", 64, 48, "R, G, B"); }
 Test(cli, writes_tif) { expect_image("a.tif", 50, 30, "R, G, B"); }
 Test(cli, writes_jpg) { expect_image("a.jpg", 40, 20, "R, G, B"); }
 Test(cli, writes_ppm) { expect_image("a.ppm", 33, 17, "R, G, B"); }
-Test(cli, writes_exr_with_depth_as_z) { expect_image("a.exr", 64, 36, "R, G, B, Z"); }
+Test(cli, writes_exr_with_depth_as_z)
+{
+    expect_image("a.exr", 64, 36, "R (half), G (half), B (half), A (half), Z (float)");
+}
+
+static int same_file(const char *a, const char *b);
+
+/* The EXR of an anti-aliased frame: half R, G, B, A and a float Z; the
+ * colours are the shading's own values (not 8-bit steps), premultiplied by
+ * a coverage that is fractional on the edges; the background has A = 0
+ * and Z = 1e10; the camera and the scene travel as attributes. */
+Test(cli, exr_is_compositing_grade)
+{
+    static run_result r;
+    const char *path = in_work("aa.exr");
+    btclient(&r, "--size", "32x20", "--aa", "4", "--eye", "0,-7,4", "-o", path, NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    char *info[] = {"iinfo", "-v", (char *)path, NULL};
+    run_argv(&r, NULL, info);
+    cr_assert_eq(r.status, 0, "iinfo: %s", r.out);
+    static const char *const want[] = {"R (half), G (half), B (half), A (half), Z (float)",
+                                       "worldToCamera:", "worldToNDC:", "chromaticities: 0.64",
+                                       "backtrace:scene: \"btclient --size 32x20", "--aa 4"};
+    for (size_t k = 0; k < sizeof want / sizeof want[0]; k++)
+        cr_expect_not_null(strstr(r.out, want[k]), "no '%s' in:\n%s", want[k], r.out);
+    char *dump[] = {"oiiotool", "--dumpdata", (char *)path, NULL};
+    run_argv(&r, NULL, dump);
+    cr_assert_eq(r.status, 0, "oiiotool: %s", r.out);
+    int pixels = 0, edge = 0, unquantised = 0, background = 0;
+    for (const char *p = strstr(r.out, "Pixel ("); p; p = strstr(p + 1, "Pixel (")) {
+        double c[5];
+        const char *colon = strchr(p, ':');
+        cr_assert_not_null(colon);
+        cr_assert_eq(sscanf(colon + 1, "%lf %lf %lf %lf %lf", &c[0], &c[1], &c[2], &c[3], &c[4]), 5,
+                     "bad line: %.80s", p);
+        pixels++;
+        for (int k = 0; k < 3; k++) {
+            cr_expect_leq(c[k], c[3] + 1e-3, "colour %g over the coverage %g", c[k], c[3]);
+            double v = c[k] * 255.0;
+            unquantised += c[3] == 1.0 && fabs(v - floor(v + 0.5)) > 0.05;
+        }
+        edge += c[3] > 0.0 && c[3] < 1.0;
+        if (c[3] == 0.0) {
+            background++;
+            cr_expect_eq(c[4], 1e10, "background Z %g", c[4]);
+        }
+    }
+    cr_assert_eq(pixels, 32 * 20);
+    cr_expect_gt(edge, 10, "%d edge pixels with a fractional A", edge);
+    cr_expect_gt(unquantised, 10, "%d channels off the 8-bit steps", unquantised);
+    cr_expect_gt(background, 10, "%d background pixels", background);
+}
+
+/* --alpha: RGBA PNG and TIFF; formats without alpha refuse it.  The 8-bit
+ * files say what their numbers are: linear by default, sRGB with --srgb. */
+Test(cli, alpha_and_colour_labels)
+{
+    expect_usage("cannot hold alpha", "--alpha", "-o", in_work("x.jpg"));
+    expect_usage("cannot hold alpha", "--alpha", "-o", in_work("x.ppm"));
+    static run_result r;
+    static const char *const files[] = {"a.png", "a.tif"};
+    for (int k = 0; k < 2; k++) {
+        const char *path = in_work(files[k]);
+        btclient(&r, "--size", "40x24", "--aa", "2", "--alpha", "-o", path, NULL);
+        cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+        int w, h;
+        char ch[64];
+        image_info(path, &w, &h, ch, sizeof ch);
+        cr_expect_str_eq(ch, "R, G, B, A", "%s: channels %s", files[k], ch);
+    }
+    char *lin[] = {"iinfo", "-v", (char *)in_work("a.png"), NULL};
+    run_argv(&r, NULL, lin);
+    cr_expect_not_null(strstr(r.out, "oiio:Gamma: 1"), "linear PNG: %s", r.out);
+    char *icc[] = {"iinfo", "-v", (char *)in_work("a.tif"), NULL};
+    run_argv(&r, NULL, icc);
+    cr_expect_not_null(strstr(r.out, "backtrace linear sRGB primaries"), "linear TIFF: %s", r.out);
+    btclient(&r, "--size", "40x24", "--srgb", "-o", in_work("s.png"), NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    char *srgb[] = {"iinfo", "-v", (char *)in_work("s.png"), NULL};
+    run_argv(&r, NULL, srgb);
+    cr_expect_not_null(strstr(r.out, "oiio:ColorSpace: \"sRGB\""), "sRGB PNG: %s", r.out);
+    /* the default bytes are the linear ones of before: --aa 1 PNG equals
+     * the frame's RGB8 (a PPM carries the same bytes) */
+    btclient(&r, "--size", "40x24", "-o", in_work("d.png"), NULL);
+    btclient(&r, "--size", "40x24", "--srgb", "-o", in_work("d2.png"), NULL);
+    cr_expect(!same_file(in_work("d.png"), in_work("d2.png")), "--srgb changed nothing");
+}
 
 Test(cli, negative_values_parse)
 {
