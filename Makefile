@@ -148,10 +148,17 @@ soak: all $(BIN)/tests/test_soak
 
 # The second run aims the camera at the near tube's centre, the case where
 # constgrid and iterative apply (worker/sampling.h).
-bench: all bench-server
+bench: all bench-server $(BIN)/aabench
 	$(BIN)/btbench
+	$(BIN)/aabench
 	$(BIN)/btbench --target 0,-3,0 --sizes 640x480,1920x1080 \
 	    --methods backtrace,paper,hybrid,constgrid,iterative
+
+# What anti-aliasing costs and buys, beside POV-Ray's (tests/bench/aa/).
+AABENCH_SRC := $(wildcard tests/bench/aa/*.c)
+$(BIN)/aabench: $(call obj,$(AABENCH_SRC)) $(TESTLIB) $(LIBWORKER)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
 # The server benchmark: real btservers on loopback (tests/bench/server/).
 SRVBENCH_SRC := $(wildcard tests/bench/server/*.c)

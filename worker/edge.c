@@ -138,46 +138,78 @@ static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, float *d
 /* Renders pixel (x, y) from its n x n rays into the output planes.  Returns
  * 1 when something was hit. */
 static int resolve(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori, uint64_t e,
-                   int probe)
+                   int smooth)
 {
-    const bt_view *v = c->v;
     const uint32_t n = c->n;
     float sum[3] = {0, 0, 0}, dmin = INFINITY, dmax = 0.0f;
     uint32_t hits = 0, rays = 0;
     int first = -1, same = 1;
-    /* The four corner sub-squares first (n >= 4, and not where the shade
-     * turns fast inside the pixel).  When they see one object at about
-     * one depth, and it is the pixel's own, no edge crosses the pixel's
-     * inside: their average stands for it. */
-    probe = probe && n >= 4;
-    for (int pass = probe ? 0 : 1; pass < 2; pass++) {
-        for (uint32_t a = 0; a < n; a++)
-            for (uint32_t b = 0; b < n; b++) {
-                int corner = (a == 0 || a == n - 1) && (b == 0 || b == n - 1);
-                if (probe && corner != (pass == 0))
-                    continue;
-                /* the centres of an n x n grid of sub-squares (edge.h) */
-                double sx = x + (a + 0.5) / n, sy = y + (b + 0.5) / n;
-                float rgb[3], d;
-                int who = cast(c, sx, sy, tori, &d, rgb);
-                rays++;
-                if (first < 0)
-                    first = who;
-                same &= who == first;
-                if (!who)
-                    continue;
-                for (int ch = 0; ch < 3; ch++)
-                    sum[ch] += rgb[ch];
-                dmin = d < dmin ? d : dmin;
-                dmax = d > dmax ? d : dmax;
-                hits++;
+#define RAY(sx, sy)                                                                                \
+    do {                                                                                           \
+        float rgb_[3], d_;                                                                         \
+        int who_ = cast(c, (sx), (sy), tori, &d_, rgb_);                                           \
+        rays++;                                                                                    \
+        if (first < 0)                                                                             \
+            first = who_;                                                                          \
+        same &= who_ == first;                                                                     \
+        if (who_) {                                                                                \
+            for (int ch_ = 0; ch_ < 3; ch_++)                                                      \
+                sum[ch_] += rgb_[ch_];                                                             \
+            dmin = d_ < dmin ? d_ : dmin;                                                          \
+            dmax = d_ > dmax ? d_ : dmax;                                                          \
+            hits++;                                                                                \
+        }                                                                                          \
+    } while (0)
+    if (smooth && n > 1) {
+        /* No edge, only a shade that turns fast: the box average of a
+         * smooth picture from the 2 x 2 Gauss points, exact for cubics. */
+        const double g = 0.5 / sqrt(3.0);
+        for (int q = 0; q < 4; q++)
+            RAY(x + 0.5 + (q & 1 ? g : -g), y + 0.5 + (q & 2 ? g : -g));
+    } else {
+        /* The four corner sub-squares first (n >= 4).  When they see one
+         * object at about one depth, and it is the pixel's own, no edge
+         * crosses the pixel's inside: their average stands for it. */
+        const int probe = n >= 4;
+        for (int pass = probe ? 0 : 1; pass < 2; pass++) {
+            for (uint32_t a = 0; a < n; a++)
+                for (uint32_t b = 0; b < n; b++) {
+                    int corner = (a == 0 || a == n - 1) && (b == 0 || b == n - 1);
+                    if (probe && corner != (pass == 0))
+                        continue;
+                    /* the centres of an n x n grid of sub-squares (edge.h) */
+                    RAY(x + (a + 0.5) / n, y + (b + 0.5) / n);
+                }
+            if (pass == 0) {
+                int own = e == BT_Z_EMPTY ? first == 0 : first == (int)bt_z_obj(e) + 1;
+                if (same && own && (first == 0 || dmax - dmin <= (float)BT_EDGE_JUMP * dmin)) {
+                    /* no edge inside: the box average of a smooth picture
+                     * from the corners and the centre, weighted to be exact
+                     * for quadratics (each corner sits a = (n - 1) / 2n off
+                     * the centre in x and y; a box has second moment 1/12) */
+                    if (first != 0) {
+                        double a = (n - 1) / (2.0 * n), wq = 1.0 / (48.0 * a * a);
+                        float cs[3] = {sum[0], sum[1], sum[2]};
+                        sum[0] = sum[1] = sum[2] = 0.0f;
+                        hits = 0;
+                        RAY(x + 0.5, y + 0.5);
+                        if (hits == 1) {
+                            for (int ch = 0; ch < 3; ch++)
+                                sum[ch] = (float)(wq * cs[ch] + (1.0 - 4.0 * wq) * sum[ch]);
+                            hits = rays = 1; /* the weights sum to one */
+                        } else {
+                            for (int ch = 0; ch < 3; ch++)
+                                sum[ch] += cs[ch];
+                            hits = 4;
+                        }
+                    }
+                    break;
+                }
             }
-        if (pass == 0) {
-            int own = e == BT_Z_EMPTY ? first == 0 : first == (int)bt_z_obj(e) + 1;
-            if (same && own && (first == 0 || dmax - dmin <= (float)BT_EDGE_JUMP * dmin))
-                break;
         }
     }
+#undef RAY
+    const bt_view *v = c->v;
     const float inv = 1.0f / (float)rays;
     size_t px = (size_t)y * v->width + (size_t)x;
     const bt_shade_out *o = c->o;
@@ -211,17 +243,20 @@ static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], 
     }
     if (hi == 0)
         return 0; /* background all round */
-    if (lo == hi && !(mark & BT_EDGE_STEEP)) {
+    int smooth = 0;
+    if (lo == hi) {
         /* one object all round: an edge only where a grazing sample sits
-         * beside a jump in depth to another part of the same torus */
-        if (!(mark & BT_EDGE_GRAZE))
-            return 0;
-        float d = bt_z_depth(e), tol = (float)BT_EDGE_JUMP * d;
+         * beside a jump in depth to another part of the same torus;
+         * otherwise only a steep shade (rule 3) is left to take care of */
         int jump = 0;
-        for (int q = 0; q < 9; q++)
-            jump |= fabsf(bt_z_depth(z9[q]) - d) > tol;
-        if (!jump)
+        if (mark & BT_EDGE_GRAZE) {
+            float d = bt_z_depth(e), tol = (float)BT_EDGE_JUMP * d;
+            for (int q = 0; q < 9; q++)
+                jump |= fabsf(bt_z_depth(z9[q]) - d) > tol;
+        }
+        if (!jump && !(mark & BT_EDGE_STEEP))
             return 0;
+        smooth = !jump;
     }
     /* every torus that may be seen here, not only those sampled around:
      * one may show at the centre and nowhere else in the neighbourhood */
@@ -231,7 +266,7 @@ static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], 
             tori |= 1u << k;
     int was = e != BT_Z_EMPTY;
     dbg_px++;
-    return resolve(c, x, y, tori, e, !(mark & BT_EDGE_STEEP)) - was;
+    return resolve(c, x, y, tori, e, smooth) - was;
 }
 
 int bt_edge_marks_init(bt_edge_marks *m, const bt_view *v, bt_rect region, bt_rect live)

@@ -227,9 +227,15 @@ static void last_line(const char *path, char *buf, size_t len)
     fclose(f);
 }
 
-/* Runs povray in dir; 0 when it exited 0 within the time limit. */
-static int run_povray(const char *dir, uint32_t w, uint32_t h, double timeout_s, char *err)
+/* Runs povray in dir with the options `extra` (NULL-terminated; NULL: no
+ * anti-aliasing); 0 when it exited 0 within the time limit. */
+static int run_povray(const char *dir, uint32_t w, uint32_t h, const char *const *extra,
+                      double timeout_s, char *err)
 {
+    enum { MAXARGS = 32 };
+    static const char *const no_aa[] = {"-A", NULL};
+    if (!extra)
+        extra = no_aa;
     char wopt[32], hopt[32];
     snprintf(wopt, sizeof wopt, "+W%u", w);
     snprintf(hopt, sizeof hopt, "+H%u", h);
@@ -248,8 +254,13 @@ static int run_povray(const char *dir, uint32_t w, uint32_t h, double timeout_s,
         dup2(in, 0);
         dup2(log, 1);
         dup2(log, 2);
-        execlp("povray", "povray", "+Iscene.pov", "+Oout.ppm", wopt, hopt, "-A", "+FP", "-D",
-               "-V", "File_Gamma=1.0", "Output_Alpha=off", (char *)NULL);
+        const char *argv[MAXARGS] = {"povray", "+Iscene.pov", "+Oout.ppm", wopt, hopt, "+FP", "-D",
+                                     "-V", "File_Gamma=1.0", "Output_Alpha=off"};
+        int n = 10;
+        for (int k = 0; extra[k] && n < MAXARGS - 1; k++)
+            argv[n++] = extra[k];
+        argv[n] = NULL;
+        execvp("povray", (char *const *)argv);
         _exit(127);
     }
     double deadline = (double)time(NULL) + timeout_s;
@@ -281,6 +292,12 @@ static int run_povray(const char *dir, uint32_t w, uint32_t h, double timeout_s,
 int bt_pov_render(const bt_scene *s, bt_pov_mode mode, double timeout_s, bt_image *out,
                   char err[BT_ERR_LEN])
 {
+    return bt_pov_render_opts(s, mode, NULL, timeout_s, out, err);
+}
+
+int bt_pov_render_opts(const bt_scene *s, bt_pov_mode mode, const char *const *options,
+                       double timeout_s, bt_image *out, char err[BT_ERR_LEN])
+{
     memset(out, 0, sizeof *out);
     char dir[] = "/tmp/bt-pov.XXXXXX";
     if (!mkdtemp(dir))
@@ -298,7 +315,7 @@ int bt_pov_render(const bt_scene *s, bt_pov_mode mode, double timeout_s, bt_imag
         bt_pov_write_scene(s, mode, f);
         if (fclose(f) != 0)
             fail(err, "write %s: %s", scene, strerror(errno));
-        else if (run_povray(dir, s->cam.width, s->cam.height, timeout_s, err) == 0 &&
+        else if (run_povray(dir, s->cam.width, s->cam.height, options, timeout_s, err) == 0 &&
                  bt_ppm_read(ppm, out, err) == 0) {
             if (out->width == s->cam.width && out->height == s->cam.height)
                 rc = 0;

@@ -52,6 +52,12 @@ void bt_pov_write_scene(const bt_scene *s, bt_pov_mode mode, FILE *f);
 int bt_pov_render(const bt_scene *s, bt_pov_mode mode, double timeout_s, bt_image *out,
                   char err[BT_ERR_LEN]);
 
+/* The same with POV-Ray's own options (NULL-terminated, e.g. "+A0.1",
+ * "+AM2", "+R3", "+WT1") in place of the default "-A" (no
+ * anti-aliasing). */
+int bt_pov_render_opts(const bt_scene *s, bt_pov_mode mode, const char *const *options,
+                       double timeout_s, bt_image *out, char err[BT_ERR_LEN]);
+
 /* Reads a binary PPM (P6, maxval 255; comments allowed) into *out. */
 int bt_ppm_read(const char *path, bt_image *out, char err[BT_ERR_LEN]);
 
