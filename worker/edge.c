@@ -5,8 +5,6 @@
 #include <stdlib.h>
 #include <string.h>
 
-#include <stdio.h>
-static long dbg_px;
 typedef struct edge_ctx {
     const bt_view *v;
     const bt_zbuf *zb;
@@ -265,7 +263,6 @@ static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], 
         if (in_rect(c->sbox[k], x, y))
             tori |= 1u << k;
     int was = e != BT_Z_EMPTY;
-    dbg_px++;
     return resolve(c, x, y, tori, e, smooth) - was;
 }
 
@@ -299,7 +296,7 @@ void bt_edge_marks_free(bt_edge_marks *m)
 int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
                      const bt_zlook *outside, const bt_edge_marks *m, const bt_shade_out *o)
 {
-    if (!bt_edge_wanted(&v->s) || bt_rect_is_empty(region) || getenv("BT_EDGE_OFF"))
+    if (!bt_edge_wanted(&v->s) || bt_rect_is_empty(region))
         return 0;
     edge_ctx c;
     memset(&c, 0, sizeof c);
@@ -405,7 +402,5 @@ int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rec
                 delta += check(&c, x, y, z9, 0);
         }
     }
-    if (getenv("BT_EDGE_DEBUG")) fprintf(stderr, "edge px %ld\n", dbg_px);
-    dbg_px = 0;
     return delta;
 }

@@ -217,6 +217,23 @@ static void fs_render(const bt_scene *s, const bt_limits *lim, const uint8_t *ct
     CHECK(cov2 == cov);
     CHECK(memcmp(rgb, rgb2, 3 * n) == 0);
     CHECK(memcmp(depth, depth2, sizeof(float) * n) == 0);
+
+    /* shaded in two bands of rows, each reading the other's as neighbours
+     * (the exact pass), the frame is the same; and so are the float planes */
+    static float alpha[FS_PX], lin[3 * FS_PX];
+    bt_shade_out o = {rgb2, depth2, alpha, lin};
+    int32_t mid = (int32_t)v.height / 2;
+    bt_rect top = {0, 0, (int32_t)v.width, mid}, bottom = {0, mid, (int32_t)v.width, (int32_t)v.height};
+    uint64_t c3 = bt_shade_region_ex(&v, &zb, top, bt_rect_clip(live, top), NULL, &o) +
+                  bt_shade_region_ex(&v, &zb, bottom, bt_rect_clip(live, bottom), NULL, &o);
+    CHECK(c3 == cov);
+    CHECK(memcmp(rgb, rgb2, 3 * n) == 0);
+    CHECK(memcmp(depth, depth2, sizeof(float) * n) == 0);
+    for (size_t i = 0; i < n; i++) {
+        CHECK(alpha[i] >= 0.0f && alpha[i] <= 1.0f);
+        for (int ch = 0; ch < 3; ch++)
+            CHECK(lin[3 * i + ch] >= 0.0f && lin[3 * i + ch] <= 1.0f + 1e-6f);
+    }
 }
 
 int bt_fuzz_scene_one(const uint8_t *data, size_t size);
@@ -232,7 +249,8 @@ int bt_fuzz_scene_one(const uint8_t *data, size_t size)
     size_t nctl = size > sizeof w ? size - sizeof w : 0;
 
     int method = (int8_t)w[179], policy = (int8_t)w[180]; /* negatives too */
-    w[179] = w[180] = w[181] = w[182] = w[183] = 0;
+    w[181] = (uint8_t)(w[181] % (BT_MAX_AA + 1)); /* anti-aliasing: the exact pass (edge.h) */
+    w[179] = w[180] = w[182] = w[183] = 0;
     CHECK(bt_scene_get(w, &s, err) == 0);
     if (nctl > 4) {
         /* the object list after the tile bytes, folded into range */

@@ -531,3 +531,45 @@ Test(aa, exr_camera_matrices_map_hits_to_their_pixels)
         bt_frame_free(&f);
     }
 }
+
+/* ---- exact silhouettes at full sizes ----------------------------------- */
+
+/* The same judgement as silhouettes_exact_at_aa1 on scenes of every kind
+ * at 1920x1080 and one at 3840x2160: the edge rules are stated in pixels,
+ * and a tube many pixels thick grazes differently from one a few wide. */
+Test(aa, silhouettes_exact_at_full_size, .timeout = 600)
+{
+    load_cases();
+    static const struct { uint32_t q; uint32_t w, h; } big[] = {
+        {0, 1920, 1080}, {3, 1920, 1080}, {12, 1920, 1080}, {17, 1920, 1080}, {20, 3840, 2160},
+    };
+    uint64_t wrong = 0, inside = 0;
+    for (size_t k = 0; k < sizeof big / sizeof big[0]; k++) {
+        uint32_t q = big[k].q < ncases ? big[k].q : ncases - 1;
+        bt_scene s = cases[q].s;
+        s.cam.width = big[k].w;
+        s.cam.height = big[k].h;
+        s.method = BT_METHOD_BACKTRACE;
+        char err[BT_ERR_LEN] = "";
+        bt_aacentre c;
+        cr_assert_eq(bt_aacentre_make(&s, BT_AA_SHAKE_PX, &c, err), 0, "%s: %s", cases[q].name,
+                     err);
+        bt_frame f;
+        cr_assert_eq(bt_render_frame(&s, NULL, &f, err), 0, "%s: %s", cases[q].name, err);
+        bt_aa_wrong w;
+        bt_aa_count_wrong(f.rgb, &c, &w);
+        fprintf(stderr, "test_aa: silhouettes %-22s %ux%u backtrace inside %llu excluded %llu "
+                        "wrong %llu first (%d, %d)\n",
+                cases[q].name, s.cam.width, s.cam.height, (unsigned long long)w.inside,
+                (unsigned long long)w.excluded, (unsigned long long)w.wrong, w.first_x,
+                w.first_y);
+        cr_expect_leq(w.excluded * 1000, w.inside, "%s: %llu of %llu excluded", cases[q].name,
+                      (unsigned long long)w.excluded, (unsigned long long)w.inside);
+        wrong += w.wrong;
+        inside += w.inside;
+        bt_frame_free(&f);
+        bt_aacentre_free(&c);
+    }
+    cr_expect_gt(inside, 1000000, "only %llu pixels inside", (unsigned long long)inside);
+    cr_expect_eq(wrong, 0, "%llu wrong pixels at full size", (unsigned long long)wrong);
+}
