@@ -8,6 +8,7 @@
 #   make soak       the full soak: 10,000 frames (make test runs 2,000)
 #   make bench      the renderer benchmark (one core) and the server benchmark
 #   make figures    the paper's figures 4.1-4.3 and hole maps: figures/*.png + CSVs
+#   make docker-test  build the Docker image, run it on loopback, check it (not in test)
 #   make install    btserver, btclient and their man pages (PREFIX, DESTDIR)
 #   make uninstall  removes what install put there (same PREFIX, DESTDIR)
 #   make clean
@@ -15,7 +16,7 @@
 # Sources are found by folder, so a new .c file in a room needs no edit here:
 #   worker/*.c  -> build/libbtworker.a   (no sockets, no files)
 #   proto/*.c   -> build/libbtproto.a    (the wire codec)
-#   client/*.c client/*.cc -> bin/btclient
+#   client/*.c client/*.cc -> bin/btclient (client/noimage/ instead of *.cc: bin/btclient-noimage)
 #   server/*.c  -> bin/btserver
 #   tests/unit/test_*.c, tests/integration/test_*.c -> one Criterion binary each
 #   tests/bench/*.c -> bin/btbench
@@ -62,7 +63,7 @@ TESTLIB   := $(call obj,$(TESTLIB_SRC))
 UNIT_BINS  := $(patsubst tests/unit/%.c,$(BIN)/tests/%,$(UNIT_SRC))
 INTEG_BINS := $(patsubst tests/integration/%.c,$(BIN)/tests/%,$(INTEG_SRC))
 
-PROGRAMS := $(BIN)/btclient
+PROGRAMS := $(BIN)/btclient $(BIN)/btclient-noimage
 ifneq ($(SERVER_SRC),)
 PROGRAMS += $(BIN)/btserver
 endif
@@ -98,6 +99,12 @@ $(LIBPROTO): $(call obj,$(PROTO_SRC))
 $(BIN)/btclient: $(call obj,$(CLIENT_SRC) $(CLIENT_CXX)) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CXX) $(LDFLAGS) $^ -o $@ $(OIIO_LIBS) $(LDLIBS)
+
+# The same client without OpenImageIO (client/noimage/): it writes no image,
+# and needs only libc, so the Docker image carries it for its health check.
+$(BIN)/btclient-noimage: $(call obj,$(CLIENT_SRC) client/noimage/image_none.c) $(LIBPROTO) $(LIBWORKER)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
 $(BIN)/btserver: $(call obj,$(SERVER_SRC)) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
@@ -169,6 +176,12 @@ $(BIN)/btfigures: $(call obj,$(FIG_SRC)) $(BUILD)/client/image.o $(TESTLIB) $(LI
 .PHONY: figures
 figures: $(BIN)/btfigures
 	BT_BIN=$(abspath $(BIN)) scripts/figures.sh figures
+
+# Builds the Docker image and checks it (scripts/docker-test.sh): not part of
+# `make test`; skipped with a message where there is no Docker.
+.PHONY: docker-test
+docker-test: $(BIN)/btclient
+	BT_BIN=$(abspath $(BIN)) scripts/docker-test.sh
 
 .PHONY: bench-server
 bench-server: all $(BIN)/srvbench

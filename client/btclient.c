@@ -8,12 +8,14 @@
  */
 #include <malloc.h>
 #include <errno.h>
+#include <fcntl.h>
 #include <limits.h>
 #include <math.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <time.h>
 #include <unistd.h>
 
 #include "client/cli.h"
@@ -29,6 +31,100 @@ static void say(const char *fmt, const char *msg)
     fprintf(stderr, "%s: ", prog);
     fprintf(stderr, fmt, msg);
     fputc('\n', stderr);
+}
+
+/* ---- stopping ----------------------------------------------------------------
+ * SIGINT and SIGTERM set stop_sig.  The image writer and the network wait
+ * look at it (bt_image_set_cancel, bt_net_set_cancel), so a write in
+ * progress fails, its temporary is removed and nothing is renamed into
+ * place; the loops stop before the next frame, print what they have and
+ * exit with 128 + the signal.  A second signal does not wait for a frame
+ * to finish: the temporaries go and the process exits at once. */
+
+static volatile sig_atomic_t stop_sig;
+
+static void on_stop(int sig)
+{
+    if (stop_sig) {
+        bt_image_drop_temps();
+        _exit(128 + sig);
+    }
+    stop_sig = sig;
+}
+
+static void catch_stops(void)
+{
+    struct sigaction sa;
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_stop;
+    sigemptyset(&sa.sa_mask);
+    sa.sa_flags = 0; /* no SA_RESTART: a blocked wait returns, and looks at stop_sig */
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+    bt_image_set_cancel(&stop_sig);
+    bt_net_set_cancel(&stop_sig);
+}
+
+static int stop_status(void)
+{
+    return 128 + stop_sig;
+}
+
+/* ---- progress ----------------------------------------------------------------
+ * One line on stderr, rewritten in place ("\r", erase to the end): frame k
+ * of N, frames per second, time left.  Only on a terminal, and not with
+ * --quiet: a log or a pipe gets nothing extra. */
+
+typedef struct progress {
+    int on;
+    const char *what;
+    unsigned n;
+    double t0, last; /* start, last line printed (ms) */
+    int shown;
+} progress;
+
+static void progress_start(progress *p, const bt_cli *cli, const char *what, unsigned n)
+{
+    memset(p, 0, sizeof *p);
+    p->on = !cli->quiet && n > 1 && isatty(STDERR_FILENO);
+    p->what = what;
+    p->n = n;
+    p->t0 = bt_now_ms();
+}
+
+static void fmt_duration(char *buf, size_t cap, double s)
+{
+    unsigned long t = s > 0 ? (unsigned long)(s + 0.5) : 0;
+    if (t >= 3600)
+        snprintf(buf, cap, "%lu:%02lu:%02lu", t / 3600, t / 60 % 60, t % 60);
+    else
+        snprintf(buf, cap, "%lu:%02lu", t / 60, t % 60);
+}
+
+/* done frames of n are finished; redraws at most ten times a second, and
+ * always for the last frame. */
+static void progress_step(progress *p, unsigned done)
+{
+    if (!p->on)
+        return;
+    double now = bt_now_ms();
+    if (done < p->n && p->shown && now - p->last < 100.0)
+        return;
+    double secs = (now - p->t0) / 1e3;
+    double fps = secs > 0 ? done / secs : 0.0;
+    char eta[32];
+    fmt_duration(eta, sizeof eta, fps > 0 ? (p->n - done) / fps : 0.0);
+    fprintf(stderr, "\r\033[K%s: frame %u/%u, %.1f fps, ETA %s", p->what, done, p->n, fps, eta);
+    p->last = now;
+    p->shown = 1;
+}
+
+/* Ends the line, so what follows starts on its own. */
+static void progress_end(progress *p)
+{
+    if (p->on && p->shown)
+        fputc('\n', stderr);
+    p->shown = 0;
 }
 
 /* ---- the frame source ----------------------------------------------------- */
@@ -89,34 +185,15 @@ static void release_frame(const source *src, bt_frame *f)
 
 /* ---- writing -------------------------------------------------------------- */
 
-/* Writes f to path through a temporary file in the same directory and
- * rename(): a reader (a display following --watch) sees the old file or the
- * new one, never half of one.  The temporary name keeps the extension, since
- * the writer picks the format from it. */
+/* The writer (client/image.cc) puts f in a temporary beside path and renames
+ * it into place once every byte is written, so a reader (a display
+ * following --watch) sees the old file or the new one, never half of one;
+ * on a failure the old file stays.  err: "cannot write PATH: reason". */
 static int write_frame(const char *path, const bt_frame *f, char err[BT_ERR_LEN])
 {
-    const char *slash = strrchr(path, '/');
-    const char *base = slash ? slash + 1 : path;
-    const char *dot = strrchr(base, '.');
-    if (!dot || dot == base)
-        dot = base + strlen(base);
-    char tmp[PATH_MAX];
-    int n = snprintf(tmp, sizeof tmp, "%.*s.%.*s.tmp-%ld%s", (int)(base - path), path,
-                     (int)(dot - base), base, (long)getpid(), dot);
-    if (n < 0 || (size_t)n >= sizeof tmp) {
-        snprintf(err, BT_ERR_LEN, "%s: path too long", path);
-        return -1;
-    }
     char msg[BT_ERR_LEN];
-    if (bt_image_write(tmp, f->width, f->height, f->rgb, f->depth, msg) != 0) {
-        snprintf(err, BT_ERR_LEN, "cannot write %.100s: %.140s", path, msg);
-        unlink(tmp);
-        return -1;
-    }
-    if (rename(tmp, path) != 0) {
-        /* the temporary name adds nothing a user can act on */
-        snprintf(err, BT_ERR_LEN, "rename onto %.200s: %s", path, strerror(errno));
-        unlink(tmp);
+    if (bt_image_write(path, f->width, f->height, f->rgb, f->depth, msg) != 0) {
+        snprintf(err, BT_ERR_LEN, "cannot write %.240s", msg);
         return -1;
     }
     return 0;
@@ -124,33 +201,96 @@ static int write_frame(const char *path, const bt_frame *f, char err[BT_ERR_LEN]
 
 /* ---- reporting ------------------------------------------------------------ */
 
-static void print_stats(const source *src, const bt_frame *f, const render_info *info)
+/* One statistic of a frame: its name in the text output (the JSON key is the
+ * same with "/" spelt "_per_"), and an integer or a value in ms/ratio. */
+typedef struct stat_line {
+    const char *name;
+    int is_int;
+    unsigned long long u;
+    double d;
+} stat_line;
+
+#define ST_U(n, v) {n, 1, (unsigned long long)(v), 0.0}
+#define ST_D(n, v) {n, 0, 0, (double)(v)}
+
+/* The (last) frame's statistics, in the order they print.  Returns how many. */
+static size_t frame_stats(const source *src, const bt_frame *f, const render_info *info,
+                          stat_line out[16])
 {
+    size_t n = 0;
     if (!src->conn) {
         const bt_stats *st = &f->stats;
-        printf("samples          %llu\n", (unsigned long long)st->samples);
-        printf("written          %llu\n", (unsigned long long)st->written);
-        printf("cells            %llu\n", (unsigned long long)st->cells);
-        printf("covered          %llu\n", (unsigned long long)st->covered);
-        printf("samples/covered  %.3f\n", st->covered ? (double)st->samples / st->covered : 0.0);
-        printf("sample_ms        %.3f\n", st->sample_ms);
-        printf("shade_ms         %.3f\n", st->shade_ms);
-        printf("frame_ms         %.3f\n", info->ms);
+        stat_line l[] = {
+            ST_U("samples", st->samples), ST_U("written", st->written), ST_U("cells", st->cells),
+            ST_U("covered", st->covered),
+            ST_D("samples/covered", st->covered ? (double)st->samples / st->covered : 0.0),
+            ST_D("sample_ms", st->sample_ms), ST_D("shade_ms", st->shade_ms),
+            ST_D("frame_ms", info->ms),
+        };
+        n = sizeof l / sizeof l[0];
+        memcpy(out, l, sizeof l);
     } else {
         const bt_remote_stats *rs = &info->rs;
-        printf("samples          %llu\n", (unsigned long long)rs->samples);
-        printf("covered          %llu\n", (unsigned long long)rs->covered);
-        printf("samples/covered  %.3f\n", rs->covered ? (double)rs->samples / rs->covered : 0.0);
-        printf("tiles            %u\n", rs->tiles);
-        printf("workers          %u\n", rs->workers);
-        printf("generation       %u\n", rs->generation);
-        printf("dispatch_ms      %.3f\n", rs->dispatch_ms);
-        printf("render_ms        %.3f\n", rs->render_ms);
-        printf("merge_ms         %.3f\n", rs->merge_ms);
-        printf("shade_ms         %.3f\n", rs->shade_ms);
-        printf("server_total_ms  %.3f\n", rs->total_ms);
-        printf("latency_ms       %.3f\n", info->ms);
+        stat_line l[] = {
+            ST_U("samples", rs->samples), ST_U("covered", rs->covered),
+            ST_D("samples/covered", rs->covered ? (double)rs->samples / rs->covered : 0.0),
+            ST_U("tiles", rs->tiles), ST_U("workers", rs->workers),
+            ST_U("generation", rs->generation), ST_D("dispatch_ms", rs->dispatch_ms),
+            ST_D("render_ms", rs->render_ms), ST_D("merge_ms", rs->merge_ms),
+            ST_D("shade_ms", rs->shade_ms), ST_D("server_total_ms", rs->total_ms),
+            ST_D("latency_ms", info->ms),
+        };
+        n = sizeof l / sizeof l[0];
+        memcpy(out, l, sizeof l);
     }
+    return n;
+}
+
+static void print_stats(const source *src, const bt_frame *f, const render_info *info)
+{
+    stat_line l[16];
+    size_t n = frame_stats(src, f, info, l);
+    for (size_t k = 0; k < n; k++) {
+        if (l[k].is_int)
+            printf("%-16s %llu\n", l[k].name, l[k].u);
+        else
+            printf("%-16s %.3f\n", l[k].name, l[k].d);
+    }
+}
+
+static void json_stats(const source *src, const bt_frame *f, const render_info *info)
+{
+    stat_line l[16];
+    size_t n = frame_stats(src, f, info, l);
+    fputs("{", stdout);
+    for (size_t k = 0; k < n; k++) {
+        const char *slash = strchr(l[k].name, '/');
+        if (slash)
+            printf("%s\"%.*s_per_%s\": ", k ? ", " : "", (int)(slash - l[k].name), l[k].name,
+                   slash + 1);
+        else
+            printf("%s\"%s\": ", k ? ", " : "", l[k].name);
+        if (l[k].is_int)
+            printf("%llu", l[k].u);
+        else
+            printf("%.3f", l[k].d);
+    }
+    fputs("}", stdout);
+}
+
+/* A JSON string (names given by the user: file paths). */
+static void json_string(FILE *f, const char *s)
+{
+    fputc('"', f);
+    for (const unsigned char *p = (const unsigned char *)s; *p; p++) {
+        if (*p == '"' || *p == '\\')
+            fprintf(f, "\\%c", *p);
+        else if (*p < 0x20)
+            fprintf(f, "\\u%04x", *p);
+        else
+            fputc(*p, f);
+    }
+    fputc('"', f);
 }
 
 static int cmp_double(const void *a, const void *b)
@@ -169,15 +309,57 @@ static double percentile(const double *t, unsigned n, double p)
     return t[k ? k - 1 : 0];
 }
 
-static void print_repeat(const source *src, double *t, unsigned n, double wall_ms)
+/* What a run of n frames (of asked, fewer when interrupted) measured. */
+typedef struct summary {
+    unsigned n, asked;
+    double min, median, max, p90, p99, fps, wall_ms;
+} summary;
+
+static void summarise(summary *sm, double *t, unsigned n, unsigned asked, double wall_ms)
 {
     qsort(t, n, sizeof *t, cmp_double);
-    double median = n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
-    printf("%s x %u: min %.3f ms, median %.3f ms, max %.3f ms\n",
-           src->conn ? "remote render" : "render", n, t[0], median, t[n - 1]);
-    if (src->conn)
-        printf("latency p50 %.3f ms, p99 %.3f ms, %.1f frames/s\n", percentile(t, n, 50),
-               percentile(t, n, 99), wall_ms > 0 ? n * 1e3 / wall_ms : 0.0);
+    sm->n = n;
+    sm->asked = asked;
+    sm->min = t[0];
+    sm->max = t[n - 1];
+    sm->median = n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
+    sm->p90 = percentile(t, n, 90);
+    sm->p99 = percentile(t, n, 99);
+    sm->wall_ms = wall_ms;
+    sm->fps = wall_ms > 0 ? n * 1e3 / wall_ms : 0.0;
+}
+
+static void print_repeat(const source *src, const summary *sm)
+{
+    printf("%s x %u: min %.3f ms, median %.3f ms, max %.3f ms", src->conn ? "remote render" : "render",
+           sm->n, sm->min, sm->median, sm->max);
+    if (sm->n < sm->asked)
+        printf(" (interrupted after %u of %u)", sm->n, sm->asked);
+    putchar('\n');
+    if (src->conn) /* the median is the p50: not printed twice */
+        printf("latency p90 %.3f ms, p99 %.3f ms, %.1f frames/s\n", sm->p90, sm->p99, sm->fps);
+}
+
+/* --json for a render: one object, keys in docs/btclient.1. */
+static void json_render(const bt_cli *cli, const source *src, const summary *sm, const bt_frame *f,
+                        const render_info *info, const char *wrote)
+{
+    printf("{\"remote\": %s, \"frames\": %u, \"asked\": %u, \"interrupted\": %s, "
+           "\"width\": %u, \"height\": %u, \"min_ms\": %.3f, \"median_ms\": %.3f, "
+           "\"max_ms\": %.3f, \"p90_ms\": %.3f, \"p99_ms\": %.3f, \"fps\": %.3f, "
+           "\"wall_ms\": %.3f, \"out\": ",
+           src->conn ? "true" : "false", sm->n, sm->asked, sm->n < sm->asked ? "true" : "false",
+           f->width, f->height, sm->min, sm->median, sm->max, sm->p90, sm->p99, sm->fps,
+           sm->wall_ms);
+    if (wrote)
+        json_string(stdout, wrote);
+    else
+        fputs("null", stdout);
+    if (cli->stats) {
+        fputs(", \"stats\": ", stdout);
+        json_stats(src, f, info);
+    }
+    fputs("}\n", stdout);
 }
 
 /* ---- commands ------------------------------------------------------------- */
@@ -197,6 +379,13 @@ static int check_scene(const bt_scene *s, int remote)
     return -1;
 }
 
+/* A run that measures (--repeat, --stats, --json) writes a file only when
+ * -o says where: timing the README's examples must not replace ./torus.png. */
+static int writes_file(const bt_cli *cli)
+{
+    return cli->out_given || !(cli->repeat_given || cli->stats || cli->json);
+}
+
 static int cmd_render(const bt_cli *cli, source *src)
 {
     char err[BT_ERR_LEN];
@@ -209,40 +398,55 @@ static int cmd_render(const bt_cli *cli, source *src)
         say("%s", "out of memory");
         return BT_EXIT_RUNTIME;
     }
-    int progress = cli->repeat > 1 && isatty(STDERR_FILENO);
-    double last_progress = 0.0;
+    progress pg;
+    progress_start(&pg, cli, src->conn ? "remote render" : "render", cli->repeat);
     bt_frame f = {0};
-    render_info info;
+    render_info info = {0};
     double t0 = bt_now_ms();
-    for (unsigned i = 0; i < cli->repeat; i++) {
+    unsigned done = 0;
+    while (done < cli->repeat && !stop_sig) {
         if (render_one(src, s, &f, &info, err) != 0) {
-            if (progress)
-                fputc('\n', stderr);
+            progress_end(&pg);
+            if (stop_sig)
+                break; /* the wait was interrupted: not a failure of the server */
             say("render failed: %s", err);
             release_frame(src, &f);
             free(times);
             return BT_EXIT_RUNTIME;
         }
-        times[i] = info.ms;
-        double now = bt_now_ms();
-        if (progress && (now - last_progress > 100.0 || i + 1 == cli->repeat)) {
-            fprintf(stderr, "\r%u/%u frames, last %.2f ms", i + 1, cli->repeat, info.ms);
-            last_progress = now;
-        }
+        times[done++] = info.ms;
+        progress_step(&pg, done);
     }
     double wall = bt_now_ms() - t0;
-    if (progress)
-        fputc('\n', stderr);
+    progress_end(&pg);
 
     int rc = BT_EXIT_OK;
-    if (write_frame(cli->out, &f, err) != 0) {
-        say("%s", err);
-        rc = BT_EXIT_RUNTIME;
+    const char *wrote = NULL;
+    if (done == 0) {
+        rc = stop_status(); /* nothing rendered, nothing to say */
+    } else {
+        if (!stop_sig && writes_file(cli)) {
+            if (write_frame(cli->out, &f, err) != 0) {
+                if (!stop_sig)
+                    say("%s", err);
+                rc = BT_EXIT_RUNTIME;
+            } else {
+                wrote = cli->out;
+            }
+        }
+        summary sm;
+        summarise(&sm, times, done, cli->repeat, wall);
+        if (cli->json) {
+            json_render(cli, src, &sm, &f, &info, wrote);
+        } else {
+            if (cli->stats)
+                print_stats(src, &f, &info);
+            if (cli->repeat > 1)
+                print_repeat(src, &sm);
+        }
+        if (stop_sig)
+            rc = stop_status();
     }
-    if (cli->stats)
-        print_stats(src, &f, &info);
-    if (cli->repeat > 1)
-        print_repeat(src, times, cli->repeat, wall);
     release_frame(src, &f);
     free(times);
     return rc;
@@ -282,81 +486,124 @@ static int cmd_orbit(const bt_cli *cli, source *src)
     char err[BT_ERR_LEN];
     if (check_scene(&cli->scene, src->conn != NULL) != 0)
         return BT_EXIT_USAGE;
+    /* A .gif grows in a temporary and replaces the old file only when it is
+     * whole; a sequence is a file per frame, each written whole, so the
+     * frames written before an error or a signal stay. */
     bt_anim *anim = NULL;
     if (bt_image_is_gif(cli->out)) {
         anim = bt_anim_open(cli->out, cli->scene.cam.width, cli->scene.cam.height,
                             BT_CLI_ORBIT_FPS, err);
         if (!anim) {
-            say("%s", err);
+            say("cannot write %s", err);
             return BT_EXIT_RUNTIME;
         }
     }
-    int progress = isatty(STDERR_FILENO);
+    progress pg;
+    progress_start(&pg, cli, "orbit", cli->orbit);
     double t0 = bt_now_ms();
     int rc = BT_EXIT_OK;
+    unsigned done = 0;
     bt_frame f = {0};
-    for (unsigned k = 0; k < cli->orbit && rc == BT_EXIT_OK; k++) {
+    char first[PATH_MAX] = "", last[PATH_MAX] = "";
+    for (unsigned k = 0; k < cli->orbit && rc == BT_EXIT_OK && !stop_sig; k++) {
         bt_scene s = cli->scene;
         s.cam.eye = orbit_eye(&cli->scene, k, cli->orbit);
         render_info info;
         if (render_one(src, &s, &f, &info, err) != 0) {
-            say("orbit: render failed: %s", err);
-            rc = BT_EXIT_RUNTIME;
+            if (!stop_sig) {
+                progress_end(&pg);
+                say("orbit: render failed: %s", err);
+                rc = BT_EXIT_RUNTIME;
+            }
         } else if (anim) {
             if (bt_anim_frame(anim, f.rgb, err) != 0) {
-                say("%s", err);
-                rc = BT_EXIT_RUNTIME;
+                if (!stop_sig) {
+                    progress_end(&pg);
+                    say("cannot write %s", err);
+                    rc = BT_EXIT_RUNTIME;
+                }
+            } else {
+                done++;
             }
         } else {
             char path[PATH_MAX];
             if (frame_path(path, sizeof path, cli->out, k, cli->orbit) != 0) {
-                say("%s: path too long", cli->out);
+                progress_end(&pg);
+                say("cannot write %s: path too long", cli->out);
                 rc = BT_EXIT_RUNTIME;
             } else if (write_frame(path, &f, err) != 0) {
-                say("%s", err);
-                rc = BT_EXIT_RUNTIME;
+                if (!stop_sig) {
+                    progress_end(&pg);
+                    say("%s", err);
+                    rc = BT_EXIT_RUNTIME;
+                }
+            } else {
+                done++;
+                if (!first[0])
+                    snprintf(first, sizeof first, "%s", path);
+                snprintf(last, sizeof last, "%s", path);
             }
         }
-        if (progress)
-            fprintf(stderr, "\rorbit: %u/%u frames", k + 1, cli->orbit);
+        progress_step(&pg, done);
     }
     release_frame(src, &f);
-    if (progress)
-        fputc('\n', stderr);
-    if (anim && bt_anim_close(anim, err) != 0 && rc == BT_EXIT_OK) {
-        say("%s", err);
-        rc = BT_EXIT_RUNTIME;
+    progress_end(&pg);
+    if (anim) {
+        if (rc == BT_EXIT_OK && !stop_sig) {
+            if (bt_anim_close(anim, err) != 0) {
+                if (!stop_sig)
+                    say("cannot write %s", err);
+                rc = BT_EXIT_RUNTIME;
+            }
+        } else {
+            bt_anim_abort(anim); /* the old file, if any, stays as it was */
+        }
     }
-    if (anim && rc != BT_EXIT_OK)
-        unlink(cli->out); /* no half animation left behind */
-    if (rc == BT_EXIT_OK)
+    if (stop_sig) {
+        if (anim)
+            fprintf(stderr, "%s: orbit interrupted after %u of %u frames: %s not written%s\n",
+                    prog, done, cli->orbit, cli->out, " (a file there is left as it was)");
+        else if (done)
+            fprintf(stderr, "%s: orbit interrupted: kept %u of %u frames, %s .. %s\n", prog, done,
+                    cli->orbit, first, last);
+        else
+            fprintf(stderr, "%s: orbit interrupted before the first frame\n", prog);
+        return stop_status();
+    }
+    if (rc != BT_EXIT_OK && !anim && done)
+        fprintf(stderr, "%s: orbit: kept the %u frames written before the error, %s .. %s\n",
+                prog, done, first, last);
+    if (rc == BT_EXIT_OK && !cli->quiet)
         printf("orbit: %u frames to %s%s in %.1f ms\n", cli->orbit, cli->out,
                anim ? "" : " (numbered)", bt_now_ms() - t0);
     return rc;
 }
 
-static volatile sig_atomic_t stop_requested;
-
-static void on_stop(int sig)
+/* Sleeps ms, or less when a signal stops the run. */
+static void nap(double ms)
 {
-    (void)sig;
-    stop_requested = 1;
+    double end = bt_now_ms() + ms;
+    while (!stop_sig) {
+        double left = end - bt_now_ms();
+        if (left <= 0)
+            break;
+        struct timespec ts = {(time_t)(left / 1e3), (long)(fmod(left, 1e3) * 1e6)};
+        nanosleep(&ts, NULL); /* EINTR: look at stop_sig again */
+    }
 }
 
 /* --watch: one render per scene generation.  The wait is held by the server
  * (no polling); it is bounded only so a signal that lands between two calls
- * is noticed within a second. */
+ * is noticed within a second.  When the connection goes (the server
+ * restarted, a network cut), it connects again with a growing pause (0.25 s
+ * doubling to 8 s), says so, and renders the new server's scene at once.
+ * The first connection is main's: a server that was never there is an
+ * error, not something to wait for. */
+#define WATCH_BACKOFF_FIRST_MS 250.0
+#define WATCH_BACKOFF_MAX_MS 8000.0
+
 static int cmd_watch(const bt_cli *cli, source *src)
 {
-    struct sigaction sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = on_stop;
-    sigemptyset(&sa.sa_mask);
-    sa.sa_flags = 0; /* no SA_RESTART; the network client retries on EINTR anyway, which
-                        is why the wait below is bounded */
-    sigaction(SIGINT, &sa, NULL);
-    sigaction(SIGTERM, &sa, NULL);
-
     int chunk = 1000;
     if (cli->timeout_ms > 0 && cli->timeout_ms < 2 * chunk)
         chunk = cli->timeout_ms / 2 > 0 ? cli->timeout_ms / 2 : 1;
@@ -365,44 +612,81 @@ static int cmd_watch(const bt_cli *cli, source *src)
     uint32_t known = 0;
     int have = 0, rc = BT_EXIT_OK;
     bt_frame f = {0};
-    while (!stop_requested) {
+    while (!stop_sig) {
+        if (!src->conn) { /* lost: connect again */
+            double pause = WATCH_BACKOFF_FIRST_MS;
+            while (!stop_sig) {
+                fprintf(stderr, "%s: watch: reconnecting to %s in %.2f s\n", prog, cli->host,
+                        pause / 1e3);
+                nap(pause);
+                if (stop_sig)
+                    break;
+                src->conn = bt_conn_open(cli->host, cli->timeout_ms, err);
+                if (src->conn)
+                    break;
+                fprintf(stderr, "%s: watch: %s: %s\n", prog, cli->host, err);
+                pause = pause * 2 > WATCH_BACKOFF_MAX_MS ? WATCH_BACKOFF_MAX_MS : pause * 2;
+            }
+            if (!src->conn)
+                break;
+            fprintf(stderr, "%s: watch: reconnected to %s\n", prog, cli->host);
+            bt_frame_free(&f); /* the new connection knows nothing of it */
+            have = 0;
+        }
+        int lost = 0;
         if (have) {
             uint32_t gen;
             int w = bt_conn_wait_scene(src->conn, known, chunk, &gen, err);
-            if (stop_requested)
+            if (stop_sig)
                 break;
             if (w < 0) {
-                say("watch: %s", err);
+                lost = !bt_conn_alive(src->conn);
+                if (!lost) {
+                    say("watch: %s", err);
+                    rc = BT_EXIT_RUNTIME;
+                    break;
+                }
+            } else if (w == 0) {
+                continue;
+            }
+        }
+        render_info info;
+        if (!lost && render_one(src, NULL, &f, &info, err) != 0) {
+            if (stop_sig)
+                break;
+            lost = !bt_conn_alive(src->conn);
+            if (!lost) {
+                say("watch: render failed: %s", err);
                 rc = BT_EXIT_RUNTIME;
                 break;
             }
-            if (w == 0)
-                continue;
         }
-        render_info info;
-        if (render_one(src, NULL, &f, &info, err) != 0) {
-            if (stop_requested)
-                break;
-            say("watch: render failed: %s", err);
-            rc = BT_EXIT_RUNTIME;
-            break;
+        if (lost) {
+            fprintf(stderr, "%s: watch: lost the server: %s\n", prog, err);
+            bt_conn_close(src->conn);
+            src->conn = NULL;
+            continue;
         }
         if (write_frame(cli->out, &f, err) != 0) {
-            say("watch: %s", err);
-            rc = BT_EXIT_RUNTIME;
+            if (!stop_sig) {
+                say("watch: %s", err);
+                rc = BT_EXIT_RUNTIME;
+            }
             break;
         }
         /* The frame's own generation, not the one the wait reported: a change
          * that raced the render is then still waited for, not skipped. */
         known = info.rs.generation;
         have = 1;
-        printf("generation %u: wrote %s (%.1f ms)\n", known, cli->out, info.ms);
-        fflush(stdout);
+        if (!cli->quiet) {
+            printf("generation %u: wrote %s (%.1f ms)\n", known, cli->out, info.ms);
+            fflush(stdout);
+        }
     }
-    release_frame(src, &f);
-    if (rc == BT_EXIT_OK)
+    bt_frame_free(&f); /* a server's frame: f's own planes */
+    if (rc == BT_EXIT_OK && !cli->quiet)
         fprintf(stderr, "%s: watch stopped\n", prog);
-    return rc;
+    return stop_sig ? stop_status() : rc;
 }
 
 static int cmd_scene_set(const bt_cli *cli, bt_conn *c)
@@ -422,8 +706,53 @@ static int cmd_scene_set(const bt_cli *cli, bt_conn *c)
         say("scene set: %s", err);
         return BT_EXIT_RUNTIME;
     }
-    printf("scene set: generation %u\n", gen);
+    if (!cli->quiet)
+        printf("scene set: generation %u\n", gen);
     return BT_EXIT_OK;
+}
+
+/* stats --json: the "name value" lines as one object of integers. */
+static void json_counters(const char *text)
+{
+    const char *sep = "";
+    fputc('{', stdout);
+    for (const char *p = text; *p;) {
+        size_t len = strcspn(p, "\n");
+        char name[128];
+        unsigned long long v;
+        char line[256];
+        snprintf(line, sizeof line, "%.*s", (int)len, p);
+        if (sscanf(line, "%127s %llu", name, &v) == 2) {
+            printf("%s", sep);
+            json_string(stdout, name);
+            printf(": %llu", v);
+            sep = ", ";
+        }
+        p += len;
+        if (*p == '\n')
+            p++;
+    }
+    fputs("}\n", stdout);
+}
+
+/* scene get --json: the generation, the flags line and the scene itself. */
+static void json_scene(const bt_scene *s, uint32_t gen)
+{
+    char *flags = NULL;
+    size_t len = 0;
+    FILE *m = open_memstream(&flags, &len);
+    if (m) {
+        bt_cli_print_scene(m, s);
+        fclose(m);
+    }
+    if (flags && len && flags[len - 1] == '\n')
+        flags[len - 1] = '\0';
+    printf("{\"generation\": %u, \"flags\": ", gen);
+    json_string(stdout, flags ? flags : "");
+    fputs(", \"scene\": ", stdout);
+    bt_cli_print_scene_json(stdout, s);
+    fputs("}\n", stdout);
+    free(flags);
 }
 
 static int cmd_server(const bt_cli *cli, bt_conn *c)
@@ -436,7 +765,8 @@ static int cmd_server(const bt_cli *cli, bt_conn *c)
             say("ping: %s", err);
             return BT_EXIT_RUNTIME;
         }
-        printf("pong from %s in %.3f ms\n", cli->host, bt_now_ms() - t0);
+        if (!cli->quiet)
+            printf("pong from %s in %.3f ms\n", cli->host, bt_now_ms() - t0);
         return BT_EXIT_OK;
     }
     case BT_CMD_STATS: {
@@ -444,6 +774,10 @@ static int cmd_server(const bt_cli *cli, bt_conn *c)
         if (bt_conn_stats(c, text, sizeof text, err) != 0) {
             say("stats: %s", err);
             return BT_EXIT_RUNTIME;
+        }
+        if (cli->json) {
+            json_counters(text);
+            return BT_EXIT_OK;
         }
         size_t n = strlen(text);
         fputs(text, stdout);
@@ -457,6 +791,10 @@ static int cmd_server(const bt_cli *cli, bt_conn *c)
         if (bt_conn_get_scene(c, &s, &gen, err) != 0) {
             say("scene get: %s", err);
             return BT_EXIT_RUNTIME;
+        }
+        if (cli->json) {
+            json_scene(&s, gen);
+            return BT_EXIT_OK;
         }
         /* stdout carries only the flags, so it can be pasted or piped back */
         fprintf(stderr, "# generation %u\n", gen);
@@ -481,6 +819,8 @@ int main(int argc, char **argv)
     mallopt(M_TRIM_THRESHOLD, 512 << 20);
     if (bt_cli_parse(argc, argv, &cli, err) != 0) {
         fprintf(stderr, "%s: %s\n", prog, err);
+        if (cli.io_error)
+            return BT_EXIT_RUNTIME;
         fprintf(stderr, "%s: try '%s --help'\n", prog, prog);
         return BT_EXIT_USAGE;
     }
@@ -493,12 +833,22 @@ int main(int argc, char **argv)
         return BT_EXIT_OK;
     }
 
+    catch_stops();
     source src = {.conn = NULL};
     bt_renderer_init(&src.rd);
     if (cli.host && cli.token_file) { /* the connection takes it from BT_TOKEN */
         uint8_t tok[BT_MAX_TOKEN];
         char text[BT_MAX_TOKEN + 1];
         size_t n;
+        /* a file that cannot be opened is I/O (1); one that can, but does not
+         * hold a token, a bad value (2) */
+        int probe = open(cli.token_file, O_RDONLY | O_CLOEXEC);
+        if (probe < 0) {
+            fprintf(stderr, "%s: --token-file: cannot open '%s': %s\n", prog, cli.token_file,
+                    strerror(errno));
+            return BT_EXIT_RUNTIME;
+        }
+        close(probe);
         if (bt_token_read(cli.token_file, tok, &n, NULL, err) != 0) {
             fprintf(stderr, "%s: --token-file: %s\n", prog, err);
             return BT_EXIT_USAGE;
@@ -517,7 +867,7 @@ int main(int argc, char **argv)
         src.conn = bt_conn_open(cli.host, cli.timeout_ms, err);
         if (!src.conn) {
             fprintf(stderr, "%s: %s: %s\n", prog, cli.host, err);
-            return BT_EXIT_RUNTIME;
+            return stop_sig ? stop_status() : BT_EXIT_RUNTIME;
         }
         if (cli.depth)
             src.want |= BT_WANT_DEPTH;
@@ -537,5 +887,11 @@ int main(int argc, char **argv)
     if (src.conn)
         bt_conn_close(src.conn);
     bt_renderer_free(&src.rd);
+    if (stop_sig) {
+        bt_image_drop_temps(); /* none should be left; this makes sure */
+        if (!cli.quiet)
+            fprintf(stderr, "%s: stopped by %s\n", prog, stop_sig == SIGINT ? "SIGINT" : "SIGTERM");
+        rc = stop_status();
+    }
     return rc;
 }

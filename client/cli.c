@@ -12,6 +12,7 @@
 #include <string.h>
 
 #include "client/image.h"
+#include "client/net.h"
 #include "worker/scenetext.h"
 
 static int fail(char *err, const char *fmt, ...)
@@ -94,25 +95,34 @@ static int set_prim(bt_cli *c, const char *flag, const char *v, char *err)
     return 0;
 }
 
-/* --scene FILE: the file's scene replaces the defaults; later flags change it. */
+/* --scene FILE: the file's scene replaces the defaults.  bt_cli_parse reads
+ * it before any other flag, wherever it stands, so the other scene flags
+ * change the file's scene whatever their order.  A file that cannot be read
+ * is a run-time error (io_error), one that does not parse a usage error. */
 static int set_scene_file(bt_cli *c, const char *flag, const char *v, char *err)
 {
-    if (c->scene_mask)
-        return fail(err, "%s: must come before the other scene flags", flag);
     FILE *f = fopen(v, "rb");
-    if (!f)
+    if (!f) {
+        c->io_error = 1;
         return fail(err, "%s: cannot open '%s': %s", flag, v, strerror(errno));
+    }
     /* the cap before the buffer: one byte more tells a file that is too long */
     char *buf = malloc(BT_SCENE_TEXT_MAX + 1);
     if (!buf) {
         fclose(f);
+        c->io_error = 1;
         return fail(err, "%s: out of memory", flag);
     }
     size_t n = fread(buf, 1, BT_SCENE_TEXT_MAX + 1, f);
-    int bad = ferror(f);
+    int read_errno = ferror(f) ? errno : 0;
     fclose(f);
+    if (read_errno) {
+        free(buf);
+        c->io_error = 1;
+        return fail(err, "%s: cannot read '%s': %s", flag, v, strerror(read_errno));
+    }
     char msg[BT_ERR_LEN];
-    int rc = bad ? fail(msg, "%s: read error", v) : bt_scene_text_parse(buf, n, v, &c->scene, msg);
+    int rc = bt_scene_text_parse(buf, n, v, &c->scene, msg);
     free(buf);
     if (rc != 0)
         return fail(err, "%s: %s", flag, msg);
@@ -211,8 +221,11 @@ static int set_timeout(bt_cli *c, const char *flag, const char *v, char *err)
 
 static int set_host(bt_cli *c, const char *flag, const char *v, char *err)
 {
+    char msg[BT_ERR_LEN];
     if (!*v)
         return fail(err, "%s: expected HOST or HOST:PORT, got an empty string", flag);
+    if (bt_addr_check(v, msg) != 0) /* a bad port is a bad value, like any other */
+        return fail(err, "%s: %s", flag, msg);
     c->host = v;
     return 0;
 }
@@ -259,8 +272,9 @@ static const opt opts[] = {
     {"--fov", NULL, "DEG", set_fov, 0, BT_SF_FOV, WHERE_SCENE, SEC_SCENE, "vertical field of view in degrees, in (0, 180)"},
     {"--scene", NULL, "FILE", set_scene_file, 0, BT_SF_ALL, WHERE_SCENE, SEC_SCENE,
      "read the scene from FILE (format: docs/SCENE.md); it\n"
-     "must come before the other scene flags, which then\n"
-     "change it (a --torus: the file's first torus)"},
+     "is read first, wherever it stands, and the other\n"
+     "scene flags change it (a --torus: the file's first\n"
+     "torus)"},
     {"--torus", NULL, "R,r", set_torus, 0, BT_SF_TORUS, WHERE_SCENE, SEC_SCENE,
      "major and minor radius, both > 0.  The first --torus\n"
      "is the first torus; each later one adds a torus (at\n"
@@ -288,12 +302,15 @@ static const opt opts[] = {
      "collision policy of the paper method: depth, center\n"
      "or first"},
     {"--out", "-o", "FILE", set_out, 0, 0, WHERE_RENDER, SEC_OUTPUT,
-     "output image (default " BT_CLI_DEFAULT_OUT "); the format follows\n"
-     "the extension: " BT_IMAGE_EXTENSIONS "; .exr holds\n"
-     "float RGB plus the depth as channel Z"},
+     "output image (default " BT_CLI_DEFAULT_OUT ", but --repeat, --stats\n"
+     "and --json write no file unless -o is given); the\n"
+     "format follows the extension: " BT_IMAGE_EXTENSIONS ";\n"
+     ".exr holds float RGB plus the depth as channel Z.\n"
+     "Written whole or not at all (a temporary, renamed)"},
     {"--repeat", NULL, "N", set_repeat, 0, 0, WHERE_RENDER, SEC_OUTPUT,
-     "render N times, write the file once, print min/median/\n"
-     "max time (--host: also p50/p99 latency and frames/s)"},
+     "render N times, print min/median/max time (--host:\n"
+     "also p90/p99 latency and frames/s); with -o, write the\n"
+     "last frame"},
     {"--orbit", NULL, "N", set_orbit, 0, 0, WHERE_RENDER, SEC_OUTPUT,
      "render N frames with the eye orbiting the target about\n"
      "the up axis (360/N degrees a frame, starting at --eye);\n"
@@ -302,6 +319,12 @@ static const opt opts[] = {
     {"--stats", NULL, NULL, SW(stats), 0, WHERE_RENDER, SEC_OUTPUT,
      "print samples, covered pixels and stage times of the\n"
      "(last) frame"},
+    {"--json", NULL, NULL, SW(json), 0, WHERE_ANY, SEC_OUTPUT,
+     "print the render's summary (--repeat, --stats), the\n"
+     "server's stats or scene get as one JSON object"},
+    {"--quiet", "-q", NULL, SW(quiet), 0, WHERE_ANY, SEC_OUTPUT,
+     "no progress line and no status lines; errors and\n"
+     "what was asked for (--stats, --json...) still print"},
     {"--host", NULL, "HOST[:PORT]", set_host, 0, 0, WHERE_ANY, SEC_SERVER,
      "render on a btserver instead of in this process"},
     {"--timeout", NULL, "MS", set_timeout, 0, 0, WHERE_ANY, SEC_SERVER,
@@ -382,6 +405,30 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
     c->repeat = 1;
     c->timeout_ms = BT_CLI_DEFAULT_TIMEOUT_MS;
 
+    /* --scene first, wherever it stands (as POV-Ray reads its INI file
+     * before the command line): the loop below then skips it. */
+    const char *scene_file = NULL;
+    for (int i = 1; i < argc; i++) {
+        const char *a = argv[i];
+        if (a[0] != '-' || a[1] == '\0')
+            continue;
+        const char *eq = strncmp(a, "--", 2) == 0 ? strchr(a, '=') : NULL;
+        size_t len = eq ? (size_t)(eq - a) : strlen(a);
+        const opt *o = find_opt(a, len);
+        if (!o || !o->set)
+            continue; /* unknown flags and switches: the loop below reports them */
+        const char *v = eq ? eq + 1 : i + 1 < argc ? argv[i + 1] : NULL;
+        if (!eq)
+            i++;
+        if (o->set != set_scene_file || !v)
+            continue;
+        if (scene_file)
+            return fail(err, "%s: given twice ('%s', '%s')", o->name, scene_file, v);
+        scene_file = v;
+    }
+    if (scene_file && set_scene_file(c, "--scene", scene_file, err) != 0)
+        return -1;
+
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         if (a[0] != '-' || a[1] == '\0') {
@@ -412,7 +459,9 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
             return fail(err, "%s: needs a value %s", o->name, o->arg);
         }
         c->other_object = 0;
-        if (o->set(c, o->name, v, err) != 0)
+        c->out_given |= o->set == set_out;
+        c->repeat_given |= o->set == set_repeat;
+        if (o->set != set_scene_file && o->set(c, o->name, v, err) != 0)
             return -1;
         /* a field of another object than the first torus is in the list */
         c->scene_mask |= c->other_object ? BT_SF_OBJECTS : o->mask;
@@ -446,13 +495,17 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         return fail(err, "scene set: give at least one scene flag (see --help)");
     if (c->watch && c->repeat > 1)
         return fail(err, "--watch: does not go with --repeat");
+    if (c->json && (c->watch || c->orbit || c->cmd == BT_CMD_PING || c->cmd == BT_CMD_SCENE_SET))
+        return fail(err, "--json: goes with a render's summary, 'stats' and 'scene get', not "
+                         "with %s", c->watch ? "--watch" : c->orbit ? "--orbit" : cmd_name(c->cmd));
     return check_orbit(c, err);
 }
 
 /* ---- printing scenes ------------------------------------------------------ */
 
-/* The shortest %g form that reads back as exactly d. */
-static void fmt_num(char *buf, size_t cap, double d)
+#define fmt_num bt_cli_fmt_num
+
+void bt_cli_fmt_num(char *buf, size_t cap, double d)
 {
     /* integers as integers: %g would pick "5e+01" for 50 as shortest */
     if (d == floor(d) && fabs(d) < 1e15) {
@@ -542,6 +595,72 @@ void bt_cli_print_scene(FILE *f, const bt_scene *s)
                 pl->color[2]);
     }
     fputc('\n', f);
+}
+
+/* ---- the scene as JSON ----------------------------------------------------- */
+
+static void json_vec(FILE *f, const char *key, bt_vec3 v)
+{
+    char x[32], y[32], z[32];
+    fmt_num(x, sizeof x, v.x);
+    fmt_num(y, sizeof y, v.y);
+    fmt_num(z, sizeof z, v.z);
+    fprintf(f, "\"%s\": [%s, %s, %s]", key, x, y, z);
+}
+
+static void json_color(FILE *f, const uint8_t *c)
+{
+    fprintf(f, "\"color\": [%u, %u, %u]", c[0], c[1], c[2]);
+}
+
+void bt_cli_print_scene_json(FILE *f, const bt_scene *s)
+{
+    char a[32], b[32];
+    fmt_num(a, sizeof a, s->cam.fov_deg);
+    fprintf(f, "{\"width\": %u, \"height\": %u, ", s->cam.width, s->cam.height);
+    json_vec(f, "eye", s->cam.eye);
+    fputs(", ", f);
+    json_vec(f, "target", s->cam.target);
+    fputs(", ", f);
+    json_vec(f, "up", s->cam.up);
+    fprintf(f, ", \"fov\": %s, ", a);
+    json_vec(f, "light", s->light);
+    fprintf(f, ", \"method\": \"%s\", \"policy\": \"%s\", \"tori\": [", bt_method_name(s->method),
+            bt_policy_name(s->policy));
+    for (uint32_t k = 0; k < bt_scene_ntori(s); k++) {
+        const bt_torus *t = &s->tori[k];
+        fmt_num(a, sizeof a, t->R);
+        fmt_num(b, sizeof b, t->r);
+        fprintf(f, "%s{\"R\": %s, \"r\": %s, ", k ? ", " : "", a, b);
+        json_vec(f, "center", t->center);
+        fputs(", ", f);
+        json_vec(f, "axis", t->axis);
+        fputs(", ", f);
+        json_color(f, t->color);
+        fputc('}', f);
+    }
+    fputs("], \"spheres\": [", f);
+    for (uint32_t k = 0; k < s->nspheres; k++) {
+        const bt_sphere *sp = &s->spheres[k];
+        fmt_num(a, sizeof a, sp->radius);
+        fprintf(f, "%s{", k ? ", " : "");
+        json_vec(f, "center", sp->center);
+        fprintf(f, ", \"radius\": %s, ", a);
+        json_color(f, sp->color);
+        fputc('}', f);
+    }
+    fputs("], \"planes\": [", f);
+    for (uint32_t k = 0; k < s->nplanes; k++) {
+        const bt_plane *pl = &s->planes[k];
+        fprintf(f, "%s{", k ? ", " : "");
+        json_vec(f, "point", pl->point);
+        fputs(", ", f);
+        json_vec(f, "normal", pl->normal);
+        fputs(", ", f);
+        json_color(f, pl->color);
+        fputc('}', f);
+    }
+    fputs("]}", f);
 }
 
 void bt_cli_apply(bt_scene *dst, const bt_scene *src, unsigned m)
@@ -647,8 +766,11 @@ void bt_cli_help(FILE *f, const char *prog)
             "  scene get              print the server's scene as flags, to paste back\n"
             "  scene set FLAGS        change the given fields of the server's current scene\n"
             "\nExit status:\n"
-            "  0  success\n"
-            "  1  runtime error: render failed, server error (printed with its code), network\n"
-            "     or file I/O\n"
-            "  2  usage error: unknown flag, bad value, or a scene that does not validate\n");
+            "  0    success\n"
+            "  1    run-time error: the render failed, the server answered an error (printed\n"
+            "       with its code, name and message), the network, or file I/O (the output,\n"
+            "       a --scene or --token-file that cannot be read, a full disk)\n"
+            "  2    usage error: unknown flag, bad value (a port too), flags that do not go\n"
+            "       together, a scene that does not parse or validate\n"
+            "  130  stopped by SIGINT, 143 by SIGTERM: temporaries removed, complete files kept\n");
 }

@@ -16,8 +16,11 @@
 
 /* Exit statuses of btclient. */
 #define BT_EXIT_OK 0
-#define BT_EXIT_RUNTIME 1 /* render failed, server error, network or file I/O */
-#define BT_EXIT_USAGE 2   /* bad flag, bad value, invalid scene */
+#define BT_EXIT_RUNTIME 1 /* render failed, server error, network, file I/O (a scene file too) */
+#define BT_EXIT_USAGE 2   /* bad flag, bad value (a port too), invalid scene */
+/* Stopped by a signal: 128 + its number, after the temporaries are removed. */
+#define BT_EXIT_SIGINT 130
+#define BT_EXIT_SIGTERM 143
 
 #define BT_CLI_DEFAULT_OUT "torus.png"
 #define BT_CLI_DEFAULT_TIMEOUT_MS 30000
@@ -73,6 +76,11 @@ typedef struct bt_cli {
     unsigned torus_flags; /* --torus flags so far: the first sets torus 0 */
     int other_object;    /* set by a handler: it changed an object other than torus 0 */
     unsigned orbit;      /* --orbit N: frames of an orbit animation, 0: none */
+    int out_given;       /* -o was given (a benchmark run writes a file only then) */
+    int repeat_given;    /* --repeat was given */
+    int quiet;           /* --quiet: no progress line, no status lines */
+    int json;            /* --json: the summary, stats or scene as one JSON object */
+    int io_error;        /* bt_cli_parse failed on file I/O (--scene), not on usage */
 } bt_cli;
 
 /* --orbit: at most this many frames, shown at this rate in a .gif. */
@@ -81,7 +89,10 @@ typedef struct bt_cli {
 
 /* Parses argv (argv[0] is the program) into *cli.  Checks the syntax of every
  * value and which flags go together; does not validate the scene's semantics
- * (bt_scene_validate does).  Returns 0, or -1 with err naming the flag. */
+ * (bt_scene_validate does).  A --scene FILE is read first, wherever it
+ * stands, and the other scene flags then change its scene.  Returns 0, or
+ * -1 with err naming the flag (and cli->io_error set when the failure was
+ * reading the scene file rather than a usage error). */
 int bt_cli_parse(int argc, char **argv, bt_cli *cli, char err[BT_ERR_LEN]);
 
 /* The full help text, exit statuses included. */
@@ -93,6 +104,13 @@ void bt_cli_apply(bt_scene *dst, const bt_scene *src, unsigned mask);
 /* Writes s as one line of btclient flags that parse back to the same scene
  * (numbers printed to round-trip exactly). */
 void bt_cli_print_scene(FILE *f, const bt_scene *s);
+
+/* d as the shortest decimal that reads back as exactly d (integers without
+ * a fraction): what bt_cli_print_scene writes, valid JSON for finite d. */
+void bt_cli_fmt_num(char *buf, size_t cap, double d);
+
+/* Writes s as one JSON object (keys: docs/btclient.1, --json). */
+void bt_cli_print_scene_json(FILE *f, const bt_scene *s);
 
 /* The flag that sets the field a bt_scene_validate message starts with
  * ("fov: ..." -> "--fov"), or NULL if none matches. */

@@ -8,13 +8,21 @@
 
 #include <OpenImageIO/imageio.h>
 
+#include <OpenImageIO/filesystem.h>
+
+#include <cerrno>
+#include <climits>
+#include <csignal>
 #include <cstdio>
 #include <cstring>
 #include <exception>
+#include <fcntl.h>
 #include <memory>
 #include <new>
 #include <string>
 #include <strings.h>
+#include <sys/stat.h>
+#include <unistd.h>
 #include <vector>
 
 namespace {
@@ -60,6 +68,213 @@ std::string one_line(std::string s)
     return s.empty() ? std::string("unknown OpenImageIO error") : s;
 }
 
+// ---- writing a file whole ------------------------------------------------
+//
+// An image goes to a temporary file beside its final name, and is renamed
+// onto that name only once OpenImageIO has finished it and every byte is in
+// the file: until then the old file, if any, stays as it was, whatever
+// happens (a full disk, a signal, a crash).  OpenImageIO's own file writer
+// does not look at what fwrite returns, so its formats would finish "fine"
+// on a full disk; the bytes go through FdProxy instead, which checks every
+// write(2) and keeps the first failure's errno.
+
+// The temporaries being written now, readable from a signal handler
+// (bt_image_drop_temps): fixed arrays, each slot published by its flag.
+constexpr int kSlots = 4;
+char g_temp[kSlots][PATH_MAX];
+volatile sig_atomic_t g_temp_used[kSlots];
+const volatile sig_atomic_t *g_cancel;
+
+bool cancelled() { return g_cancel && *g_cancel; }
+
+class TempFile {
+public:
+    TempFile() = default;
+    TempFile(const TempFile &) = delete;
+    TempFile &operator=(const TempFile &) = delete;
+    ~TempFile() { abandon(); }
+
+    // Creates ".NAME.tmp-PID.EXT" beside path (the extension kept: it is
+    // what picks the format).  0, or -1 with err naming path.
+    int create(const char *path, char *err)
+    {
+        final_ = path;
+        const char *slash = std::strrchr(path, '/');
+        std::string dir(path, slash ? size_t(slash + 1 - path) : 0);
+        std::string base(slash ? slash + 1 : path);
+        size_t dot = base.rfind('.');
+        if (dot == 0 || dot == std::string::npos)
+            dot = base.size();
+        for (int k = 0; k < 100; k++) {
+            std::string name = dir + "." + base.substr(0, dot) + ".tmp-" +
+                               std::to_string(long(getpid())) +
+                               (k ? "-" + std::to_string(k) : std::string()) + base.substr(dot);
+            if (name.size() >= PATH_MAX) {
+                set_err(err, final_ + ": " + std::strerror(ENAMETOOLONG));
+                return -1;
+            }
+            int slot = -1;
+            for (int i = 0; i < kSlots && slot < 0; i++)
+                if (!g_temp_used[i])
+                    slot = i;
+            if (slot < 0) {
+                set_err(err, final_ + ": too many files open for writing");
+                return -1;
+            }
+            // published before the file exists, so a signal cannot leave it
+            std::memcpy(g_temp[slot], name.c_str(), name.size() + 1);
+            g_temp_used[slot] = 1;
+            fd_ = ::open(name.c_str(), O_RDWR | O_CREAT | O_EXCL | O_CLOEXEC, 0666);
+            if (fd_ >= 0) {
+                slot_ = slot;
+                tmp_ = name;
+                // a file that was there keeps its permissions
+                struct stat st;
+                if (::stat(path, &st) == 0 && S_ISREG(st.st_mode))
+                    (void)::fchmod(fd_, st.st_mode & 07777);
+                return 0;
+            }
+            int e = errno;
+            g_temp_used[slot] = 0;
+            if (e != EEXIST) {
+                set_err(err, final_ + ": " + std::strerror(e));
+                return -1;
+            }
+        }
+        set_err(err, final_ + ": no free temporary name beside it");
+        return -1;
+    }
+
+    int fd() const { return fd_; }
+    const std::string &tmp() const { return tmp_; }
+    const std::string &path() const { return final_; }
+    int failed() const { return errno_; }
+    void fail(int e)
+    {
+        if (!errno_)
+            errno_ = e;
+    }
+
+    // The message for a failure: what write(2) said if it said anything,
+    // else what OpenImageIO said.
+    std::string why(const std::string &oiio) const
+    {
+        if (errno_ == ECANCELED)
+            return final_ + ": interrupted";
+        if (errno_)
+            return final_ + ": " + std::strerror(errno_);
+        return final_ + ": " + one_line(oiio);
+    }
+
+    // Makes the file durable and renames it onto the final name.
+    int commit(char *err)
+    {
+        if (!errno_ && cancelled())
+            errno_ = ECANCELED;
+        if (!errno_ && ::fsync(fd_) != 0 && errno != EINVAL && errno != EROFS)
+            errno_ = errno;
+        int fd = fd_;
+        fd_ = -1;
+        if (::close(fd) != 0 && !errno_)
+            errno_ = errno;
+        if (!errno_ && ::rename(tmp_.c_str(), final_.c_str()) != 0)
+            errno_ = errno;
+        if (errno_) {
+            set_err(err, why(""));
+            abandon();
+            return -1;
+        }
+        release();
+        return 0;
+    }
+
+    // Removes the temporary (a no-op once committed).
+    void abandon()
+    {
+        if (fd_ >= 0)
+            ::close(fd_);
+        fd_ = -1;
+        if (!tmp_.empty())
+            ::unlink(tmp_.c_str());
+        release();
+    }
+
+private:
+    void release()
+    {
+        if (slot_ >= 0)
+            g_temp_used[slot_] = 0;
+        slot_ = -1;
+        tmp_.clear();
+    }
+
+    std::string final_, tmp_;
+    int fd_ = -1, slot_ = -1, errno_ = 0;
+};
+
+// OpenImageIO's I/O, on the temporary's descriptor, every call checked.
+// After the first failure nothing more is written (and the writer is told
+// so by a short count); TempFile keeps the errno for the message.
+class FdProxy final : public OIIO::Filesystem::IOProxy {
+public:
+    explicit FdProxy(TempFile &t) : IOProxy(t.tmp(), Write), t_(t) {}
+    const char *proxytype() const override { return "backtrace-fd"; }
+    size_t write(const void *buf, size_t size) override
+    {
+        size_t n = pwrite(buf, size, m_pos);
+        m_pos += int64_t(n);
+        return n;
+    }
+    size_t pwrite(const void *buf, size_t size, int64_t offset) override
+    {
+        const char *p = static_cast<const char *>(buf);
+        size_t done = 0;
+        while (done < size && !t_.failed()) {
+            if (cancelled()) {
+                t_.fail(ECANCELED);
+                break;
+            }
+            ssize_t k = ::pwrite(t_.fd(), p + done, size - done, offset + int64_t(done));
+            if (k < 0 && errno == EINTR)
+                continue;
+            if (k <= 0) {
+                t_.fail(k < 0 ? errno : EIO);
+                break;
+            }
+            done += size_t(k);
+        }
+        return done;
+    }
+    size_t read(void *buf, size_t size) override
+    {
+        size_t n = pread(buf, size, m_pos);
+        m_pos += int64_t(n);
+        return n;
+    }
+    size_t pread(void *buf, size_t size, int64_t offset) override
+    {
+        char *p = static_cast<char *>(buf);
+        size_t done = 0;
+        while (done < size) {
+            ssize_t k = ::pread(t_.fd(), p + done, size - done, offset + int64_t(done));
+            if (k < 0 && errno == EINTR)
+                continue;
+            if (k <= 0)
+                break;
+            done += size_t(k);
+        }
+        return done;
+    }
+    size_t size() const override
+    {
+        struct stat st;
+        return ::fstat(t_.fd(), &st) == 0 ? size_t(st.st_size) : 0;
+    }
+
+private:
+    TempFile &t_;
+};
+
 int check_path(const char *path, char *err)
 {
     if (!path || !*path) {
@@ -89,9 +304,14 @@ int write_image(const char *path, uint32_t w, uint32_t h, const uint8_t *rgb, co
     const bool exr = kind_of(path) == Kind::Exr;
     const bool with_z = exr && depth;
 
+    TempFile tmp;
+    if (tmp.create(path, err) != 0)
+        return -1;
+    FdProxy io(tmp); // outlives out, which may still write on destruction
     auto out = ImageOutput::create(path);
-    if (!out) {
-        set_err(err, std::string(path) + ": " + one_line(OIIO::geterror()));
+    if (!out || !out->set_ioproxy(&io)) {
+        set_err(err, std::string(path) + ": " +
+                         one_line(out ? out->geterror() : OIIO::geterror()));
         return -1;
     }
 
@@ -104,8 +324,8 @@ int write_image(const char *path, uint32_t w, uint32_t h, const uint8_t *rgb, co
     }
     spec.attribute("Software", "backtrace btclient");
 
-    if (!out->open(path, spec)) {
-        set_err(err, std::string(path) + ": " + one_line(out->geterror()));
+    if (!out->open(tmp.tmp(), spec)) {
+        set_err(err, tmp.why(out->geterror()));
         return -1;
     }
 
@@ -130,16 +350,16 @@ int write_image(const char *path, uint32_t w, uint32_t h, const uint8_t *rgb, co
             ok = out->write_scanline(int(y), 0, TypeDesc::FLOAT, row.data());
         }
     }
-    if (!ok) {
-        set_err(err, std::string(path) + ": " + one_line(out->geterror()));
+    if (!ok || tmp.failed()) {
+        set_err(err, tmp.why(out->geterror()));
         out->close();
         return -1;
     }
-    if (!out->close()) {
-        set_err(err, std::string(path) + ": " + one_line(out->geterror()));
+    if (!out->close() || tmp.failed()) {
+        set_err(err, tmp.why(out->geterror()));
         return -1;
     }
-    return 0;
+    return tmp.commit(err);
 }
 
 } // namespace
@@ -180,8 +400,12 @@ extern "C" int bt_image_write(const char *path, uint32_t width, uint32_t height,
     return -1;
 }
 
+// The animation grows in its temporary file, frame by frame, and replaces
+// the file at path only when bt_anim_close has finished it.
 struct bt_anim {
     std::string path;
+    TempFile tmp;
+    std::unique_ptr<FdProxy> io;                 // declared before out: outlives it
     std::unique_ptr<OIIO::ImageOutput> out;
     OIIO::ImageSpec spec;
     unsigned frames = 0;
@@ -217,6 +441,15 @@ extern "C" bt_anim *bt_anim_open(const char *path, uint32_t width, uint32_t heig
                              " writer cannot append subimages");
             return nullptr;
         }
+        // the temporary now, so a directory that is not there fails before
+        // the first frame is rendered
+        if (a->tmp.create(path, err) != 0)
+            return nullptr;
+        a->io = std::make_unique<FdProxy>(a->tmp);
+        if (!a->out->set_ioproxy(a->io.get())) {
+            set_err(err, a->path + ": " + one_line(a->out->geterror()));
+            return nullptr;
+        }
         a->spec = ImageSpec(int(width), int(height), 3, TypeDesc::UINT8);
         int rate[2] = {int(fps), 1};
         a->spec.attribute("FramesPerSecond", TypeRational, rate);
@@ -236,9 +469,10 @@ extern "C" int bt_anim_frame(bt_anim *a, const uint8_t *rgb, char err[BT_ERR_LEN
     try {
         using namespace OIIO;
         auto mode = a->frames == 0 ? ImageOutput::Create : ImageOutput::AppendSubimage;
-        if (!a->out->open(a->path, a->spec, mode) || !a->out->write_image(TypeDesc::UINT8, rgb)) {
-            set_err(err, a->path + ": frame " + std::to_string(a->frames) + ": " +
-                             one_line(a->out->geterror()));
+        if (!a->out->open(a->tmp.tmp(), a->spec, mode) ||
+            !a->out->write_image(TypeDesc::UINT8, rgb) || a->tmp.failed()) {
+            set_err(err, a->tmp.why("frame " + std::to_string(a->frames) + ": " +
+                                    a->out->geterror()));
             return -1;
         }
         a->frames++;
@@ -253,18 +487,42 @@ extern "C" int bt_anim_frame(bt_anim *a, const uint8_t *rgb, char err[BT_ERR_LEN
 
 extern "C" int bt_anim_close(bt_anim *a, char err[BT_ERR_LEN])
 {
-    int rc = 0;
+    if (!a)
+        return 0;
+    int rc = -1;
     try {
-        if (a && a->frames > 0 && !a->out->close()) {
-            set_err(err, a->path + ": " + one_line(a->out->geterror()));
-            rc = -1;
-        }
+        if (a->frames == 0)
+            set_err(err, a->path + ": no frames were written");
+        else if (!a->out->close() || a->tmp.failed())
+            set_err(err, a->tmp.why(a->out->geterror()));
+        else
+            rc = a->tmp.commit(err);
     } catch (...) {
-        set_err(err, "image: unexpected exception closing the animation");
+        set_err(err, a->path + ": unexpected exception closing the animation");
         rc = -1;
     }
-    delete a;
+    delete a; // removes the temporary unless committed
     return rc;
+}
+
+extern "C" void bt_anim_abort(bt_anim *a)
+{
+    try {
+        delete a;
+    } catch (...) {
+    }
+}
+
+extern "C" void bt_image_set_cancel(const volatile sig_atomic_t *flag)
+{
+    g_cancel = flag;
+}
+
+extern "C" void bt_image_drop_temps(void)
+{
+    for (int i = 0; i < kSlots; i++)
+        if (g_temp_used[i])
+            (void)::unlink(g_temp[i]);
 }
 
 extern "C" const char *bt_image_library_version(void)

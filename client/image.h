@@ -16,6 +16,7 @@
 #ifndef BT_CLIENT_IMAGE_H
 #define BT_CLIENT_IMAGE_H
 
+#include <signal.h>
 #include <stdint.h>
 #include "worker/scene.h" /* BT_ERR_LEN */
 
@@ -36,8 +37,14 @@ int bt_image_is_exr(const char *path);
 /* Writes width x height pixels to path, replacing any file there.  rgb holds
  * 3 bytes per pixel, row-major, row 0 on top.  depth (may be NULL) holds one
  * float per pixel and is written only to .exr files (as channel Z); other
- * formats ignore it.  Returns 0, or -1 with err set (the file may then be
- * partly written: callers wanting atomicity write elsewhere and rename). */
+ * formats ignore it.
+ *
+ * The file is written whole or not at all: the pixels go to a temporary
+ * ".NAME.tmp-PID.EXT" in the same directory, every write(2) checked, then
+ * fsync and rename onto path.  On any failure the temporary is removed and
+ * a file already at path is left as it was.  Returns 0, or -1 with err set
+ * to "PATH: reason" (strerror's text for a failed system call, e.g. "No
+ * space left on device"; "interrupted" when the cancel flag was raised). */
 int bt_image_write(const char *path, uint32_t width, uint32_t height, const uint8_t *rgb,
                    const float *depth, char err[BT_ERR_LEN]);
 
@@ -47,15 +54,28 @@ int bt_image_write(const char *path, uint32_t width, uint32_t height, const uint
 int bt_image_is_gif(const char *path);
 
 typedef struct bt_anim bt_anim;
-/* Opens nothing yet: the file is created with the first frame.  Returns
- * NULL with err set if path is not a .gif or the writer cannot append
- * subimages. */
+/* Creates the animation's temporary file beside path (so a directory that
+ * is not there fails now).  path itself is replaced only by bt_anim_close.
+ * Returns NULL with err set if path is not a .gif, the writer cannot append
+ * subimages or the temporary cannot be created. */
 bt_anim *bt_anim_open(const char *path, uint32_t width, uint32_t height, unsigned fps,
                       char err[BT_ERR_LEN]);
 /* Appends one frame of width x height RGB8 pixels.  0, or -1 with err set. */
 int bt_anim_frame(bt_anim *a, const uint8_t *rgb, char err[BT_ERR_LEN]);
-/* Finishes the file and frees a (also after an error).  0, or -1 with err set. */
+/* Finishes the file, renames it onto path and frees a; after an error (or
+ * with no frame written) the temporary is removed instead and path is left
+ * as it was.  0, or -1 with err set. */
 int bt_anim_close(bt_anim *a, char err[BT_ERR_LEN]);
+/* Drops the animation: removes its temporary, leaves path as it was, frees a. */
+void bt_anim_abort(bt_anim *a);
+
+/* Interrupting a write (btclient's SIGINT and SIGTERM).  Once *flag is
+ * nonzero, a write in progress stops at its next chunk and fails with
+ * "interrupted", and nothing more is renamed into place.  NULL: none. */
+void bt_image_set_cancel(const volatile sig_atomic_t *flag);
+/* Unlinks every temporary being written now.  Async-signal-safe: for a
+ * handler that must exit at once (a second signal). */
+void bt_image_drop_temps(void);
 
 /* The OpenImageIO version the writer runs with, e.g. "2.4.7" (static storage). */
 const char *bt_image_library_version(void);

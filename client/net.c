@@ -14,6 +14,7 @@
 #include <netinet/in.h>
 #include <netinet/tcp.h>
 #include <poll.h>
+#include <signal.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -58,11 +59,27 @@ static double deadline_after(int timeout_ms)
     return timeout_ms > 0 ? bt_now_ms() + timeout_ms : -1.0;
 }
 
-/* Waits for ev on fd until the deadline.  0 when ready, -1 on timeout or
- * poll failure. */
+/* bt_net_set_cancel's flag: a wait interrupted by a signal gives up once
+ * it is raised. */
+static const volatile sig_atomic_t *cancel_flag;
+
+void bt_net_set_cancel(const volatile sig_atomic_t *flag)
+{
+    cancel_flag = flag;
+}
+
+static int cancelled(void)
+{
+    return cancel_flag && *cancel_flag;
+}
+
+/* Waits for ev on fd until the deadline.  0 when ready, -1 on timeout,
+ * poll failure or cancellation. */
 static int wait_fd(int fd, short ev, double deadline, const char *what, char *err)
 {
     for (;;) {
+        if (cancelled())
+            return fail(err, "interrupted %s", what);
         int ms = -1;
         if (deadline >= 0) {
             double left = deadline - bt_now_ms();
@@ -129,6 +146,12 @@ static int split_host_port(const char *hp, char *host, size_t hcap, char *port, 
         return fail(err, "address \"%s\": port must be 1..65535", hp);
     snprintf(port, pcap, "%ld", v);
     return 0;
+}
+
+int bt_addr_check(const char *host_port, char err[BT_ERR_LEN])
+{
+    char host[256], port[8];
+    return split_host_port(host_port, host, sizeof host, port, sizeof port, err);
 }
 
 /* Non-blocking connect bounded by the deadline.  Returns the fd or -1. */
@@ -339,7 +362,10 @@ static int server_error(bt_conn *c, const bt_hdr *h, double deadline, char *err)
     }
     if ((h->flags & BT_HF_CLOSE) || bt_err_fatal(m.code))
         c->dead = 1;
-    return fail(err, "server error %u (%s): %s", m.code, bt_err_name(m.code), m.msg);
+    /* the code's number and name whatever they are (a newer server's codes
+     * too: UNKNOWN here), and the server's own words */
+    return fail(err, "server error %u (%s): %s", m.code, bt_err_name(m.code),
+                m.msg[0] ? m.msg : "(no message)");
 }
 
 /* Sends the request in c->out and reads its reply: on success returns 0
@@ -490,6 +516,11 @@ bt_conn *bt_conn_open(const char *host_port, int timeout_ms, char err[BT_ERR_LEN
         return NULL;
     }
     return c;
+}
+
+int bt_conn_alive(const bt_conn *c)
+{
+    return c && !c->dead;
 }
 
 void bt_conn_close(bt_conn *c)

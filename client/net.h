@@ -10,6 +10,7 @@
 #ifndef BT_CLIENT_NET_H
 #define BT_CLIENT_NET_H
 
+#include <signal.h>
 #include <stddef.h>
 #include <stdint.h>
 #include "worker/render.h"
@@ -43,6 +44,18 @@ typedef struct bt_remote_stats {
  * (0: no bound).  Performs the version handshake if the protocol has one. */
 bt_conn *bt_conn_open(const char *host_port, int timeout_ms, char err[BT_ERR_LEN]);
 void bt_conn_close(bt_conn *c);
+/* 1 while c can take another request; 0 once the stream is gone or out of
+ * step (the server closed it, a timeout, a fatal ERROR): a caller that
+ * wants to go on must open a new connection. */
+int bt_conn_alive(const bt_conn *c);
+
+/* 0 if host_port is an address bt_conn_open would accept (the syntax and a
+ * port in 1..65535; nothing is resolved), else -1 with err saying why. */
+int bt_addr_check(const char *host_port, char err[BT_ERR_LEN]);
+
+/* Once *flag is nonzero, a wait that a signal interrupts (connect, send,
+ * reply) fails with "interrupted" instead of going on.  NULL: none. */
+void bt_net_set_cancel(const volatile sig_atomic_t *flag);
 
 int bt_conn_ping(bt_conn *c, char err[BT_ERR_LEN]);
 

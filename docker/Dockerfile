@@ -1,20 +1,25 @@
 # syntax=docker/dockerfile:1
 #
-# backtrace: btserver (and btclient, for the health check) on Debian bookworm.
+# backtrace: btserver, and a btclient for the health check, on Debian bookworm.
 #
 #   docker build -f docker/Dockerfile -t backtrace/btserver .      (from the repository root)
 #   docker run --rm -p 7878:7878 backtrace/btserver
+#   make docker-test       builds it and checks it (scripts/docker-test.sh)
 #
-# The build stage runs the project's own Makefile (make install into a
-# staging directory); the runtime stage holds the two binaries and the Debian
-# packages of the shared libraries they link, nothing else.
+# The runtime stage is debian:bookworm-slim plus the two binaries and the
+# Debian packages of the shared libraries they link (libmodbus): a few MB.
+# The btclient here is bin/btclient-noimage, the client built without
+# OpenImageIO (which alone would add some 900 MB): it pings, reads stats and
+# gets or sets the scene, and writes no image.  Render images with a btclient
+# outside the container (--host).
 #
 # ARCH is passed to the Makefile.  The default (empty) builds for any x86-64 or
 # arm64 host; the Makefile's own default, -march=native, would tie the image
 # to the CPU that built it.  Frames are bit-identical between processes built
 # with the same ARCH: all replicas of one image agree, and so does a btclient
-# built with `make ARCH=`.  Build with --build-arg ARCH=-march=native only if
-# the image runs on the machine (or CPU family) that builds it.
+# built with `make ARCH=` (make docker-test checks it).  Build with
+# --build-arg ARCH=-march=native only if the image runs on the machine (or
+# CPU family) that builds it.
 
 ARG DEBIAN=bookworm
 
@@ -22,19 +27,21 @@ FROM debian:${DEBIAN} AS build
 ARG ARCH=
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
-        build-essential pkg-config libopenimageio-dev libmodbus-dev \
+        build-essential pkg-config libmodbus-dev \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
-# Only what the two programs and the man pages are made of: no build/ or bin/
-# left over from the host.
+# Only what the two programs are made of: no build/ or bin/ left over from
+# the host.
 COPY Makefile ./
 COPY worker/ worker/
 COPY proto/ proto/
 COPY client/ client/
 COPY server/ server/
-COPY docs/ docs/
 RUN make -j"$(nproc)" ARCH="${ARCH}" BUILD=/tmp/build BIN=/tmp/bin \
-        install PREFIX=/usr/local DESTDIR=/staging \
+        /tmp/bin/btserver /tmp/bin/btclient-noimage \
+ && mkdir -p /staging/usr/local/bin \
+ && cp /tmp/bin/btserver /staging/usr/local/bin/btserver \
+ && cp /tmp/bin/btclient-noimage /staging/usr/local/bin/btclient \
  && strip /staging/usr/local/bin/btserver /staging/usr/local/bin/btclient \
  && /staging/usr/local/bin/btclient --version
 # The Debian packages that own the libraries the binaries link directly
@@ -55,7 +62,8 @@ COPY --from=build /staging/runtime-packages /tmp/runtime-packages
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive xargs -a /tmp/runtime-packages \
         apt-get install -y --no-install-recommends \
- && rm -rf /var/lib/apt/lists/* /tmp/runtime-packages \
+ && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin /var/cache/apt/archives/*.deb \
+        /var/log/apt /var/log/dpkg.log /tmp/runtime-packages \
  && useradd --system --uid 10001 --user-group --no-create-home --home-dir /nonexistent \
         --shell /usr/sbin/nologin backtrace
 COPY --from=build /staging/usr/local/bin/btserver /staging/usr/local/bin/btclient /usr/local/bin/
@@ -67,11 +75,12 @@ EXPOSE 7878/tcp 1502/tcp
 # btserver finishes the frame in flight on SIGTERM (10 s at most): give it
 # that long before the SIGKILL (docker stop -t 15, compose stop_grace_period).
 STOPSIGNAL SIGTERM
-# The check asks the protocol port of the CMD below; a CMD with another
-# --port needs its own HEALTHCHECK (or compose healthcheck:).
+# The check asks the port btserver itself reports: the ENTRYPOINT below makes
+# it write its port file, whatever --port a CMD gives (and wherever it is
+# published).  It needs only libc: the btclient here has no image writer.
 HEALTHCHECK --interval=10s --timeout=5s --start-period=5s --retries=3 \
-    CMD ["btclient", "--host", "127.0.0.1:7878", "--timeout", "3000", "ping"]
-ENTRYPOINT ["btserver"]
+    CMD ["/bin/sh", "-c", "port=$(sed -n 's/^proto=//p' /tmp/btserver.port) && exec btclient --host \"127.0.0.1:${port:?no port file}\" --timeout 3000 --quiet ping"]
+ENTRYPOINT ["btserver", "--port-file", "/tmp/btserver.port"]
 # 0.0.0.0 inside the container only: from outside, only the published ports
 # reach it.  Modbus has no authentication, and containers on the same network
 # reach it too: docker/compose.yaml turns it off (--no-modbus) on the replicas.

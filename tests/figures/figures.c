@@ -19,6 +19,8 @@
  * 2 tan(fov / 2) / height.
  */
 #include <errno.h>
+#include <stdarg.h>
+#include <unistd.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -33,6 +35,55 @@
 
 static const char *outdir;
 
+/* ---- progress ---------------------------------------------------------------
+ * On a terminal, stderr shows one line, rewritten in place: step k of N
+ * (a render or a timed frame series), steps per second and the time left.
+ * The findings go to stdout as before; each clears the line first. */
+static struct {
+    int on, shown;
+    unsigned done, total;
+    double t0;
+} prog;
+
+static void progress_init(unsigned total)
+{
+    prog.on = isatty(STDERR_FILENO);
+    prog.total = total;
+    prog.t0 = bt_now_ms();
+}
+
+static void progress_clear(void)
+{
+    if (prog.shown)
+        fputs("\r\033[K", stderr);
+    prog.shown = 0;
+}
+
+/* One step done. */
+static void step(const char *what)
+{
+    prog.done++;
+    if (!prog.on)
+        return;
+    double secs = (bt_now_ms() - prog.t0) / 1e3;
+    double rate = secs > 0 ? prog.done / secs : 0.0;
+    unsigned long left = rate > 0 ? (unsigned long)((prog.total - prog.done) / rate + 0.5) : 0;
+    fprintf(stderr, "\r\033[Kfigures: step %u/%u, %.2f steps/s, ETA %lu:%02lu (%s)", prog.done,
+            prog.total, rate, left / 60, left % 60, what);
+    prog.shown = 1;
+}
+
+/* printf for the findings: under the progress line, not after it. */
+__attribute__((format(printf, 1, 2))) static void say(const char *fmt, ...)
+{
+    progress_clear();
+    va_list ap;
+    va_start(ap, fmt);
+    vprintf(fmt, ap);
+    va_end(ap);
+    fflush(stdout);
+}
+
 static FILE *open_out(const char *name)
 {
     char path[4096];
@@ -45,8 +96,11 @@ static FILE *open_out(const char *name)
     return f;
 }
 
+static void progress_clear(void);
+
 static void die(const char *what, const char *err)
 {
+    progress_clear();
     fprintf(stderr, "btfigures: %s: %s\n", what, err);
     exit(1);
 }
@@ -153,7 +207,7 @@ static void figure_4_1(void)
         fprintf(f, "%llu,%llu,%llu\n", (unsigned long long)tr.pt[k].pop,
                 (unsigned long long)tr.pt[k].queue, (unsigned long long)tr.pt[k].table);
     fclose(f);
-    printf("fig 4.1: %ux%u h=%.7f pops=%llu peak queue %llu at %.1f%% of pops, table %.1f%%\n",
+    say("fig 4.1: %ux%u h=%.7f pops=%llu peak queue %llu at %.1f%% of pops, table %.1f%%\n",
            s.cam.width, s.cam.height, pixel_h(&s), (unsigned long long)tr.pops,
            (unsigned long long)tr.peak_queue, 100.0 * tr.peak_pop / tr.pops,
            100.0 * tr.peak_table / tr.final_table);
@@ -191,6 +245,7 @@ static void figure_4_2(void)
                     (unsigned long long)(m ? fr.stats.samples : fr.stats.cells),
                     (unsigned long long)fr.stats.samples);
             bt_frame_free(&fr);
+            step("fig 4.2: iterations");
         }
     }
     fclose(fi);
@@ -205,7 +260,7 @@ static void figure_4_2(void)
     fprintf(fg, "# least-squares slopes of log(iterations) and log(ms) over log(pixels)\n");
     fprintf(fg, "slope_iter_paper = %.4f\nslope_samples_paper = %.4f\n"
                 "slope_iter_backtrace = %.4f\n", sp, ss, sb);
-    printf("fig 4.2: log-log slope of iterations over pixels: paper pops %.3f (samples %.3f), "
+    say("fig 4.2: log-log slope of iterations over pixels: paper pops %.3f (samples %.3f), "
            "backtrace samples %.3f (the paper reports 1.12)\n", sp, ss, sb);
     for (int m = 0; m < BT_METHOD_COUNT; m++) {
         double ms[NSIZES];
@@ -219,9 +274,10 @@ static void figure_4_2(void)
             bt_scene s = fig43(w, h, (bt_method)m);
             if (aimed)
                 s.cam.target = v3(0, -3, 0);
-            bt_stats st;
+            bt_stats st = {0};
             int runs = m == BT_METHOD_PAPER ? 3 : 7;
             ms[i] = time_frame(&s, runs, &st);
+            step("fig 4.2: frame times");
             if (ms[i] < 0)
                 continue; /* the method refuses this scene */
             fprintf(ft, "%s,%u,%u,%.0f,%.4f,%llu,%llu\n", label, w, h, px[i], ms[i],
@@ -232,7 +288,7 @@ static void figure_4_2(void)
             fprintf(fg, "slope_time_%s = NaN\n", label);
         else
             fprintf(fg, "slope_time_%s = %.4f\n", label, sl);
-        printf("fig 4.2: time slope %-16s %.3f\n", label, sl);
+        say("fig 4.2: time slope %-16s %.3f\n", label, sl);
     }
     fclose(ft);
     fclose(fg);
@@ -313,7 +369,7 @@ static void stats_h(void)
     fprintf(g, "peak_mean = %.4f\npeak_sd = %.4f\nstored_mean = %.4f\nstored_sd = %.4f\n", mp,
             sqrt(vp), md, sqrt(vd));
     fclose(g);
-    printf("section 4: queue peak at %.1f%% +/- %.1f%% of pops (paper 17 +/- 3), %.1f%% +/- "
+    say("section 4: queue peak at %.1f%% +/- %.1f%% of pops (paper 17 +/- 3), %.1f%% +/- "
            "%.1f%% stored by then (paper 95 +/- 2)\n", 100 * mp, 100 * sqrt(vp), 100 * md,
            100 * sqrt(vd));
 }
@@ -352,14 +408,14 @@ static void hole_maps(void)
             for (const char *p = err; *p; p++)
                 fputc(*p == '"' ? '\'' : *p, fs);
             fprintf(fs, "\"\n");
-            printf("holes: %-10s refused: %s\n", name, err);
+            say("holes: %-10s refused: %s\n", name, err);
             continue;
         }
         fprintf(fs, "%s,%llu,%llu,%llu,%llu,%llu,%.5f,ok\n", name,
                 (unsigned long long)c.ref_covered, (unsigned long long)c.covered,
                 (unsigned long long)c.holes, (unsigned long long)c.extra,
                 (unsigned long long)c.extra_far, c.depth_rel_max);
-        printf("holes: %-10s %llu holes, %llu extra of %llu reference pixels\n", name,
+        say("holes: %-10s %llu holes, %llu extra of %llu reference pixels\n", name,
                (unsigned long long)c.holes, (unsigned long long)c.extra,
                (unsigned long long)c.ref_covered);
         /* grey: both cover; red: hole; blue: extra; black: both background */
@@ -465,7 +521,7 @@ static void hybrid_switch(void)
             double ms = hybrid_ms(&v, &zb, L, 0.0, runs, &st);
             fprintf(f, "%u,%u,level,%u,%.3f,%llu,%llu,%.3f\n", v.width, v.height, L, ms,
                     (unsigned long long)st.samples, (unsigned long long)st.cells, pms);
-            printf("hybrid %ux%u: switch at level %u: %.2f ms (%llu samples, %llu pops); paper "
+            say("hybrid %ux%u: switch at level %u: %.2f ms (%llu samples, %llu pops); paper "
                    "%.2f ms\n", v.width, v.height, L, ms, (unsigned long long)st.samples,
                    (unsigned long long)st.cells, pms);
         }
@@ -474,10 +530,11 @@ static void hybrid_switch(void)
             double ms = hybrid_ms(&v, &zb, 0, drops[k], runs, &st);
             fprintf(f, "%u,%u,drop,%.2f,%.3f,%llu,%llu,%.3f\n", v.width, v.height, drops[k], ms,
                     (unsigned long long)st.samples, (unsigned long long)st.cells, pms);
-            printf("hybrid %ux%u: switch at %.2f of the peak: %.2f ms; paper %.2f ms\n", v.width,
+            say("hybrid %ux%u: switch at %.2f of the peak: %.2f ms; paper %.2f ms\n", v.width,
                    v.height, drops[k], ms, pms);
         }
         free(zb.px);
+        step("hybrid switch");
     }
     fclose(f);
 }
@@ -493,11 +550,20 @@ int main(int argc, char **argv)
         hybrid_switch();
         return 0;
     }
+    /* steps: 4.3, the hole maps, 3 hybrid sizes, 4.1, section 4's
+     * statistics, then 4.2's renders and frame series */
+    progress_init(4 + 3 + 2 * NSIZES + BT_METHOD_COUNT * NSIZES);
     figure_4_3();
+    step("fig 4.3");
     hole_maps();
+    step("hole maps");
     hybrid_switch();
     figure_4_1();
+    step("fig 4.1");
     stats_h();
+    step("section 4 statistics");
     figure_4_2();
+    if (prog.shown)
+        fputc('\n', stderr);
     return 0;
 }

@@ -6,6 +6,7 @@
  * They only need a render method that produces a frame of the right size:
  * correctness of the pictures is the renderer tests' business.
  */
+#define _GNU_SOURCE /* posix_openpt, ptsname */
 #include <criterion/criterion.h>
 
 #include <dirent.h>
@@ -16,10 +17,16 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/mount.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
+#include <time.h>
 #include <unistd.h>
 
+#include "proto/proto.h"
 #include "tests/lib/srvutil.h"
 
 #define OUT_CAP 65536
@@ -33,6 +40,8 @@ typedef struct run_result {
 } run_result;
 
 static char workdir[] = "/tmp/bt-test-cli-XXXXXX";
+static int same_file(const char *a, const char *b);
+static int exists(const char *path);
 
 static void setup(void)
 {
@@ -58,6 +67,10 @@ static void remove_tree(const char *dir)
 
 static void teardown(void)
 {
+    char disk[4200];
+    snprintf(disk, sizeof disk, "%s/disk", workdir);
+    umount2(disk, MNT_DETACH); /* the full-disk tests' tmpfs, if a test left it */
+    remove_tree(disk);
     remove_tree(workdir);
 }
 
@@ -102,20 +115,26 @@ static void run_argv(run_result *r, const char *cwd, char *const argv[])
     r->status = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
 }
 
-/* btclient with the given flags (NULL-terminated), run in the work dir. */
-static void btclient(run_result *r, ...)
+/* argv of btclient (in prog[4096]) and the flags in ap up to a NULL. */
+static void btclient_argv(char *argv[MAX_ARGS], char *prog, va_list ap)
 {
-    char prog[4096];
-    snprintf(prog, sizeof prog, "%s/btclient", bin_dir());
-    char *argv[MAX_ARGS] = {prog};
+    snprintf(prog, 4096, "%s/btclient", bin_dir());
+    argv[0] = prog;
     int n = 1;
-    va_list ap;
-    va_start(ap, r);
     const char *a;
     while ((a = va_arg(ap, const char *)) != NULL && n < MAX_ARGS - 1)
         argv[n++] = (char *)a;
-    va_end(ap);
     argv[n] = NULL;
+}
+
+/* btclient with the given flags (NULL-terminated), run in the work dir. */
+static void btclient(run_result *r, ...)
+{
+    char prog[4096], *argv[MAX_ARGS];
+    va_list ap;
+    va_start(ap, r);
+    btclient_argv(argv, prog, ap);
+    va_end(ap);
     run_argv(r, workdir, argv);
 }
 
@@ -362,7 +381,55 @@ Test(cli, unwritable_output_exits_1)
     btclient(&r, "--method", "analytic", "--size", "20x10", "-o", in_work("missing/dir/x.png"),
              NULL);
     cr_expect_eq(r.status, 1, "exit %d:\n%s", r.status, r.out);
-    cr_expect_not_null(strstr(r.out, "x.png"), "%s", r.out);
+    /* the path the user gave and errno's text; not the temporary's name */
+    char want[4200];
+    snprintf(want, sizeof want, "cannot write %s: No such file or directory",
+             in_work("missing/dir/x.png"));
+    cr_expect_not_null(strstr(r.out, want), "want '%s' in:\n%s", want, r.out);
+    cr_expect_null(strstr(r.out, ".tmp-"), "names the temporary:\n%s", r.out);
+    btclient(&r, "--method", "analytic", "--size", "20x10", "--orbit", "2", "-o",
+             in_work("missing/dir/x.gif"), NULL);
+    cr_expect_eq(r.status, 1, "gif: exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "x.gif: No such file or directory"), "%s", r.out);
+}
+
+/* One rule: 2 for usage and bad values (a port too), 1 for run-time and I/O. */
+Test(cli, exit_status_rule)
+{
+    expect_usage("port must be 1..65535", "--host", "127.0.0.1:99999", "ping");
+    expect_usage("port must be 1..65535", "--host", "127.0.0.1:0", "ping");
+    expect_usage("port must be 1..65535", "--host", "localhost:http", "ping");
+    expect_usage("--host", "--host", "", "ping");
+    expect_usage("--json", "--host", "127.0.0.1:1", "--json", "ping");
+    static run_result r;
+    btclient(&r, "--host", "127.0.0.1:1", "--token-file", in_work("no-such-token"), "ping", NULL);
+    cr_expect_eq(r.status, 1, "missing token file: exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "No such file or directory"), "%s", r.out);
+    const char *empty = in_work("empty-token");
+    FILE *f = fopen(empty, "w");
+    cr_assert_not_null(f);
+    fclose(f);
+    btclient(&r, "--host", "127.0.0.1:1", "--token-file", empty, "ping", NULL);
+    cr_expect_eq(r.status, 2, "empty token file: exit %d:\n%s", r.status, r.out);
+}
+
+/* --repeat, --stats and --json measure: they write no file unless -o says where. */
+Test(cli, benchmark_runs_write_no_file_without_o)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--repeat", "2", NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--stats", NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--json", NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    cr_expect(!exists(in_work("torus.png")), "a benchmark run wrote ./torus.png");
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--repeat", "2", "-o",
+             in_work("r.png"), NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    cr_expect(exists(in_work("r.png")), "--repeat with -o wrote nothing");
+    btclient(&r, "--method", "analytic", "--size", "32x24", NULL);
+    cr_expect(exists(in_work("torus.png")), "a plain render writes the default file");
 }
 
 Test(cli, repeat_prints_min_median_max)
@@ -432,9 +499,36 @@ Test(cli, scene_file_errors_name_the_line)
     fputs("# ok\ntorus 1,0.4\n  sphere 1,2,3 color 1,2,3\n", f);
     fclose(f);
     expect_usage("bad.scene:3: sphere: expected X,Y,Z,RADIUS", "--scene", bad);
-    expect_usage("cannot open", "--scene", in_work("missing.scene"));
-    expect_usage("--scene: must come before the other scene flags", "--size", "8x8", "--scene",
-                 bad);
+    expect_usage("bad.scene:3: sphere", "--size", "8x8", "--scene", bad);
+    expect_usage("--scene: given twice", "--scene", bad, "--scene", bad);
+    /* a file that cannot be read is I/O, not usage: exit 1, with errno's text */
+    static run_result r;
+    btclient(&r, "--scene", in_work("missing.scene"), NULL);
+    cr_expect_eq(r.status, 1, "missing scene file: exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "missing.scene': No such file or directory"), "%s", r.out);
+    btclient(&r, "--scene", workdir, NULL);
+    cr_expect_eq(r.status, 1, "a directory: exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "Is a directory"), "%s", r.out);
+}
+
+/* The file first, then the flags, whatever the order (as POV-Ray's INI). */
+Test(cli, scene_file_then_flags_in_any_order)
+{
+    char path[4096];
+    cr_assert_not_null(realpath("docs/chain.scene", path), "run from the repository root");
+    static run_result r;
+    btclient(&r, "--size", "96x60", "--fov", "30", "--scene", path, "-o", in_work("a.ppm"), NULL);
+    cr_assert_eq(r.status, 0, "flags before --scene: exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--scene", path, "--size", "96x60", "--fov", "30", "-o", in_work("b.ppm"), NULL);
+    cr_assert_eq(r.status, 0, "flags after --scene: exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--scene", path, "--size", "96x60", "-o", in_work("c.ppm"), NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    int w = 0, h = 0;
+    char ch[256];
+    image_info(in_work("a.ppm"), &w, &h, ch, sizeof ch);
+    cr_expect(w == 96 && h == 60, "--size before --scene was overridden: %dx%d", w, h);
+    cr_expect(same_file(in_work("a.ppm"), in_work("b.ppm")), "the order changed the picture");
+    cr_expect(!same_file(in_work("a.ppm"), in_work("c.ppm")), "--fov before --scene was lost");
 }
 
 Test(cli, object_flags)
@@ -651,4 +745,575 @@ Test(cli, orbit_through_a_server_and_method_errors)
     }
     cr_expect_eq(bt_srv_stop(&srv, SIGTERM, 20000), 0, "btserver did not stop");
     bt_srv_cleanup(&srv);
+}
+
+/* ---- --json ------------------------------------------------------------------ */
+
+/* Runs python3 on out (the text of one btclient run): it must be exactly one
+ * JSON object, holding every key of the space-separated list. */
+static void expect_json(const char *out, const char *keys)
+{
+    const char *file = in_work("out.json");
+    FILE *f = fopen(file, "w");
+    cr_assert_not_null(f);
+    fputs(out, f);
+    fclose(f);
+    static run_result r;
+    char *argv[] = {"python3", "-c",
+                    "import json, sys\n"
+                    "d = json.load(open(sys.argv[1]))\n"
+                    "assert isinstance(d, dict), 'not an object'\n"
+                    "missing = [k for k in sys.argv[2].split() if k not in d]\n"
+                    "assert not missing, 'missing keys %s' % missing\n",
+                    (char *)file, (char *)keys, NULL};
+    run_argv(&r, NULL, argv);
+    cr_expect_eq(r.status, 0, "not the JSON wanted: %s\n--- output was:\n%s", r.out, out);
+}
+
+Test(cli, json_summary_of_a_render)
+{
+    static run_result r;
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--repeat", "3", "--stats", "--json",
+             NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    expect_json(r.out, "remote frames asked interrupted width height min_ms median_ms max_ms "
+                       "p90_ms p99_ms fps wall_ms out stats");
+    cr_expect_not_null(strstr(r.out, "\"frames\": 3"), "%s", r.out);
+    cr_expect_not_null(strstr(r.out, "\"out\": null"), "no -o, no file: %s", r.out);
+    cr_expect_not_null(strstr(r.out, "\"samples_per_covered\": "), "%s", r.out);
+    /* the text output stays: and the median is printed once, not again as p50 */
+    btclient(&r, "--method", "analytic", "--size", "32x24", "--repeat", "3", NULL);
+    cr_expect_not_null(strstr(r.out, "render x 3: min "), "%s", r.out);
+    cr_expect_null(strstr(r.out, "p50"), "%s", r.out);
+}
+
+/* A btserver for the tests below; *srv is started with args. */
+static void start_server(bt_srv *srv, const char *const *args, char *host, size_t cap)
+{
+    char err[BT_SRVUTIL_ERR];
+    cr_assert_eq(bt_srv_start(srv, args, 20000, err), 0, "cannot start btserver: %s", err);
+    snprintf(host, cap, "127.0.0.1:%d", srv->port);
+}
+
+Test(cli, json_stats_and_scene_get, .timeout = 180)
+{
+    static bt_srv srv;
+    char host[64];
+    const char *args[] = {"--workers", "1", "--no-modbus", NULL};
+    start_server(&srv, args, host, sizeof host);
+    static run_result r;
+    btclient(&r, "--host", host, "stats", "--json", NULL);
+    cr_expect_eq(r.status, 0, "stats --json: exit %d:\n%s", r.status, r.out);
+    expect_json(r.out, "protocol_version");
+    btclient(&r, "--host", host, "stats", NULL);
+    cr_expect_not_null(strstr(r.out, "protocol_version "), "text stats unchanged: %s", r.out);
+    btclient(&r, "--host", host, "scene", "set", "--fov", "35", "--sphere", "1,2,3,0.5", NULL);
+    cr_expect_eq(r.status, 0, "scene set: exit %d:\n%s", r.status, r.out);
+    btclient(&r, "--host", host, "scene", "get", "--json", NULL);
+    cr_expect_eq(r.status, 0, "scene get --json: exit %d:\n%s", r.status, r.out);
+    expect_json(r.out, "generation flags scene");
+    cr_expect_not_null(strstr(r.out, "\"fov\": 35"), "%s", r.out);
+    cr_expect_not_null(strstr(r.out, "\"spheres\": [{\"center\": [1, 2, 3], \"radius\": 0.5"),
+                       "%s", r.out);
+    cr_expect_not_null(strstr(r.out, "--fov 35"), "the flags line: %s", r.out);
+    btclient(&r, "--host", host, "--size", "40x30", "--repeat", "2", "--json", NULL);
+    cr_expect_eq(r.status, 0, "remote --repeat --json: exit %d:\n%s", r.status, r.out);
+    expect_json(r.out, "remote frames p99_ms fps");
+    cr_expect_not_null(strstr(r.out, "\"remote\": true"), "%s", r.out);
+    bt_srv_stop(&srv, SIGTERM, 20000);
+    bt_srv_cleanup(&srv);
+}
+
+/* ---- the server's own error messages ---------------------------------------- */
+
+/* A server of one connection that answers the handshake and then every
+ * request with ERROR code/msg (a code this client may not know). */
+static pid_t fake_error_server(int *port, uint16_t code, const char *msg)
+{
+    int ls = socket(AF_INET, SOCK_STREAM, 0);
+    cr_assert_geq(ls, 0);
+    struct sockaddr_in a = {.sin_family = AF_INET, .sin_addr.s_addr = htonl(INADDR_LOOPBACK)};
+    socklen_t al = sizeof a;
+    cr_assert_eq(bind(ls, (struct sockaddr *)&a, sizeof a), 0);
+    cr_assert_eq(listen(ls, 1), 0);
+    cr_assert_eq(getsockname(ls, (struct sockaddr *)&a, &al), 0);
+    *port = ntohs(a.sin_port);
+    pid_t pid = fork();
+    cr_assert_neq(pid, -1);
+    if (pid) {
+        close(ls);
+        return pid;
+    }
+    alarm(60);
+    int fd = accept(ls, NULL, NULL);
+    bt_buf b;
+    bt_buf_init(&b, BT_HDR_SIZE + BT_MAX_PAYLOAD);
+    for (int k = 0; fd >= 0; k++) {
+        uint8_t hb[BT_HDR_SIZE], pl[BT_MAX_REQUEST];
+        bt_hdr h;
+        if (bt_recv_all(fd, hb, sizeof hb, 20000) != 0 ||
+            bt_hdr_parse(hb, sizeof hb, BT_ROLE_SERVER, &h, NULL, NULL) != BT_PARSE_OK ||
+            h.len > sizeof pl || (h.len && bt_recv_all(fd, pl, h.len, 20000) != 0))
+            break;
+        b.len = 0;
+        if (k == 0) {
+            bt_hello_ok ok = {.version = BT_PROTO_VERSION, .min_version = 1, .max_width = 8192,
+                              .max_height = 8192, .max_pixels = 1u << 26,
+                              .max_request = BT_MAX_REQUEST};
+            bt_enc_hello_ok(&b, h.rid, &ok, NULL);
+        } else {
+            bt_enc_error(&b, h.rid, 0, code, msg, NULL);
+        }
+        if (bt_send_all(fd, b.data, b.len) != 0)
+            break;
+    }
+    _exit(0);
+}
+
+Test(cli, server_errors_print_the_servers_message)
+{
+    int port;
+    pid_t pid = fake_error_server(&port, 15, "iterative: the camera must look along the normal");
+    char host[64];
+    snprintf(host, sizeof host, "127.0.0.1:%d", port);
+    static run_result r;
+    btclient(&r, "--host", host, "--method", "iterative", "--size", "40x30", "-o",
+             in_work("it.png"), NULL);
+    waitpid(pid, NULL, 0);
+    cr_expect_eq(r.status, 1, "exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "server error 15 (UNKNOWN): iterative: the camera must look "
+                                     "along the normal"),
+                       "the code, a name and the server's words:\n%s", r.out);
+    cr_expect(!exists(in_work("it.png")));
+}
+
+/* ---- whole files: signals ----------------------------------------------------- */
+
+/* btclient with the given flags in the background, stdout and stderr to
+ * the file log.  Returns its pid. */
+static pid_t btclient_bg(const char *log, ...)
+{
+    char prog[4096], *argv[MAX_ARGS];
+    va_list ap;
+    va_start(ap, log);
+    btclient_argv(argv, prog, ap);
+    va_end(ap);
+    pid_t pid = fork();
+    cr_assert_neq(pid, -1, "fork: %s", strerror(errno));
+    if (pid == 0) {
+        int fd = open(log, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+        int null = open("/dev/null", O_RDONLY);
+        if (fd < 0 || null < 0 || chdir(workdir) != 0)
+            _exit(126);
+        dup2(fd, STDOUT_FILENO);
+        dup2(fd, STDERR_FILENO);
+        dup2(null, STDIN_FILENO);
+        execv(prog, argv);
+        _exit(127);
+    }
+    return pid;
+}
+
+/* Exit status of pid (-1: killed by a signal), waiting at most timeout_ms
+ * (then SIGKILL). */
+static int wait_exit(pid_t pid, int timeout_ms)
+{
+    int st = 0;
+    double end = bt_ms() + timeout_ms;
+    while (waitpid(pid, &st, WNOHANG) == 0) {
+        if (bt_ms() > end) {
+            kill(pid, SIGKILL);
+            waitpid(pid, &st, 0);
+            return -2;
+        }
+        usleep(5000);
+    }
+    return WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+/* Temporaries (".NAME.tmp-PID.EXT") in dir. */
+static int count_temps(const char *dir)
+{
+    DIR *d = opendir(dir);
+    cr_assert_not_null(d, "%s: %s", dir, strerror(errno));
+    int n = 0;
+    struct dirent *e;
+    while ((e = readdir(d)) != NULL)
+        n += strstr(e->d_name, ".tmp-") != NULL;
+    closedir(d);
+    return n;
+}
+
+/* Waits up to timeout_ms for a temporary in dir of at least min bytes. */
+static int wait_temp(const char *dir, off_t min, int timeout_ms)
+{
+    double end = bt_ms() + timeout_ms;
+    while (bt_ms() < end) {
+        DIR *d = opendir(dir);
+        struct dirent *e;
+        while (d && (e = readdir(d)) != NULL) {
+            char p[4400];
+            struct stat st;
+            snprintf(p, sizeof p, "%s/%s", dir, e->d_name);
+            if (strstr(e->d_name, ".tmp-") && stat(p, &st) == 0 && st.st_size >= min) {
+                closedir(d);
+                return 1;
+            }
+        }
+        if (d)
+            closedir(d);
+        usleep(2000);
+    }
+    return 0;
+}
+
+static int wait_file(const char *path, int timeout_ms)
+{
+    double end = bt_ms() + timeout_ms;
+    while (!exists(path) && bt_ms() < end)
+        usleep(5000);
+    return exists(path);
+}
+
+static void copy_file(const char *from, const char *to)
+{
+    char cmd[9000];
+    snprintf(cmd, sizeof cmd, "cp '%s' '%s'", from, to);
+    cr_assert_eq(system(cmd), 0, "%s", cmd);
+}
+
+static void read_log(const char *log, char *buf, size_t cap)
+{
+    FILE *f = fopen(log, "r");
+    size_t n = f ? fread(buf, 1, cap - 1, f) : 0;
+    buf[n] = '\0';
+    if (f)
+        fclose(f);
+}
+
+/* An orbit into a .gif that is interrupted leaves the old .gif as it was
+ * (the animation grows in a temporary) and no temporary. */
+Test(cli, sigint_during_a_gif_keeps_the_old_gif)
+{
+    static run_result r;
+    const char *gif = in_work("big.gif"), *keep = in_work("keep.gif"), *log = in_work("log");
+    btclient(&r, "--method", "analytic", "--size", "48x32", "--orbit", "3", "-o", gif, NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    copy_file(gif, keep);
+    pid_t pid = btclient_bg(log, "--method", "analytic", "--size", "640x360", "--axis", "1,0,2",
+                            "--orbit", "3000", "-o", gif, NULL);
+    cr_assert(wait_temp(workdir, 1, 60000), "no temporary appeared");
+    usleep(300000); /* a few frames in */
+    kill(pid, SIGINT);
+    int st = wait_exit(pid, 30000);
+    static char out[8192];
+    read_log(log, out, sizeof out);
+    cr_expect_eq(st, 130, "exit %d, want 130:\n%s", st, out);
+    cr_expect(same_file(gif, keep), "the old .gif was changed");
+    cr_expect_eq(count_temps(workdir), 0, "a temporary was left");
+    cr_expect_not_null(strstr(out, "interrupted"), "%s", out);
+}
+
+/* A sequence interrupted keeps every frame already written, each whole. */
+Test(cli, sigint_during_a_sequence_keeps_the_complete_frames)
+{
+    const char *log = in_work("log");
+    pid_t pid = btclient_bg(log, "--method", "analytic", "--size", "320x200", "--axis", "1,0,2",
+                            "--orbit", "3000", "-o", in_work("s.tif"), NULL);
+    cr_assert(wait_file(in_work("s_0002.tif"), 60000), "no third frame");
+    kill(pid, SIGINT);
+    int st = wait_exit(pid, 30000);
+    static char out[8192];
+    read_log(log, out, sizeof out);
+    cr_expect_eq(st, 130, "exit %d, want 130:\n%s", st, out);
+    cr_expect_eq(count_temps(workdir), 0, "a temporary was left");
+    int last = -1;
+    for (int k = 0; k < 3000; k++) {
+        char name[64];
+        snprintf(name, sizeof name, "s_%04d.tif", k);
+        if (!exists(in_work(name)))
+            break;
+        last = k;
+    }
+    cr_expect_geq(last, 2, "frames written before the signal are gone");
+    char name[64];
+    snprintf(name, sizeof name, "s_%04d.tif", last);
+    int w = 0, h = 0;
+    char ch[256];
+    image_info(in_work(name), &w, &h, ch, sizeof ch); /* the last one kept is whole */
+    cr_expect(w == 320 && h == 200, "%s: %dx%d", name, w, h);
+    cr_expect_not_null(strstr(out, "kept"), "%s", out);
+}
+
+/* SIGTERM while a big frame is being written: the old file stays, 143. */
+Test(cli, sigterm_during_a_write_keeps_the_old_file)
+{
+    static run_result r;
+    const char *exr = in_work("x.exr"), *keep = in_work("keep.exr"), *log = in_work("log");
+    btclient(&r, "--method", "analytic", "--size", "64x48", "-o", exr, NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    copy_file(exr, keep);
+    pid_t pid = btclient_bg(log, "--method", "analytic", "--size", "4000x4000", "-o", exr, NULL);
+    cr_assert(wait_temp(workdir, 0, 120000), "no temporary appeared");
+    kill(pid, SIGTERM);
+    int st = wait_exit(pid, 30000);
+    static char out[8192];
+    read_log(log, out, sizeof out);
+    cr_expect_eq(st, 143, "exit %d, want 143:\n%s", st, out);
+    cr_expect(same_file(exr, keep), "the old file was replaced");
+    cr_expect_eq(count_temps(workdir), 0, "a temporary was left");
+}
+
+/* Ctrl-C on a long --repeat: the summary of the frames done, then 130. */
+Test(cli, sigint_on_repeat_prints_a_partial_summary)
+{
+    const char *log = in_work("log");
+    pid_t pid = btclient_bg(log, "--method", "analytic", "--size", "64x48", "--repeat", "1000000",
+                            NULL);
+    usleep(1500000);
+    kill(pid, SIGINT);
+    int st = wait_exit(pid, 30000);
+    static char out[8192];
+    read_log(log, out, sizeof out);
+    cr_expect_eq(st, 130, "exit %d, want 130:\n%s", st, out);
+    unsigned n = 0, of = 0;
+    const char *p = strstr(out, "(interrupted after ");
+    cr_assert_not_null(p, "no partial summary:\n%s", out);
+    cr_expect_eq(sscanf(p, "(interrupted after %u of %u)", &n, &of), 2, "%s", out);
+    cr_expect(n > 0 && of == 1000000, "%s", out);
+    cr_expect_not_null(strstr(out, "median"), "%s", out);
+    cr_expect(!exists(in_work("torus.png")), "a --repeat run wrote a file");
+}
+
+/* ---- whole files: a full disk ------------------------------------------------- */
+
+/* A tmpfs of 256 KiB at workdir/disk (root only); 0 if it cannot be had. */
+static int small_disk(char *dir, size_t cap)
+{
+    snprintf(dir, cap, "%s/disk", workdir);
+    if (geteuid() != 0)
+        return 0;
+    if (mkdir(dir, 0755) != 0 || mount("tmpfs", dir, "tmpfs", 0, "size=256k") != 0)
+        return 0;
+    return 1;
+}
+
+/* Fills dir's file system, then frees `leave` bytes of it. */
+static void fill_disk(const char *dir, off_t leave)
+{
+    char p[4200];
+    snprintf(p, sizeof p, "%s/filler", dir);
+    int fd = open(p, O_WRONLY | O_CREAT | O_TRUNC, 0644);
+    cr_assert_geq(fd, 0);
+    static char block[4096];
+    off_t size = 0;
+    ssize_t k;
+    while ((k = write(fd, block, sizeof block)) > 0)
+        size += k;
+    cr_assert_eq(errno, ENOSPC, "filling: %s", strerror(errno));
+    cr_assert_eq(ftruncate(fd, size > leave ? size - leave : 0), 0);
+    close(fd);
+}
+
+/* Every line of out is btclient's (no library speaking for itself). */
+static void expect_prefixed(const char *out)
+{
+    for (const char *l = out; *l; l = strchr(l, '\n') ? strchr(l, '\n') + 1 : l + strlen(l))
+        if (*l != '\n')
+            cr_expect_eq(strncmp(l, "btclient: ", 10), 0, "a line without the prefix:\n%s", out);
+}
+
+Test(cli, full_disk_fails_whole_and_keeps_the_old_files, .timeout = 240)
+{
+    char disk[4200];
+    if (!small_disk(disk, sizeof disk))
+        cr_skip_test("full-disk test skipped: mounting a tmpfs needs root (and CAP_SYS_ADMIN)");
+    static run_result r;
+    char path[4400], keep[4400];
+    const char *ext[] = {".png", ".jpg", ".tif", ".exr", ".ppm"};
+    for (int k = 0; k < 5; k++) {
+        snprintf(path, sizeof path, "%s/old%s", disk, ext[k]);
+        btclient(&r, "--method", "analytic", "--size", "32x24", "-o", path, NULL);
+        cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+        snprintf(keep, sizeof keep, "%s/keep%s", workdir, ext[k]);
+        copy_file(path, keep);
+    }
+    fill_disk(disk, 0);
+    for (int k = 0; k < 5; k++) {
+        snprintf(path, sizeof path, "%s/old%s", disk, ext[k]);
+        snprintf(keep, sizeof keep, "%s/keep%s", workdir, ext[k]);
+        btclient(&r, "--method", "analytic", "--size", "1280x720", "-o", path, NULL);
+        cr_expect_eq(r.status, 1, "%s: exit %d:\n%s", ext[k], r.status, r.out);
+        char want[4600];
+        snprintf(want, sizeof want, "btclient: cannot write %s: No space left on device", path);
+        cr_expect_not_null(strstr(r.out, want), "%s: want '%s':\n%s", ext[k], want, r.out);
+        expect_prefixed(r.out);
+        cr_expect(same_file(path, keep), "%s: the old file was changed", ext[k]);
+        cr_expect_eq(count_temps(disk), 0, "%s: a temporary was left", ext[k]);
+    }
+    /* room for a few frames: those are whole, the rest fail, exit 1 */
+    fill_disk(disk, 40 * 1024);
+    snprintf(path, sizeof path, "%s/s.png", disk);
+    btclient(&r, "--method", "analytic", "--size", "320x200", "--axis", "1,0,2", "--orbit", "40",
+             "-o", path, NULL);
+    cr_expect_eq(r.status, 1, "sequence: exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "No space left on device"), "%s", r.out);
+    cr_expect_eq(count_temps(disk), 0, "sequence: a temporary was left");
+    int kept = 0;
+    for (int k = 0; k < 40; k++) {
+        char name[64];
+        snprintf(name, sizeof name, "disk/s_%03d.png", k);
+        if (!exists(in_work(name)))
+            break;
+        int w = 0, h = 0;
+        char ch[256];
+        image_info(in_work(name), &w, &h, ch, sizeof ch);
+        cr_expect(w == 320 && h == 200, "%s is not whole", name);
+        kept++;
+    }
+    cr_expect(kept >= 1 && kept < 40, "%d frames of 40 on a 40 KiB disk", kept);
+    /* a .gif that does not fit: the old one stays */
+    snprintf(path, sizeof path, "%s/old.gif", workdir);
+    btclient(&r, "--method", "analytic", "--size", "48x32", "--orbit", "2", "-o", path, NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    snprintf(keep, sizeof keep, "%s/old.gif", disk);
+    copy_file(path, keep);
+    fill_disk(disk, 0);
+    btclient(&r, "--method", "analytic", "--size", "320x200", "--orbit", "20", "-o", keep, NULL);
+    cr_expect_eq(r.status, 1, "gif: exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "old.gif: No space left on device"), "%s", r.out);
+    cr_expect(same_file(path, keep), "the old .gif was changed");
+    cr_expect_eq(count_temps(disk), 0, "gif: a temporary was left");
+    umount2(disk, MNT_DETACH);
+}
+
+/* ---- progress on a terminal ----------------------------------------------------- */
+
+/* Runs btclient with stdout and stderr on a pseudo-terminal; r gets what it
+ * printed there. */
+static void btclient_tty(run_result *r, ...)
+{
+    char prog[4096], *argv[MAX_ARGS];
+    va_list ap;
+    va_start(ap, r);
+    btclient_argv(argv, prog, ap);
+    va_end(ap);
+    int m = posix_openpt(O_RDWR | O_NOCTTY);
+    cr_assert_geq(m, 0, "posix_openpt: %s", strerror(errno));
+    cr_assert_eq(grantpt(m), 0);
+    cr_assert_eq(unlockpt(m), 0);
+    const char *sname = ptsname(m);
+    cr_assert_not_null(sname);
+    char slave[256];
+    snprintf(slave, sizeof slave, "%s", sname);
+    pid_t pid = fork();
+    cr_assert_neq(pid, -1);
+    if (pid == 0) {
+        setsid();
+        int s = open(slave, O_RDWR);
+        if (s < 0 || chdir(workdir) != 0)
+            _exit(126);
+        dup2(s, STDOUT_FILENO);
+        dup2(s, STDERR_FILENO);
+        close(m);
+        execv(prog, argv);
+        _exit(127);
+    }
+    size_t got = 0;
+    ssize_t k;
+    while ((k = read(m, r->out + got, OUT_CAP - 1 - got)) > 0 || (k < 0 && errno == EINTR))
+        if (k > 0)
+            got += (size_t)k;
+    r->out[got] = '\0';
+    close(m);
+    int st;
+    waitpid(pid, &st, 0);
+    r->status = WIFEXITED(st) ? WEXITSTATUS(st) : -1;
+}
+
+Test(cli, progress_on_a_terminal_only)
+{
+    static run_result r;
+    btclient_tty(&r, "--method", "analytic", "--size", "64x48", "--orbit", "6", "-o",
+                 in_work("p.png"), NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    /* "\r", then erase to the end of the line, then the new text */
+    cr_expect_not_null(strstr(r.out, "\r\033[Korbit: frame "), "no line rewritten in place:\n%s",
+                       r.out);
+    cr_expect_not_null(strstr(r.out, "frame 6/6, "), "%s", r.out);
+    cr_expect_not_null(strstr(r.out, " fps, ETA 0:00"), "%s", r.out);
+    btclient_tty(&r, "--method", "analytic", "--size", "64x48", "--repeat", "5", NULL);
+    cr_expect_not_null(strstr(r.out, "render: frame 5/5, "), "%s", r.out);
+    /* --quiet, and anything that is not a terminal: no progress */
+    btclient_tty(&r, "--quiet", "--method", "analytic", "--size", "64x48", "--orbit", "3", "-o",
+                 in_work("q.png"), NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    cr_expect_null(strstr(r.out, "frame 1/"), "--quiet printed:\n%s", r.out);
+    btclient(&r, "--method", "analytic", "--size", "64x48", "--orbit", "3", "-o", in_work("n.png"),
+             NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    cr_expect_null(strstr(r.out, "frame 1/"), "progress into a pipe:\n%s", r.out);
+    cr_expect_null(strstr(r.out, "\r"), "%s", r.out);
+}
+
+/* ---- --watch after a server restart -------------------------------------------- */
+
+/* Width and height from a PNG's IHDR; 0 if unreadable. */
+static int png_size(const char *path, unsigned *w, unsigned *h)
+{
+    unsigned char b[24];
+    FILE *f = fopen(path, "rb");
+    if (!f)
+        return 0;
+    size_t n = fread(b, 1, sizeof b, f);
+    fclose(f);
+    if (n != sizeof b)
+        return 0;
+    *w = (unsigned)b[16] << 24 | (unsigned)b[17] << 16 | (unsigned)b[18] << 8 | b[19];
+    *h = (unsigned)b[20] << 24 | (unsigned)b[21] << 16 | (unsigned)b[22] << 8 | b[23];
+    return 1;
+}
+
+static int wait_png(const char *path, unsigned w, unsigned h, int timeout_ms)
+{
+    double end = bt_ms() + timeout_ms;
+    unsigned gw, gh;
+    while (bt_ms() < end) {
+        if (png_size(path, &gw, &gh) && gw == w && gh == h)
+            return 1;
+        usleep(20000);
+    }
+    return 0;
+}
+
+Test(cli, watch_reconnects_after_a_server_restart, .timeout = 240)
+{
+    static bt_srv a, b;
+    char host[64], port[16];
+    const char *args[] = {"--workers", "1", "--no-modbus", NULL};
+    start_server(&a, args, host, sizeof host);
+    snprintf(port, sizeof port, "%d", a.port);
+    static run_result r;
+    btclient(&r, "--host", host, "scene", "set", "--size", "40x30", "--method", "analytic", NULL);
+    cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    const char *live = in_work("live.png"), *log = in_work("watch.log");
+    pid_t pid = btclient_bg(log, "--host", host, "--timeout", "5000", "--watch", "-o", live, NULL);
+    cr_assert(wait_png(live, 40, 30, 30000), "the first frame never came");
+    cr_assert_eq(bt_srv_stop(&a, SIGTERM, 20000), 0, "btserver did not stop");
+    bt_srv_cleanup(&a);
+    usleep(500000); /* the watcher sees the server go */
+    const char *args2[] = {"--workers", "1", "--no-modbus", "--port", port, NULL};
+    start_server(&b, args2, host, sizeof host);
+    btclient(&r, "--host", host, "scene", "set", "--size", "50x20", "--method", "analytic", NULL);
+    cr_expect_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+    int followed = wait_png(live, 50, 20, 60000);
+    kill(pid, SIGTERM);
+    int st = wait_exit(pid, 20000);
+    static char out[16384];
+    read_log(log, out, sizeof out);
+    cr_expect(followed, "the file did not follow the new server's scene:\n%s", out);
+    cr_expect_not_null(strstr(out, "reconnected to"), "%s", out);
+    cr_expect_eq(st, 143, "exit %d after SIGTERM:\n%s", st, out);
+    bt_srv_stop(&b, SIGTERM, 20000);
+    bt_srv_cleanup(&b);
 }
