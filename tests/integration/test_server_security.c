@@ -228,7 +228,9 @@ Test(token, btclient_token_file, .fini = stop, .timeout = 120)
                          NULL};
     cr_expect_eq(bt_run_prog("btclient", set, err, sizeof err), 0, "scene set with the token: %s", err);
     const char *missing[] = {"--host", host, "--token-file", "/nonexistent/token", "ping", NULL};
-    cr_expect_eq(bt_run_prog("btclient", missing, err, sizeof err), 2, "a missing token file: %s", err);
+    /* btclient's rule (docs/btclient.1): a file it cannot read is I/O, 1 */
+    cr_expect_eq(bt_run_prog("btclient", missing, err, sizeof err), 1, "a missing token file: %s", err);
+    cr_expect(strstr(err, "No such file or directory") != NULL, "message: %s", err);
     const char *ping[] = {"--host", host, "ping", NULL};
     cr_expect_eq(bt_run_prog("btclient", ping, err, sizeof err), 0, "ping needs no token: %s", err);
 }

@@ -289,8 +289,8 @@ Test(cli, help_exits_0_and_documents_every_flag)
         "--stats",  "--host",  "--timeout", "--depth", "--current", "--watch", "--help",
         "--version", "ping",   "stats",    "scene get", "scene set", "backtrace", "paper",
         "analytic", "march",   ".png",     ".tif",   ".jpg",      ".ppm",     ".exr",
-        "constgrid", "iterative", "hybrid", "--orbit", ".gif",
-        "Exit status",
+        "constgrid", "iterative", "hybrid", "--orbit", ".gif", "--json", "--quiet",
+        "Exit status", "130",
     };
     static run_result r;
     btclient(&r, "--help", NULL);
@@ -781,10 +781,10 @@ Test(cli, json_summary_of_a_render)
     cr_expect_not_null(strstr(r.out, "\"frames\": 3"), "%s", r.out);
     cr_expect_not_null(strstr(r.out, "\"out\": null"), "no -o, no file: %s", r.out);
     cr_expect_not_null(strstr(r.out, "\"samples_per_covered\": "), "%s", r.out);
-    /* the text output stays: and the median is printed once, not again as p50 */
+    /* the text output stays as it was */
     btclient(&r, "--method", "analytic", "--size", "32x24", "--repeat", "3", NULL);
     cr_expect_not_null(strstr(r.out, "render x 3: min "), "%s", r.out);
-    cr_expect_null(strstr(r.out, "p50"), "%s", r.out);
+    cr_expect_null(strstr(r.out, "{"), "%s", r.out);
 }
 
 /* A btserver for the tests below; *srv is started with args. */
@@ -820,6 +820,12 @@ Test(cli, json_stats_and_scene_get, .timeout = 180)
     cr_expect_eq(r.status, 0, "remote --repeat --json: exit %d:\n%s", r.status, r.out);
     expect_json(r.out, "remote frames p99_ms fps");
     cr_expect_not_null(strstr(r.out, "\"remote\": true"), "%s", r.out);
+    /* the median is printed once, not a second time as the p50 */
+    btclient(&r, "--host", host, "--size", "40x30", "--repeat", "3", NULL);
+    cr_expect_eq(r.status, 0, "remote --repeat: exit %d:\n%s", r.status, r.out);
+    cr_expect_not_null(strstr(r.out, "remote render x 3: min "), "%s", r.out);
+    cr_expect_not_null(strstr(r.out, "latency p90 "), "%s", r.out);
+    cr_expect_null(strstr(r.out, "p50"), "%s", r.out);
     bt_srv_stop(&srv, SIGTERM, 20000);
     bt_srv_cleanup(&srv);
 }
