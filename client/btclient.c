@@ -59,8 +59,15 @@ static void catch_stops(void)
     sa.sa_handler = on_stop;
     sigemptyset(&sa.sa_mask);
     sa.sa_flags = 0; /* no SA_RESTART: a blocked wait returns, and looks at stop_sig */
-    sigaction(SIGINT, &sa, NULL);
-    sigaction(SIGTERM, &sa, NULL);
+    static const int sigs[] = {SIGINT, SIGTERM};
+    for (size_t k = 0; k < sizeof sigs / sizeof sigs[0]; k++) {
+        /* a signal ignored from the start stays ignored (a shell's "cmd &"
+         * ignores SIGINT so Ctrl-C is for the foreground job) */
+        struct sigaction old;
+        if (sigaction(sigs[k], NULL, &old) == 0 && old.sa_handler == SIG_IGN)
+            continue;
+        sigaction(sigs[k], &sa, NULL);
+    }
     bt_image_set_cancel(&stop_sig);
     bt_net_set_cancel(&stop_sig);
 }
@@ -889,6 +896,7 @@ int main(int argc, char **argv)
     bt_renderer_free(&src.rd);
     if (stop_sig) {
         bt_image_drop_temps(); /* none should be left; this makes sure */
+        fflush(stdout); /* the summary before this line */
         if (!cli.quiet)
             fprintf(stderr, "%s: stopped by %s\n", prog, stop_sig == SIGINT ? "SIGINT" : "SIGTERM");
         rc = stop_status();
