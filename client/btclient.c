@@ -488,6 +488,17 @@ static int frame_path(char *buf, size_t cap, const char *path, unsigned k, unsig
     return w > 0 && (size_t)w < cap ? 0 : -1;
 }
 
+/* A frame of an orbit failed: says why and gives the exit status, unless a
+ * signal made it fail (the loop then stops on stop_sig, quietly). */
+static int frame_failed(progress *pg, const char *fmt, const char *msg)
+{
+    if (stop_sig)
+        return BT_EXIT_OK;
+    progress_end(pg);
+    say(fmt, msg);
+    return BT_EXIT_RUNTIME;
+}
+
 static int cmd_orbit(const bt_cli *cli, source *src)
 {
     char err[BT_ERR_LEN];
@@ -517,33 +528,18 @@ static int cmd_orbit(const bt_cli *cli, source *src)
         s.cam.eye = orbit_eye(&cli->scene, k, cli->orbit);
         render_info info;
         if (render_one(src, &s, &f, &info, err) != 0) {
-            if (!stop_sig) {
-                progress_end(&pg);
-                say("orbit: render failed: %s", err);
-                rc = BT_EXIT_RUNTIME;
-            }
+            rc = frame_failed(&pg, "orbit: render failed: %s", err);
         } else if (anim) {
-            if (bt_anim_frame(anim, f.rgb, err) != 0) {
-                if (!stop_sig) {
-                    progress_end(&pg);
-                    say("cannot write %s", err);
-                    rc = BT_EXIT_RUNTIME;
-                }
-            } else {
+            if (bt_anim_frame(anim, f.rgb, err) != 0)
+                rc = frame_failed(&pg, "cannot write %s", err);
+            else
                 done++;
-            }
         } else {
             char path[PATH_MAX];
             if (frame_path(path, sizeof path, cli->out, k, cli->orbit) != 0) {
-                progress_end(&pg);
-                say("cannot write %s: path too long", cli->out);
-                rc = BT_EXIT_RUNTIME;
+                rc = frame_failed(&pg, "cannot write %s: path too long", cli->out);
             } else if (write_frame(path, &f, err) != 0) {
-                if (!stop_sig) {
-                    progress_end(&pg);
-                    say("%s", err);
-                    rc = BT_EXIT_RUNTIME;
-                }
+                rc = frame_failed(&pg, "%s", err);
             } else {
                 done++;
                 if (!first[0])

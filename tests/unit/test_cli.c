@@ -895,6 +895,9 @@ Test(cli, server_errors_print_the_servers_message)
 
 /* ---- whole files: signals ----------------------------------------------------- */
 
+/* Set: btclient_bg starts btclient with SIGINT ignored (as a shell's "cmd &"). */
+static int bg_ignore_sigint;
+
 /* btclient with the given flags in the background, stdout and stderr to
  * the file log.  Returns its pid. */
 static pid_t btclient_bg(const char *log, ...)
@@ -914,6 +917,8 @@ static pid_t btclient_bg(const char *log, ...)
         dup2(fd, STDOUT_FILENO);
         dup2(fd, STDERR_FILENO);
         dup2(null, STDIN_FILENO);
+        if (bg_ignore_sigint)
+            signal(SIGINT, SIG_IGN);
         execv(prog, argv);
         _exit(127);
     }
@@ -1089,6 +1094,26 @@ Test(cli, sigint_on_repeat_prints_a_partial_summary)
     cr_expect(n > 0 && of == 1000000, "%s", out);
     cr_expect_not_null(strstr(out, "median"), "%s", out);
     cr_expect(!exists(in_work("torus.png")), "a --repeat run wrote a file");
+}
+
+/* A SIGINT ignored from the start (a background job of a script) stays
+ * ignored; SIGTERM still stops the run. */
+Test(cli, sigint_ignored_from_the_start_stays_ignored)
+{
+    const char *log = in_work("log");
+    bg_ignore_sigint = 1;
+    pid_t pid = btclient_bg(log, "--method", "analytic", "--size", "64x48", "--repeat", "1000000",
+                            NULL);
+    bg_ignore_sigint = 0;
+    usleep(1000000);
+    kill(pid, SIGINT);
+    usleep(500000);
+    cr_expect_eq(waitpid(pid, NULL, WNOHANG), 0, "btclient stopped on an ignored SIGINT");
+    kill(pid, SIGTERM);
+    int st = wait_exit(pid, 30000);
+    static char out[8192];
+    read_log(log, out, sizeof out);
+    cr_expect_eq(st, 143, "exit %d, want 143:\n%s", st, out);
 }
 
 /* ---- whole files: a full disk ------------------------------------------------- */
