@@ -658,8 +658,8 @@ void bt_cli_print_scene_json(FILE *f, const bt_scene *s)
     json_vec(f, "up", s->cam.up);
     fprintf(f, ", \"fov\": %s, ", a);
     json_vec(f, "light", s->light);
-    fprintf(f, ", \"method\": \"%s\", \"policy\": \"%s\", \"tori\": [", bt_method_name(s->method),
-            bt_policy_name(s->policy));
+    fprintf(f, ", \"method\": \"%s\", \"policy\": \"%s\", \"aa\": %u, \"tori\": [",
+            bt_method_name(s->method), bt_policy_name(s->policy), bt_scene_aa(s));
     for (uint32_t k = 0; k < bt_scene_ntori(s); k++) {
         const bt_torus *t = &s->tori[k];
         fmt_num(a, sizeof a, t->R);
