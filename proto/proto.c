@@ -132,6 +132,7 @@ const char *bt_err_name(uint16_t code)
         [BT_E_AUTH_FAILED] = "AUTH_FAILED",     [BT_E_BUSY] = "BUSY",
         [BT_E_NO_FRAME] = "NO_FRAME",           [BT_E_INTERNAL] = "INTERNAL",
         [BT_E_SHUTDOWN] = "SHUTDOWN",           [BT_E_TIMEOUT] = "TIMEOUT",
+        [BT_E_CANNOT_RENDER] = "CANNOT_RENDER",
     };
     if (code < BT_E_COUNT && names[code])
         return names[code];

@@ -143,6 +143,8 @@ typedef enum bt_errcode {
     BT_E_INTERNAL = 12,     /* render failed, out of memory, worker lost */
     BT_E_SHUTDOWN = 13,     /* fatal: server is stopping */
     BT_E_TIMEOUT = 14,      /* the frame missed the server's deadline (--frame-timeout) */
+    BT_E_CANNOT_RENDER = 15, /* a valid scene this method cannot render: over its work budget,
+                                or a precondition of the method fails (the message says which) */
     BT_E_COUNT
 } bt_errcode;
 

@@ -663,8 +663,18 @@ static void frame_timeout(bt_server *s, double now)
         if (w->pid > 0 && bt_pool_owes(&s->pool, i, s->fr.id, s->fr.round)) {
             bt_warn("frame %u: deadline of %d ms passed; killing worker %d (pid %d)", s->fr.id,
                     s->o.frame_timeout_ms, i, (int)w->pid);
-            kill(w->pid, SIGKILL);
+            bt_pool_kill(&s->pool, i);
         }
+    }
+    /* The client is answered now, not when the killed workers have been
+     * reaped: a process with a big buffer takes tens of ms to exit.  The
+     * pool stays busy until they are. */
+    bt_client *c = s->fr_client;
+    if (c) {
+        s->fr_client = NULL;
+        c->state = BT_CS_READY;
+        bt_client_error(s, c, c->rid, BT_E_TIMEOUT, "%s", s->fr.err);
+        s->more = 1;
     }
 }
 
@@ -846,6 +856,26 @@ static int stop_done(const bt_server *s)
         if (c->state != BT_CS_DEAD && c->state != BT_CS_LINGER && bt_client_pending(c) > 0)
             return 0;
     return 1;
+}
+
+/* The shutdown bound is over: the frame still in the pool is dropped, and
+ * its client is told so (ERROR SHUTDOWN) instead of seeing a bare EOF.
+ * What every connection has unsent gets one last non-blocking write. */
+static void stop_now(bt_server *s)
+{
+    if (s->busy && s->fr_client) {
+        bt_client *c = s->fr_client;
+        s->fr_client = NULL;
+        s->fr_cancelled = 1;
+        c->state = BT_CS_READY;
+        bt_warn("stopping: frame %u not done within %.0f s; dropping it (client %llu gets "
+                "ERROR SHUTDOWN)",
+                s->fr.id, BT_SRV_SHUTDOWN_MS / 1000, (unsigned long long)c->id);
+        bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping: frame dropped");
+    }
+    for (bt_client *c = s->clients; c; c = c->next)
+        if (c->state != BT_CS_DEAD && bt_client_pending(c) > 0)
+            bt_client_on_write(s, c);
 }
 
 /* ---- the Modbus door ------------------------------------------------- */
@@ -1052,7 +1082,7 @@ static int loop(bt_server *s)
             if (w->owed > 0 && w->pid > 0 && now - w->owed_since >= BT_SRV_ROUND_TIMEOUT_MS) {
                 bt_warn("worker %d (pid %d) has not answered for %.0f s: killing it", i,
                         (int)w->pid, (now - w->owed_since) / 1000);
-                kill(w->pid, SIGKILL);
+                bt_pool_kill(&s->pool, i);
                 w->owed_since = now; /* once per timeout; the reap does the rest */
             }
         }
@@ -1074,8 +1104,10 @@ static int loop(bt_server *s)
                 bt_client_free(s, c);
         }
 
-        if (s->stopping && stop_done(s))
+        if (s->stopping && stop_done(s)) {
+            stop_now(s);
             break;
+        }
     }
     free(pfd);
     free(kind);

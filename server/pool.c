@@ -686,12 +686,14 @@ int bt_pool_owner(const bt_pool *p, uint32_t k)
 
 void bt_pool_begin_frame(bt_pool *p) { p->cur ^= 1; }
 
-/* The parent clears buffer k of slot i itself: its worker is gone. */
-static void clear_buf_here(bt_pool *p, int i, int k)
+/* Buffer k of slot i could not be sent its CLEAR: it is forgotten instead
+ * (nothing tracked, nothing known EMPTY), and the next FRAME job into it
+ * fills it whole before rendering (init_from 0).  Nothing reads a buffer
+ * outside its tracked rectangles meanwhile. */
+static void forget_buf(bt_pool *p, int i, int k)
 {
     bt_slotbuf *b = &p->w[i].buf[k];
-    if (b->hwm > 0)
-        memset(buf_base(p, i, k), 0xff, b->hwm * sizeof(uint64_t));
+    b->hwm = 0;
     b->ndirty = 0;
 }
 
@@ -710,7 +712,7 @@ static void clear_buf(bt_pool *p, int i, int k)
     job.nrects = (uint32_t)b->ndirty;
     memcpy(job.rects, b->dirty, (size_t)b->ndirty * sizeof job.rects[0]);
     if (send_job(p, i, &job) != 0)
-        clear_buf_here(p, i, k);
+        forget_buf(p, i, k);
     b->ndirty = 0;
 }
 
@@ -882,13 +884,28 @@ int bt_pool_reap(bt_pool *p, bt_pool_death_fn dead, void *ctx)
         if (dead)
             dead(ctx, i);
         w->owed = 0;
-        /* whatever it was writing, and whatever CLEAR it did not get to */
-        clear_buf_here(p, i, 0);
-        clear_buf_here(p, i, 1);
+        /* Whatever it was writing, and whatever CLEAR it did not get to, is
+         * forgotten: its replacement fills each buffer with EMPTY up to the
+         * size of its first frame there (init_from 0).  The parent clearing
+         * them here took 0.3 s per buffer at 7680x4320, on the loop. */
+        forget_buf(p, i, 0);
+        forget_buf(p, i, 1);
         if (!w->no_respawn)
-            w->respawn_at = lived < BT_POOL_RESPAWN_MIN_MS ? now + BT_POOL_RESPAWN_MIN_MS : now;
+            w->respawn_at = lived < BT_POOL_RESPAWN_MIN_MS && !w->killed
+                                ? now + BT_POOL_RESPAWN_MIN_MS
+                                : now;
+        w->killed = 0;
     }
     return reaped;
+}
+
+void bt_pool_kill(bt_pool *p, int i)
+{
+    bt_worker *w = &p->w[i];
+    if (w->pid <= 0)
+        return;
+    w->killed = 1;
+    kill(w->pid, SIGKILL);
 }
 
 int bt_pool_respawn(bt_pool *p, double now)

@@ -155,7 +155,8 @@ typedef struct bt_slotbuf {
     uint32_t dirty_w, dirty_h;
     uint32_t frame_id;      /* the frame last sent to render into it */
     size_t hwm;             /* entries [0, hwm) hold EMPTY or tracked samples; the rest
-                               are untouched zero pages */
+                               hold anything (fresh zero pages, or what a dead worker
+                               left) and are filled by the worker before use */
 } bt_slotbuf;
 
 typedef struct bt_worker {
@@ -168,6 +169,7 @@ typedef struct bt_worker {
     double started_ms;
     double respawn_at;      /* > 0: due for respawn at this bt_now_ms() */
     int no_respawn;         /* exited with BT_WORKER_EXIT_FATAL */
+    int killed;             /* killed by the parent (a deadline): respawned at once */
     uint64_t tiles_done;
 } bt_worker;
 
@@ -286,6 +288,10 @@ int bt_pool_reap(bt_pool *p, bt_pool_death_fn dead, void *ctx);
 /* Respawns the workers whose time has come.  Returns the ms until the next
  * pending respawn, or -1 if none. */
 int bt_pool_respawn(bt_pool *p, double now);
+/* SIGKILL to worker i by the parent's own decision (a frame's or a round's
+ * deadline): it is respawned as soon as it is reaped, without the
+ * BT_POOL_RESPAWN_MIN_MS wait meant for workers that crash young. */
+void bt_pool_kill(bt_pool *p, int i);
 /* Stops every worker: close channels and SIGTERM, wait up to grace_ms, then
  * SIGKILL and reap.  Unmaps the shared regions. */
 void bt_pool_stop(bt_pool *p, int grace_ms);
