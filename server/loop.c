@@ -4,6 +4,7 @@
 #include "server/server.h"
 #include "server/listen.h"
 #include "server/priv.h"
+#include "worker/budget.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -232,6 +233,10 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
     double t0 = bt_now_ms();
     if (bt_view_init(&v, scene, &s->lim, err) != 0)
         return BT_E_INVALID_SCENE;
+    /* over a method's work budget or outside its condition: refused before
+     * any worker spends time on it */
+    if (bt_work_check(&v, err) != 0)
+        return BT_E_CANNOT_RENDER;
     if (++s->frame_seq == 0)
         s->frame_seq = 1;
     if (bt_fr_plan(&s->fr, &v, s->frame_seq, s->pool.n, err) != 0)
@@ -527,7 +532,9 @@ static void finish_frame(bt_server *s)
                  f->id, s->stage_ms[0], s->stage_ms[1], f->st.sample_ms, merge_ms, shade_ms);
     } else if (!s->fr_cancelled) {
         bt_warn("frame %u failed: %s", f->id, f->err);
-        s->last_error = s->fr_timed_out ? BT_E_TIMEOUT : BT_E_INTERNAL;
+        s->last_error = s->fr_timed_out         ? BT_E_TIMEOUT
+                        : bt_work_refused(f->err) ? BT_E_CANNOT_RENDER
+                                                  : BT_E_INTERNAL;
     }
     /* the buffers keep this frame's samples until the next frame's jobs
      * queue their CLEAR (bt_pool_send_frame) */
@@ -551,6 +558,8 @@ static void finish_frame(bt_server *s)
             bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping");
         else if (timed_out)
             bt_client_error(s, c, c->rid, BT_E_TIMEOUT, "%s", err);
+        else if (bt_work_refused(err)) /* a method's own refusal, from a worker */
+            bt_client_error(s, c, c->rid, BT_E_CANNOT_RENDER, "%s", err);
         else
             bt_client_error(s, c, c->rid, BT_E_INTERNAL, "render failed: %s", err);
         if (serve_client(s, c))

@@ -38,6 +38,7 @@
  * with a message naming the eye's distance to the surface.
  */
 #include "render.h"
+#include "budget.h"
 
 #include <float.h>
 #include <stdio.h>
@@ -56,8 +57,8 @@ static double extent_T = T_EXTENT;
 void bt_backtrace_set_extent(double T) { extent_T = T > 0.0 ? T : T_EXTENT; }
 #define BT_MAX_RATE 256    /* sub-cells along one side of a diced cell */
 #define BT_MAX_LEVEL 12    /* recursive splits of one base cell */
-#define BT_BUDGET_PER_PX 16 /* samples a tile may spend per pixel of the frame ... */
-#define BT_BUDGET_BASE (1u << 22) /* ... plus this many */
+#define BT_BUDGET_PER_PX BT_WORK_PER_PX /* samples a tile may spend per pixel of the frame ... */
+#define BT_BUDGET_BASE BT_WORK_BASE /* ... plus this many (budget.h) */
 #define BT_CELL_COST 8     /* what visiting one cell counts for, in samples */
 #define CELL_PX 16.0       /* target base-cell size on screen, pixels */
 #define BT_MAX_BASE_T 128
@@ -584,7 +585,7 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
         if (err)
             snprintf(err, BT_ERR_LEN,
                      "backtrace: this view needs more than %llu samples in one tile (%u per "
-                     "pixel): the eye is %.3g from the surface of a tube of radius %.3g; render "
+                     "pixel), " BT_WORK_OVER ": the eye is %.3g from the surface of a tube of radius %.3g; render "
                      "it with the analytic or march method",
                      (unsigned long long)k.budget, BT_BUDGET_PER_PX, fabs(dc - v->r), v->r);
         return -1;

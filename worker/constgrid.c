@@ -13,6 +13,7 @@
  * point is never culled.
  */
 #include "sampling.h"
+#include "budget.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -92,8 +93,9 @@ int bt_plc_find(const bt_view *v, bt_plc *out, char err[BT_ERR_LEN])
     double cap = fmin((double)BT_CONSTGRID_MAX_POINTS,
                       fmax(1048576.0, 256.0 * (double)v->width * (double)v->height));
     if (nt * np > cap)
-        REFUSE("constgrid: the grid would have %.3g points (over the cap of %.3g): "
-                         "the PLC is too close for a constant grid", nt * np, cap);
+        REFUSE("constgrid: the grid would have %.3g points, " BT_WORK_OVER " of %.3g (256 "
+               "a pixel, at least 2^20): the PLC is too close for a constant grid",
+               nt * np, cap);
     out->theta = theta;
     out->phi = phi;
     out->p = p;

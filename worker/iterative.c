@@ -23,6 +23,7 @@
  * method does not apply to the whole torus.
  */
 #include "sampling.h"
+#include "budget.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -38,6 +39,8 @@ typedef struct walker {
     bt_stats *st;
     bt_iter_info *info;
     bt_rect bb;
+    uint64_t left;      /* points the work budget still allows (budget.h) */
+    int over;           /* it ran out: every walk stops, the scene is refused */
 } walker;
 
 /* x(theta, phi), its normal and the unit tangent along the walk. */
@@ -94,6 +97,11 @@ static double walk(walker *w, double th, double ph, int along_theta, int dir, do
     }
     double par = along_theta ? th : ph;
     for (uint32_t k = 0; k < MAX_STEPS; k++) {
+        if (w->left == 0) {
+            w->over = 1;
+            return par;
+        }
+        w->left--;
         bt_vec3 tv = v3_scale(t, (double)dir);
         bt_vec3 f = v3_sub(v->eye, x);
         double Phi = v3_len(f);
@@ -144,7 +152,8 @@ int bt_iterative_render(const bt_view *v, bt_zbuf *zb, bt_stats *st, bt_iter_inf
                      strncmp(why, "constgrid: ", 11) == 0 ? why + 11 : why);
         return -1;
     }
-    walker w = {v, zb, st, info, bt_rect_empty()};
+    walker w = {v, zb, st, info, bt_rect_empty(), bt_work_budget(v) - 1, 0};
+    /* (the PLC itself is the first point) */
     /* the phi walk: rows below the PLC (descending), the PLC, rows above */
     double *lo = malloc(2 * (size_t)MAX_STEPS * sizeof *lo);
     if (!lo) {
@@ -165,7 +174,7 @@ int bt_iterative_render(const bt_view *v, bt_zbuf *zb, bt_stats *st, bt_iter_inf
             snprintf(err, BT_ERR_LEN, "iterative: out of memory for %u rows", nrows);
         return -1;
     }
-    for (uint32_t k = 0; k < nrows; k++) {
+    for (uint32_t k = 0; k < nrows && !w.over; k++) {
         double ph = k < nlo ? lo[nlo - 1 - k] : k == nlo ? plc.phi : hi[k - nlo - 1];
         /* each row: theta both ways from the PLC's theta (the row's start is
          * a point of the phi walk, already entered) */
@@ -178,6 +187,16 @@ int bt_iterative_render(const bt_view *v, bt_zbuf *zb, bt_stats *st, bt_iter_inf
         }
     }
     free(lo);
+    if (w.over) {
+        free(rows);
+        if (err)
+            snprintf(err, BT_ERR_LEN,
+                     "iterative: this view is %s of %llu points (%u per pixel and %u): the "
+                     "walks from the PLC, %.3g from the eye, step about a pixel at a time",
+                     BT_WORK_OVER, (unsigned long long)bt_work_budget(v), BT_WORK_PER_PX,
+                     BT_WORK_BASE, plc.dist);
+        return -1;
+    }
     if (info) {
         info->nrows = nrows;
         info->rows = rows;

@@ -26,6 +26,7 @@
  *   - r >= R needs nothing special: the z-test sorts out self-intersection.
  */
 #include "paper.h"
+#include "budget.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -547,7 +548,14 @@ int bt_paper_render_ex(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats
     size_t peak = q.len;
     /* g is stored as float: widen the back-face test by its rounding */
     double gslack = 1e-6 * (c.qlen + c.R + c.r);
+    /* the work budget (budget.h); the hybrid's run stops at its level long before */
+    uint64_t budget = stopping ? UINT64_MAX : bt_work_budget(v);
+    int over = 0;
     while (q.len > 0 && !q.oom) {
+        if (pops >= budget) {
+            over = 1;
+            break;
+        }
         if (stop_level && q.head->a[q.hpos].level >= stop_level)
             break;
         square s;
@@ -618,6 +626,16 @@ int bt_paper_render_ex(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats
     }
     if (oom)
         return fail(err, "out of memory for the queue", t, nu, nv);
+    if (over) {
+        if (err)
+            snprintf(err, BT_ERR_LEN,
+                     "paper: this view is %s: more than %llu squares in one tile (%u per pixel "
+                     "and %u); the eye is %.3g from the surface; render it with the analytic "
+                     "or march method",
+                     BT_WORK_OVER, (unsigned long long)budget, BT_WORK_PER_PX, BT_WORK_BASE,
+                     fabs(bt_torus_sdf(v, v->eye)));
+        return -1;
+    }
     return 0;
 }
 
@@ -629,5 +647,7 @@ int bt_paper_render_traced(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_s
 
 int bt_paper_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
 {
+    if (bt_paper_work_check(v, err) != 0) /* refused before any square is split */
+        return -1;
     return bt_paper_render_ex(v, t, zb, st, NULL, NULL, err);
 }

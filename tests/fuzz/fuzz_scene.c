@@ -19,10 +19,12 @@
  *   2. fold width and height into 0..16 and validate with 16 x 16 limits;
  *      when the raw size already was that small, both verdicts agree;
  *   3. if accepted: for every method bt_view_init succeeds with a finite
- *      camera frame; a tile past the domain is refused and writes nothing;
- *      the tile renders (or backtrace refuses it under its work bound, with
- *      its message, and the method is done), writing no pixel outside its
- *      reported bbox; cut in
+ *      camera frame; a scene bt_work_check refuses, the method refuses at
+ *      once too, with a refusal's message; a tile past the domain is
+ *      refused and writes nothing; the tile renders (or the method refuses
+ *      it under its work bound, with a refusal's message, and the method is
+ *      done), spending no more than its bound (bt_work_limit), writing no
+ *      pixel outside its reported bbox; cut in
  *      two halves rendered into separate buffers and merged it gives the
  *      same buffer (render.h's tiling rule); shading gives depths that are
  *      +inf or >= 0, never NaN, and the same image through bt_shade and
@@ -39,6 +41,7 @@
 #include <string.h>
 
 #include "proto/proto.h"
+#include "worker/budget.h"
 #include "worker/paper.h"
 #include "worker/render.h"
 #include "worker/sampling.h"
@@ -79,6 +82,14 @@ static int fs_finite3(bt_vec3 a) { return isfinite(a.x) && isfinite(a.y) && isfi
 /* Size folded into 0..16: 0 stays 0 (the validator must refuse it). */
 static uint32_t fs_fold(uint32_t d) { return d <= FS_DIM ? d : 1 + (d - 1) % FS_DIM; }
 
+/* The tile's work is within its method's bound (budget.h; one-torus
+ * scenes, whose stats are the method's alone). */
+static void fs_check_work(const bt_view *v, const bt_stats *st)
+{
+    if (bt_scene_single(&v->s))
+        CHECK(bt_work_spent(v, st) <= bt_work_limit(v));
+}
+
 /* One tile of v->s.method into a cleared zb; paper runs with the fuzzing
  * caps.  Returns bt_render_tile's status; *drops gets paper's queue drops. */
 static int fs_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, uint64_t *drops)
@@ -90,18 +101,22 @@ static int fs_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st
     *drops = 0;
     if (v->s.method != BT_METHOD_PAPER) {
         int rc = bt_render_tile(v, t, zb, st, err);
-        /* the one refusal a valid scene may get (backtrace.c's work bound):
-         * it says so, and the rest of the checks skip this method */
+        /* the one failure a valid scene may get is a refusal (a method's
+         * work bound, budget.h): it says so, and the rest of the checks
+         * skip this method */
         if (rc != 0) {
-            CHECK(strstr(err, "backtrace: this view needs more than") != NULL);
+            CHECK(bt_work_refused(err));
             return 1;
         }
+        fs_check_work(v, st);
         return 0;
     }
     static bt_paper_trace tr;
     bt_paper_opts o = {FS_PAPER_QUEUE, FS_PAPER_LEVEL};
     int rc = bt_paper_render_ex(v, t, zb, st, &o, &tr, err);
     *drops = tr.cap_drops;
+    if (rc == 0)
+        fs_check_work(v, st);
     return rc;
 }
 
@@ -146,6 +161,20 @@ static void fs_render(const bt_scene *s, const bt_limits *lim, const uint8_t *ct
     uint32_t nu, nv;
     bt_domain(&v, &nu, &nv);
     CHECK(nu >= 1 && nv >= 1);
+
+    /* what the check before sampling refuses, the method refuses too, at
+     * once and with a refusal's message (the server answers CANNOT_RENDER
+     * from the check alone) */
+    if (bt_work_check(&v, err) != 0) {
+        CHECK(bt_work_refused(err));
+        static uint64_t rpx[FS_PX];
+        bt_zbuf rz = {rpx, v.width, v.height};
+        bt_stats rst;
+        bt_stats_init(&rst);
+        bt_tile all = {0, nu, 0, nv};
+        CHECK(bt_render_tile(&v, &all, &rz, &rst, err) == -1 && bt_work_refused(err));
+        return;
+    }
 
     static uint64_t px[FS_PX], px2[FS_PX];
     bt_zbuf zb = {px, v.width, v.height}, zb2 = {px2, v.width, v.height};

@@ -354,7 +354,7 @@ Test(work, huge_paper_torus_refused_at_once, .fini = stop, .timeout = 120)
     scene_of(&ok, BT_METHOD_BACKTRACE, 640, 360);
     send_render(other, 1, &ok, BT_OUT_DEPTH); /* warm the pool */
     cr_assert_eq(read_reply(other, 1, IO_MS, NULL, 0), 0);
-    const bt_method ms[] = {BT_METHOD_PAPER, BT_METHOD_HYBRID};
+    const bt_method ms[] = {BT_METHOD_PAPER};
     for (size_t k = 0; k < sizeof ms / sizeof ms[0]; k++) {
         s.method = ms[k];
         char msg[256] = "";
