@@ -81,7 +81,7 @@ bt_client *bt_client_new(bt_server *s, int fd, const char *peer)
     c->id = ++s->next_id;
     snprintf(c->peer, sizeof c->peer, "%s", peer);
     bt_buf_init(&c->out, s->max_frame_bytes + BT_SRV_OUT_LOW + 65536);
-    c->last_progress = c->last_active = bt_now_ms();
+    c->last_progress = c->last_active = c->last_request = bt_now_ms();
     c->next = s->clients;
     if (s->clients)
         s->clients->prev = c;
@@ -111,6 +111,8 @@ void bt_client_free(bt_server *s, bt_client *c)
     s->nclients--;
     if (c->refused)
         s->nrefused--;
+    if (c->evicted)
+        s->nevicted--;
     close(c->fd);
     c->out.len = c->out_off = 0;
     ext_done(s, c);
@@ -463,6 +465,9 @@ void bt_client_process(bt_server *s, bt_client *c)
             serve(s, c, &h, c->in + BT_HDR_SIZE);
         memmove(c->in, c->in + total, c->in_len - total);
         c->in_len -= total;
+        c->last_request = bt_now_ms();
+        if (c->in_len > 0) /* the next request has begun */
+            c->req_t0 = c->last_request;
         if (c->state == BT_CS_CLOSING)
             c->in_len = 0;
         if (r == BT_PARSE_OK && (h.flags & BT_HF_CLOSE)) {
@@ -532,9 +537,11 @@ void bt_client_on_read(bt_server *s, bt_client *c)
     while (!c->read_eof && c->in_len < sizeof c->in) {
         ssize_t n = read(c->fd, c->in + c->in_len, sizeof c->in - c->in_len);
         if (n > 0) {
+            c->last_active = bt_now_ms();
+            if (c->in_len == 0)
+                c->req_t0 = c->last_active;
             c->in_len += (size_t)n;
             s->c.bytes_in += (uint64_t)n;
-            c->last_active = bt_now_ms();
             continue;
         }
         if (n == 0) {

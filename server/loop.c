@@ -697,6 +697,51 @@ static double idle_due(const bt_server *s, const bt_client *c)
     return c->last_active + s->o.idle_timeout_ms;
 }
 
+/* When c's request in progress is due whole (--request-timeout): it has
+ * begun one, and the server is waiting for the rest (not for its own
+ * frame, or for c to take its output).  -1: none due, or no timeout. */
+static double request_due(const bt_server *s, const bt_client *c)
+{
+    if (s->o.request_timeout_ms <= 0 || c->state != BT_CS_READY || c->in_len == 0 ||
+        c->read_eof || bt_client_pending(c) >= BT_SRV_OUT_LOW)
+        return -1;
+    return c->req_t0 + s->o.request_timeout_ms;
+}
+
+/* Every slot is taken: the connection that has sent the least for the
+ * longest, i.e. whose last whole request (or connect) is the oldest, and
+ * that is owed nothing (no frame queued or rendering, no WAIT_SCENE, no
+ * output unsent), is dropped so that a new one gets in (nginx drops idle
+ * keep-alive connections so).  A trickler that sends a byte now and then
+ * has no whole request to show.  Returns 1 if one was dropped. */
+static int evict_one(bt_server *s, const char *peer)
+{
+    double now = bt_now_ms();
+    bt_client *v = NULL;
+    for (bt_client *c = s->clients; c; c = c->next) {
+        if (c->refused || c->evicted || c->state != BT_CS_READY || c->queued ||
+            bt_client_pending(c) > 0 || now - c->last_request < BT_SRV_EVICT_MIN_MS)
+            continue;
+        if (!v || c->last_request < v->last_request ||
+            (c->last_request == v->last_request && c->in_len < v->in_len))
+            v = c;
+    }
+    if (!v)
+        return 0;
+    bt_info("client %llu (%s) dropped for %s: every slot taken (--max-clients %d), and no whole "
+            "request from it for %.0f ms (%zu bytes of one)",
+            (unsigned long long)v->id, v->peer, peer, s->o.max_clients, now - v->last_request,
+            v->in_len);
+    bt_client_error(s, v, 0, BT_E_BUSY, "dropped for a new connection: every slot is taken and "
+                    "no whole request came from this one for %.0f ms", now - v->last_request);
+    bt_client_on_write(s, v); /* what fits now; it is closed at the end of this turn */
+    v->evicted = 1;
+    v->state = BT_CS_DEAD;
+    s->nevicted++;
+    s->c.evicted++;
+    return 1;
+}
+
 /* ---- STATS ----------------------------------------------------------- */
 
 uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
@@ -718,11 +763,13 @@ uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
     KV("frames", s->c.frames);
     KV("errors", s->c.errors);
     KV("requests", s->c.requests);
-    KV("clients_connected", s->nclients - s->nrefused);
+    KV("clients_connected", s->nclients - s->nrefused - s->nevicted);
     KV("clients_total", s->c.clients_total);
     KV("clients_rejected", s->c.rejected);
     KV("clients_dropped_slow", s->c.dropped_slow);
     KV("clients_idle_closed", s->c.idle_closed);
+    KV("clients_slow_request", s->c.slow_request);
+    KV("clients_evicted", s->c.evicted);
     KV("auth_refused", s->c.auth_refused);
     KV("frame_timeouts", s->c.frame_timeouts);
     KV("bytes_in", s->c.bytes_in);
@@ -794,7 +841,9 @@ static void on_accept(bt_server *s)
         }
         char peer[64];
         bt_fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
-        int live = s->nclients - s->nrefused;
+        int live = s->nclients - s->nrefused - s->nevicted;
+        if (live >= s->o.max_clients && evict_one(s, peer))
+            live--;
         if (live >= s->o.max_clients) {
             char why[128];
             snprintf(why, sizeof why, "too many clients: %d connected (--max-clients %d); try later",
@@ -975,6 +1024,7 @@ static int loop(bt_server *s)
         for (bt_client *c = s->clients; c; c = c->next) {
             short ev = bt_client_events(s, c);
             deadline = min_deadline(deadline, idle_due(s, c));
+            deadline = min_deadline(deadline, request_due(s, c));
             if (c->state == BT_CS_WAIT || c->state == BT_CS_LINGER)
                 deadline = min_deadline(deadline, c->deadline);
             if (bt_client_pending(c))
@@ -1068,8 +1118,16 @@ static int loop(bt_server *s)
                 s->more = 1; /* its turn is over; poll without sleeping */
             if (c->state == BT_CS_LINGER && now >= c->deadline)
                 c->state = BT_CS_DEAD;
+            double rq = request_due(s, c);
+            if (rq >= 0 && now >= rq) {
+                bt_info("client %llu (%s) sent %zu bytes of a request in %d ms "
+                        "(--request-timeout); closing",
+                        (unsigned long long)c->id, c->peer, c->in_len, s->o.request_timeout_ms);
+                s->c.slow_request++;
+                c->state = BT_CS_DEAD;
+            }
             double idle = idle_due(s, c);
-            if (idle >= 0 && now >= idle) {
+            if (idle >= 0 && now >= idle && c->state != BT_CS_DEAD) {
                 bt_info("client %llu (%s) silent for %d ms (--idle-timeout); closing",
                         (unsigned long long)c->id, c->peer, s->o.idle_timeout_ms);
                 s->c.idle_closed++;
@@ -1140,8 +1198,7 @@ int bt_server_run(const bt_srv_opts *o)
     if (s->lim.max_height > BT_WIRE_MAX_DIM)
         s->lim.max_height = BT_WIRE_MAX_DIM;
     s->lim.max_pixels = o->max_pixels;
-    s->max_frame_bytes = BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE +
-                         (size_t)o->max_pixels * (3 + sizeof(float));
+    s->max_frame_bytes = bt_srv_max_frame_bytes(o->max_pixels);
     bt_state_init(&s->state, &s->lim);
     {
         bt_scene d;
@@ -1195,10 +1252,10 @@ int bt_server_run(const bt_srv_opts *o)
         goto out;
     }
     bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d "
-            "frame-timeout=%d idle-timeout=%d token=%s",
+            "frame-timeout=%d idle-timeout=%d request-timeout=%d token=%s",
             s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off", o->workers,
             (unsigned long long)o->max_pixels, o->max_clients, o->frame_timeout_ms,
-            o->idle_timeout_ms, o->token_len ? "required" : "none");
+            o->idle_timeout_ms, o->request_timeout_ms, o->token_len ? "required" : "none");
     rc = loop(s);
     bt_info("stopped: %llu frames, %llu clients served", (unsigned long long)s->c.frames,
             (unsigned long long)s->c.clients_total);

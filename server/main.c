@@ -33,6 +33,14 @@ static void usage(FILE *f)
             "                     0 none)\n"
             "  --idle-timeout MS  close a connection that sent nothing and is owed nothing\n"
             "                     for MS (default %d; 0 never)\n"
+            "  --request-timeout MS  close a connection whose request, once begun, is not\n"
+            "                     whole within MS (default %d; 0 never); with every slot\n"
+            "                     taken, the connection with the oldest whole request makes\n"
+            "                     room for a new one\n"
+            "  --max-output-bytes N  unsent output of all connections together (suffix k, M,\n"
+            "                     G: powers of 1024; default a quarter of the RAM, at least\n"
+            "                     two largest frames); a connection holding more than its\n"
+            "                     share is dropped\n"
             "  --token-file PATH  shared secret (1..%u bytes, one trailing newline ignored):\n"
             "                     RENDER, RENDER_CURRENT and SET_SCENE need a HELLO with it\n"
             "  --user NAME        started as root: bind the ports, then run as NAME (server\n"
@@ -59,7 +67,7 @@ static void usage(FILE *f)
             BT_DEFAULT_PORT, sysconf(_SC_NPROCESSORS_ONLN), BT_POOL_MAX_WORKERS,
             (unsigned long long)BT_WIRE_MAX_PIXELS, (unsigned long long)BT_WIRE_MAX_PIXELS,
             BT_SRV_DEFAULT_MAX_CLIENTS, BT_SRV_DEFAULT_FRAME_TIMEOUT_MS,
-            BT_SRV_DEFAULT_IDLE_TIMEOUT_MS, BT_MAX_TOKEN, BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS,
+            BT_SRV_DEFAULT_IDLE_TIMEOUT_MS, BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS, BT_MAX_TOKEN, BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS,
             BT_MB_DEFAULT_IDLE_MS, BT_SRV_SHUTDOWN_MS / 1000);
 }
 
@@ -108,6 +116,31 @@ static int parse_u64(const char *flag, const char *s, unsigned long long lo, uns
     return 0;
 }
 
+/* A byte count, with an optional k, M or G (powers of 1024), at least 1. */
+static int parse_size(const char *flag, const char *s, uint64_t *out)
+{
+    char num[32];
+    size_t n = s ? strlen(s) : 0;
+    unsigned shift = 0;
+    if (n > 0 && strchr("kKmMgG", s[n - 1])) {
+        char u = s[n - 1];
+        shift = (u == 'k' || u == 'K') ? 10 : (u == 'm' || u == 'M') ? 20 : 30;
+        n--;
+    }
+    if (n == 0 || n >= sizeof num) {
+        fprintf(stderr, "btserver: %s: expected a byte count such as 512M, got \"%s\"\n", flag,
+                s ? s : "");
+        return -1;
+    }
+    memcpy(num, s, n);
+    num[n] = '\0';
+    unsigned long long v;
+    if (parse_u64(flag, num, 1, (1ull << 50) >> shift, &v) != 0)
+        return -1;
+    *out = (uint64_t)v << shift;
+    return 0;
+}
+
 int main(int argc, char **argv)
 {
     bt_srv_opts o;
@@ -121,13 +154,15 @@ int main(int argc, char **argv)
     o.max_clients = BT_SRV_DEFAULT_MAX_CLIENTS;
     o.frame_timeout_ms = BT_SRV_DEFAULT_FRAME_TIMEOUT_MS;
     o.idle_timeout_ms = BT_SRV_DEFAULT_IDLE_TIMEOUT_MS;
+    o.request_timeout_ms = BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS;
     o.modbus = 1;
     bt_mb_opts_default(&o.mb);
 
     enum {
         O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
         O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION,
-        O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER, O_CPU_AFFINITY
+        O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER, O_CPU_AFFINITY,
+        O_REQUEST_TIMEOUT, O_MAX_OUTPUT
     };
     static const struct option opts[] = {
         {"bind", required_argument, NULL, O_BIND},
@@ -139,6 +174,8 @@ int main(int argc, char **argv)
         {"max-clients", required_argument, NULL, O_MAX_CLIENTS},
         {"frame-timeout", required_argument, NULL, O_FRAME_TIMEOUT},
         {"idle-timeout", required_argument, NULL, O_IDLE_TIMEOUT},
+        {"request-timeout", required_argument, NULL, O_REQUEST_TIMEOUT},
+        {"max-output-bytes", required_argument, NULL, O_MAX_OUTPUT},
         {"token-file", required_argument, NULL, O_TOKEN_FILE},
         {"user", required_argument, NULL, O_USER},
         {"log-level", required_argument, NULL, O_LOG},
@@ -206,6 +243,15 @@ int main(int argc, char **argv)
             if (parse_u64("--idle-timeout", optarg, 0, 86400000, &v) != 0)
                 return 2;
             o.idle_timeout_ms = (int)v;
+            break;
+        case O_REQUEST_TIMEOUT:
+            if (parse_u64("--request-timeout", optarg, 0, 86400000, &v) != 0)
+                return 2;
+            o.request_timeout_ms = (int)v;
+            break;
+        case O_MAX_OUTPUT:
+            if (parse_size("--max-output-bytes", optarg, &o.max_output_bytes) != 0)
+                return 2;
             break;
         case O_TOKEN_FILE: {
             char err[BT_ERR_LEN];
@@ -297,6 +343,14 @@ int main(int argc, char **argv)
     }
     if (optind < argc) {
         fprintf(stderr, "btserver: unexpected argument \"%s\"\n", argv[optind]);
+        return 2;
+    }
+    size_t frame = bt_srv_max_frame_bytes(o.max_pixels);
+    if (o.max_output_bytes && o.max_output_bytes < frame) {
+        fprintf(stderr,
+                "btserver: --max-output-bytes %llu is less than one largest frame (%zu bytes "
+                "for --max-pixels %llu)\n",
+                (unsigned long long)o.max_output_bytes, frame, (unsigned long long)o.max_pixels);
         return 2;
     }
     raise_nofile(&o);

@@ -45,6 +45,11 @@
 #define BT_SRV_DEFAULT_FRAME_TIMEOUT_MS 60000  /* --frame-timeout: a frame in the pool this long fails */
 #define BT_SRV_DEFAULT_IDLE_TIMEOUT_MS 300000  /* --idle-timeout: a silent connection is closed */
 #define BT_SRV_MAX_REJECTING 64            /* refused connections kept flushing their ERROR at once */
+#define BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS 10000 /* --request-timeout: a begun request must be
+                                                   whole within this */
+#define BT_SRV_EVICT_MIN_MS 1000.0         /* with every slot taken, a connection whose last whole
+                                              request (or connect) is older than this may be
+                                              dropped for a new one */
 
 typedef struct bt_srv_opts {
     const char *bind;          /* --bind, default 127.0.0.1 */
@@ -56,6 +61,10 @@ typedef struct bt_srv_opts {
     int max_clients;           /* --max-clients */
     int frame_timeout_ms;      /* --frame-timeout: deadline of a frame in the pool; 0 none */
     int idle_timeout_ms;       /* --idle-timeout: close a connection silent this long; 0 never */
+    int request_timeout_ms;    /* --request-timeout: a request begun must be whole within this;
+                                  0 never */
+    uint64_t max_output_bytes; /* --max-output-bytes: unsent output of all connections; 0: sized
+                                  to the machine at start */
     size_t token_len;          /* --token-file: 0 = no token; else RENDER, RENDER_CURRENT and */
     uint8_t token[BT_MAX_TOKEN]; /* SET_SCENE need a HELLO carrying these bytes (zero-padded) */
     const char *user;          /* --user: drop to this user after binding (when root) */
@@ -86,6 +95,9 @@ typedef struct bt_client {
     int authed;                      /* its HELLO carried the server's token */
     int refused;                     /* over --max-clients: only flushes its ERROR BUSY */
     double last_active;              /* last byte read, or last reply fully sent (idle clock) */
+    double req_t0;                   /* when the first byte of the request in `in` came */
+    double last_request;             /* when its last whole request was parsed (or it connected) */
+    int evicted;                     /* dropped to make room for a new connection (dead soon) */
 
     uint8_t in[BT_HDR_SIZE + BT_MAX_REQUEST]; /* one whole request always fits */
     size_t in_len;
@@ -112,6 +124,7 @@ typedef struct bt_counters {
     uint64_t frames, errors, requests, clients_total, bytes_in, bytes_out, tiles;
     uint64_t rejected, dropped_slow;
     uint64_t idle_closed, frame_timeouts, auth_refused;
+    uint64_t slow_request, evicted, dropped_output;
 } bt_counters;
 
 typedef struct bt_server {
@@ -130,6 +143,7 @@ typedef struct bt_server {
     int nclients;                    /* in the list, the refused ones included */
     int n_ext;                       /* clients with an external plane (bt_client.ext) */
     int nrefused;                    /* of them, refused (over --max-clients), flushing */
+    int nevicted;                    /* of them, evicted and not freed yet */
     uint64_t next_id;
     bt_client *qhead, *qtail;        /* frame queue, round-robin over connections */
 
@@ -182,6 +196,14 @@ typedef struct bt_server {
     size_t max_frame_bytes;          /* the largest FRAME message for --max-pixels */
     bt_mb *mb;                       /* the Modbus door; NULL when off */
 } bt_server;
+
+/* The largest FRAME message for max_pixels: header, fixed fields,
+ * statistics, RGB and depth planes. */
+static inline size_t bt_srv_max_frame_bytes(uint64_t max_pixels)
+{
+    return BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE +
+           (size_t)max_pixels * (3 + sizeof(float));
+}
 
 /* Runs the server until SIGINT/SIGTERM.  Returns the process exit code. */
 int bt_server_run(const bt_srv_opts *o);

@@ -51,6 +51,14 @@ static void start_with(const char *fault, const char *const *args)
 
 static void stop(void) { bt_srv_stop_checked(&srv); }
 
+/* BT_BOUNDS_BEFORE=1 leaves out the flags this issue added, so that the
+ * same test measures a server from before them (BT_BIN) for comparison. */
+static const char *new_flag(const char *f)
+{
+    return getenv("BT_BOUNDS_BEFORE") ? "--log-level" : f;
+}
+static const char *new_value(const char *v) { return getenv("BT_BOUNDS_BEFORE") ? "info" : v; }
+
 static int conn(void)
 {
     int fd = bt_tcp_connect(srv.port, IO_MS);
@@ -162,8 +170,11 @@ static void *trickler(void *arg)
 
 Test(slowloris, trickling_connections_do_not_hold_the_slots, .fini = stop, .timeout = 120)
 {
-    const char *args[] = {"--workers",      "2",    "--max-clients",     "40", "--idle-timeout",
-                          "4000",           "--request-timeout", "3000", "--no-modbus", NULL};
+    const char *args[] = {"--workers",      "2",
+                          "--max-clients",  "40",
+                          "--idle-timeout", "4000",
+                          new_flag("--request-timeout"), new_value("3000"),
+                          "--no-modbus",    NULL};
     start_with(NULL, args);
     static trickle t;
     memset(&t, 0, sizeof t);
@@ -181,38 +192,45 @@ Test(slowloris, trickling_connections_do_not_hold_the_slots, .fini = stop, .time
     cr_assert_eq(pthread_create(&th, NULL, trickler, &t), 0);
     sleep(2); /* every slot is held, each connection has sent a few bytes */
 
-    int served = 0, busy = 0;
+    /* normal clients, each keeping its connection: every one needs a slot
+     * a trickler held */
+    int served = 0, busy = 0, nfd[NNORMAL];
+    double t0 = bt_ms();
     for (int i = 0; i < NNORMAL; i++) {
-        int fd = conn();
-        send_render(fd, 7, &s, BT_OUT_DEPTH);
+        nfd[i] = conn();
+        send_render(nfd[i], 7, &s, BT_OUT_DEPTH);
         wmsg m;
-        int r = w_read(fd, &m, 10000);
+        int r = w_read(nfd[i], &m, 10000);
         if (r == 0 && m.h.type == BT_MSG_FRAME)
             served++;
         else if (r == 0 && m.h.type == BT_MSG_ERROR)
             busy++;
         if (r == 0)
             w_free(&m);
-        close(fd);
     }
+    double dt = bt_ms() - t0;
     cr_expect_eq(served, NNORMAL, "%d of %d normal clients served, %d refused", served, NNORMAL,
                  busy);
+    cr_expect_lt(dt, 2000.0, "the normal clients took %.0f ms", dt);
+    for (int i = 0; i < NNORMAL; i++)
+        cr_expect_eq(w_ping(nfd[i], 8, IO_MS), 0, "normal client %d lost its connection", i);
     /* the rest of the tricklers: past --request-timeout, none is left */
     sleep(3);
     t.stop = 1;
     pthread_join(th, NULL);
     cr_expect_eq(t.open_at_end, 0, "%d trickling connections still open after 5 s "
                  "(--request-timeout 3000)", t.open_at_end);
-    int fd = conn();
+    int fd = nfd[0];
     long long slow = w_stat(fd, "clients_slow_request", IO_MS);
     long long evicted = w_stat(fd, "clients_evicted", IO_MS);
     cr_expect_geq(evicted, NNORMAL, "clients_evicted %lld", evicted);
     cr_expect_geq(slow + evicted, NTRICKLE, "slow %lld + evicted %lld", slow, evicted);
     cr_expect(bt_srv_log_has(&srv, "--request-timeout"), "no log line for a slow request");
-    close(fd);
-    fprintf(stderr, "test_bounds: slowloris %d/%d normal clients served, %lld evicted, %lld "
-                    "dropped at --request-timeout\n",
-            served, NNORMAL, evicted, slow);
+    for (int i = 0; i < NNORMAL; i++)
+        close(nfd[i]);
+    fprintf(stderr, "test_bounds: slowloris %d/%d normal clients served in %.0f ms, %lld "
+                    "evicted, %lld dropped at --request-timeout\n",
+            served, NNORMAL, dt, evicted, slow);
 }
 
 /* ---- unread frames and the output budget ------------------------------------------ */
@@ -237,7 +255,8 @@ Test(output, unread_4k_frames_stay_in_the_budget, .fini = stop, .timeout = 300)
 {
     char budget[32];
     snprintf(budget, sizeof budget, "%d", BUDGET_MB << 20);
-    const char *args[] = {"--workers", "2", "--max-output-bytes", budget, "--no-modbus", NULL};
+    const char *args[] = {"--workers", "2", new_flag("--max-output-bytes"), new_value(budget),
+                          "--no-modbus", NULL};
     start_with(NULL, args);
     int meaningful = bt_srv_rss_meaningful(&srv);
     bt_scene s;
