@@ -18,43 +18,128 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
 #include <sys/socket.h>
 #include <sys/uio.h>
 #include <unistd.h>
 
 #include "proto/token.h"
 
-size_t bt_client_pending(const bt_client *c)
+/* ---- blobs: planes kept once for every connection still sending them -- */
+
+static size_t page_round(size_t n)
 {
-    return c->out.len - c->out_off + (c->ext ? c->ext_len - c->ext_off : 0);
+    size_t pg = 4096;
+    return (n + pg - 1) / pg * pg;
 }
 
-/* c's external plane is done with (sent, copied or dropped). */
-static void ext_done(bt_server *s, bt_client *c)
+/* A blob of len bytes (one reference), from a spare mapping when one is big
+ * enough (its pages are already faulted in), else a fresh one. */
+static bt_blob *blob_new(bt_server *s, size_t len)
 {
-    if (c->ext) {
-        c->ext = NULL;
-        s->n_ext--;
+    bt_blob *b = calloc(1, sizeof *b);
+    if (!b)
+        return NULL;
+    int best = -1;
+    for (int i = 0; i < BT_SRV_SPARES; i++)
+        if (s->bspare[i].data && s->bspare[i].map >= len &&
+            (best < 0 || s->bspare[i].map < s->bspare[best].map))
+            best = i;
+    if (best >= 0) {
+        b->data = s->bspare[best].data;
+        b->map = s->bspare[best].map;
+        s->bspare[best].data = NULL;
+        s->bspare[best].map = 0;
+    } else {
+        b->map = page_round(len ? len : 1);
+        void *m = mmap(NULL, b->map, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
+        if (m == MAP_FAILED) {
+            free(b);
+            return NULL;
+        }
+        b->data = m;
     }
+    b->refs = 1;
+    b->len = len;
+    s->blob_bytes += b->map;
+    return b;
+}
+
+/* Drops one reference; the last one frees it, its mapping kept as a spare
+ * when it is big and bigger than the smallest spare. */
+static void blob_unref(bt_server *s, bt_blob *b)
+{
+    if (!b || --b->refs > 0)
+        return;
+    s->blob_bytes -= b->map;
+    if (b->map > BT_SRV_OUT_KEEP) {
+        int k = 0;
+        for (int i = 1; i < BT_SRV_SPARES; i++)
+            if (s->bspare[i].map < s->bspare[k].map)
+                k = i;
+        if (s->bspare[k].map < b->map) {
+            if (s->bspare[k].data)
+                munmap(s->bspare[k].data, s->bspare[k].map);
+            s->bspare[k].data = b->data;
+            s->bspare[k].map = b->map;
+            b->data = NULL;
+        }
+    }
+    if (b->data)
+        munmap(b->data, b->map);
+    free(b);
+}
+
+/* ---- a connection's segments ------------------------------------------- */
+
+static size_t segs_left(const bt_client *c)
+{
+    size_t n = 0;
+    for (int k = c->seg_i; k < c->nseg; k++)
+        n += c->seg[k].len;
+    return n - c->seg_off;
+}
+
+size_t bt_client_pending(const bt_client *c)
+{
+    return c->out.len - c->out_off + (c->nseg ? segs_left(c) : 0);
+}
+
+/* c's segments are done with (sent, copied or dropped). */
+static void segs_done(bt_server *s, bt_client *c)
+{
+    if (!c->nseg)
+        return;
+    for (int k = 0; k < c->nseg; k++) {
+        blob_unref(s, c->seg[k].blob);
+        c->seg[k].blob = NULL;
+    }
+    c->nseg = c->seg_i = 0;
+    c->seg_off = 0;
+    s->n_ext--;
 }
 
 int bt_client_detach(bt_server *s, bt_client *c)
 {
-    if (!c->ext)
+    if (!c->nseg)
         return 0;
-    size_t left = c->ext_len - c->ext_off, tail = c->out.len - c->ext_at;
+    size_t left = segs_left(c), tail = c->out.len - c->ext_at;
     char err[BT_ERR_LEN];
     if (bt_buf_reserve(&c->out, left, err) != 0) {
         bt_warn("client %llu: cannot keep its frame: %s", (unsigned long long)c->id, err);
-        ext_done(s, c);
+        segs_done(s, c);
         c->state = BT_CS_DEAD;
         return -1;
     }
     uint8_t *at = c->out.data + c->ext_at;
     memmove(at + left, at, tail);
-    memcpy(at, c->ext + c->ext_off, left);
+    for (int k = c->seg_i; k < c->nseg; k++) {
+        size_t off = k == c->seg_i ? c->seg_off : 0;
+        memcpy(at, c->seg[k].p + off, c->seg[k].len - off);
+        at += c->seg[k].len - off;
+    }
     c->out.len += left;
-    ext_done(s, c);
+    segs_done(s, c);
     return 0;
 }
 
@@ -67,9 +152,128 @@ static int within(const uint8_t *p, const uint8_t *base, size_t n)
 void bt_server_detach_frames(bt_server *s, const bt_planes *set)
 {
     size_t n = 3 * s->pool.shm.slot_px; /* each plane, and its runs area */
-    for (bt_client *c = s->clients; c && s->n_ext > 0; c = c->next)
-        if (c->ext && (within(c->ext, set->rgb, n) || within(c->ext, set->runs, n)))
-            bt_client_detach(s, c);
+    /* one blob per distinct stretch of the set (the raw plane, the runs),
+       shared by every connection sending it */
+    struct { const uint8_t *p; size_t len; bt_blob *b; } copy[4];
+    int ncopy = 0;
+    for (bt_client *c = s->clients; c && s->n_ext > 0; c = c->next) {
+        if (!c->nseg || c->state == BT_CS_DEAD)
+            continue;
+        for (int k = c->seg_i; k < c->nseg && c->nseg; k++) {
+            bt_seg *g = &c->seg[k];
+            if (g->blob || !(within(g->p, set->rgb, n) || within(g->p, set->runs, n)))
+                continue;
+            bt_blob *b = NULL;
+            for (int j = 0; j < ncopy && !b; j++)
+                if (copy[j].p == g->p && copy[j].len == g->len)
+                    b = copy[j].b;
+            if (!b && ncopy < 4 && bt_server_output_fit(s, g->len, c) == 0 &&
+                (b = blob_new(s, g->len)) != NULL) {
+                memcpy(b->data, g->p, g->len);
+                copy[ncopy].p = g->p;
+                copy[ncopy].len = g->len;
+                copy[ncopy++].b = b;
+            }
+            if (c->state == BT_CS_DEAD) /* dropped to make room */
+                break;
+            if (!b) {
+                bt_client_detach(s, c); /* no blob: its own copy, or it is dropped */
+                break;
+            }
+            b->refs++;
+            g->blob = b;
+            g->p = b->data;
+        }
+    }
+    for (int j = 0; j < ncopy; j++) /* the table's own references */
+        blob_unref(s, copy[j].b);
+}
+
+void bt_server_forget_depth(bt_server *s)
+{
+    blob_unref(s, s->depth_blob);
+    s->depth_blob = NULL;
+}
+
+/* ---- the output budget ------------------------------------------------- */
+
+uint64_t bt_server_output_bytes(const bt_server *s)
+{
+    uint64_t n = s->blob_bytes;
+    for (int i = 0; i < BT_SRV_SPARES; i++)
+        n += s->bspare[i].map;
+    for (const bt_client *c = s->clients; c; c = c->next)
+        n += c->out.cap;
+    return n;
+}
+
+/* What c holds: its buffer, and its part of every blob it shares. */
+static double charge(const bt_client *c)
+{
+    double n = (double)c->out.cap;
+    for (int k = 0; k < c->nseg; k++)
+        if (c->seg[k].blob)
+            n += (double)c->seg[k].blob->map / (double)c->seg[k].blob->refs;
+    return n;
+}
+
+/* Frees what c holds at once (it is closed at the end of the loop's turn). */
+static void drop_output(bt_server *s, bt_client *c)
+{
+    segs_done(s, c);
+    bt_buf_free(&c->out);
+    c->out_off = 0;
+    c->send_t0 = 0;
+    c->state = BT_CS_DEAD;
+}
+
+int bt_server_output_fit(bt_server *s, size_t extra, bt_client *self)
+{
+    for (;;) {
+        uint64_t total = bt_server_output_bytes(s) + extra;
+        if (total <= s->max_output)
+            return 0;
+        int freed = 0;
+        for (int i = 0; i < BT_SRV_SPARES; i++) {
+            freed |= s->bspare[i].data != NULL;
+            if (s->bspare[i].data)
+                munmap(s->bspare[i].data, s->bspare[i].map);
+            s->bspare[i].data = NULL;
+            s->bspare[i].map = 0;
+        }
+        if (s->depth_blob && s->depth_blob->refs == 1) { /* nobody sends it */
+            blob_unref(s, s->depth_blob);
+            s->depth_blob = NULL;
+            freed = 1;
+        }
+        if (freed)
+            continue;
+        bt_client *v = NULL;
+        double most = 0;
+        int n = 0;
+        for (bt_client *c = s->clients; c; c = c->next) {
+            if (c->state == BT_CS_DEAD || (c != self && bt_client_pending(c) == 0))
+                continue;
+            n++;
+            double h = charge(c) + (c == self ? (double)extra : 0.0);
+            if (!v || h > most || (h == most && c->last_progress < v->last_progress)) {
+                v = c;
+                most = h;
+            }
+        }
+        double share = n ? (double)s->max_output / n : 0;
+        if (!v || most <= share)
+            return 0; /* nobody over its share: the rest is fixed cost */
+        bt_warn("client %llu (%s) holds %.1f MB of output it has not taken, over its share of "
+                "%.1f MB (--max-output-bytes %.1f MB over %d connections with output unsent); "
+                "dropping it",
+                (unsigned long long)v->id, v->peer, most / 1048576.0, share / 1048576.0,
+                (double)s->max_output / 1048576.0, n);
+        s->c.dropped_output++;
+        drop_output(s, v);
+        if (v == self)
+            return -1;
+    }
 }
 
 bt_client *bt_client_new(bt_server *s, int fd, const char *peer)
@@ -115,7 +319,7 @@ void bt_client_free(bt_server *s, bt_client *c)
         s->nevicted--;
     close(c->fd);
     c->out.len = c->out_off = 0;
-    ext_done(s, c);
+    segs_done(s, c);
     bt_client_shed(s, c);
     bt_buf_free(&c->out);
     bt_debug("client %llu (%s) closed", (unsigned long long)c->id, c->peer);
@@ -124,47 +328,12 @@ void bt_client_free(bt_server *s, bt_client *c)
 
 void bt_client_shed(bt_server *s, bt_client *c)
 {
+    (void)s;
     if (c->out.len != 0 || c->out.cap <= BT_SRV_OUT_KEEP)
         return;
-    /* keep the biggest buffers: replace the smallest spare if this one is bigger */
-    int k = 0;
-    for (int i = 1; i < BT_SRV_SPARES; i++)
-        if (s->spare[i].cap < s->spare[k].cap)
-            k = i;
-    if (s->spare[k].cap < c->out.cap) {
-        free(s->spare[k].data);
-        s->spare[k].data = c->out.data;
-        s->spare[k].cap = c->out.cap;
-    } else {
-        free(c->out.data);
-    }
-    c->out.data = NULL;
-    c->out.cap = 0;
-}
-
-void bt_client_adopt(bt_server *s, bt_client *c, size_t need)
-{
-    if (c->out.len != 0 || c->out.cap >= need)
-        return;
-    int best = -1; /* the smallest spare that fits, else the biggest one */
-    for (int i = 0; i < BT_SRV_SPARES; i++) {
-        if (!s->spare[i].data)
-            continue;
-        if (best < 0)
-            best = i;
-        else if (s->spare[i].cap >= need
-                     ? (s->spare[best].cap < need || s->spare[i].cap < s->spare[best].cap)
-                     : (s->spare[best].cap < need && s->spare[i].cap > s->spare[best].cap))
-            best = i;
-    }
-    if (best < 0 || s->spare[best].cap <= c->out.cap || s->spare[best].cap > c->out.max)
-        return;
-    free(c->out.data);
-    c->out.data = s->spare[best].data;
-    c->out.cap = s->spare[best].cap;
-    c->out_off = 0;
-    s->spare[best].data = NULL;
-    s->spare[best].cap = 0;
+    /* frames' planes travel as segments (blobs keep their spares), so a big
+       buffer was a one-off: give its memory back */
+    bt_buf_free(&c->out);
 }
 
 /* After appending to out (it was before bytes long). */
@@ -262,28 +431,49 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
             planes &= ~BT_PLANE_RUNS; /* no smaller: raw, which the client also reads */
         }
     }
-    /* one external plane per client at a time: an earlier one is copied */
-    if (c->ext && bt_client_detach(s, c) != 0)
+    /* one set of segments per client at a time: an earlier one (a small
+     * frame: requests are parsed only below BT_SRV_OUT_LOW unsent) is copied */
+    if (c->nseg && bt_client_detach(s, c) != 0)
         return -1;
-    bt_client_adopt(s, c, BT_HDR_SIZE + BT_FRAME_HEAD_MAX +
-                              ((planes & BT_PLANE_DEPTH) ? 4 * px : 0));
-    size_t before = c->out.len, pending = bt_client_pending(c);
+    bt_blob *db = NULL;
+    if (planes & BT_PLANE_DEPTH) {
+        /* encoded once per frame, shared by every reader of it */
+        if (!s->depth_blob || s->depth_blob_frame != s->c.frames) {
+            bt_server_forget_depth(s);
+            if (bt_server_output_fit(s, 4 * px, c) != 0)
+                return -1;
+            bt_blob *b = blob_new(s, 4 * px);
+            if (!b) {
+                enc_failed(s, c, "FRAME", "no memory for its depth plane");
+                return -1;
+            }
+            bt_buf view = {b->data, 0, b->map, b->map};
+            if (bt_enc_depth_plane(&view, st->last.depth, px, err) != 0) { /* cannot: it fits */
+                blob_unref(s, b);
+                enc_failed(s, c, "FRAME", err);
+                return -1;
+            }
+            s->depth_blob = b;
+            s->depth_blob_frame = s->c.frames;
+        }
+        db = s->depth_blob;
+    }
+    size_t pending = bt_client_pending(c);
     if (bt_enc_frame_head(&c->out, rid, &st->last, planes, st->last_generation,
                           (planes & BT_PLANE_STATS) ? &ws : NULL, runs_len, err) != 0) {
         enc_failed(s, c, "FRAME", err);
         return -1;
     }
-    size_t at = c->out.len;
-    if ((planes & BT_PLANE_DEPTH) && bt_enc_depth_plane(&c->out, st->last.depth, px, err) != 0) {
-        c->out.len = before;
-        enc_failed(s, c, "FRAME", err);
-        return -1;
+    c->ext_at = c->out.len;
+    c->seg[0] = (bt_seg){plane, plane_len, NULL};
+    c->nseg = 1;
+    if (db) {
+        db->refs++;
+        c->seg[c->nseg++] = (bt_seg){db->data, 4 * px, db};
     }
-    c->ext = plane;
+    c->seg_i = 0;
+    c->seg_off = 0;
     s->n_ext++;
-    c->ext_len = plane_len;
-    c->ext_off = 0;
-    c->ext_at = at;
     if (pending == 0) /* was empty: the stall clock starts now */
         c->last_progress = bt_now_ms();
     c->send_t0 = bt_now_ms();
@@ -561,14 +751,17 @@ void bt_client_on_read(bt_server *s, bt_client *c)
 void bt_client_on_write(bt_server *s, bt_client *c)
 {
     while (bt_client_pending(c) > 0) {
-        /* the stream in order: out up to the external plane, the plane, the rest */
-        struct iovec iov[3];
+        /* the stream in order: out up to the segments, the segments, the rest */
+        struct iovec iov[2 + BT_SRV_SEGS];
         int k = 0;
-        size_t cut = c->ext ? c->ext_at : c->out.len;
+        size_t cut = c->nseg ? c->ext_at : c->out.len;
         if (c->out_off < cut)
             iov[k++] = (struct iovec){c->out.data + c->out_off, cut - c->out_off};
-        if (c->ext) {
-            iov[k++] = (struct iovec){(void *)(c->ext + c->ext_off), c->ext_len - c->ext_off};
+        if (c->nseg) {
+            for (int j = c->seg_i; j < c->nseg; j++) {
+                size_t off = j == c->seg_i ? c->seg_off : 0;
+                iov[k++] = (struct iovec){(void *)(c->seg[j].p + off), c->seg[j].len - off};
+            }
             if (c->out.len > cut)
                 iov[k++] = (struct iovec){c->out.data + cut, c->out.len - cut};
         }
@@ -581,14 +774,18 @@ void bt_client_on_write(bt_server *s, bt_client *c)
             size_t t = a < m ? a : m;
             c->out_off += t;
             m -= t;
-            if (c->ext && m > 0) {
-                size_t e = c->ext_len - c->ext_off;
+            while (c->nseg && m > 0 && c->seg_i < c->nseg) {
+                size_t e = c->seg[c->seg_i].len - c->seg_off;
                 t = e < m ? e : m;
-                c->ext_off += t;
+                c->seg_off += t;
                 m -= t;
+                if (c->seg_off == c->seg[c->seg_i].len) {
+                    c->seg_i++;
+                    c->seg_off = 0;
+                }
             }
-            if (c->ext && c->ext_off == c->ext_len)
-                ext_done(s, c); /* the rest of out follows on from cut */
+            if (c->nseg && c->seg_i == c->nseg)
+                segs_done(s, c); /* the rest of out follows on from cut */
             c->out_off += m;
             continue;
         }
@@ -601,6 +798,7 @@ void bt_client_on_write(bt_server *s, bt_client *c)
         return;
     }
     /* drained: reuse the buffer from the start */
+    segs_done(s, c); /* (only empty ones can be left) */
     c->out.len = 0;
     c->out_off = 0;
     c->last_active = bt_now_ms();

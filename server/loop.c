@@ -510,6 +510,7 @@ static void finish_frame(bt_server *s)
         s->fr_out->shown = s->fr_shown;
         bt_planes_join_runs(s->fr_out, s->fr_pieces, s->fr_npieces);
         bt_state_publish(&s->state);
+        bt_server_forget_depth(s); /* the last frame's, encoded for its readers */
         bt_state *st = &s->state;
         st->last.stats = f->st;
         st->last.stats.covered = covered;
@@ -770,6 +771,9 @@ uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
     KV("clients_idle_closed", s->c.idle_closed);
     KV("clients_slow_request", s->c.slow_request);
     KV("clients_evicted", s->c.evicted);
+    KV("clients_dropped_output", s->c.dropped_output);
+    KV("output_bytes", bt_server_output_bytes(s));
+    KV("max_output_bytes", s->max_output);
     KV("auth_refused", s->c.auth_refused);
     KV("frame_timeouts", s->c.frame_timeouts);
     KV("bytes_in", s->c.bytes_in);
@@ -1143,6 +1147,10 @@ static int loop(bt_server *s)
             }
         }
 
+        /* replies of every size, added up: over --max-output-bytes, the
+         * connection that holds the most is dropped */
+        bt_server_output_fit(s, 0, NULL);
+
         /* frames */
         for (int i = 0; i < s->pool.n; i++) {
             bt_worker *w = &s->pool.w[i];
@@ -1199,6 +1207,14 @@ int bt_server_run(const bt_srv_opts *o)
         s->lim.max_height = BT_WIRE_MAX_DIM;
     s->lim.max_pixels = o->max_pixels;
     s->max_frame_bytes = bt_srv_max_frame_bytes(o->max_pixels);
+    s->max_output = o->max_output_bytes;
+    if (!s->max_output) { /* a quarter of the RAM, and at least two largest frames */
+        long pages = sysconf(_SC_PHYS_PAGES), pg = sysconf(_SC_PAGESIZE);
+        uint64_t ram = pages > 0 && pg > 0 ? (uint64_t)pages * (uint64_t)pg : 0;
+        s->max_output = ram / 4;
+        if (s->max_output < 2 * (uint64_t)s->max_frame_bytes)
+            s->max_output = 2 * (uint64_t)s->max_frame_bytes;
+    }
     bt_state_init(&s->state, &s->lim);
     {
         bt_scene d;
@@ -1252,10 +1268,11 @@ int bt_server_run(const bt_srv_opts *o)
         goto out;
     }
     bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d "
-            "frame-timeout=%d idle-timeout=%d request-timeout=%d token=%s",
+            "frame-timeout=%d idle-timeout=%d request-timeout=%d max-output-bytes=%llu token=%s",
             s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off", o->workers,
             (unsigned long long)o->max_pixels, o->max_clients, o->frame_timeout_ms,
-            o->idle_timeout_ms, o->request_timeout_ms, o->token_len ? "required" : "none");
+            o->idle_timeout_ms, o->request_timeout_ms, (unsigned long long)s->max_output,
+            o->token_len ? "required" : "none");
     rc = loop(s);
     bt_info("stopped: %llu frames, %llu clients served", (unsigned long long)s->c.frames,
             (unsigned long long)s->c.clients_total);
@@ -1268,8 +1285,10 @@ out:
         bt_fr_free(&s->fr);
     if (s->pool.n)
         bt_pool_stop(&s->pool, BT_SRV_WORKER_GRACE_MS);
+    bt_server_forget_depth(s);
     for (int i = 0; i < BT_SRV_SPARES; i++)
-        free(s->spare[i].data);
+        if (s->bspare[i].data)
+            munmap(s->bspare[i].data, s->bspare[i].map);
     if (s->lfd >= 0)
         close(s->lfd);
     if (o->port_file && s->port > 0 && rc == 0)

@@ -33,8 +33,9 @@
 
 #define BT_SRV_DEFAULT_MAX_CLIENTS 256
 #define BT_SRV_OUT_LOW (256u * 1024u)      /* parse the next request only below this much unsent output */
-#define BT_SRV_OUT_KEEP (1u << 20)        /* a drained output buffer larger than this goes to the spares */
-#define BT_SRV_SPARES 2                    /* big output buffers kept for the next FRAME: fresh
+#define BT_SRV_OUT_KEEP (1u << 20)        /* a drained output buffer larger than this is freed; a
+                                              freed blob larger than this may be kept as a spare */
+#define BT_SRV_SPARES 2                    /* freed blob mappings kept for the next frames: fresh
                                               pages cost a fault each, ~14 us here (90 ms per 4K frame) */
 #define BT_SRV_SEND_STALL_MS 30000.0       /* a reader that takes nothing for this long is dropped */
 #define BT_SRV_LINGER_MS 1000.0            /* after a fatal error: drain the peer this long, then close */
@@ -50,6 +51,26 @@
 #define BT_SRV_EVICT_MIN_MS 1000.0         /* with every slot taken, a connection whose last whole
                                               request (or connect) is older than this may be
                                               dropped for a new one */
+
+/* A frame plane copied out of the shared planes (or encoded, the depth
+ * plane) and shared by every connection still sending it: kept once,
+ * however many readers have not taken it, and freed with its last one.
+ * Its own mapping, so that freeing it gives the pages back at once. */
+typedef struct bt_blob {
+    size_t refs;
+    size_t len;                      /* bytes of data used */
+    size_t map;                      /* bytes mapped */
+    uint8_t *data;
+} bt_blob;
+
+/* A stretch of a connection's output it does not own: a plane lying in
+ * the shared planes (blob NULL), or in a blob it holds a reference to. */
+typedef struct bt_seg {
+    const uint8_t *p;
+    size_t len;
+    bt_blob *blob;
+} bt_seg;
+#define BT_SRV_SEGS 2                /* a FRAME's RGB plane (or runs) and its depth plane */
 
 typedef struct bt_srv_opts {
     const char *bind;          /* --bind, default 127.0.0.1 */
@@ -103,12 +124,16 @@ typedef struct bt_client {
     size_t in_len;
     bt_buf out;                      /* max: one max frame + BT_SRV_OUT_LOW + slack */
     size_t out_off;                  /* bytes of out already written */
-    /* A FRAME's RGB plane sent from where it lies (the state's last frame)
-     * instead of copied into out: the stream is out[0, ext_at), then
-     * ext[0, ext_len), then out[ext_at, out.len).  Copied into out
-     * (bt_server_detach_frames) before that plane set is painted again. */
-    const uint8_t *ext;              /* NULL: none */
-    size_t ext_len, ext_off, ext_at;
+    /* A FRAME's planes sent from where they lie instead of copied into out:
+     * the stream is out[0, ext_at), then seg[seg_i] from seg_off, the
+     * segments after it, then out[ext_at, out.len).  The RGB plane (or its
+     * runs) lies in the state's last frame until that plane set is to be
+     * painted again, when it moves to a blob shared by every connection
+     * still sending it (bt_server_detach_frames); the depth plane is
+     * encoded once per frame into a blob its readers share. */
+    bt_seg seg[BT_SRV_SEGS];
+    int nseg, seg_i;                 /* nseg 0: none */
+    size_t seg_off, ext_at;
     double last_progress;            /* last time a write took bytes, or out became non-empty */
     double deadline;                 /* WAIT: reply time; LINGER: close time */
     double send_t0;                  /* > 0: a FRAME is in out, appended at this time */
@@ -141,7 +166,14 @@ typedef struct bt_server {
 
     bt_client *clients;
     int nclients;                    /* in the list, the refused ones included */
-    int n_ext;                       /* clients with an external plane (bt_client.ext) */
+    int n_ext;                       /* clients with segments (bt_client.seg) */
+    /* unsent output, all connections together (--max-output-bytes): their
+       buffers, the blobs and the spares */
+    uint64_t max_output;             /* the budget */
+    size_t blob_bytes;               /* mapped by live blobs */
+    bt_blob *depth_blob;             /* the last frame's depth plane, encoded (one reference) */
+    uint64_t depth_blob_frame;       /* c.frames when it was made */
+    struct { uint8_t *data; size_t map; } bspare[BT_SRV_SPARES]; /* blob mappings kept */
     int nrefused;                    /* of them, refused (over --max-clients), flushing */
     int nevicted;                    /* of them, evicted and not freed yet */
     uint64_t next_id;
@@ -187,7 +219,6 @@ typedef struct bt_server {
     /* last frame's stage times: dispatch, render, merge, shade, send, total (ms) */
     double stage_ms[6];
     bt_counters c;
-    struct { uint8_t *data; size_t cap; } spare[BT_SRV_SPARES]; /* drained big output buffers */
 
     int more;                        /* some client has requests left to serve: poll(0) */
     double accept_paused_until;      /* after EMFILE: let the listener rest */
@@ -227,17 +258,27 @@ void bt_client_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, co
 void bt_client_refuse(bt_server *s, bt_client *c, const char *why);
 /* Replies to a held WAIT_SCENE with the current scene. */
 void bt_client_wake(bt_server *s, bt_client *c);
-/* Hands c's drained output buffer to the spares if it is big (else frees
- * nothing: small buffers stay with the connection). */
+/* Frees c's drained output buffer if it is big (small buffers stay with
+ * the connection). */
 void bt_client_shed(bt_server *s, bt_client *c);
-/* Gives c a spare buffer of at least need bytes if its output is empty and
- * smaller than that. */
-void bt_client_adopt(bt_server *s, bt_client *c, size_t need);
-/* Unsent output bytes (the external plane's included). */
+/* Unsent output bytes (the segments' included). */
 size_t bt_client_pending(const bt_client *c);
-/* Copies c's external plane (if any) into its output buffer, in place in the
- * stream.  0, or -1 (no memory: c is marked dead). */
+/* Copies what c has left of its segments (if any) into its output buffer,
+ * in place in the stream.  0, or -1 (no memory: c is marked dead). */
 int bt_client_detach(bt_server *s, bt_client *c);
+/* Lets go of the server's reference to the last frame's encoded depth
+ * plane (a new frame is the last one now). */
+void bt_server_forget_depth(bt_server *s);
+/* Output memory in use: every live connection's buffer, the blobs and the
+ * spares. */
+uint64_t bt_server_output_bytes(const bt_server *s);
+/* Makes room for `extra` more bytes of output under --max-output-bytes:
+ * spares go first, then the connection holding the most unsent output
+ * (what it shares with others counted in part), while it holds more than
+ * its share (the budget over the connections with output unsent), is
+ * dropped with a log line.  self (may be NULL) is about to get the extra
+ * bytes, and may be the one dropped.  Returns 0, or -1 if self was. */
+int bt_server_output_fit(bt_server *s, size_t extra, bt_client *self);
 /* Poll events wanted for c (0: none). */
 short bt_client_events(const bt_server *s, const bt_client *c);
 
