@@ -19,7 +19,8 @@
  * (output is bounded per client: no request is parsed while a quarter MB is
  * unsent, so pipelined requests do not pile up frames; not checked under
  * ASan or valgrind, see bt_srv_rss_meaningful); one connection over
- * --max-clients gets ERROR BUSY; the readers that read nothing are dropped
+ * --max-clients gets in, and the idle connection with the oldest whole
+ * request is dropped for it with ERROR BUSY; the readers that read nothing are dropped
  * once BT_SRV_SEND_STALL_MS passes without progress, and only they; the
  * trickling readers, read at full speed at last, get whole, correct frames;
  * the server stops cleanly with all of it connected.
@@ -32,6 +33,7 @@
 #include <criterion/criterion.h>
 
 #include <errno.h>
+#include <poll.h>
 #include <pthread.h>
 #include <signal.h>
 #include <stdatomic.h>
@@ -413,7 +415,8 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
         cr_assert_eq(m.h.type, BT_MSG_PONG, "idle connection %d", i);
         w_free(&m);
     }
-    t_conn = bt_ms() - t_conn;
+    double t_pinged = bt_ms();
+    t_conn = t_pinged - t_conn;
 
     /* the slow clients */
     memset(&L, 0, sizeof L);
@@ -471,13 +474,34 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
     t_park = t_parked - t_park;
     long long connected = w_stat(ctl, "clients_connected", IO_MS);
     cr_expect_eq(connected, MAX_CLIENTS, "clients_connected %lld", connected);
-    /* --max-clients: the next one is refused, with a reason */
+    /* --max-clients: the next one gets in, and the connection owed nothing
+     * whose last whole request is the oldest (one of the idle ones) is
+     * dropped for it, and told why */
+    while (bt_ms() - t_pinged < BT_SRV_EVICT_MIN_MS + 100) /* idle long enough to be dropped */
+        usleep(20000);
+    cr_assert_eq(w_ping(fd, ++rid, IO_MS), 0); /* the normal client has a fresh request */
     int over = conn();
-    uint16_t code = 0, flags = 0;
-    cr_assert_eq(w_read_error(over, &code, &flags, NULL, 0, IO_MS), 0, "no ERROR past the limit");
-    cr_expect_eq(code, BT_E_BUSY, "past --max-clients: %s", bt_err_name(code));
-    cr_expect(flags & BT_HF_CLOSE);
-    cr_expect_eq(bt_wait_closed(over, 5000), 1);
+    cr_expect_eq(w_ping(over, 1, IO_MS), 0, "the connection past --max-clients was not served");
+    int gone = -1, readable = 0;
+    for (int i = 0; i < N_IDLE; i++) {
+        struct pollfd p = {idle[i], POLLIN, 0};
+        if (poll(&p, 1, 0) == 1) {
+            readable++;
+            gone = i;
+        }
+    }
+    cr_assert_eq(readable, 1, "%d idle connections heard from the server", readable);
+    uint16_t code = 0;
+    char evmsg[256] = "";
+    cr_assert_eq(w_read_error(idle[gone], &code, NULL, evmsg, sizeof evmsg, IO_MS), 0,
+                 "the dropped idle connection got no ERROR");
+    cr_expect_eq(code, BT_E_BUSY, "dropped with %s", bt_err_name(code));
+    cr_expect(strstr(evmsg, "new connection") != NULL, "unclear: %s", evmsg);
+    cr_expect_eq(bt_wait_closed(idle[gone], 5000), 1);
+    close(idle[gone]);
+    idle[gone] = -1;
+    cr_expect_eq(w_stat(ctl, "clients_evicted", IO_MS), 1);
+    cr_expect_eq(w_stat(ctl, "clients_connected", IO_MS), MAX_CLIENTS);
     close(over);
 
     long long served_before = w_stat(ctl, "frames", IO_MS);
@@ -556,7 +580,8 @@ Test(load, idle_and_slow_clients_leave_frame_latency_alone, .fini = stop, .timeo
         free(L.c[i].in);
     }
     for (int i = 0; i < N_IDLE; i++)
-        close(idle[i]);
+        if (idle[i] >= 0)
+            close(idle[i]);
     close(fd);
     close(ctl);
     bt_frame_free(&ref);

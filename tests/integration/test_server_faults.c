@@ -32,22 +32,12 @@ static bt_srv srv;
 /* Starts the server with BT_FAULT=fault (NULL: none) in its environment. */
 static void start_with(const char *fault, const char *const *args)
 {
-    char err[BT_SRVUTIL_ERR];
-    if (fault)
-        setenv("BT_FAULT", fault, 1);
-    int rc = bt_srv_start(&srv, args, 20000, err);
-    unsetenv("BT_FAULT");
-    cr_assert_eq(rc, 0, "cannot start btserver: %s", err);
+    bt_srv_start_faulty(&srv, fault, args);
 }
 
 static void stop(void) { bt_srv_stop_checked(&srv); }
 
-static int conn(void)
-{
-    int fd = bt_tcp_connect(srv.port, IO_MS);
-    cr_assert_geq(fd, 0, "connect to 127.0.0.1:%d: %s", srv.port, strerror(errno));
-    return fd;
-}
+static int conn(void) { return bt_srv_conn_checked(&srv, IO_MS); }
 
 static void scene_of(bt_scene *s, bt_method m, uint32_t w, uint32_t h)
 {

@@ -457,6 +457,9 @@ Test(limits, max_clients_refusal_reaches_a_talking_client, .fini = stop, .timeou
     int a = conn();
     cr_assert_eq(w_ping(a, 1, IO_MS), 0);
     for (int i = 0; i < 20; i++) {
+        /* a fresh whole request keeps `a` from being the one dropped for a
+         * newcomer (that is for connections silent a second or more) */
+        cr_assert_eq(w_ping(a, 100 + (uint32_t)i, IO_MS), 0);
         int c = conn();
         bt_hello h = {.version = BT_PROTO_VERSION};
         bt_buf b;

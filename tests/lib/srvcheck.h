@@ -40,6 +40,26 @@ static inline void bt_srv_stop_checked_in(bt_srv *s, int timeout_ms)
 
 static inline void bt_srv_stop_checked(bt_srv *s) { bt_srv_stop_checked_in(s, 20000); }
 
+/* Starts s with BT_FAULT=fault (NULL: none; server/SERVER.md) in its
+ * environment and args (NULL-terminated); asserts that it started. */
+static inline void bt_srv_start_faulty(bt_srv *s, const char *fault, const char *const *args)
+{
+    char err[BT_SRVUTIL_ERR];
+    if (fault)
+        setenv("BT_FAULT", fault, 1);
+    int rc = bt_srv_start(s, args, 20000, err);
+    unsetenv("BT_FAULT");
+    cr_assert_eq(rc, 0, "cannot start btserver: %s", err);
+}
+
+/* A connection to s; asserts that it opened. */
+static inline int bt_srv_conn_checked(const bt_srv *s, int timeout_ms)
+{
+    int fd = bt_tcp_connect(s->port, timeout_ms);
+    cr_assert_geq(fd, 0, "connect to 127.0.0.1:%d failed", s->port);
+    return fd;
+}
+
 /* 0 when the server's RSS says nothing about its own memory: under
  * AddressSanitizer (this test is built with it, so the server is too) freed
  * blocks wait in a quarantine of up to 256 MB and every block has redzones;
