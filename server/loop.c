@@ -1046,9 +1046,15 @@ static int loop(bt_server *s)
                 kind[n + k] = K_MODBUS;
             n += mb_n;
         }
+        int alive = bt_pool_alive(&s->pool);
         int respawn = bt_pool_respawn(&s->pool, now);
         if (respawn >= 0)
             deadline = min_deadline(deadline, now + respawn);
+        /* Workers just forked: a frame waiting for them gets its round in this
+         * turn (start_round below), not after whatever poll would sleep for
+         * (with every worker respawned at once, that was the frame's deadline) */
+        if (bt_pool_alive(&s->pool) > alive)
+            s->more = 1;
         if (s->stopping)
             deadline = min_deadline(deadline, s->stop_deadline);
         for (int i = 0; i < s->pool.n; i++)
