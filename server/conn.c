@@ -34,7 +34,9 @@ static size_t page_round(size_t n)
 }
 
 /* A blob of len bytes (one reference), from a spare mapping when one is big
- * enough (its pages are already faulted in), else a fresh one. */
+ * enough (its pages are already faulted in), else a fresh one: a mapping of
+ * its own when it is over BT_SRV_OUT_KEEP (freeing it gives the pages back
+ * at once), from the heap when smaller. */
 static bt_blob *blob_new(bt_server *s, size_t len)
 {
     bt_blob *b = calloc(1, sizeof *b);
@@ -42,7 +44,7 @@ static bt_blob *blob_new(bt_server *s, size_t len)
         return NULL;
     int best = -1;
     for (int i = 0; i < BT_SRV_SPARES; i++)
-        if (s->bspare[i].data && s->bspare[i].map >= len &&
+        if (len > BT_SRV_OUT_KEEP && s->bspare[i].data && s->bspare[i].map >= len &&
             (best < 0 || s->bspare[i].map < s->bspare[best].map))
             best = i;
     if (best >= 0) {
@@ -50,8 +52,15 @@ static bt_blob *blob_new(bt_server *s, size_t len)
         b->map = s->bspare[best].map;
         s->bspare[best].data = NULL;
         s->bspare[best].map = 0;
+    } else if (len <= BT_SRV_OUT_KEEP) { /* small: the heap reuses it without a fault */
+        b->map = len ? len : 1;
+        b->data = malloc(b->map);
+        if (!b->data) {
+            free(b);
+            return NULL;
+        }
     } else {
-        b->map = page_round(len ? len : 1);
+        b->map = page_round(len);
         void *m = mmap(NULL, b->map, PROT_READ | PROT_WRITE, MAP_PRIVATE | MAP_ANONYMOUS, -1, 0);
         if (m == MAP_FAILED) {
             free(b);
@@ -85,8 +94,10 @@ static void blob_unref(bt_server *s, bt_blob *b)
             b->data = NULL;
         }
     }
-    if (b->data)
+    if (b->data && b->map > BT_SRV_OUT_KEEP)
         munmap(b->data, b->map);
+    else
+        free(b->data);
     free(b);
 }
 
