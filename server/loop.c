@@ -4,6 +4,7 @@
 #include "server/server.h"
 #include "server/listen.h"
 #include "server/priv.h"
+#include "worker/budget.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -232,6 +233,10 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
     double t0 = bt_now_ms();
     if (bt_view_init(&v, scene, &s->lim, err) != 0)
         return BT_E_INVALID_SCENE;
+    /* over a method's work budget or outside its condition: refused before
+     * any worker spends time on it */
+    if (bt_work_check(&v, err) != 0)
+        return BT_E_CANNOT_RENDER;
     if (++s->frame_seq == 0)
         s->frame_seq = 1;
     if (bt_fr_plan(&s->fr, &v, s->frame_seq, s->pool.n, err) != 0)
@@ -505,6 +510,7 @@ static void finish_frame(bt_server *s)
         s->fr_out->shown = s->fr_shown;
         bt_planes_join_runs(s->fr_out, s->fr_pieces, s->fr_npieces);
         bt_state_publish(&s->state);
+        bt_server_forget_depth(s); /* the last frame's, encoded for its readers */
         bt_state *st = &s->state;
         st->last.stats = f->st;
         st->last.stats.covered = covered;
@@ -527,7 +533,9 @@ static void finish_frame(bt_server *s)
                  f->id, s->stage_ms[0], s->stage_ms[1], f->st.sample_ms, merge_ms, shade_ms);
     } else if (!s->fr_cancelled) {
         bt_warn("frame %u failed: %s", f->id, f->err);
-        s->last_error = s->fr_timed_out ? BT_E_TIMEOUT : BT_E_INTERNAL;
+        s->last_error = s->fr_timed_out         ? BT_E_TIMEOUT
+                        : bt_work_refused(f->err) ? BT_E_CANNOT_RENDER
+                                                  : BT_E_INTERNAL;
     }
     /* the buffers keep this frame's samples until the next frame's jobs
      * queue their CLEAR (bt_pool_send_frame) */
@@ -551,6 +559,8 @@ static void finish_frame(bt_server *s)
             bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping");
         else if (timed_out)
             bt_client_error(s, c, c->rid, BT_E_TIMEOUT, "%s", err);
+        else if (bt_work_refused(err)) /* a method's own refusal, from a worker */
+            bt_client_error(s, c, c->rid, BT_E_CANNOT_RENDER, "%s", err);
         else
             bt_client_error(s, c, c->rid, BT_E_INTERNAL, "render failed: %s", err);
         if (serve_client(s, c))
@@ -663,8 +673,18 @@ static void frame_timeout(bt_server *s, double now)
         if (w->pid > 0 && bt_pool_owes(&s->pool, i, s->fr.id, s->fr.round)) {
             bt_warn("frame %u: deadline of %d ms passed; killing worker %d (pid %d)", s->fr.id,
                     s->o.frame_timeout_ms, i, (int)w->pid);
-            kill(w->pid, SIGKILL);
+            bt_pool_kill(&s->pool, i);
         }
+    }
+    /* The client is answered now, not when the killed workers have been
+     * reaped: a process with a big buffer takes tens of ms to exit.  The
+     * pool stays busy until they are. */
+    bt_client *c = s->fr_client;
+    if (c) {
+        s->fr_client = NULL;
+        c->state = BT_CS_READY;
+        bt_client_error(s, c, c->rid, BT_E_TIMEOUT, "%s", s->fr.err);
+        s->more = 1;
     }
 }
 
@@ -676,6 +696,51 @@ static double idle_due(const bt_server *s, const bt_client *c)
         bt_client_pending(c) > 0)
         return -1;
     return c->last_active + s->o.idle_timeout_ms;
+}
+
+/* When c's request in progress is due whole (--request-timeout): it has
+ * begun one, and the server is waiting for the rest (not for its own
+ * frame, or for c to take its output).  -1: none due, or no timeout. */
+static double request_due(const bt_server *s, const bt_client *c)
+{
+    if (s->o.request_timeout_ms <= 0 || c->state != BT_CS_READY || c->in_len == 0 ||
+        c->read_eof || bt_client_pending(c) >= BT_SRV_OUT_LOW)
+        return -1;
+    return c->req_t0 + s->o.request_timeout_ms;
+}
+
+/* Every slot is taken: the connection that has sent the least for the
+ * longest, i.e. whose last whole request (or connect) is the oldest, and
+ * that is owed nothing (no frame queued or rendering, no WAIT_SCENE, no
+ * output unsent), is dropped so that a new one gets in (nginx drops idle
+ * keep-alive connections so).  A trickler that sends a byte now and then
+ * has no whole request to show.  Returns 1 if one was dropped. */
+static int evict_one(bt_server *s, const char *peer)
+{
+    double now = bt_now_ms();
+    bt_client *v = NULL;
+    for (bt_client *c = s->clients; c; c = c->next) {
+        if (c->refused || c->evicted || c->state != BT_CS_READY || c->queued ||
+            bt_client_pending(c) > 0 || now - c->last_request < BT_SRV_EVICT_MIN_MS)
+            continue;
+        if (!v || c->last_request < v->last_request ||
+            (c->last_request == v->last_request && c->in_len < v->in_len))
+            v = c;
+    }
+    if (!v)
+        return 0;
+    bt_info("client %llu (%s) dropped for %s: every slot taken (--max-clients %d), and no whole "
+            "request from it for %.0f ms (%zu bytes of one)",
+            (unsigned long long)v->id, v->peer, peer, s->o.max_clients, now - v->last_request,
+            v->in_len);
+    bt_client_error(s, v, 0, BT_E_BUSY, "dropped for a new connection: every slot is taken and "
+                    "no whole request came from this one for %.0f ms", now - v->last_request);
+    bt_client_on_write(s, v); /* what fits now; it is closed at the end of this turn */
+    v->evicted = 1;
+    v->state = BT_CS_DEAD;
+    s->nevicted++;
+    s->c.evicted++;
+    return 1;
 }
 
 /* ---- STATS ----------------------------------------------------------- */
@@ -699,11 +764,16 @@ uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
     KV("frames", s->c.frames);
     KV("errors", s->c.errors);
     KV("requests", s->c.requests);
-    KV("clients_connected", s->nclients - s->nrefused);
+    KV("clients_connected", s->nclients - s->nrefused - s->nevicted);
     KV("clients_total", s->c.clients_total);
     KV("clients_rejected", s->c.rejected);
     KV("clients_dropped_slow", s->c.dropped_slow);
     KV("clients_idle_closed", s->c.idle_closed);
+    KV("clients_slow_request", s->c.slow_request);
+    KV("clients_evicted", s->c.evicted);
+    KV("clients_dropped_output", s->c.dropped_output);
+    KV("output_bytes", bt_server_output_bytes(s));
+    KV("max_output_bytes", s->max_output);
     KV("auth_refused", s->c.auth_refused);
     KV("frame_timeouts", s->c.frame_timeouts);
     KV("bytes_in", s->c.bytes_in);
@@ -775,7 +845,9 @@ static void on_accept(bt_server *s)
         }
         char peer[64];
         bt_fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
-        int live = s->nclients - s->nrefused;
+        int live = s->nclients - s->nrefused - s->nevicted;
+        if (live >= s->o.max_clients && evict_one(s, peer))
+            live--;
         if (live >= s->o.max_clients) {
             char why[128];
             snprintf(why, sizeof why, "too many clients: %d connected (--max-clients %d); try later",
@@ -846,6 +918,26 @@ static int stop_done(const bt_server *s)
         if (c->state != BT_CS_DEAD && c->state != BT_CS_LINGER && bt_client_pending(c) > 0)
             return 0;
     return 1;
+}
+
+/* The shutdown bound is over: the frame still in the pool is dropped, and
+ * its client is told so (ERROR SHUTDOWN) instead of seeing a bare EOF.
+ * What every connection has unsent gets one last non-blocking write. */
+static void stop_now(bt_server *s)
+{
+    if (s->busy && s->fr_client) {
+        bt_client *c = s->fr_client;
+        s->fr_client = NULL;
+        s->fr_cancelled = 1;
+        c->state = BT_CS_READY;
+        bt_warn("stopping: frame %u not done within %.0f s; dropping it (client %llu gets "
+                "ERROR SHUTDOWN)",
+                s->fr.id, BT_SRV_SHUTDOWN_MS / 1000, (unsigned long long)c->id);
+        bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping: frame dropped");
+    }
+    for (bt_client *c = s->clients; c; c = c->next)
+        if (c->state != BT_CS_DEAD && bt_client_pending(c) > 0)
+            bt_client_on_write(s, c);
 }
 
 /* ---- the Modbus door ------------------------------------------------- */
@@ -936,6 +1028,7 @@ static int loop(bt_server *s)
         for (bt_client *c = s->clients; c; c = c->next) {
             short ev = bt_client_events(s, c);
             deadline = min_deadline(deadline, idle_due(s, c));
+            deadline = min_deadline(deadline, request_due(s, c));
             if (c->state == BT_CS_WAIT || c->state == BT_CS_LINGER)
                 deadline = min_deadline(deadline, c->deadline);
             if (bt_client_pending(c))
@@ -953,9 +1046,15 @@ static int loop(bt_server *s)
                 kind[n + k] = K_MODBUS;
             n += mb_n;
         }
+        int alive = bt_pool_alive(&s->pool);
         int respawn = bt_pool_respawn(&s->pool, now);
         if (respawn >= 0)
             deadline = min_deadline(deadline, now + respawn);
+        /* Workers just forked: a frame waiting for them gets its round in this
+         * turn (start_round below), not after whatever poll would sleep for
+         * (with every worker respawned at once, that was the frame's deadline) */
+        if (bt_pool_alive(&s->pool) > alive)
+            s->more = 1;
         if (s->stopping)
             deadline = min_deadline(deadline, s->stop_deadline);
         for (int i = 0; i < s->pool.n; i++)
@@ -1029,8 +1128,16 @@ static int loop(bt_server *s)
                 s->more = 1; /* its turn is over; poll without sleeping */
             if (c->state == BT_CS_LINGER && now >= c->deadline)
                 c->state = BT_CS_DEAD;
+            double rq = request_due(s, c);
+            if (rq >= 0 && now >= rq) {
+                bt_info("client %llu (%s) sent %zu bytes of a request in %d ms "
+                        "(--request-timeout); closing",
+                        (unsigned long long)c->id, c->peer, c->in_len, s->o.request_timeout_ms);
+                s->c.slow_request++;
+                c->state = BT_CS_DEAD;
+            }
             double idle = idle_due(s, c);
-            if (idle >= 0 && now >= idle) {
+            if (idle >= 0 && now >= idle && c->state != BT_CS_DEAD) {
                 bt_info("client %llu (%s) silent for %d ms (--idle-timeout); closing",
                         (unsigned long long)c->id, c->peer, s->o.idle_timeout_ms);
                 s->c.idle_closed++;
@@ -1046,13 +1153,17 @@ static int loop(bt_server *s)
             }
         }
 
+        /* replies of every size, added up: over --max-output-bytes, the
+         * connection that holds the most is dropped */
+        bt_server_output_fit(s, 0, NULL);
+
         /* frames */
         for (int i = 0; i < s->pool.n; i++) {
             bt_worker *w = &s->pool.w[i];
             if (w->owed > 0 && w->pid > 0 && now - w->owed_since >= BT_SRV_ROUND_TIMEOUT_MS) {
                 bt_warn("worker %d (pid %d) has not answered for %.0f s: killing it", i,
                         (int)w->pid, (now - w->owed_since) / 1000);
-                kill(w->pid, SIGKILL);
+                bt_pool_kill(&s->pool, i);
                 w->owed_since = now; /* once per timeout; the reap does the rest */
             }
         }
@@ -1074,8 +1185,10 @@ static int loop(bt_server *s)
                 bt_client_free(s, c);
         }
 
-        if (s->stopping && stop_done(s))
+        if (s->stopping && stop_done(s)) {
+            stop_now(s);
             break;
+        }
     }
     free(pfd);
     free(kind);
@@ -1099,8 +1212,15 @@ int bt_server_run(const bt_srv_opts *o)
     if (s->lim.max_height > BT_WIRE_MAX_DIM)
         s->lim.max_height = BT_WIRE_MAX_DIM;
     s->lim.max_pixels = o->max_pixels;
-    s->max_frame_bytes = BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE +
-                         (size_t)o->max_pixels * (3 + sizeof(float));
+    s->max_frame_bytes = bt_srv_max_frame_bytes(o->max_pixels);
+    s->max_output = o->max_output_bytes;
+    if (!s->max_output) { /* a quarter of the RAM, and at least two largest frames */
+        long pages = sysconf(_SC_PHYS_PAGES), pg = sysconf(_SC_PAGESIZE);
+        uint64_t ram = pages > 0 && pg > 0 ? (uint64_t)pages * (uint64_t)pg : 0;
+        s->max_output = ram / 4;
+        if (s->max_output < 2 * (uint64_t)s->max_frame_bytes)
+            s->max_output = 2 * (uint64_t)s->max_frame_bytes;
+    }
     bt_state_init(&s->state, &s->lim);
     {
         bt_scene d;
@@ -1154,10 +1274,11 @@ int bt_server_run(const bt_srv_opts *o)
         goto out;
     }
     bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d "
-            "frame-timeout=%d idle-timeout=%d token=%s",
+            "frame-timeout=%d idle-timeout=%d request-timeout=%d max-output-bytes=%llu token=%s",
             s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off", o->workers,
             (unsigned long long)o->max_pixels, o->max_clients, o->frame_timeout_ms,
-            o->idle_timeout_ms, o->token_len ? "required" : "none");
+            o->idle_timeout_ms, o->request_timeout_ms, (unsigned long long)s->max_output,
+            o->token_len ? "required" : "none");
     rc = loop(s);
     bt_info("stopped: %llu frames, %llu clients served", (unsigned long long)s->c.frames,
             (unsigned long long)s->c.clients_total);
@@ -1170,8 +1291,10 @@ out:
         bt_fr_free(&s->fr);
     if (s->pool.n)
         bt_pool_stop(&s->pool, BT_SRV_WORKER_GRACE_MS);
+    bt_server_forget_depth(s);
     for (int i = 0; i < BT_SRV_SPARES; i++)
-        free(s->spare[i].data);
+        if (s->bspare[i].data)
+            munmap(s->bspare[i].data, s->bspare[i].map);
     if (s->lfd >= 0)
         close(s->lfd);
     if (o->port_file && s->port > 0 && rc == 0)
