@@ -965,19 +965,26 @@ static pid_t fake_error_server(int *port, uint16_t code, const char *msg)
 
 Test(cli, server_errors_print_the_servers_message)
 {
-    int port;
-    pid_t pid = fake_error_server(&port, 15, "iterative: the camera must look along the normal");
-    char host[64];
-    snprintf(host, sizeof host, "127.0.0.1:%d", port);
-    static run_result r;
-    btclient(&r, "--host", host, "--method", "iterative", "--size", "40x30", "-o",
-             in_work("it.png"), NULL);
-    waitpid(pid, NULL, 0);
-    cr_expect_eq(r.status, 1, "exit %d:\n%s", r.status, r.out);
-    cr_expect_not_null(strstr(r.out, "server error 15 (UNKNOWN): iterative: the camera must look "
-                                     "along the normal"),
-                       "the code, a name and the server's words:\n%s", r.out);
-    cr_expect(!exists(in_work("it.png")));
+    /* a code this client knows (CANNOT_RENDER, 15), and one it does not */
+    static const struct { uint16_t code; const char *want; } cases[] = {
+        {15, "server error 15 (CANNOT_RENDER): iterative: the camera must look along the normal"},
+        {99, "server error 99 (UNKNOWN): iterative: the camera must look along the normal"},
+    };
+    for (int k = 0; k < 2; k++) {
+        int port;
+        pid_t pid =
+            fake_error_server(&port, cases[k].code, "iterative: the camera must look along the normal");
+        char host[64];
+        snprintf(host, sizeof host, "127.0.0.1:%d", port);
+        static run_result r;
+        btclient(&r, "--host", host, "--method", "iterative", "--size", "40x30", "-o",
+                 in_work("it.png"), NULL);
+        waitpid(pid, NULL, 0);
+        cr_expect_eq(r.status, 1, "exit %d:\n%s", r.status, r.out);
+        cr_expect_not_null(strstr(r.out, cases[k].want), "the code, a name and the server's words:\n%s",
+                           r.out);
+        cr_expect(!exists(in_work("it.png")));
+    }
 }
 
 /* ---- whole files: signals ----------------------------------------------------- */
