@@ -343,7 +343,7 @@ void bt_scene_put(uint8_t out[BT_SCENE_WIRE_SIZE], const bt_scene *s)
     out[178] = s->torus.color[2];
     out[179] = (uint8_t)s->method;
     out[180] = (uint8_t)s->policy;
-    out[181] = (uint8_t)bt_scene_aa(s);
+    out[181] = (uint8_t)(s->aa <= BT_MAX_AA ? s->aa : 0); /* validated scenes: 0..8 */
     out[182] = out[183] = 0;
 }
 
@@ -358,7 +358,7 @@ int bt_scene_get(const uint8_t in[BT_SCENE_WIRE_SIZE], bt_scene *s, char err[BT_
     if (in[182] || in[183])
         return fail(err, "scene reserved bytes 182..183 are not zero");
     memset(s, 0, sizeof *s);
-    s->aa = in[181] ? in[181] : 1;
+    s->aa = in[181]; /* 0 counts as 1 (scene.h); kept as sent, so it re-encodes the same */
     s->cam.eye = get_vec(in + 0);
     s->cam.target = get_vec(in + 24);
     s->cam.up = get_vec(in + 48);

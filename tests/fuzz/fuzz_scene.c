@@ -338,6 +338,11 @@ int bt_fuzz_scene_one(const uint8_t *data, size_t size)
         if ((m == BT_METHOD_CONSTGRID || m == BT_METHOD_ITERATIVE) && !bt_scene_single(&t))
             continue;
         t.method = (bt_method)m;
+        /* the paper's studies refuse anti-aliasing (scene.c): give them aa 1 */
+        t.aa = (m == BT_METHOD_CONSTGRID || m == BT_METHOD_ITERATIVE ||
+                (m == BT_METHOD_PAPER && t.policy != BT_POLICY_DEPTH))
+                   ? 1
+                   : s.aa;
         if (m == BT_METHOD_CONSTGRID || m == BT_METHOD_ITERATIVE) {
             /* these refuse scenes outside the paper's PLC case, with a reason */
             bt_view pv;

@@ -698,7 +698,7 @@ Test(hostile, enums_out_of_range)
     scene_payload(p);
     p[4 + 181] = 0;
     cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), 0, "%s", err);
-    cr_assert_eq(s.aa, 1);
+    cr_assert_eq(bt_scene_aa(&s), 1);
     p[4 + 181] = BT_MAX_AA;
     cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), 0, "%s", err);
     cr_assert_eq(s.aa, BT_MAX_AA);
