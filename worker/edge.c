@@ -241,6 +241,18 @@ static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], 
     }
     if (hi == 0)
         return 0; /* background all round */
+    if (!c->all && lo == 0 && !(mark & (BT_EDGE_GRAZE | BT_EDGE_STEEP))) {
+        /* aa 1, a torus sample beside background only: unmarked, it lies
+         * farther from the contour than its pixel's centre can (rule 2 at
+         * the centre's reach), so the centre ray meets this surface too */
+        int other = 0;
+        for (int q = 0; q < 9; q++) {
+            uint8_t k = key_of(z9[q]);
+            other |= k != 0 && k != key_of(e);
+        }
+        if (!other)
+            return 0;
+    }
     int smooth = 0;
     if (lo == hi) {
         /* one object all round: an edge only where a grazing sample sits
@@ -372,8 +384,18 @@ int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rec
                         continue;
                     int32_t x = box.x0 + t;
                     uint64_t z9[9];
-                    for (int u = 0; u < 9; u++)
-                        z9[u] = entry_at(&c, x + u % 3 - 1, y + u / 3 - 1);
+                    if (x > live.x0 && x + 1 < live.x1 && y > live.y0 && y + 1 < live.y1) {
+                        /* all nine inside live (so inside region): read them */
+                        const uint64_t *r = zb->px + (size_t)(y - 1) * v->width + (size_t)x;
+                        for (int u = 0; u < 3; u++, r += v->width) {
+                            z9[3 * u] = r[-1];
+                            z9[3 * u + 1] = r[0];
+                            z9[3 * u + 2] = r[1];
+                        }
+                    } else {
+                        for (int u = 0; u < 9; u++)
+                            z9[u] = entry_at(&c, x + u % 3 - 1, y + u / 3 - 1);
+                    }
                     delta += check(&c, x, y, z9, mk[t]);
                 }
             }

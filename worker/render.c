@@ -205,7 +205,8 @@ static uint8_t torus_mark(const bt_edge_marks *m, const bt_tshade *T, uint64_t z
     float cp = bt_cos_tab[pq], away, d2;
     memcpy(&d2, &dbits, sizeof d2);
     bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &away);
-    float k = fmaxf(1.0f / T->r, fabsf(cp) / fabsf(T->R + T->r * cp));
+    float kt = fabsf(cp) / fabsf(T->R + T->r * cp), kr = 1.0f / T->r;
+    float k = kt > kr ? kt : kr;
     return bt_edge_mark(m, k, away * away / d2, d2);
 }
 
@@ -293,7 +294,9 @@ static uint64_t shade_single(const bt_tshade *T, const uint64_t *row, size_t row
         if (key) {
             uint8_t *kq = key + (c0 - a), *mq = mark + (c0 - a);
             for (int q = 0; q < n; q++) {
-                float k = fmaxf(inv_r, fabsf(tcp[q]) / fabsf(T->R + T->r * tcp[q]));
+                /* a plain max, not fmaxf: a libm call would stop the loop vectorising */
+                float kt = fabsf(tcp[q]) / fabsf(T->R + T->r * tcp[q]);
+                float k = kt > inv_r ? kt : inv_r;
                 uint8_t mk = bt_edge_mark(m, k, aw[q] * aw[q] / d2[q], d2[q]);
                 kq[q] = (uint8_t)hit[q];
                 mq[q] = hit[q] ? mk : 0;
