@@ -11,30 +11,46 @@
  *     behind it: the pixel would show the wrong surface;
  *   - with anti-aliasing (scene.h aa = N > 1) the pixel is a mix of what
  *     lies on both sides.
- * So those pixels get N x N rays (one through the centre at N = 1), each
- * intersected exactly (hit.h) with the objects seen in the pixel's 3 x 3
- * neighbourhood and with every sphere and plane, shaded like an entry
- * (shade.h) and averaged with equal weights: a box filter, sampled at the
- * centres of the N x N sub-squares.  (A sheared grid, N^2 distinct columns
- * and rows, measured worse against the box-filtered references of
- * tests/unit/test_aa.c: 1.51 levels of mean edge error at N = 4 against
- * 0.85 for this grid.)
+ * So those pixels are rendered from rays intersected exactly (hit.h) with
+ * every torus whose screen box holds the pixel and with every sphere and
+ * plane, shaded like an entry (shade.h) and averaged with equal weights: a
+ * box filter.  At N = 1 that is the one ray through the centre.  With N > 1:
+ *   - a pixel an edge may cross (rules 1, 2) first gets the rays of the
+ *     four corner sub-squares of an N x N grid (N >= 4).  When they all see
+ *     the pixel's own surface at about one depth, no edge crosses its
+ *     inside, and the corners and the centre, weighted to be exact for a
+ *     quadratic picture, stand for it.  Otherwise (and at N = 2) it gets the
+ *     whole grid, at the centres of its sub-squares.  (A sheared grid, N^2
+ *     distinct columns and rows, measured worse against the box-filtered
+ *     references of tests/unit/test_aa.c: 1.51 levels of mean edge error at
+ *     N = 4 against 0.85 for this grid.)
+ *   - a pixel of one surface whose shade only turns fast (rule 3) gets the
+ *     2 x 2 Gauss points, exact for a cubic picture.
  *
  * Which pixels (P, its entry e):
  *   1. two entries of P's 3 x 3 neighbourhood differ in object (an empty
  *      entry counts as one more object).  A straight edge that crosses P's
  *      square leaves the centre of some 8-neighbour on its other side, so
- *      every border between objects or with the background is seen;
+ *      every border between objects or with the background is seen.  At
+ *      N = 1 a torus sample with only background beside it and no mark of
+ *      rule 2 or 3 is left: it lies farther from the contour than its
+ *      pixel's centre can, so the centre ray meets the same surface;
  *   2. e is a torus sample near the torus's contour, where the view ray
- *      grazes the surface.  Near a contour point, a surface of normal
- *      curvature k seen at distance d has the cosine c between ray and
- *      normal at about s = c^2 focal / (2 k d) pixels from the contour (the
- *      osculating circle; exact for a circle).  A sample that shares a pixel
- *      with the contour lies at most BT_EDGE_REACH pixels from it, so it has
+ *      grazes the surface, and an entry of the neighbourhood lies more than
+ *      BT_EDGE_JUMP deeper or nearer (another part of the same torus).
+ *      Near a contour point, a surface of normal curvature k seen at
+ *      distance d has the cosine c between ray and normal at about
+ *      s = c^2 focal / (2 k d) pixels from the contour (the osculating
+ *      circle; exact for a circle).  A sample that shares a pixel with the
+ *      contour lies at most BT_EDGE_REACH pixels from it, so it has
  *      c^2 <= 2 BT_EDGE_REACH k d / focal, with k at most the torus's larger
  *      principal curvature, max(1 / r, |cos phi| / |R + r cos phi|).  This
  *      rule finds the near side of an inner silhouette, where both sides
- *      are the same torus and rule 1 sees nothing.
+ *      are the same torus and rule 1 sees nothing;
+ *   3. e is a torus sample whose normal turns by more than BT_EDGE_TURN a
+ *      pixel: c focal BT_EDGE_TURN < k d, the same bound on the footprint.
+ *      The sample lies anywhere in its pixel, so its shade may be 24 levels
+ *      or more from the centre's (or from the box average).
  *
  * Which methods: at aa 1 only the sampled tori need it (backtrace, paper
  * with policy depth, hybrid): the per-pixel methods' entries are their
