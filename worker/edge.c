@@ -233,26 +233,21 @@ static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], 
     const uint64_t e = z9[4];
     if (!c->all && (e == BT_Z_EMPTY || bt_z_obj(e) >= BT_MAX_TORI))
         return 0; /* aa 1: only a torus sample can be on the wrong surface */
+    const uint8_t own = key_of(e);
     uint8_t lo = 255, hi = 0;
+    int other = 0; /* an object besides e's own in the neighbourhood */
     for (int q = 0; q < 9; q++) {
         uint8_t k = key_of(z9[q]);
         lo = k < lo ? k : lo;
         hi = k > hi ? k : hi;
+        other |= k != 0 && k != own;
     }
     if (hi == 0)
         return 0; /* background all round */
-    if (!c->all && lo == 0 && !(mark & (BT_EDGE_GRAZE | BT_EDGE_STEEP))) {
-        /* aa 1, a torus sample beside background only: unmarked, it lies
-         * farther from the contour than its pixel's centre can (rule 2 at
-         * the centre's reach), so the centre ray meets this surface too */
-        int other = 0;
-        for (int q = 0; q < 9; q++) {
-            uint8_t k = key_of(z9[q]);
-            other |= k != 0 && k != key_of(e);
-        }
-        if (!other)
-            return 0;
-    }
+    if (!c->all && lo == 0 && !other && !(mark & (BT_EDGE_GRAZE | BT_EDGE_STEEP)))
+        return 0; /* aa 1, a torus sample beside background only: unmarked, it lies
+                     farther from the contour than its pixel's centre can (rule 2 at
+                     the centre's reach), so the centre ray meets this surface too */
     int smooth = 0;
     if (lo == hi) {
         /* one object all round: an edge only where a grazing sample sits

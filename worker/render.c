@@ -161,7 +161,8 @@ const uint8_t *bt_prim_color(const bt_view *v, uint32_t obj)
     return k < v->s.nspheres ? v->s.spheres[k].color : v->s.planes[k - v->s.nspheres].color;
 }
 
-float bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, bt_vec3 dir, float rgb[3])
+void bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, uint32_t i, uint32_t j,
+                    float rgb[3])
 {
     uint32_t obj = bt_z_obj(z);
     const uint8_t *col;
@@ -172,12 +173,12 @@ float bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, bt_vec3 d
                              bt_sin_tab[pq], &away);
         col = v->s.tori[obj].color;
     } else {
+        bt_vec3 dir = bt_view_ray(v, i, j);
         k = bt_prim_lambert(v, obj, v3_add(v->eye, v3_scale(dir, bt_z_depth(z))));
         col = bt_prim_color(v, obj);
     }
     for (int ch = 0; ch < 3; ch++)
         rgb[ch] = (float)col[ch] * k;
-    return k;
 }
 
 /* Background over pixels [a, b) of row j. */
@@ -227,7 +228,7 @@ static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t
         }
         covered++;
         float c[3];
-        bt_entry_shade(v, T, z, bt_view_ray(v, (uint32_t)x, j), c);
+        bt_entry_shade(v, T, z, (uint32_t)x, j, c);
         if (key) {
             uint32_t obj = bt_z_obj(z);
             key[x - a] = (uint8_t)(obj + 1);

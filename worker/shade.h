@@ -57,9 +57,10 @@ static inline float bt_torus_lambert(const bt_tshade *T, float ct, float st, flo
 float bt_prim_lambert(const bt_view *v, uint32_t obj, bt_vec3 p);
 const uint8_t *bt_prim_color(const bt_view *v, uint32_t obj);
 
-/* The colour of a non-empty entry z seen along the unit ray dir (world
- * frame; used only for spheres and planes), as floats 0..255 before
- * rounding, and its Lambert factor. */
-float bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, bt_vec3 dir, float rgb[3]);
+/* The colour of a non-empty entry z in pixel (i, j) (a sphere's or plane's
+ * point is rebuilt from the pixel's centre ray), as floats 0..255 before
+ * rounding. */
+void bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, uint32_t i, uint32_t j,
+                    float rgb[3]);
 
 #endif

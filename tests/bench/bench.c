@@ -24,6 +24,7 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "tests/lib/median.h"
 #include "tests/lib/refcmp.h"
 #include "worker/render.h"
 #include "worker/view.h"
@@ -277,18 +278,6 @@ static int render(const bt_view *v, bufs *b, bt_stats *st, double *ms, char *err
     return 0;
 }
 
-static int cmp_double(const void *a, const void *b)
-{
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
-}
-
-static double median(double *t, int n)
-{
-    qsort(t, (size_t)n, sizeof *t, cmp_double);
-    return n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
-}
-
 /* Benchmarks every method at one size into row[method]. */
 static void bench_size(const opts *o, size2 sz, cell row[BT_METHOD_COUNT])
 {
@@ -368,7 +357,7 @@ static void bench_size(const opts *o, size2 sz, cell row[BT_METHOD_COUNT])
     for (int k = 0; k < n; k++) {
         cell *c = &row[order[k]];
         if (c->ok && c->runs > 0)
-            c->median_ms = median(c->ms, c->runs);
+            c->median_ms = bt_median(c->ms, c->runs);
         else if (c->ok) {
             c->ok = 0;
             snprintf(c->err, BT_ERR_LEN, "no timed run");

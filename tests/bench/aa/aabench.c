@@ -19,6 +19,7 @@
 #include <stdlib.h>
 #include <string.h>
 
+#include "tests/lib/median.h"
 #include "tests/lib/aaref.h"
 #include "tests/lib/chain.h"
 #include "tests/lib/pov.h"
@@ -26,18 +27,6 @@
 
 enum { NLEV = 4 };
 static const uint32_t levels[NLEV] = {1, 2, 4, 8};
-
-static int cmp_double(const void *a, const void *b)
-{
-    double x = *(const double *)a, y = *(const double *)b;
-    return (x > y) - (x < y);
-}
-
-static double median(double *t, int n)
-{
-    qsort(t, (size_t)n, sizeof *t, cmp_double);
-    return n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
-}
 
 static int pin(void)
 {
@@ -78,7 +67,7 @@ static int speed(const char *name, bt_scene s, int runs, double ms[NLEV])
                 t[l * runs + round] = bt_now_ms() - t0;
         }
     for (int l = 0; l < NLEV && rc == 0; l++)
-        ms[l] = median(t + l * runs, runs);
+        ms[l] = bt_median(t + l * runs, runs);
     for (int l = 0; l < NLEV; l++)
         bt_renderer_free(&rd[l]);
     free(t);
@@ -168,7 +157,7 @@ int main(int argc, char **argv)
         }
         bt_aa_score sc;
         bt_aa_score_frame(f->rgb, &ref, &sc);
-        double m = median(t, 5);
+        double m = bt_median(t, 5);
         printf("  backtrace --aa %u   %6.2f   %9.3f ms\n", levels[l], sc.mean, m);
         printf("aabench quality=backtrace aa=%u edge_error=%.3f ms=%.3f\n", levels[l], sc.mean, m);
         if (levels[l] == 4)
