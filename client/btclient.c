@@ -906,8 +906,13 @@ int main(int argc, char **argv)
             fprintf(stderr, "%s: %s: %s\n", prog, cli.host, err);
             return stop_sig ? stop_status() : BT_EXIT_RUNTIME;
         }
-        if (cli.depth)
+        /* what the file keeps (the float planes, and Z in an .exr) comes
+           from the server's shading as in process */
+        int exr = cli.out && bt_image_is_exr(cli.out);
+        if (cli.depth || exr)
             src.want |= BT_WANT_DEPTH;
+        if (src.rd.planes & BT_FRAME_LINEAR)
+            src.want |= BT_WANT_LINEAR;
         if (cli.stats || cli.watch)
             src.want |= BT_WANT_STATS;
     }

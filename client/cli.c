@@ -357,8 +357,8 @@ static const opt opts[] = {
      "send the token in PATH (one trailing newline ignored)\n"
      "to a token-protected server; overrides $BT_TOKEN"},
     {"--depth", NULL, NULL, SW(depth), 0, WHERE_RENDER, SEC_SERVER,
-     "also fetch the depth plane, so an .exr carries Z\n"
-     "(in-process the depth is always there)"},
+     "also fetch the depth plane (an .exr fetches it anyway,\n"
+     "for its Z; in-process the depth is always there)"},
     {"--current", NULL, NULL, SW(current), 0, WHERE_RENDER | WHERE_HOST, SEC_SERVER,
      "render the server's current scene, not one from flags"},
     {"--watch", NULL, NULL, SW(watch), 0, WHERE_RENDER | WHERE_HOST, SEC_SERVER,

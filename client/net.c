@@ -308,17 +308,30 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
     wf->rgb = reuse ? reuse : malloc(3 * px);
     wf->depth = (wf->planes & BT_PLANE_DEPTH) ? malloc(4 * px) : NULL;
     /* runs arrive into a buffer of their own (smaller than the plane, by
-       the head's check), then expand into rgb */
+       the head's check), then expand into rgb; the linear plane too, then
+       turns into floats */
+    int lin = (wf->planes & BT_PLANE_LINEAR) != 0;
     uint8_t *coded = runs ? malloc(wf->runs_len) : NULL;
-    if (!wf->rgb || ((wf->planes & BT_PLANE_DEPTH) && !wf->depth) || (runs && !coded)) {
+    uint8_t *halves = lin ? malloc(BT_LINEAR_PX * px) : NULL;
+    if (lin) {
+        wf->lin = malloc(3 * px * sizeof(float));
+        wf->alpha = malloc(px * sizeof(float));
+    }
+    if (!wf->rgb || ((wf->planes & BT_PLANE_DEPTH) && !wf->depth) || (runs && !coded) ||
+        (lin && (!halves || !wf->lin || !wf->alpha))) {
         drop_frame(wf, reuse);
         free(coded);
+        free(halves);
         return fail(err, "malloc for a %ux%u frame: %s", wf->width, wf->height, strerror(errno));
     }
-    uint8_t *dst[2] = {runs ? coded : wf->rgb, (uint8_t *)wf->depth};
-    size_t dn[2] = {runs ? wf->runs_len : 3 * px, wf->depth ? 4 * px : 0}, have = pre - head;
+    uint8_t *dst[3] = {runs ? coded : wf->rgb, (uint8_t *)wf->depth, halves};
+    size_t dn[3] = {runs ? wf->runs_len : 3 * px, wf->depth ? 4 * px : 0,
+                    lin ? BT_LINEAR_PX * px : 0},
+           have = pre - head;
     const uint8_t *src = c->in.data + head;
-    for (int k = 0; k < 2 && dn[k] > 0; k++) {
+    for (int k = 0; k < 3; k++) {
+        if (dn[k] == 0)
+            continue;
         size_t take = have < dn[k] ? have : dn[k];
         memcpy(dst[k], src, take);
         src += take;
@@ -326,8 +339,13 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
         if (recv_exact(c, dst[k] + take, dn[k] - take, deadline, "reading a frame", err) < 0) {
             drop_frame(wf, reuse);
             free(coded);
+            free(halves);
             return -1;
         }
+    }
+    if (lin) {
+        bt_dec_linear(halves, px, wf->lin, wf->alpha);
+        free(halves);
     }
     if (runs) {
         int rc = bt_runs_decode_over(coded, wf->runs_len, wf->width, wf->height, wf->rgb, lit,
@@ -555,7 +573,8 @@ static int take_frame(bt_conn *c, unsigned want, const bt_scene *s, bt_frame *ou
     if (!(want & BT_WANT_OVER))
         c->last_rgb = NULL; /* the plane is the caller's to free: do not know it again */
     if (((want & BT_WANT_DEPTH) && !(wf.planes & BT_PLANE_DEPTH)) ||
-        ((want & BT_WANT_STATS) && !(wf.planes & BT_PLANE_STATS))) {
+        ((want & BT_WANT_STATS) && !(wf.planes & BT_PLANE_STATS)) ||
+        ((want & BT_WANT_LINEAR) && !(wf.planes & BT_PLANE_LINEAR))) {
         drop_frame(&wf, mine);
         c->last_rgb = NULL;
         return fail(err, "server's FRAME lacks asked-for planes (asked 0x%x, got 0x%x)", want,
@@ -571,6 +590,8 @@ static int take_frame(bt_conn *c, unsigned want, const bt_scene *s, bt_frame *ou
         if (out->rgb != wf.rgb)
             free(out->rgb);
         free(out->depth);
+        free(out->lin);
+        free(out->alpha);
     }
     memset(out, 0, sizeof *out);
     out->width = wf.width;
@@ -581,6 +602,8 @@ static int take_frame(bt_conn *c, unsigned want, const bt_scene *s, bt_frame *ou
     } else {
         free(wf.depth);
     }
+    out->lin = wf.lin; /* NULL unless asked for (checked above) */
+    out->alpha = wf.alpha;
     bt_stats_init(&out->stats);
     out->stats.samples = wf.stats.samples;
     out->stats.covered = wf.stats.covered;
@@ -605,7 +628,7 @@ static int take_frame(bt_conn *c, unsigned want, const bt_scene *s, bt_frame *ou
 static unsigned want_bits(unsigned want)
 {
     return ((want & BT_WANT_DEPTH) ? BT_OUT_DEPTH : 0) | ((want & BT_WANT_STATS) ? BT_OUT_STATS : 0) |
-           ((want & BT_WANT_RAW) ? 0 : BT_OUT_RUNS);
+           ((want & BT_WANT_RAW) ? 0 : BT_OUT_RUNS) | ((want & BT_WANT_LINEAR) ? BT_OUT_LINEAR : 0);
 }
 
 int bt_conn_render(bt_conn *c, const bt_scene *s, unsigned want, bt_frame *out,

@@ -30,6 +30,9 @@ typedef struct bt_conn bt_conn;
  * any other frame when the size changes, and left as it was (its pixels
  * unknown) when the call fails. */
 #define BT_WANT_OVER 0x8u
+/* The frame's linear planes (bt_frame lin and alpha: the shading's values
+ * before rounding, and coverage) as the server shaded them, (PROTOCOL.md 6.6): what an EXR keeps. */
+#define BT_WANT_LINEAR 0x10u
 
 /* The server's per-frame statistics (FRAME message). */
 typedef struct bt_remote_stats {

@@ -176,6 +176,7 @@ void bt_buf_init(bt_buf *b, size_t max)
     b->data = NULL;
     b->len = b->cap = 0;
     b->max = max;
+    b->version = 0;
 }
 
 void bt_buf_free(bt_buf *b)
@@ -314,7 +315,8 @@ static uint8_t *begin(bt_buf *b, uint8_t type, uint16_t flags, uint32_t rid, siz
     }
     if (bt_buf_reserve(b, BT_HDR_SIZE + plen, err) < 0)
         return NULL;
-    bt_hdr h = {BT_PROTO_MAGIC, BT_PROTO_VERSION, type, flags, rid, (uint32_t)plen};
+    bt_hdr h = {BT_PROTO_MAGIC, b->version ? b->version : BT_PROTO_VERSION, type, flags, rid,
+                (uint32_t)plen};
     uint8_t *p = b->data + b->len;
     bt_hdr_write(p, &h);
     b->len += BT_HDR_SIZE + plen;
@@ -718,6 +720,8 @@ static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, size_t runs_le
         n += BT_STATS_WIRE_SIZE;
     if (planes & BT_PLANE_DEPTH)
         n += 4 * (size_t)px;
+    if (planes & BT_PLANE_LINEAR)
+        n += BT_LINEAR_PX * (size_t)px;
     return n;
 }
 
@@ -741,7 +745,8 @@ int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t plane
     if (bt_buf_reserve(b, BT_HDR_SIZE + head, err) < 0)
         return -1;
     /* the header announces the whole payload; only the head is appended */
-    bt_hdr h = {BT_PROTO_MAGIC, BT_PROTO_VERSION, BT_MSG_FRAME, 0, rid, (uint32_t)n};
+    bt_hdr h = {BT_PROTO_MAGIC, b->version ? b->version : BT_PROTO_VERSION, BT_MSG_FRAME, 0, rid,
+                (uint32_t)n};
     uint8_t *p = b->data + b->len;
     bt_hdr_write(p, &h);
     p += BT_HDR_SIZE;
@@ -777,6 +782,28 @@ int bt_enc_depth_plane(bt_buf *b, const float *depth, size_t px, char err[BT_ERR
         put_f32(p + 4 * i, depth[i]);
     b->len += 4 * px;
     return 0;
+}
+
+/* ---- the linear plane ------------------------------------------------- */
+
+void bt_enc_linear(uint8_t *out, const float *lin, const float *alpha, size_t n)
+{
+    for (size_t i = 0; i < n; i++, out += BT_LINEAR_PX) {
+        put_f32(out, lin[3 * i]);
+        put_f32(out + 4, lin[3 * i + 1]);
+        put_f32(out + 8, lin[3 * i + 2]);
+        put_f32(out + 12, alpha[i]);
+    }
+}
+
+void bt_dec_linear(const uint8_t *in, size_t n, float *lin, float *alpha)
+{
+    for (size_t i = 0; i < n; i++, in += BT_LINEAR_PX) {
+        lin[3 * i] = get_f32(in);
+        lin[3 * i + 1] = get_f32(in + 4);
+        lin[3 * i + 2] = get_f32(in + 8);
+        alpha[i] = get_f32(in + 12);
+    }
 }
 
 /* ---- run coding of the RGB plane ---------------------------------------- */
@@ -975,6 +1002,8 @@ int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, ui
                  const bt_wire_stats *st, char err[BT_ERR_LEN])
 {
     size_t len0 = b->len, px = (size_t)f->width * f->height, runs = 0;
+    if ((planes & BT_PLANE_LINEAR) && (!f->lin || !f->alpha))
+        return fail(err, "FRAME with the linear plane needs the frame's lin and alpha");
     if ((planes & BT_PLANE_RUNS) && f->rgb && frame_size(f->width, f->height, 0, 0, NULL)) {
         /* code the runs where they will lie, just past the head */
         size_t head = BT_HDR_SIZE + BT_FRAME_FIXED_SIZE + BT_RUNS_LEN_SIZE +
@@ -993,6 +1022,12 @@ int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, ui
         goto failed;
     if ((planes & BT_PLANE_DEPTH) && bt_enc_depth_plane(b, f->depth, px, err) != 0)
         goto failed;
+    if (planes & BT_PLANE_LINEAR) {
+        if (bt_buf_reserve(b, BT_LINEAR_PX * px, err) < 0)
+            goto failed;
+        bt_enc_linear(b->data + b->len, f->lin, f->alpha, px);
+        b->len += BT_LINEAR_PX * px;
+    }
     return 0;
 failed:
     b->len = len0; /* nothing half-encoded stays */
@@ -1003,8 +1038,11 @@ void bt_wire_frame_free(bt_wire_frame *f)
 {
     free(f->rgb);
     free(f->depth);
+    free(f->lin);
+    free(f->alpha);
     f->rgb = NULL;
     f->depth = NULL;
+    f->lin = f->alpha = NULL;
 }
 
 int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame *f,
@@ -1089,6 +1127,17 @@ int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR
         }
         memcpy(f->depth, p, 4 * px);
         bt_dec_depth_plane(f->depth, px);
+        p += 4 * px;
+    }
+    if (f->planes & BT_PLANE_LINEAR) {
+        f->lin = malloc(3 * px * sizeof(float));
+        f->alpha = malloc(px * sizeof(float));
+        if (!f->lin || !f->alpha) {
+            bt_wire_frame_free(f);
+            return fail(err, "malloc %zu bytes for the linear plane: %s", 16 * px,
+                        strerror(errno));
+        }
+        bt_dec_linear(p, px, f->lin, f->alpha);
     }
     return 0;
 }

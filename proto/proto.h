@@ -31,12 +31,17 @@
 #define BT_PROTO_MAGIC 0x42545250u /* "BTRP" as the first four bytes of every message */
 /* The release of btserver and btclient, which both print with --version. */
 #define BT_VERSION "0.1.0"
-#define BT_PROTO_VERSION 3u        /* the version this codec speaks (header byte 4) */
+#define BT_PROTO_VERSION 4u        /* the version this codec speaks (header byte 4) */
 /* The oldest version this codec accepts.  Version 2 added the object list
- * to every scene, version 3 its anti-aliasing level (scene byte 181); an
- * older peer is refused with ERROR BAD_VERSION (whose layout is frozen, so
- * it can read why) rather than shown a scene without them. */
+ * to every scene, version 3 its anti-aliasing level (scene byte 181), and
+ * version 4 the linear plane of a FRAME (want and planes bit 0x8).  A
+ * version 3 peer is still served: a server answers it in headers of its own
+ * version (bt_buf.version) and refuses it the linear bit, which is all that
+ * differs; an older peer is refused with ERROR BAD_VERSION (whose layout is
+ * frozen, so it can read why) rather than shown a scene without objects. */
 #define BT_PROTO_MIN_VERSION 3u
+/* The first version with the linear plane (BT_OUT_LINEAR). */
+#define BT_PROTO_LINEAR_VERSION 4u
 #define BT_DEFAULT_PORT 7878       /* TCP port when "HOST" carries none */
 
 #define BT_HDR_SIZE 16u /* bytes of the fixed header on the wire */
@@ -73,9 +78,10 @@
 #define BT_HELLO_OK_SIZE 28u         /* HELLO_OK, all of it */
 #define BT_ERROR_FIXED_SIZE 4u       /* ERROR code, message length */
 
-/* The largest FRAME: fixed part, statistics, RGB8 and float32 depth planes
- * at BT_WIRE_MAX_PIXELS (232,243,280 bytes); the cap is rounded up. */
-#define BT_MAX_PAYLOAD (256u * 1024u * 1024u)
+/* The largest FRAME: fixed part, statistics, RGB8, float32 depth and
+ * float32 RGBA planes at BT_WIRE_MAX_PIXELS (763,084,880 bytes); the cap is
+ * rounded up. */
+#define BT_MAX_PAYLOAD (768u * 1024u * 1024u)
 
 /* ---- header ---------------------------------------------------------- */
 
@@ -154,14 +160,19 @@ typedef enum bt_errcode {
 #define BT_OUT_DEPTH 0x1u /* send the float32 depth plane */
 #define BT_OUT_STATS 0x2u /* send the statistics block */
 #define BT_OUT_RUNS 0x4u  /* run-code the RGB plane, if that makes it smaller */
-#define BT_OUT_KNOWN 0x7u /* every defined bit; others are MALFORMED */
+#define BT_OUT_LINEAR 0x8u /* send the linear RGBA float32 plane (version 4) */
+#define BT_OUT_KNOWN 0xFu /* every defined bit; others are MALFORMED */
 
 /* FRAME "planes": what the payload carries after the fixed part.  RGB8 is
  * always present.  Same bit values as the want bits on purpose. */
 #define BT_PLANE_DEPTH 0x1u /* a float32 depth plane follows the RGB plane */
 #define BT_PLANE_STATS 0x2u /* a statistics block precedes the RGB plane */
 #define BT_PLANE_RUNS 0x4u  /* the RGB plane is run-coded (PROTOCOL.md 6.6) */
-#define BT_PLANE_KNOWN 0x7u
+#define BT_PLANE_LINEAR 0x8u /* a linear RGBA float32 plane follows the depth plane (or RGB) */
+#define BT_PLANE_KNOWN 0xFu
+/* Bytes a pixel of the linear plane: R, G, B, A as big-endian float32, the
+ * shading's own values, so a client's files are the in-process ones. */
+#define BT_LINEAR_PX 16u
 
 /* HELLO_OK server flags. */
 #define BT_SRV_TOKEN_REQUIRED 0x1u /* RENDER, RENDER_CURRENT, SET_SCENE need a good token */
@@ -203,6 +214,7 @@ typedef struct bt_wire_frame {
     bt_wire_stats stats; /* zero unless planes has BT_PLANE_STATS */
     uint8_t *rgb;
     float *depth;
+    float *lin, *alpha;  /* the linear plane as floats (3 and 1 a pixel), else NULL */
 } bt_wire_frame;
 
 typedef struct bt_stat_kv {
@@ -222,6 +234,7 @@ typedef struct bt_buf {
     size_t len; /* bytes written */
     size_t cap; /* bytes allocated */
     size_t max; /* never grows past this */
+    uint8_t version; /* header version of what is encoded into it; 0: BT_PROTO_VERSION */
 } bt_buf;
 
 /* max: the most bytes the buffer may ever hold (e.g. BT_HDR_SIZE +
@@ -302,12 +315,20 @@ int bt_enc_frame(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes, ui
  * ignored without the bit): everything before the RGB bytes, after the same
  * checks.  The RGB bytes (3 * width * height of f->rgb, or the runs_len
  * bytes of runs) must follow on the wire, then, with BT_PLANE_DEPTH, the
- * depth plane that bt_enc_depth_plane appends.  bt_enc_frame is these
- * three. */
+ * depth plane that bt_enc_depth_plane appends, then, with BT_PLANE_LINEAR,
+ * the linear plane (bt_enc_linear; f->lin and f->alpha are not read here).
+ * bt_enc_frame is these. */
 int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t planes,
                       uint32_t generation, const bt_wire_stats *st, size_t runs_len,
                       char err[BT_ERR_LEN]);
 int bt_enc_depth_plane(bt_buf *b, const float *depth, size_t px, char err[BT_ERR_LEN]);
+/* The linear plane of n pixels in wire form (BT_LINEAR_PX bytes each: R, G,
+ * B from lin, A from alpha, big-endian float32) into out; bt_enc_frame and
+ * the server's shaders, band by band, go through here. */
+void bt_enc_linear(uint8_t *out, const float *lin, const float *alpha, size_t n);
+/* And back: n pixels of wire form into lin (3 floats each) and alpha. */
+void bt_dec_linear(const uint8_t *in, size_t n, float *lin, float *alpha);
+
 /* Run-codes a w x h RGB8 plane into out (room for cap bytes): background
  * (0, 0, 0) runs and literal runs, as PROTOCOL.md 6.6 lays out.  box, if not
  * NULL, is {x0, y0, x1, y1}: every pixel outside it is known to be
@@ -348,7 +369,7 @@ int bt_dec_wait_scene(const uint8_t *p, size_t len, uint32_t *known, uint32_t *t
                       char err[BT_ERR_LEN]);
 int bt_dec_scene_reply(const uint8_t *p, size_t len, uint32_t *generation, bt_scene *s,
                        char err[BT_ERR_LEN]);
-/* Allocates f->rgb (and f->depth) only after every size is checked; on
+/* Allocates f->rgb (and f->depth, f->lin, f->alpha) only after every size is checked; on
  * failure nothing is left allocated. */
 int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR_LEN]);
 /* The same in steps, for a reader that receives the planes straight into

@@ -165,20 +165,21 @@ void bt_server_detach_frames(bt_server *s, const bt_planes *set)
     size_t n = 3 * s->pool.shm.slot_px; /* each plane, and its runs area */
     /* one blob per distinct stretch of the set (the raw plane, the runs),
        shared by every connection sending it */
-    struct { const uint8_t *p; size_t len; bt_blob *b; } copy[4];
+    struct { const uint8_t *p; size_t len; bt_blob *b; } copy[2 * BT_SRV_SEGS];
     int ncopy = 0;
     for (bt_client *c = s->clients; c && s->n_ext > 0; c = c->next) {
         if (!c->nseg || c->state == BT_CS_DEAD)
             continue;
         for (int k = c->seg_i; k < c->nseg && c->nseg; k++) {
             bt_seg *g = &c->seg[k];
-            if (g->blob || !(within(g->p, set->rgb, n) || within(g->p, set->runs, n)))
+            if (g->blob || !(within(g->p, set->rgb, n) || within(g->p, set->runs, n) ||
+                             within(g->p, set->linear, BT_LINEAR_PX * s->pool.shm.slot_px)))
                 continue;
             bt_blob *b = NULL;
             for (int j = 0; j < ncopy && !b; j++)
                 if (copy[j].p == g->p && copy[j].len == g->len)
                     b = copy[j].b;
-            if (!b && ncopy < 4 && bt_server_output_fit(s, g->len, c) == 0 &&
+            if (!b && ncopy < 2 * BT_SRV_SEGS && bt_server_output_fit(s, g->len, c) == 0 &&
                 (b = blob_new(s, g->len)) != NULL) {
                 memcpy(b->data, g->p, g->len);
                 copy[ncopy].p = g->p;
@@ -429,8 +430,11 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
     ws.covered = st->last.stats.covered;
     ws.tiles = st->last_tiles;
     ws.workers = st->last_workers;
-    uint32_t planes = want & (BT_PLANE_DEPTH | BT_PLANE_STATS | BT_PLANE_RUNS);
+    uint32_t planes = want & (BT_PLANE_DEPTH | BT_PLANE_STATS | BT_PLANE_RUNS | BT_PLANE_LINEAR);
     size_t px = (size_t)st->last.width * st->last.height;
+    const uint8_t *linear = bt_state_last_linear(st);
+    if (!linear) /* a frame shaded for someone who did not ask (GET_LAST_FRAME) */
+        planes &= ~BT_PLANE_LINEAR;
     const uint8_t *plane = st->last.rgb;
     size_t plane_len = 3 * px, runs_len = 0;
     if (planes & BT_PLANE_RUNS) {
@@ -458,7 +462,7 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
                 enc_failed(s, c, "FRAME", "no memory for its depth plane");
                 return -1;
             }
-            bt_buf view = {b->data, 0, b->map, b->map};
+            bt_buf view = {.data = b->data, .len = 0, .cap = b->map, .max = b->map};
             if (bt_enc_depth_plane(&view, st->last.depth, px, err) != 0) { /* cannot: it fits */
                 blob_unref(s, b);
                 enc_failed(s, c, "FRAME", err);
@@ -482,12 +486,26 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
         db->refs++;
         c->seg[c->nseg++] = (bt_seg){db->data, 4 * px, db};
     }
+    if (planes & BT_PLANE_LINEAR) /* where the shaders left it, like the RGB plane */
+        c->seg[c->nseg++] = (bt_seg){linear, BT_LINEAR_PX * px, NULL};
     c->seg_i = 0;
     c->seg_off = 0;
     s->n_ext++;
     if (pending == 0) /* was empty: the stall clock starts now */
         c->last_progress = bt_now_ms();
     c->send_t0 = bt_now_ms();
+    return 0;
+}
+
+/* The want bits a request of h's version may carry: version 3 had no
+ * linear plane. */
+static int want_known(const bt_hdr *h, uint32_t want, char err[BT_ERR_LEN])
+{
+    if ((want & BT_OUT_LINEAR) && h->version < BT_PROTO_LINEAR_VERSION) {
+        snprintf(err, BT_ERR_LEN, "want bit 0x%x (LINEAR) needs protocol version %u, not %u",
+                 BT_OUT_LINEAR, BT_PROTO_LINEAR_VERSION, h->version);
+        return -1;
+    }
     return 0;
 }
 
@@ -553,7 +571,7 @@ static void serve(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p)
             { enc_failed(s, c, "PONG", err); return; }
         break;
     case BT_MSG_RENDER:
-        if (bt_dec_render(p, h->len, &want, &c->scene, err) != 0)
+        if (bt_dec_render(p, h->len, &want, &c->scene, err) != 0 || want_known(h, want, err) != 0)
             goto malformed;
         if (bt_scene_validate(&c->scene, &s->lim, err) != 0) {
             send_error(s, c, h->rid, BT_E_INVALID_SCENE, 0, err);
@@ -562,7 +580,7 @@ static void serve(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p)
         c->generation = 0;
         goto render;
     case BT_MSG_RENDER_CURRENT:
-        if (bt_dec_want(p, h->len, &want, err) != 0)
+        if (bt_dec_want(p, h->len, &want, err) != 0 || want_known(h, want, err) != 0)
             goto malformed;
         c->scene = s->state.scene;
         c->generation = s->state.generation;
@@ -612,7 +630,7 @@ static void serve(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p)
         return;
     }
     case BT_MSG_GET_LAST_FRAME:
-        if (bt_dec_want(p, h->len, &want, err) != 0)
+        if (bt_dec_want(p, h->len, &want, err) != 0 || want_known(h, want, err) != 0)
             goto malformed;
         if (!s->state.has_last) {
             send_error(s, c, h->rid, BT_E_NO_FRAME, 0, "no frame rendered yet");
@@ -660,6 +678,9 @@ void bt_client_process(bt_server *s, bt_client *c)
         }
         if (c->in_len < total)
             break;
+        /* replies go in headers of the request's version (3 or 4: the
+           codec accepted it), so a version 3 client reads them */
+        c->out.version = h.version;
         if (r == BT_PARSE_SKIP)
             send_error(s, c, h.rid, code, 0, err);
         else

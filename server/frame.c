@@ -1,6 +1,7 @@
 /* frame.c - tile planning with expected costs, tile bookkeeping, and the
  * merge + shade step. */
 #include "server/frame.h"
+#include "proto/proto.h"
 
 #include <math.h>
 #include <stdio.h>
@@ -332,21 +333,39 @@ static uint64_t merged_at(const void *ctx, int32_t x, int32_t y)
 }
 
 static void merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
-                        uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
+                        const bt_fr_out *o, uint32_t y0, uint32_t y1, bt_rect *shown,
+                        double *merge_ms, double *shade_ms, uint64_t *covered);
+static void grown_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
+                        const bt_fr_out *o, uint32_t y0, uint32_t y1, bt_rect *shown,
                         double *merge_ms, double *shade_ms, uint64_t *covered);
 
 void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
-                       uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
+                       const bt_fr_out *o, uint32_t y0, uint32_t y1, bt_rect *shown,
                        double *merge_ms, double *shade_ms, uint64_t *covered)
 {
-    if (bt_scene_aa(&v->s) == 1) {
-        merge_shade(v, src, n, scratch, rgb, depth, y0, y1, shown, merge_ms, shade_ms, covered);
-        return;
+    if (o->linear) /* everything: the floats are scratch, the linear plane is older */
+        *shown = (bt_rect){0, (int32_t)y0, (int32_t)v->width, (int32_t)y1};
+    if (bt_scene_aa(&v->s) == 1)
+        merge_shade(v, src, n, scratch, o, y0, y1, shown, merge_ms, shade_ms, covered);
+    else
+        grown_shade(v, src, n, scratch, o, y0, y1, shown, merge_ms, shade_ms, covered);
+    if (o->linear && y1 > y0 && y0 < v->height) {
+        double t0 = bt_now_ms();
+        uint32_t ye = y1 < v->height ? y1 : v->height;
+        size_t at = (size_t)y0 * v->width, px = (size_t)(ye - y0) * v->width;
+        bt_enc_linear(o->linear + BT_LINEAR_PX * at, o->lin + 3 * at, o->alpha + at, px);
+        *shade_ms += bt_now_ms() - t0;
     }
-    /* Anti-aliased: an edge pixel next to a source's rectangle may be
-     * partly covered with no entry of its own (edge.h), so every rectangle
-     * grows by one pixel: still a bound of where its source's entries are,
-     * and now of what must be painted. */
+}
+
+/* Anti-aliased: an edge pixel next to a source's rectangle may be partly
+ * covered with no entry of its own (edge.h), so every rectangle grows by
+ * one pixel: still a bound of where its source's entries are, and now of
+ * what must be painted. */
+static void grown_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
+                        const bt_fr_out *o, uint32_t y0, uint32_t y1, bt_rect *shown,
+                        double *merge_ms, double *shade_ms, uint64_t *covered)
+{
     int nrect = 0;
     for (int s = 0; s < n; s++)
         nrect += src[s].n;
@@ -355,7 +374,7 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
     if (!grown || !rects) { /* cannot happen in practice: edges then keep what they cover */
         free(grown);
         free(rects);
-        merge_shade(v, src, n, scratch, rgb, depth, y0, y1, shown, merge_ms, shade_ms, covered);
+        merge_shade(v, src, n, scratch, o, y0, y1, shown, merge_ms, shade_ms, covered);
         return;
     }
     bt_zbuf frame = {NULL, v->width, v->height};
@@ -369,18 +388,19 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
                                                           bt_zbuf_full(&frame));
         }
     }
-    merge_shade(v, grown, n, scratch, rgb, depth, y0, y1, shown, merge_ms, shade_ms, covered);
+    merge_shade(v, grown, n, scratch, o, y0, y1, shown, merge_ms, shade_ms, covered);
     free(grown);
     free(rects);
 }
 
 static void merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
-                        uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
+                        const bt_fr_out *o, uint32_t y0, uint32_t y1, bt_rect *shown,
                         double *merge_ms, double *shade_ms, uint64_t *covered)
 {
     const merged_look mlook = {src, n, v->width};
     const bt_zlook look = {merged_at, &mlook};
-    const bt_shade_out out = {rgb, depth, NULL, NULL};
+    const bt_shade_out out = {o->rgb, o->depth, o->linear ? o->alpha : NULL,
+                              o->linear ? o->lin : NULL};
     if (y1 > v->height)
         y1 = v->height;
     if (y0 > y1)

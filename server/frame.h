@@ -93,8 +93,20 @@ typedef struct bt_fr_src {
  * processes may shade disjoint rows of one frame side by side.  On return
  * *shown bounds the non-background pixels this call painted.  Adds the time
  * spent merging (with clearing the scratch) and shading. */
+typedef struct bt_fr_out {
+    uint8_t *rgb;   /* the plane set's, frame-sized */
+    float *depth;
+    /* For a frame with the linear plane, else all NULL: the floats the
+     * shading leaves (frame-sized scratch; each shader writes only its rows)
+     * and the set's linear plane they are then written to, in wire form. */
+    float *lin, *alpha;
+    uint8_t *linear;
+} bt_fr_out;
+/* With o->linear every pixel of the rows is painted, whatever *shown says
+ * (the linear plane may hold an older frame than rgb), and the rows go on
+ * into o->linear. */
 void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
-                       uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
+                       const bt_fr_out *o, uint32_t y0, uint32_t y1, bt_rect *shown,
                        double *merge_ms, double *shade_ms, uint64_t *covered);
 
 #define BT_FR_MAX_SHADERS 65 /* the most workers (pool.h) and the parent */

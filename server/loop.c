@@ -244,6 +244,7 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
     s->busy = 1;
     s->fr_client = NULL;
     s->fr_modbus = 0;
+    s->fr_linear = 0;
     s->fr_cancelled = 0;
     s->fr_timed_out = 0;
     s->fr_deadline = s->o.frame_timeout_ms > 0 ? t0 + s->o.frame_timeout_ms : 0;
@@ -295,6 +296,7 @@ static void start_frame(bt_server *s)
             continue;
         }
         s->fr_client = c;
+        s->fr_linear = (c->want & BT_OUT_LINEAR) != 0;
         bt_debug("frame %u: %ux%u %s, %u tiles, for client %llu", s->fr.id, s->fr.view.width,
                  s->fr.view.height, bt_method_name(s->fr.view.s.method), s->fr.ntiles,
                  (unsigned long long)c->id);
@@ -349,12 +351,15 @@ static void begin_shade(bt_server *s)
     bt_planes *out = s->fr_out = bt_state_next(&s->state, v->width, v->height);
     /* the set about to be painted may still be on its way to a client */
     bt_server_detach_frames(s, out);
+    out->has_linear = s->fr_linear;
     scratch_ready(s, (size_t)v->width * v->height);
     bt_pool_publish_rects(&s->pool);
     f->round++; /* the SHADE round: a late answer of the last render round is stale */
 
     const bt_zbuf frame = {NULL, v->width, v->height};
-    bt_rect need = bt_rect_clip(out->shown, bt_zbuf_full(&frame));
+    /* with the linear plane every pixel is painted (bt_fr_merge_shade) */
+    bt_rect need = bt_rect_clip(s->fr_linear ? bt_zbuf_full(&frame) : out->shown,
+                                bt_zbuf_full(&frame));
     bt_fr_src src[BT_POOL_MAX_WORKERS];
     for (int i = 0; i < s->pool.n; i++) {
         const bt_slotbuf *b = &s->pool.w[i].buf[s->pool.cur];
@@ -429,7 +434,7 @@ static void begin_shade(bt_server *s)
     for (int k = 0; k < nup; k++) {
         uint32_t e = k + 1 < bands ? y0 + end[k] : v->height;
         if (e > at && bt_pool_send_shade(&s->pool, who[k], &v->s, f->id, f->round,
-                                         s->state.cur ^ 1, at, e, out->shown) != 0)
+                                         s->state.cur ^ 1, at, e, out->shown, s->fr_linear) != 0)
             e = at; /* gone: its rows fall to the next band */
         if (e > at) {
             s->fr_piece_of[who[k]] = s->fr_npieces;
@@ -449,8 +454,9 @@ static void begin_shade(bt_server *s)
         s->fr_band_units[s->pool.n] = band_units(rowcost, rows, y0, at, v->height);
     bt_rect shown = out->shown;
     double merge_ms = 0, shade_ms = 0, t_band = bt_now_ms();
-    bt_fr_merge_shade(v, src, s->pool.n, s->pool.shm.scratch, out->rgb, out->depth, at,
-                      v->height, &shown, &merge_ms, &shade_ms, &s->fr_covered);
+    const bt_fr_out fo = bt_pool_fr_out(&s->pool, s->state.cur ^ 1, s->fr_linear);
+    bt_fr_merge_shade(v, src, s->pool.n, s->pool.shm.scratch, &fo, at, v->height, &shown,
+                      &merge_ms, &shade_ms, &s->fr_covered);
     if (at < v->height)
         s->fr_pieces[s->fr_npieces++] = (bt_runs_piece){
             at, v->height,
@@ -1267,7 +1273,8 @@ int bt_server_run(const bt_srv_opts *o)
         bt_error("%s", err);
         goto out;
     }
-    bt_state_planes(&s->state, s->pool.shm.rgb, s->pool.shm.depth, s->pool.shm.runs);
+    bt_state_planes(&s->state, s->pool.shm.rgb, s->pool.shm.depth, s->pool.shm.runs,
+                    s->pool.shm.linear);
     s->ncpu = (int)sysconf(_SC_NPROCESSORS_ONLN);
     if (o->port_file && write_port_file(s, err) != 0) {
         bt_error("%s", err);

@@ -18,6 +18,7 @@
 #include <time.h>
 #include <unistd.h>
 
+#include "proto/proto.h"
 #include "server/frame.h"
 #include "server/state.h"
 #include "server/log.h"
@@ -259,9 +260,9 @@ static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
     bt_rect shown = job->prev;
     double merge_ms = 0, shade_ms = 0;
     uint64_t covered = 0;
-    bt_fr_merge_shade(&view, src, (int)b->nslots, p->shm.scratch, p->shm.rgb[job->plane],
-                      p->shm.depth[job->plane], job->y0, job->y1, &shown, &merge_ms, &shade_ms,
-                      &covered);
+    const bt_fr_out out = bt_pool_fr_out(p, (int)job->plane, (int)job->linear);
+    bt_fr_merge_shade(&view, src, (int)b->nslots, p->shm.scratch, &out, job->y0, job->y1, &shown,
+                      &merge_ms, &shade_ms, &covered);
     double t0 = bt_now_ms();
     done->runs_len = bt_planes_code_rows(p->shm.rgb[job->plane], view.width, job->y0, job->y1,
                                          shown, p->shm.runs[job->plane]);
@@ -539,9 +540,12 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
         return -1;
     }
     p->shm.board = bd;
-    /* the scratch, then depth, rgb and runs (x2): 8 + 2 * (4 + 3 + 3) bytes a pixel */
+    /* the scratch, the shading's floats, then depth, rgb, runs and the
+       linear plane (x2): 8 + 16 + 2 * (4 + 3 + 3 + 16) bytes a pixel.  Pages
+       are only backed once written: the linear ones by frames that ask. */
     size_t px = p->shm.slot_px;
-    p->shm.out_bytes = px * (2 * (3 + sizeof(float) + 3) + sizeof(uint64_t));
+    p->shm.out_bytes = px * (sizeof(uint64_t) + 4 * sizeof(float) +
+                             2 * (sizeof(float) + 3 + 3 + BT_LINEAR_PX));
     void *o = mmap(NULL, p->shm.out_bytes, PROT_READ | PROT_WRITE,
                    MAP_SHARED | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
     if (o == MAP_FAILED) {
@@ -554,12 +558,16 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
     }
     p->shm.out = o;
     p->shm.scratch = o; /* 8-byte entries first, then the floats, then the bytes */
-    p->shm.depth[0] = (float *)(p->shm.scratch + px);
+    p->shm.lin = (float *)(p->shm.scratch + px);
+    p->shm.alpha = p->shm.lin + 3 * px;
+    p->shm.depth[0] = p->shm.alpha + px;
     p->shm.depth[1] = p->shm.depth[0] + px;
     p->shm.rgb[0] = (uint8_t *)(p->shm.depth[1] + px);
     p->shm.rgb[1] = p->shm.rgb[0] + 3 * px;
     p->shm.runs[0] = p->shm.rgb[1] + 3 * px;
     p->shm.runs[1] = p->shm.runs[0] + 3 * px;
+    p->shm.linear[0] = p->shm.runs[1] + 3 * px;
+    p->shm.linear[1] = p->shm.linear[0] + BT_LINEAR_PX * px;
     for (int i = 0; i < n; i++)
         p->w[i].fd = -1;
     for (int i = 0; i < n; i++)
@@ -760,8 +768,19 @@ void bt_pool_publish_rects(bt_pool *p)
     atomic_thread_fence(memory_order_seq_cst);
 }
 
+bt_fr_out bt_pool_fr_out(const bt_pool *p, int plane, int linear)
+{
+    bt_fr_out o = {p->shm.rgb[plane], p->shm.depth[plane], NULL, NULL, NULL};
+    if (linear) {
+        o.lin = p->shm.lin;
+        o.alpha = p->shm.alpha;
+        o.linear = p->shm.linear[plane];
+    }
+    return o;
+}
+
 int bt_pool_send_shade(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round,
-                       int plane, uint32_t y0, uint32_t y1, bt_rect prev)
+                       int plane, uint32_t y0, uint32_t y1, bt_rect prev, int linear)
 {
     bt_worker *w = &p->w[i];
     bt_job job;
@@ -774,6 +793,7 @@ int bt_pool_send_shade(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, 
     job.y0 = y0;
     job.y1 = y1;
     job.prev = prev;
+    job.linear = linear != 0;
     job.scene = *s;
     if (send_job(p, i, &job) != 0)
         return -1;

@@ -59,6 +59,7 @@
 #include <stddef.h>
 #include <stdint.h>
 #include <sys/types.h>
+#include "server/frame.h"
 #include "worker/render.h"
 
 #define BT_POOL_MAX_WORKERS 64
@@ -88,6 +89,7 @@ typedef struct bt_job {
     uint32_t plane;         /* SHADE: which of the two plane sets (bt_shm.rgb/depth) */
     uint32_t y0, y1;        /* SHADE: the rows */
     bt_rect prev;           /* SHADE: what the plane set's last frame painted (bt_fr_merge_shade) */
+    uint32_t linear;        /* SHADE: also the linear plane (a requester asked for it) */
     bt_scene scene;         /* FRAME, SHADE: validated by the parent, validated again by the
                                worker */
 } bt_job;
@@ -143,6 +145,8 @@ typedef struct bt_shm {
     uint8_t *rgb[2];
     float *depth[2];
     uint8_t *runs[2];       /* each set's rows run-coded, band by band (bt_planes_code_rows) */
+    uint8_t *linear[2];     /* each set's linear plane, wire form (BT_LINEAR_PX bytes a pixel) */
+    float *lin, *alpha;     /* the shading's floats on their way there (rows, like scratch) */
     uint64_t *scratch;
     void *out;
     size_t out_bytes;
@@ -272,7 +276,10 @@ void bt_pool_publish_rects(bt_pool *p);
  * of scene s into plane set `plane`, prev as in bt_fr_merge_shade.  0, or -1
  * (the worker is gone). */
 int bt_pool_send_shade(bt_pool *p, int i, const bt_scene *s, uint32_t frame_id, uint32_t round,
-                       int plane, uint32_t y0, uint32_t y1, bt_rect prev);
+                       int plane, uint32_t y0, uint32_t y1, bt_rect prev, int linear);
+/* Where a band of plane set `plane` is shaded (with the linear plane, or
+ * without): the shared planes, for bt_fr_merge_shade. */
+bt_fr_out bt_pool_fr_out(const bt_pool *p, int plane, int linear);
 /* Records that slot i's worker wrote inside r of buffer p->cur (frame
  * geometry w x h). */
 void bt_pool_dirty(bt_pool *p, int i, bt_rect r, uint32_t w, uint32_t h);

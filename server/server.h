@@ -70,7 +70,7 @@ typedef struct bt_seg {
     size_t len;
     bt_blob *blob;
 } bt_seg;
-#define BT_SRV_SEGS 2                /* a FRAME's RGB plane (or runs) and its depth plane */
+#define BT_SRV_SEGS 3                /* a FRAME's RGB plane (or runs), depth and linear planes */
 
 typedef struct bt_srv_opts {
     const char *bind;          /* --bind, default 127.0.0.1 */
@@ -191,6 +191,7 @@ typedef struct bt_server {
     double fr_t_round;               /* when the current round was published */
     uint32_t fr_generation;          /* scene generation (0: an explicit RENDER) */
     int fr_modbus;                   /* the frame was asked for by the Modbus render coil */
+    int fr_linear;                   /* its requester wants the linear plane (BT_OUT_LINEAR) */
     int mb_prev;                     /* the last frame started was the coil's: the queue goes next */
     uint16_t last_error;             /* bt_errcode of the last failed frame; 0 after a good one */
     uint32_t frame_seq;

@@ -27,14 +27,23 @@ void bt_planes_unknown(bt_planes *p)
     p->shown = all;
 }
 
-void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2], uint8_t *runs[2])
+void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2], uint8_t *runs[2],
+                     uint8_t *linear[2])
 {
     for (int k = 0; k < 2; k++) {
         st->set[k].rgb = rgb[k];
         st->set[k].depth = depth[k];
         st->set[k].runs = runs[k];
+        st->set[k].linear = linear[k];
+        st->set[k].has_linear = 0;
         st->set[k].width = st->set[k].height = 0;
     }
+}
+
+const uint8_t *bt_state_last_linear(const bt_state *st)
+{
+    const bt_planes *c = &st->set[st->cur];
+    return st->has_last && c->has_linear ? c->linear : NULL;
 }
 
 uint32_t bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN])
@@ -57,6 +66,7 @@ bt_planes *bt_state_next(bt_state *st, uint32_t w, uint32_t h)
         bt_planes_unknown(n);
     }
     n->runs_state = 0;
+    n->has_linear = 0; /* until a frame with it is shaded here */
     return n;
 }
 

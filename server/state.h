@@ -29,6 +29,11 @@ typedef struct bt_planes {
     int runs_state;
     uint8_t *runs;
     size_t runs_len;
+    /* The linear plane (PROTOCOL.md 6.6, BT_LINEAR_PX bytes a pixel, in wire
+     * form), shaded only for a frame whose requester asked for it: has_linear
+     * says whether the frame the set holds has it. */
+    uint8_t *linear;
+    int has_linear;
 } bt_planes;
 
 typedef struct bt_state {
@@ -53,8 +58,12 @@ void bt_state_init(bt_state *st, const bt_limits *lim);
 void bt_state_free(bt_state *st);
 /* Marks what p holds as unknown: its next frame paints every pixel. */
 void bt_planes_unknown(bt_planes *p);
-/* The two plane sets and their runs areas (the pool's shared memory). */
-void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2], uint8_t *runs[2]);
+/* The two plane sets, their runs areas and linear planes (the pool's shared
+ * memory). */
+void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2], uint8_t *runs[2],
+                     uint8_t *linear[2]);
+/* The last frame's linear plane, or NULL when it was shaded without one. */
+const uint8_t *bt_state_last_linear(const bt_state *st);
 
 /* Run-codes rows [y0, y1) of a w-wide plane set once they are shaded
  * (shown: what bt_fr_merge_shade says they painted; nothing outside it is

@@ -180,6 +180,12 @@ static void fp_same_frame(const bt_wire_frame *a, const bt_wire_frame *b)
     CHECK(!!a->depth == !!(a->planes & BT_PLANE_DEPTH));
     if (a->depth)
         CHECK(memcmp(a->depth, b->depth, 4 * px) == 0); /* bits, NaN payloads included */
+    CHECK(!a->lin == !b->lin && !a->alpha == !b->alpha && !a->lin == !a->alpha);
+    CHECK(!!a->lin == !!(a->planes & BT_PLANE_LINEAR));
+    if (a->lin) {
+        CHECK(memcmp(a->lin, b->lin, 3 * px * sizeof(float)) == 0);
+        CHECK(memcmp(a->alpha, b->alpha, px * sizeof(float)) == 0);
+    }
 }
 
 static void fp_error(const uint8_t *p, size_t len)
@@ -247,6 +253,8 @@ static void fp_reply(uint8_t type, const uint8_t *p, size_t len)
         fr.height = f.height;
         fr.rgb = f.rgb;
         fr.depth = f.depth;
+        fr.lin = f.lin;
+        fr.alpha = f.alpha;
         CHECK(bt_enc_frame(&b, 1, &fr, f.planes, f.generation,
                            (f.planes & BT_PLANE_STATS) ? &f.stats : NULL, err) == 0);
         if (!(f.planes & BT_PLANE_RUNS)) /* runs re-code in the encoder's own way */
@@ -308,7 +316,7 @@ static void fp_check_verdict(bt_parse r, const bt_hdr *h, uint16_t code, bt_role
     if (r == BT_PARSE_SKIP) {
         CHECK(!bt_err_fatal(code));
         /* skippable means bounded: by BT_MAX_REQUEST, or by the cap of a
-         * known type (a FRAME with a bad flag is skipped, up to 256 MiB) */
+         * known type (a FRAME with a bad flag is skipped, up to 768 MiB) */
         CHECK(h->len <= BT_MAX_REQUEST ||
               (bt_msg_known(h->type) && h->len <= bt_msg_max_payload(h->type)));
         if (role == BT_ROLE_SERVER)

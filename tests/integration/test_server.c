@@ -147,13 +147,19 @@ static int expect_frame(int fd, uint32_t rid, const bt_scene *s, const bt_frame 
 
 /* ---- identity with the in-process render ------------------------------ */
 
-static void identical_with(int workers)
+/* A server with that many workers, and a connection to it. */
+static int start_workers(int workers)
 {
     char wn[16];
     snprintf(wn, sizeof wn, "%d", workers);
     const char *args[] = {"--workers", wn, NULL};
     start(args);
-    int fd = conn();
+    return conn();
+}
+
+static void identical_with(int workers)
+{
+    int fd = start_workers(workers);
     static const struct { bt_method m; bt_policy p; } methods[] = {
         {BT_METHOD_BACKTRACE, BT_POLICY_DEPTH}, {BT_METHOD_PAPER, BT_POLICY_DEPTH},
         {BT_METHOD_PAPER, BT_POLICY_CENTER},    {BT_METHOD_ANALYTIC, BT_POLICY_DEPTH},
@@ -224,6 +230,123 @@ Test(identical, sizes_shrink_and_grow, .fini = stop, .timeout = 300)
     }
     close(fd);
 }
+
+/* ---- the linear plane (BT_OUT_LINEAR) ----------------------------------- */
+
+/* A request with a want word alone (RENDER_CURRENT, GET_LAST_FRAME). */
+static int want_frame(int fd, uint8_t type, uint32_t rid, uint32_t want, bt_wire_frame *f)
+{
+    bt_buf b;
+    w_buf(&b);
+    int ok = bt_enc_want(&b, type, rid, want, NULL) == 0 && w_flush(fd, &b) == 0;
+    bt_buf_free(&b);
+    wmsg m;
+    if (!ok || w_read(fd, &m, IO_MS) != 0)
+        return -1;
+    int rc = m.h.type == BT_MSG_FRAME && m.h.rid == rid && bt_dec_frame(m.p, m.h.len, f, NULL) == 0
+                 ? 0
+                 : -1;
+    w_free(&m);
+    return rc;
+}
+
+/* The shading's floats reach a client bit for bit, as in process: frames
+ * of one size whose torus moves, anti-aliased or not, some asking for the
+ * plane and some not, so that a plane set's linear plane holds an older
+ * frame than its RGB when a frame asks again; then the chain at aa 4.
+ * GET_LAST_FRAME gives the plane only when the last frame had it. */
+static void linear_with(int workers)
+{
+    int fd = start_workers(workers);
+    for (int i = 0; i < 11; i++) {
+        bt_scene s;
+        scene(i == 10 ? 5 : 0, BT_METHOD_BACKTRACE, BT_POLICY_DEPTH, &s);
+        if (i < 10)
+            s.torus.center = v3(0.5 * (i % 4) - 0.75, 0.3 * (i % 3), 0.2 * i - 1.0);
+        s.aa = i % 2 ? 1 : 4;
+        int lin = i % 3 == 0 || i == 10;
+        bt_renderer rd;
+        bt_renderer_init(&rd);
+        rd.planes = BT_FRAME_LINEAR;
+        char err[BT_ERR_LEN], what[96], why[256];
+        const bt_frame *ref = bt_renderer_frame(&rd, &s, NULL, err);
+        cr_assert(ref, "in-process render: %s", err);
+        snprintf(what, sizeof what, "%d workers, frame %d (aa %u, %s)", workers, i, s.aa,
+                 lin ? "linear" : "no linear");
+        bt_wire_frame f;
+        uint32_t want = BT_OUT_RUNS | (lin ? BT_OUT_LINEAR : 0);
+        cr_assert_eq(w_render(fd, (uint32_t)i + 1, &s, want, &f, NULL, IO_MS), 0, "%s: no FRAME",
+                     what);
+        cr_expect_eq((f.planes & BT_PLANE_LINEAR) != 0, lin, "%s: planes 0x%x", what, f.planes);
+        int same = w_frame_equal(&f, ref, why, sizeof why);
+        bt_wire_frame_free(&f);
+        cr_expect(same, "%s: %s", what, why);
+        /* the last frame again: with the plane only if it was shaded with it */
+        cr_assert_eq(want_frame(fd, BT_MSG_GET_LAST_FRAME, 100 + (uint32_t)i, BT_OUT_LINEAR, &f), 0,
+                     "%s: GET_LAST_FRAME got no FRAME", what);
+        cr_expect_eq((f.planes & BT_PLANE_LINEAR) != 0, lin, "%s: GET_LAST_FRAME planes 0x%x",
+                     what, f.planes);
+        same = w_frame_equal(&f, ref, why, sizeof why);
+        bt_wire_frame_free(&f);
+        cr_expect(same, "%s: GET_LAST_FRAME: %s", what, why);
+        bt_renderer_free(&rd);
+    }
+    close(fd);
+}
+
+/* A version 3 client (before the linear plane) is served as before, in
+ * headers of its version; the linear bit is refused to it as MALFORMED,
+ * recoverably; the same request at version 4 gets the plane. */
+Test(linear, version_3_client, .fini = stop, .timeout = 120)
+{
+    const char *args[] = {"--workers", "2", NULL};
+    start(args);
+    int fd = conn();
+    bt_buf b;
+    w_buf(&b);
+    b.version = 3;
+    bt_hello hello = {.version = 3};
+    cr_assert_eq(bt_enc_hello(&b, 1, &hello, NULL), 0);
+    cr_assert_eq(bt_enc_want(&b, BT_MSG_RENDER_CURRENT, 2, BT_OUT_RUNS, NULL), 0);
+    cr_assert_eq(bt_enc_want(&b, BT_MSG_RENDER_CURRENT, 3, BT_OUT_LINEAR, NULL), 0);
+    b.version = 4;
+    cr_assert_eq(bt_enc_want(&b, BT_MSG_RENDER_CURRENT, 4, BT_OUT_LINEAR, NULL), 0);
+    cr_assert_eq(w_flush(fd, &b), 0);
+    bt_buf_free(&b);
+    wmsg m;
+    cr_assert_eq(w_read(fd, &m, IO_MS), 0);
+    bt_hello_ok ok;
+    cr_expect_eq(m.h.type, BT_MSG_HELLO_OK);
+    cr_expect_eq(m.h.version, 3, "HELLO_OK framed as version %u", m.h.version);
+    cr_assert_eq(bt_dec_hello_ok(m.p, m.h.len, &ok, NULL), 0);
+    cr_expect_eq(ok.version, BT_PROTO_VERSION);
+    cr_expect_eq(ok.min_version, 3);
+    w_free(&m);
+    cr_assert_eq(w_read(fd, &m, IO_MS), 0);
+    cr_expect_eq(m.h.type, BT_MSG_FRAME);
+    cr_expect_eq(m.h.version, 3, "FRAME framed as version %u", m.h.version);
+    w_free(&m);
+    cr_assert_eq(w_read(fd, &m, IO_MS), 0);
+    bt_error_msg e;
+    cr_assert_eq(m.h.type, BT_MSG_ERROR);
+    cr_assert_eq(bt_dec_error(m.p, m.h.len, &e, NULL), 0);
+    cr_expect_eq(e.code, BT_E_MALFORMED, "linear at version 3: %s %s", bt_err_name(e.code), e.msg);
+    cr_expect_not_null(strstr(e.msg, "version 4"), "%s", e.msg);
+    cr_expect_eq(m.h.flags & BT_HF_CLOSE, 0, "a recoverable refusal closes");
+    w_free(&m);
+    cr_assert_eq(w_read(fd, &m, IO_MS), 0);
+    bt_wire_frame f;
+    cr_assert_eq(m.h.type, BT_MSG_FRAME);
+    cr_expect_eq(m.h.version, 4);
+    cr_assert_eq(bt_dec_frame(m.p, m.h.len, &f, NULL), 0);
+    cr_expect(f.planes & BT_PLANE_LINEAR, "planes 0x%x", f.planes);
+    bt_wire_frame_free(&f);
+    w_free(&m);
+    close(fd);
+}
+
+Test(linear, one_worker, .fini = stop, .timeout = 300) { linear_with(1); }
+Test(linear, three_workers, .fini = stop, .timeout = 300) { linear_with(3); }
 
 /* ---- many clients ------------------------------------------------------ */
 

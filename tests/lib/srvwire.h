@@ -180,6 +180,23 @@ static inline int w_frame_equal(const bt_wire_frame *f, const bt_frame *ref, cha
             }
         return 0;
     }
+    if (f->lin) { /* the shading's floats, bit for bit */
+        if (!ref->lin || !ref->alpha) {
+            snprintf(why, cap, "a linear plane came, the in-process frame has none");
+            return 0;
+        }
+        for (size_t i = 0; i < px; i++)
+            if (memcmp(&f->lin[3 * i], &ref->lin[3 * i], 3 * sizeof(float)) != 0 ||
+                memcmp(&f->alpha[i], &ref->alpha[i], sizeof(float)) != 0) {
+                snprintf(why, cap,
+                         "linear plane differs first at pixel (%zu, %zu): %.9g %.9g %.9g %.9g vs "
+                         "%.9g %.9g %.9g %.9g",
+                         i % f->width, i / f->width, f->lin[3 * i], f->lin[3 * i + 1],
+                         f->lin[3 * i + 2], f->alpha[i], ref->lin[3 * i], ref->lin[3 * i + 1],
+                         ref->lin[3 * i + 2], ref->alpha[i]);
+                return 0;
+            }
+    }
     return 1;
 }
 

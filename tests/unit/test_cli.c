@@ -649,16 +649,24 @@ Test(cli, seventeen_tori_refused)
     cr_expect_not_null(strstr(r.out, "--torus: torus: a scene holds at most 16 tori"), "%s", r.out);
 }
 
+/* A btserver with 2 workers on a free port (hostport "127.0.0.1:PORT"), and
+ * the chain's scene file (path, absolute). */
+static void chain_server(bt_srv *srv, char path[4096], char hostport[64])
+{
+    char err[BT_SRVUTIL_ERR];
+    cr_assert_not_null(realpath("docs/chain.scene", path), "run from the repository root");
+    const char *args[] = {"--workers", "2", "--no-modbus", NULL};
+    cr_assert_eq(bt_srv_start(srv, args, 20000, err), 0, "btserver: %s", err);
+    snprintf(hostport, 64, "127.0.0.1:%d", srv->port);
+}
+
 /* The same scene file through a btserver gives the same file, byte for byte
  * (PNG of identical pixels), and scene set/get carries the object list. */
 Test(cli, scene_file_through_a_server, .timeout = 180)
 {
-    char path[4096], err[BT_SRVUTIL_ERR], hostport[64];
-    cr_assert_not_null(realpath("docs/chain.scene", path), "run from the repository root");
+    char path[4096], hostport[64];
     static bt_srv srv;
-    const char *args[] = {"--workers", "2", "--no-modbus", NULL};
-    cr_assert_eq(bt_srv_start(&srv, args, 20000, err), 0, "btserver: %s", err);
-    snprintf(hostport, sizeof hostport, "127.0.0.1:%d", srv.port);
+    chain_server(&srv, path, hostport);
     static run_result r;
     const char *local = in_work("local.ppm"), *remote = in_work("remote.ppm");
     btclient(&r, "--scene", path, "--size", "160x100", "-o", local, NULL);
@@ -674,6 +682,47 @@ Test(cli, scene_file_through_a_server, .timeout = 180)
     cr_expect_eq(r.status, 0);
     cr_expect_not_null(strstr(r.out, "--torus 1.5,0.4 --center 4,0,0 --axis 0,0,1"), "%s", r.out);
     cr_expect_not_null(strstr(r.out, "--plane 0,0,-2.6,0,0,1 --color 200,200,200"), "%s", r.out);
+    bt_srv_stop(&srv, SIGTERM, 20000);
+    bt_srv_cleanup(&srv);
+}
+
+/* What a file keeps of the shading through a btserver is what it keeps in
+ * process: the EXR's half RGBA and float Z, the straight alpha of a PNG
+ * and a TIFF, the sRGB bytes, for an anti-aliased chain and an aliased
+ * torus.  Compared pixel for pixel with idiff at a tolerance of 0 (the
+ * EXRs differ only in their DateTime). */
+Test(cli, float_planes_through_a_server, .timeout = 180)
+{
+    char path[4096], hostport[64];
+    static bt_srv srv;
+    chain_server(&srv, path, hostport);
+    static run_result r;
+    static const struct { const char *file, *flag, *aa; int chain; } cases[] = {
+        {"f.exr", NULL, "4", 1},      {"f1.exr", NULL, "1", 0},   {"fa.png", "--alpha", "4", 1},
+        {"fa.tif", "--alpha", "2", 0}, {"fs.png", "--srgb", "4", 1},
+    };
+    for (size_t k = 0; k < sizeof cases / sizeof cases[0]; k++) {
+        char local[4096], remote[4200];
+        snprintf(local, sizeof local, "%s", in_work(cases[k].file));
+        snprintf(remote, sizeof remote, "%.4000s.remote%s", local, strrchr(cases[k].file, '.'));
+        /* the chain from its file, or the default torus */
+        const char *sk = cases[k].chain ? "--scene" : "--method";
+        const char *sv = cases[k].chain ? path : "backtrace";
+        const char *flag = cases[k].flag ? cases[k].flag : "--quiet";
+        btclient(&r, sk, sv, "--size", "96x60", "--aa", cases[k].aa, flag, "-o", local, NULL);
+        cr_assert_eq(r.status, 0, "%s in process: exit %d:\n%s", cases[k].file, r.status, r.out);
+        btclient(&r, "--host", hostport, sk, sv, "--size", "96x60", "--aa", cases[k].aa, flag,
+                 "-o", remote, NULL);
+        cr_assert_eq(r.status, 0, "%s --host: exit %d:\n%s", cases[k].file, r.status, r.out);
+        char *diff[] = {"idiff", "-fail", "0", "-warn", "0", local, remote, NULL};
+        run_argv(&r, NULL, diff);
+        cr_expect_eq(r.status, 0, "%s: the server's file differs from the in-process one:\n%s",
+                     cases[k].file, r.out);
+    }
+    /* and the EXR over the wire has its Z and its fractional coverage */
+    char *info[] = {"iinfo", "-v", (char *)in_work("f.exr.remote.exr"), NULL};
+    run_argv(&r, NULL, info);
+    cr_expect_not_null(strstr(r.out, "A (half), Z (float)"), "%s", r.out);
     bt_srv_stop(&srv, SIGTERM, 20000);
     bt_srv_cleanup(&srv);
 }

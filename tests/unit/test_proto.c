@@ -147,6 +147,18 @@ static void v_frame_runs(bt_buf *b)
     cr_assert_eq(bt_enc_frame(b, 5, &f, BT_PLANE_RUNS, 42, NULL, NULL), 0);
 }
 
+/* 1 x 1 with the linear plane: the value 0.5, 0.25, 0.125 at coverage
+ * 0.75, and its RGB8 (value * 255, rounded). */
+static const float vec_lin[3] = {0.5f, 0.25f, 0.125f}, vec_alpha[1] = {0.75f};
+
+static void v_frame_linear(bt_buf *b)
+{
+    uint8_t rgb[3] = {128, 64, 32};
+    bt_frame f = {.width = 1, .height = 1, .rgb = rgb, .lin = (float *)vec_lin,
+                  .alpha = (float *)vec_alpha};
+    cr_assert_eq(bt_enc_frame(b, 6, &f, BT_PLANE_LINEAR, 42, NULL, NULL), 0);
+}
+
 static void v_stats(bt_buf *b) { cr_assert_eq(bt_enc_empty(b, BT_MSG_STATS, 9, NULL), 0); }
 
 static void v_stats_reply(bt_buf *b)
@@ -194,6 +206,7 @@ static const vector vectors[] = {
     {"SET_SCENE with objects", v_set_scene_objects},
     {"FRAME run-coded", v_frame_runs},
     {"SET_SCENE with aa 4", v_set_scene_aa},
+    {"FRAME linear", v_frame_linear},
 };
 #define NVEC (sizeof vectors / sizeof vectors[0])
 
@@ -392,7 +405,8 @@ static int reencode(uint8_t type, uint16_t flags, uint32_t rid, const uint8_t *p
         bt_wire_frame wf;
         if (bt_dec_frame(p, len, &wf, err) < 0)
             return -1;
-        bt_frame f = {.width = wf.width, .height = wf.height, .rgb = wf.rgb, .depth = wf.depth};
+        bt_frame f = {.width = wf.width, .height = wf.height, .rgb = wf.rgb, .depth = wf.depth,
+                      .lin = wf.lin, .alpha = wf.alpha};
         int r = bt_enc_frame(out, rid, &f, wf.planes, wf.generation, &wf.stats, err);
         bt_wire_frame_free(&wf);
         return r;
@@ -706,7 +720,7 @@ Test(hostile, enums_out_of_range)
     cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), -1);
     cr_assert(strstr(err, "aa"), "%s", err);
     scene_payload(p);
-    p[3] |= 0x08; /* an output bit nobody defined */
+    p[3] |= 0x10; /* an output bit nobody defined */
     cr_assert_eq(bt_dec_render(p, sizeof p, &want, &s, err), -1);
     uint8_t w[4] = {0, 0, 0x01, 0};
     cr_assert_eq(bt_dec_want(w, 4, &want, err), -1);
@@ -866,7 +880,11 @@ Test(hostile, frame_planes_disagree_with_size)
         {2, 1, BT_PLANE_DEPTH, 16 + 6 + 8, 1},
         {2, 1, BT_PLANE_STATS, 16 + 6, 0},          /* stats announced, missing */
         {2, 1, BT_PLANE_STATS, 16 + 64 + 6, 1},
-        {2, 1, 0x8, 16 + 6, 0},                     /* undefined plane */
+        {2, 1, BT_PLANE_LINEAR, 16 + 6, 0},         /* linear announced, missing */
+        {2, 1, BT_PLANE_LINEAR, 16 + 6 + 31, 0},
+        {2, 1, BT_PLANE_LINEAR, 16 + 6 + 32, 1},
+        {2, 1, BT_PLANE_DEPTH | BT_PLANE_LINEAR, 16 + 6 + 8 + 32, 1},
+        {2, 1, 0x10, 16 + 6, 0},                    /* undefined plane */
         {0, 1, 0, 16, 0},
         {1, 0, 0, 16, 0},
         {BT_WIRE_MAX_DIM + 1, 1, 0, 16 + 3 * (BT_WIRE_MAX_DIM + 1), 0},
@@ -883,7 +901,8 @@ Test(hostile, frame_planes_disagree_with_size)
             cr_expect_eq(f.generation, 1);
             bt_wire_frame_free(&f);
         } else {
-            cr_expect(f.rgb == NULL && f.depth == NULL, "case %zu left memory", i);
+            cr_expect(f.rgb == NULL && f.depth == NULL && f.lin == NULL && f.alpha == NULL,
+                      "case %zu left memory", i);
         }
         free(p);
     }
@@ -928,6 +947,42 @@ Test(hostile, frame_values_round_trip)
     cr_assert_eq(f.stats.samples, 123456);
     cr_assert_eq(f.stats.workers, 2);
     bt_wire_frame_free(&f);
+    bt_buf_free(&b);
+}
+
+/* The linear plane carries the floats bit for bit, in the plane order of
+ * PROTOCOL.md (after the depth plane), whatever they are; an encoder asked
+ * for it without the floats refuses. */
+Test(hostile, frame_linear_round_trip)
+{
+    uint8_t rgb[9] = {1, 2, 3, 4, 5, 6, 7, 8, 9};
+    float depth[3] = {1.5f, INFINITY, 2.0f};
+    float lin[9] = {0.0f, -0.0f, 1.0f, 1e-40f, 0.1234567f, 0.999999f, 3.0f, NAN, 0.5f};
+    float alpha[3] = {1.0f, 0.0f, 0.3333333f};
+    bt_frame f = {.width = 3, .height = 1, .rgb = rgb, .depth = depth, .lin = lin, .alpha = alpha};
+    bt_buf b;
+    bt_buf_init(&b, 4096);
+    char err[BT_ERR_LEN];
+    cr_assert_eq(bt_enc_frame(&b, 1, &f, BT_PLANE_DEPTH | BT_PLANE_LINEAR | BT_PLANE_RUNS, 7, NULL,
+                              err),
+                 0, "%s", err);
+    bt_wire_frame w;
+    cr_assert_eq(bt_dec_frame(b.data + BT_HDR_SIZE, b.len - BT_HDR_SIZE, &w, err), 0, "%s", err);
+    cr_assert(w.planes & BT_PLANE_LINEAR);
+    cr_assert_eq(memcmp(w.rgb, rgb, sizeof rgb), 0);
+    cr_assert_eq(memcmp(w.depth, depth, sizeof depth), 0);
+    cr_assert_eq(memcmp(w.lin, lin, sizeof lin), 0, "lin changed on the way");
+    cr_assert_eq(memcmp(w.alpha, alpha, sizeof alpha), 0, "alpha changed on the way");
+    /* the plane is the payload's last 16 bytes a pixel: R, G, B, A */
+    const uint8_t *tail = b.data + b.len - 16 * 3;
+    cr_assert_eq(memcmp(tail + 8, "\x3f\x80\x00\x00", 4), 0, "pixel 0 B is not 1.0");
+    bt_wire_frame_free(&w);
+    b.len = 0;
+    f.alpha = NULL;
+    cr_assert_eq(bt_enc_frame(&b, 1, &f, BT_PLANE_LINEAR, 7, NULL, err), -1);
+    cr_assert_eq(b.len, 0);
+    cr_assert_eq(bt_enc_want(&b, BT_MSG_GET_LAST_FRAME, 1, BT_OUT_LINEAR, err), 0, "%s", err);
+    cr_assert_eq(bt_enc_want(&b, BT_MSG_GET_LAST_FRAME, 1, 0x10, err), -1, "bit 0x10 accepted");
     bt_buf_free(&b);
 }
 
@@ -1665,6 +1720,7 @@ Test(hostile, runs_that_do_not_fit)
         if (r == 0)
             bt_wire_frame_free(&f);
         else
-            cr_expect(f.rgb == NULL && f.depth == NULL, "case %zu left memory", i);
+            cr_expect(f.rgb == NULL && f.depth == NULL && f.lin == NULL && f.alpha == NULL,
+                      "case %zu left memory", i);
     }
 }

@@ -26,6 +26,8 @@ typedef struct rig {
     uint64_t *scratch;     /* all EMPTY */
     uint8_t *rgb, *runs;   /* one plane set */
     float *depth;
+    float *lin, *alpha;    /* the shading's floats, on their way to: */
+    uint8_t *linear;       /* the set's linear plane */
     bt_planes set;
 } rig;
 
@@ -39,6 +41,7 @@ static void rig_init(rig *g, uint32_t w, uint32_t h, double eye_x)
     s.cam.eye.x = eye_x;
     cr_assert_eq(bt_view_init(&g->v, &s, NULL, err), 0, "%s", err);
     bt_renderer_init(&g->rd);
+    g->rd.planes = BT_FRAME_LINEAR; /* the reference of the linear plane too */
     cr_assert_not_null(bt_renderer_frame(&g->rd, &s, NULL, err), "%s", err);
     g->px = (size_t)w * h;
     g->scratch = malloc(g->px * sizeof(uint64_t));
@@ -46,6 +49,9 @@ static void rig_init(rig *g, uint32_t w, uint32_t h, double eye_x)
     g->rgb = malloc(3 * g->px);
     g->runs = malloc(3 * g->px);
     g->depth = malloc(g->px * sizeof(float));
+    g->lin = malloc(3 * g->px * sizeof(float));
+    g->alpha = malloc(g->px * sizeof(float));
+    g->linear = malloc(BT_LINEAR_PX * g->px);
     memset(&g->set, 0, sizeof g->set);
     g->set.rgb = g->rgb;
     g->set.depth = g->depth;
@@ -61,24 +67,33 @@ static void rig_free(rig *g)
     free(g->rgb);
     free(g->runs);
     free(g->depth);
+    free(g->lin);
+    free(g->alpha);
+    free(g->linear);
 }
 
 /* Shades and codes the frame in nb bands cut at cut[1..nb-1] (cut[0] = 0,
  * cut[nb] = height) over a plane set holding garbage (prev = everything),
  * joins the runs.  Returns how many pixels differ from the reference after
- * decoding the runs (-1: no runs). */
-static long shade_in_bands(rig *g, const uint32_t *cut, int nb, int drop_piece)
+ * decoding the runs (-1: no runs).  With linear, the linear plane too, over
+ * garbage of its own and with prev = nothing. */
+static long shade_bands(rig *g, const uint32_t *cut, int nb, int drop_piece, int linear)
 {
     memset(g->rgb, 0x5a, 3 * g->px); /* whatever a last frame left */
+    memset(g->linear, 0xa5, BT_LINEAR_PX * g->px);
+    memset(g->lin, 0x3c, 3 * g->px * sizeof(float));
+    memset(g->alpha, 0x3c, g->px * sizeof(float));
+    const bt_fr_out out = {g->rgb, g->depth, linear ? g->lin : NULL, linear ? g->alpha : NULL,
+                           linear ? g->linear : NULL};
     bt_fr_src src = {g->rd.zb, &g->rd.dirty, 1};
     bt_runs_piece pieces[16];
     bt_rect all = {0, 0, (int32_t)g->v.width, (int32_t)g->v.height}, shown_all = bt_rect_empty();
     for (int k = 0; k < nb; k++) {
-        bt_rect shown = all;
+        bt_rect shown = linear ? bt_rect_empty() : all;
         double mm = 0, sm = 0;
         uint64_t cov = 0;
-        bt_fr_merge_shade(&g->v, &src, 1, g->scratch, g->rgb, g->depth, cut[k], cut[k + 1], &shown,
-                          &mm, &sm, &cov);
+        bt_fr_merge_shade(&g->v, &src, 1, g->scratch, &out, cut[k], cut[k + 1], &shown, &mm, &sm,
+                          &cov);
         size_t len = bt_planes_code_rows(g->rgb, g->v.width, cut[k], cut[k + 1], shown, g->runs);
         pieces[k] = (bt_runs_piece){cut[k], cut[k + 1], len};
         cr_assert_gt(pieces[k].len, 0, "band %d [%u, %u) not coded", k, cut[k], cut[k + 1]);
@@ -99,7 +114,19 @@ static long shade_in_bands(rig *g, const uint32_t *cut, int nb, int drop_piece)
     for (size_t i = 0; i < 3 * g->px; i++)
         bad += back[i] != g->rd.frame.rgb[i];
     free(back);
+    if (linear) { /* what the in-process frame's floats are on the wire */
+        uint8_t *want = malloc(BT_LINEAR_PX * g->px);
+        bt_enc_linear(want, g->rd.frame.lin, g->rd.frame.alpha, g->px);
+        for (size_t i = 0; i < g->px; i++)
+            bad += memcmp(want + BT_LINEAR_PX * i, g->linear + BT_LINEAR_PX * i, BT_LINEAR_PX) != 0;
+        free(want);
+    }
     return bad;
+}
+
+static long shade_in_bands(rig *g, const uint32_t *cut, int nb, int drop_piece)
+{
+    return shade_bands(g, cut, nb, drop_piece, 0);
 }
 
 /* One band, two, three and seven, cut anywhere (through the torus, above
@@ -129,6 +156,22 @@ Test(bands, joined_runs_are_the_in_process_image)
         }
         rig_free(&g);
     }
+}
+
+/* With the linear plane every pixel of the rows is painted whatever the set
+ * last held (here garbage, and prev says nothing was painted): the plane
+ * is the in-process frame's floats, in every band. */
+Test(bands, linear_plane_is_the_in_process_floats)
+{
+    rig g;
+    rig_init(&g, 641, 359, 1.5);
+    uint32_t cuts[][4] = {{0, 359}, {0, 1, 200, 359}, {0, 150, 151, 359}};
+    int nbs[] = {1, 3, 3};
+    for (int k = 0; k < 3; k++) {
+        long bad = shade_bands(&g, cuts[k], nbs[k], -1, 1);
+        cr_expect_eq(bad, 0, "cut %d: %ld pixels differ", k, bad);
+    }
+    rig_free(&g);
 }
 
 /* The joined runs cost at most 8 bytes a band more than coding the frame
