@@ -142,7 +142,7 @@ const char *bt_err_name(uint16_t code)
 int bt_err_fatal(uint16_t code)
 {
     return code == BT_E_BAD_MAGIC || code == BT_E_BAD_VERSION || code == BT_E_TOO_BIG ||
-           code == BT_E_AUTH_FAILED || code == BT_E_SHUTDOWN;
+           code == BT_E_AUTH_FAILED || code == BT_E_BUSY || code == BT_E_SHUTDOWN;
 }
 
 #define STATS_REPLY_MAX (4u + BT_MAX_STATS * (1u + BT_MAX_STAT_NAME + 8u))

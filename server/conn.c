@@ -347,11 +347,18 @@ void bt_client_shed(bt_server *s, bt_client *c)
     bt_buf_free(&c->out);
 }
 
-/* After appending to out (it was before bytes long). */
-static void out_appended(bt_client *c, size_t before)
+/* A reply was appended to out, its header at out[before]: the stall clock
+ * starts if out was empty, and the reply to a request that carried CLOSE
+ * carries CLOSE too, the server closing after it (PROTOCOL.md 3). */
+static void reply_appended(bt_client *c, size_t before)
 {
     if (bt_client_pending(c) == c->out.len - before) /* was empty: the stall clock starts now */
         c->last_progress = bt_now_ms();
+    if (c->close_req && c->out.len >= before + BT_HDR_SIZE) {
+        _Static_assert(BT_HF_CLOSE == 1, "CLOSE is the low bit of the header's flags");
+        c->out.data[before + 7] |= BT_HF_CLOSE; /* flags: u16, big-endian, at offset 6 */
+        c->close_req = 0;
+    }
 }
 
 static void send_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, int close_after,
@@ -368,7 +375,7 @@ static void send_error(bt_server *s, bt_client *c, uint32_t rid, uint16_t code, 
         c->state = BT_CS_DEAD;
         return;
     }
-    out_appended(c, before);
+    reply_appended(c, before);
     if (close_after)
         c->state = BT_CS_CLOSING; /* what else is buffered is never read */
 }
@@ -403,7 +410,7 @@ static void reply_scene(bt_server *s, bt_client *c, uint32_t rid)
     if (bt_enc_scene_reply(&c->out, rid, s->state.generation, &s->state.scene, err) != 0)
         enc_failed(s, c, "SCENE", err);
     else
-        out_appended(c, before);
+        reply_appended(c, before);
 }
 
 void bt_client_wake(bt_server *s, bt_client *c)
@@ -469,7 +476,7 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
         }
         db = s->depth_blob;
     }
-    size_t pending = bt_client_pending(c);
+    size_t before = c->out.len;
     if (bt_enc_frame_head(&c->out, rid, &st->last, planes, st->last_generation,
                           (planes & BT_PLANE_STATS) ? &ws : NULL, runs_len, err) != 0) {
         enc_failed(s, c, "FRAME", err);
@@ -485,158 +492,231 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
     c->seg_i = 0;
     c->seg_off = 0;
     s->n_ext++;
-    if (pending == 0) /* was empty: the stall clock starts now */
-        c->last_progress = bt_now_ms();
+    reply_appended(c, before);
     c->send_t0 = bt_now_ms();
     return 0;
 }
 
+/* ---- the requests: one function each ------------------------------------ */
+
+/* Each serves one decoded-to-be request of its type (payload p, h->len
+ * bytes) and returns 0, or -1 with err set when the payload does not
+ * decode (answered MALFORMED).  A reply goes through reply_appended. */
+typedef int (*req_fn)(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                      char err[BT_ERR_LEN]);
+
+static int req_hello(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                     char err[BT_ERR_LEN])
+{
+    bt_hello m;
+    if (bt_dec_hello(p, h->len, &m, err) != 0)
+        return -1;
+    if (m.version < BT_PROTO_MIN_VERSION || m.version > BT_PROTO_VERSION) {
+        /* as the header's version byte is refused (PROTOCOL.md 6.2) */
+        char msg[BT_ERR_LEN];
+        snprintf(msg, sizeof msg, "protocol version %u not supported (this side speaks %u..%u)",
+                 m.version, BT_PROTO_MIN_VERSION, BT_PROTO_VERSION);
+        send_error(s, c, h->rid, BT_E_BAD_VERSION, 1, msg);
+        return 0;
+    }
+    if (s->o.token_len > 0) { /* a server without a token ignores one */
+        uint8_t given[BT_MAX_TOKEN] = {0};
+        size_t glen = m.token_len <= BT_MAX_TOKEN ? m.token_len : 0;
+        memcpy(given, m.token, glen);
+        c->authed = bt_token_equal(given, m.token_len, s->o.token, s->o.token_len);
+        explicit_bzero(given, sizeof given);
+        explicit_bzero(m.token, sizeof m.token);
+        if (m.token_len > 0 && !c->authed) {
+            s->c.auth_refused++;
+            bt_warn("client %llu (%s): HELLO with a wrong token; closing",
+                    (unsigned long long)c->id, c->peer);
+            send_error(s, c, h->rid, BT_E_AUTH_FAILED, 1, "wrong token");
+            return 0;
+        }
+    }
+    bt_hello_ok ok;
+    memset(&ok, 0, sizeof ok);
+    ok.version = BT_PROTO_VERSION;
+    ok.min_version = BT_PROTO_MIN_VERSION;
+    ok.flags = (s->o.token_len ? BT_SRV_TOKEN_REQUIRED : 0u) | (c->authed ? BT_SRV_AUTHENTICATED : 0u);
+    ok.max_width = s->lim.max_width;
+    ok.max_height = s->lim.max_height;
+    ok.max_pixels = s->lim.max_pixels;
+    ok.max_request = BT_MAX_REQUEST;
+    size_t before = c->out.len;
+    if (bt_enc_hello_ok(&c->out, h->rid, &ok, err) != 0)
+        enc_failed(s, c, "HELLO_OK", err);
+    else
+        reply_appended(c, before);
+    return 0;
+}
+
+static int req_ping(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                    char err[BT_ERR_LEN])
+{
+    if (bt_dec_empty(p, h->len, err) != 0)
+        return -1;
+    size_t before = c->out.len;
+    if (bt_enc_empty(&c->out, BT_MSG_PONG, h->rid, err) != 0)
+        enc_failed(s, c, "PONG", err);
+    else
+        reply_appended(c, before);
+    return 0;
+}
+
+/* c's scene, generation and want are filled: the frame queue takes it. */
+static void queue_render(bt_server *s, bt_client *c, const bt_hdr *h, uint32_t want)
+{
+    if (s->stopping) {
+        send_error(s, c, h->rid, BT_E_SHUTDOWN, 1, "server is stopping");
+        return;
+    }
+    c->req_type = h->type;
+    c->rid = h->rid;
+    c->want = want;
+    c->t_req = bt_now_ms();
+    c->state = BT_CS_FRAME;
+    bt_server_enqueue(s, c);
+}
+
+static int req_render(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                      char err[BT_ERR_LEN])
+{
+    uint32_t want;
+    if (bt_dec_render(p, h->len, &want, &c->scene, err) != 0)
+        return -1;
+    if (bt_scene_validate(&c->scene, &s->lim, err) != 0) {
+        send_error(s, c, h->rid, BT_E_INVALID_SCENE, 0, err);
+        return 0;
+    }
+    c->generation = 0;
+    queue_render(s, c, h, want);
+    return 0;
+}
+
+static int req_render_current(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                              char err[BT_ERR_LEN])
+{
+    uint32_t want;
+    if (bt_dec_want(p, h->len, &want, err) != 0)
+        return -1;
+    c->scene = s->state.scene;
+    c->generation = s->state.generation;
+    queue_render(s, c, h, want);
+    return 0;
+}
+
+static int req_get_scene(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                         char err[BT_ERR_LEN])
+{
+    if (bt_dec_empty(p, h->len, err) != 0)
+        return -1;
+    reply_scene(s, c, h->rid);
+    return 0;
+}
+
+static int req_set_scene(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                         char err[BT_ERR_LEN])
+{
+    bt_scene sc;
+    if (bt_dec_set_scene(p, h->len, &sc, err) != 0)
+        return -1;
+    if (bt_state_set_scene(&s->state, &sc, err) != 0) {
+        send_error(s, c, h->rid, BT_E_INVALID_SCENE, 0, err);
+        return 0;
+    }
+    bt_info("scene set by client %llu: generation %u", (unsigned long long)c->id,
+            s->state.generation);
+    reply_scene(s, c, h->rid);
+    return 0;
+}
+
+static int req_wait_scene(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                          char err[BT_ERR_LEN])
+{
+    uint32_t known, timeout_ms;
+    if (bt_dec_wait_scene(p, h->len, &known, &timeout_ms, err) != 0)
+        return -1;
+    if (known != s->state.generation || timeout_ms == 0 || s->stopping) {
+        reply_scene(s, c, h->rid);
+        return 0;
+    }
+    c->req_type = h->type;
+    c->rid = h->rid;
+    c->generation = known;
+    c->deadline = bt_now_ms() + timeout_ms;
+    c->state = BT_CS_WAIT;
+    return 0;
+}
+
+static int req_get_last_frame(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                              char err[BT_ERR_LEN])
+{
+    uint32_t want;
+    if (bt_dec_want(p, h->len, &want, err) != 0)
+        return -1;
+    if (!s->state.has_last)
+        send_error(s, c, h->rid, BT_E_NO_FRAME, 0, "no frame rendered yet");
+    else
+        bt_server_reply_frame(s, c, h->rid, want);
+    return 0;
+}
+
+static int req_stats(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p,
+                     char err[BT_ERR_LEN])
+{
+    bt_stat_kv kv[64];
+    if (bt_dec_empty(p, h->len, err) != 0)
+        return -1;
+    uint32_t n = bt_server_stats(s, kv, 64);
+    size_t before = c->out.len;
+    if (bt_enc_stats_reply(&c->out, h->rid, kv, n, err) != 0)
+        enc_failed(s, c, "STATS_REPLY", err);
+    else
+        reply_appended(c, before);
+    return 0;
+}
+
+/* The requests: their handler, and whether a token-protected server wants
+ * the token first (what renders or changes state, PROTOCOL.md 6.1). */
+static const struct {
+    uint8_t type;
+    uint8_t needs_token;
+    req_fn serve;
+} requests[] = {
+    {BT_MSG_HELLO, 0, req_hello},
+    {BT_MSG_PING, 0, req_ping},
+    {BT_MSG_RENDER, 1, req_render},
+    {BT_MSG_RENDER_CURRENT, 1, req_render_current},
+    {BT_MSG_GET_SCENE, 0, req_get_scene},
+    {BT_MSG_SET_SCENE, 1, req_set_scene},
+    {BT_MSG_WAIT_SCENE, 0, req_wait_scene},
+    {BT_MSG_GET_LAST_FRAME, 0, req_get_last_frame},
+    {BT_MSG_STATS, 0, req_stats},
+};
+
 /* Serves one whole request whose header h passed bt_hdr_parse. */
 static void serve(bt_server *s, bt_client *c, const bt_hdr *h, const uint8_t *p)
 {
-    char err[BT_ERR_LEN];
-    size_t before = c->out.len;
-    uint32_t want;
     s->c.requests++;
     bt_debug("client %llu: %s rid %u len %u", (unsigned long long)c->id, bt_msg_name(h->type),
              h->rid, h->len);
-    if (s->o.token_len > 0 && !c->authed &&
-        (h->type == BT_MSG_RENDER || h->type == BT_MSG_RENDER_CURRENT ||
-         h->type == BT_MSG_SET_SCENE)) { /* what renders or changes state */
+    size_t k = 0;
+    while (k < sizeof requests / sizeof requests[0] && requests[k].type != h->type)
+        k++;
+    if (k == sizeof requests / sizeof requests[0]) { /* bt_hdr_parse lets none through */
+        send_error(s, c, h->rid, BT_E_UNKNOWN_TYPE, 0, "not a request type");
+        return;
+    }
+    if (requests[k].needs_token && s->o.token_len > 0 && !c->authed) {
         s->c.auth_refused++;
         send_error(s, c, h->rid, BT_E_AUTH_REQUIRED, 0,
                    "this server needs a token: send HELLO with it first (btclient --token-file)");
         return;
     }
-    switch (h->type) {
-    case BT_MSG_HELLO: {
-        bt_hello m;
-        if (bt_dec_hello(p, h->len, &m, err) != 0)
-            goto malformed;
-        if (m.version < BT_PROTO_MIN_VERSION) {
-            send_error(s, c, h->rid, BT_E_BAD_VERSION, 1, "client version is older than ours");
-            return;
-        }
-        if (s->o.token_len > 0) { /* a server without a token ignores one */
-            uint8_t given[BT_MAX_TOKEN] = {0};
-            size_t glen = m.token_len <= BT_MAX_TOKEN ? m.token_len : 0;
-            memcpy(given, m.token, glen);
-            c->authed = bt_token_equal(given, m.token_len, s->o.token, s->o.token_len);
-            explicit_bzero(given, sizeof given);
-            explicit_bzero(m.token, sizeof m.token);
-            if (m.token_len > 0 && !c->authed) {
-                s->c.auth_refused++;
-                bt_warn("client %llu (%s): HELLO with a wrong token; closing",
-                        (unsigned long long)c->id, c->peer);
-                send_error(s, c, h->rid, BT_E_AUTH_FAILED, 1, "wrong token");
-                return;
-            }
-        }
-        bt_hello_ok ok;
-        memset(&ok, 0, sizeof ok);
-        ok.version = BT_PROTO_VERSION;
-        ok.min_version = BT_PROTO_MIN_VERSION;
-        ok.flags = (s->o.token_len ? BT_SRV_TOKEN_REQUIRED : 0u) |
-                   (c->authed ? BT_SRV_AUTHENTICATED : 0u);
-        ok.max_width = s->lim.max_width;
-        ok.max_height = s->lim.max_height;
-        ok.max_pixels = s->lim.max_pixels;
-        ok.max_request = BT_MAX_REQUEST;
-        if (bt_enc_hello_ok(&c->out, h->rid, &ok, err) != 0)
-            { enc_failed(s, c, "HELLO_OK", err); return; }
-        break;
-    }
-    case BT_MSG_PING:
-        if (bt_dec_empty(p, h->len, err) != 0)
-            goto malformed;
-        if (bt_enc_empty(&c->out, BT_MSG_PONG, h->rid, err) != 0)
-            { enc_failed(s, c, "PONG", err); return; }
-        break;
-    case BT_MSG_RENDER:
-        if (bt_dec_render(p, h->len, &want, &c->scene, err) != 0)
-            goto malformed;
-        if (bt_scene_validate(&c->scene, &s->lim, err) != 0) {
-            send_error(s, c, h->rid, BT_E_INVALID_SCENE, 0, err);
-            return;
-        }
-        c->generation = 0;
-        goto render;
-    case BT_MSG_RENDER_CURRENT:
-        if (bt_dec_want(p, h->len, &want, err) != 0)
-            goto malformed;
-        c->scene = s->state.scene;
-        c->generation = s->state.generation;
-    render:
-        if (s->stopping) {
-            send_error(s, c, h->rid, BT_E_SHUTDOWN, 1, "server is stopping");
-            return;
-        }
-        c->req_type = h->type;
-        c->rid = h->rid;
-        c->want = want;
-        c->t_req = bt_now_ms();
-        c->state = BT_CS_FRAME;
-        bt_server_enqueue(s, c);
-        return;
-    case BT_MSG_GET_SCENE:
-        if (bt_dec_empty(p, h->len, err) != 0)
-            goto malformed;
-        reply_scene(s, c, h->rid);
-        return;
-    case BT_MSG_SET_SCENE: {
-        bt_scene sc;
-        if (bt_dec_set_scene(p, h->len, &sc, err) != 0)
-            goto malformed;
-        if (bt_state_set_scene(&s->state, &sc, err) == 0) {
-            send_error(s, c, h->rid, BT_E_INVALID_SCENE, 0, err);
-            return;
-        }
-        bt_info("scene set by client %llu: generation %u", (unsigned long long)c->id,
-                s->state.generation);
-        reply_scene(s, c, h->rid);
-        return;
-    }
-    case BT_MSG_WAIT_SCENE: {
-        uint32_t known, timeout_ms;
-        if (bt_dec_wait_scene(p, h->len, &known, &timeout_ms, err) != 0)
-            goto malformed;
-        if (known != s->state.generation || timeout_ms == 0 || s->stopping) {
-            reply_scene(s, c, h->rid);
-            return;
-        }
-        c->req_type = h->type;
-        c->rid = h->rid;
-        c->generation = known;
-        c->deadline = bt_now_ms() + timeout_ms;
-        c->state = BT_CS_WAIT;
-        return;
-    }
-    case BT_MSG_GET_LAST_FRAME:
-        if (bt_dec_want(p, h->len, &want, err) != 0)
-            goto malformed;
-        if (!s->state.has_last) {
-            send_error(s, c, h->rid, BT_E_NO_FRAME, 0, "no frame rendered yet");
-            return;
-        }
-        bt_server_reply_frame(s, c, h->rid, want);
-        return;
-    case BT_MSG_STATS: {
-        bt_stat_kv kv[64];
-        if (bt_dec_empty(p, h->len, err) != 0)
-            goto malformed;
-        uint32_t n = bt_server_stats(s, kv, 64);
-        if (bt_enc_stats_reply(&c->out, h->rid, kv, n, err) != 0)
-            { enc_failed(s, c, "STATS_REPLY", err); return; }
-        break;
-    }
-    default:
-        send_error(s, c, h->rid, BT_E_UNKNOWN_TYPE, 0, "not a request type");
-        return;
-    }
-    out_appended(c, before);
-    return;
-malformed:
-    send_error(s, c, h->rid, BT_E_MALFORMED, 0, err);
+    char err[BT_ERR_LEN];
+    if (requests[k].serve(s, c, h, p, err) != 0)
+        send_error(s, c, h->rid, BT_E_MALFORMED, 0, err);
 }
 
 void bt_client_process(bt_server *s, bt_client *c)
@@ -660,6 +740,8 @@ void bt_client_process(bt_server *s, bt_client *c)
         }
         if (c->in_len < total)
             break;
+        if (r == BT_PARSE_OK && (h.flags & BT_HF_CLOSE))
+            c->close_req = 1; /* its reply is the last message */
         if (r == BT_PARSE_SKIP)
             send_error(s, c, h.rid, code, 0, err);
         else
@@ -678,14 +760,18 @@ void bt_client_process(bt_server *s, bt_client *c)
     }
     if (c->read_eof && c->state == BT_CS_READY) {
         if (c->in_len > 0) {
+            /* a whole header names the request cut off: its id goes back
+               (PROTOCOL.md 6.9); before that there is none */
             bt_hdr h;
-            uint32_t need = BT_HDR_SIZE;
-            if (bt_hdr_parse(c->in, c->in_len, BT_ROLE_SERVER, &h, NULL, NULL) == BT_PARSE_OK)
+            uint32_t need = BT_HDR_SIZE, rid = 0;
+            if (bt_hdr_parse(c->in, c->in_len, BT_ROLE_SERVER, &h, NULL, NULL) == BT_PARSE_OK) {
                 need += h.len;
+                rid = h.rid;
+            }
             char msg[BT_ERR_LEN];
             snprintf(msg, sizeof msg, "truncated message: connection closed after %zu of %u bytes",
                      c->in_len, need);
-            send_error(s, c, 0, BT_E_MALFORMED, 1, msg);
+            send_error(s, c, rid, BT_E_MALFORMED, 1, msg);
         } else if (bt_client_pending(c) == 0) {
             c->state = BT_CS_DEAD;
         } else {

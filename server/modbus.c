@@ -412,8 +412,6 @@ void bt_mb_render_done(bt_mb *m, int ok)
     m->inflight = 0;
 }
 
-int bt_mb_render_pending(const bt_mb *m) { return coil_value(m); }
-
 static void write_coil(bt_mb *m, int on)
 {
     /* 0 cancels nothing: a render asked for is still done */
@@ -549,11 +547,11 @@ static int write_holding(bt_mb *m, unsigned addr, unsigned qty, const uint8_t *d
         return BT_MB_EX_ILLEGAL_VALUE;
     if (scene_same(&s, &m->st->scene))
         return 0; /* nothing changed: no new generation */
-    uint32_t gen = bt_state_set_scene(m->st, &s, why);
-    if (gen == 0)
+    if (bt_state_set_scene(m->st, &s, why) != 0)
         return BT_MB_EX_ILLEGAL_VALUE;
     m->c.writes++;
-    bt_info("scene set over modbus (registers %u..%u): generation %u", addr, addr + qty - 1, gen);
+    bt_info("scene set over modbus (registers %u..%u): generation %u", addr, addr + qty - 1,
+            m->st->generation);
     return 0;
 }
 

@@ -221,8 +221,6 @@ int bt_mb_take_render(bt_mb *m);
 /* The taken render finished (ok) or failed: the coil clears unless another
  * render was asked for meanwhile. */
 void bt_mb_render_done(bt_mb *m, int ok);
-/* 1 while a render asked for over Modbus is pending or in flight. */
-int bt_mb_render_pending(const bt_mb *m);
 
 /* Counters for STATS. */
 typedef struct bt_mb_counters {

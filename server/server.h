@@ -119,6 +119,7 @@ typedef struct bt_client {
     double req_t0;                   /* when the first byte of the request in `in` came */
     double last_request;             /* when its last whole request was parsed (or it connected) */
     int evicted;                     /* dropped to make room for a new connection (dead soon) */
+    int close_req;                   /* its last request carried CLOSE: so does the reply */
 
     uint8_t in[BT_HDR_SIZE + BT_MAX_REQUEST]; /* one whole request always fits */
     size_t in_len;

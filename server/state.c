@@ -37,15 +37,15 @@ void bt_state_planes(bt_state *st, uint8_t *rgb[2], float *depth[2], uint8_t *ru
     }
 }
 
-uint32_t bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN])
+int bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN])
 {
     if (bt_scene_validate(s, &st->lim, err) != 0)
-        return 0;
+        return -1;
     st->scene = *s;
     st->generation++;
     if (st->generation == 0) /* 0 means "no generation" on the wire; skip it on wrap */
         st->generation = 1;
-    return st->generation;
+    return 0;
 }
 
 bt_planes *bt_state_next(bt_state *st, uint32_t w, uint32_t h)

@@ -78,9 +78,10 @@ typedef struct bt_runs_piece {
  * too long, or a gap: runs_state 0 (coded whole if asked for). */
 void bt_planes_join_runs(bt_planes *p, const bt_runs_piece *pieces, int n);
 
-/* Validates s against st->lim; on success makes it current and returns the
- * new generation (> 0).  On failure returns 0 with err set, state unchanged. */
-uint32_t bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN]);
+/* Validates s against st->lim; on success makes it current (the new
+ * generation in st->generation, never 0) and returns 0.  On failure returns
+ * -1 with err set, state unchanged. */
+int bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN]);
 
 /* The plane set the next frame, w x h, is shaded into (not the last
  * frame's).  If it held another size, its shown becomes the whole frame (it
