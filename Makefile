@@ -58,6 +58,10 @@ obj = $(patsubst %.c,$(BUILD)/%.o,$(filter %.c,$(1))) $(patsubst %.cc,$(BUILD)/%
 
 LIBWORKER := $(BUILD)/libbtworker.a
 LIBPROTO  := $(BUILD)/libbtproto.a
+# The network client (client/net.h) as a library: btclient, the tests and
+# the server benchmark link it.
+CLIENT_LIB_SRC := client/net.c
+LIBCLIENT := $(BUILD)/libbtclient.a
 TESTLIB   := $(call obj,$(TESTLIB_SRC))
 
 UNIT_BINS  := $(patsubst tests/unit/%.c,$(BIN)/tests/%,$(UNIT_SRC))
@@ -95,14 +99,18 @@ $(LIBPROTO): $(call obj,$(PROTO_SRC))
 	@mkdir -p $(dir $@)
 	rm -f $@ && ar rcs $@ $^
 
+$(LIBCLIENT): $(call obj,$(CLIENT_LIB_SRC))
+	@mkdir -p $(dir $@)
+	rm -f $@ && ar rcs $@ $^
+
 # The client has one C++ file (the OpenImageIO shim), so the C++ driver links it.
-$(BIN)/btclient: $(call obj,$(CLIENT_SRC) $(CLIENT_CXX)) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/btclient: $(call obj,$(filter-out $(CLIENT_LIB_SRC),$(CLIENT_SRC)) $(CLIENT_CXX)) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CXX) $(LDFLAGS) $^ -o $@ $(OIIO_LIBS) $(LDLIBS)
 
 # The same client without OpenImageIO (client/noimage/): it writes no image,
 # and needs only libc, so the Docker image carries it for its health check.
-$(BIN)/btclient-noimage: $(call obj,$(CLIENT_SRC) client/noimage/image_none.c) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/btclient-noimage: $(call obj,$(filter-out $(CLIENT_LIB_SRC),$(CLIENT_SRC)) client/noimage/image_none.c) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
@@ -122,11 +130,11 @@ $(LIBSERVER): $(SERVER_LIB_OBJ)
 	@mkdir -p $(dir $@)
 	rm -f $@ && ar rcs $@ $^
 
-$(BIN)/tests/%: $(BUILD)/tests/unit/%.o $(TESTLIB) $(if $(SERVER_LIB_OBJ),$(LIBSERVER)) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/tests/%: $(BUILD)/tests/unit/%.o $(TESTLIB) $(if $(SERVER_LIB_OBJ),$(LIBSERVER)) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(MODBUS_LIBS) $(LDLIBS)
 
-$(BIN)/tests/%: $(BUILD)/tests/integration/%.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/tests/%: $(BUILD)/tests/integration/%.o $(TESTLIB) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(LDLIBS)
 
@@ -169,7 +177,7 @@ $(BIN)/aabench: $(call obj,$(AABENCH_SRC)) $(TESTLIB) $(LIBWORKER)
 
 # The server benchmark: real btservers on loopback (tests/bench/server/).
 SRVBENCH_SRC := $(wildcard tests/bench/server/*.c)
-$(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(BUILD)/client/net.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(TESTLIB) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
@@ -241,7 +249,7 @@ FUZZ_CFLAGS  := -std=gnu11 $(FUZZ_OPT) -g $(ARCH) $(WARN) -MMD -MP -I. $(FUZZ_SA
 FUZZ_TARGETS := proto scene modbus
 FUZZ_BINS    := $(patsubst %,$(FUZZ_BUILD)/bin/fuzz_%,$(FUZZ_TARGETS))
 FUZZ_LIB_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,$(WORKER_SRC) $(PROTO_SRC))
-FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen state log)
+FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen sock state log)
 # largest input per target: a whole request and more / a scene, a tile and an
 # object list of a dozen records (past 188 bytes a scene has several objects) /
 # pipelined ADUs

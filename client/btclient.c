@@ -141,6 +141,8 @@ static void progress_end(progress *p)
  * what changed (--repeat, --orbit). */
 typedef struct source {
     bt_conn *conn;
+    uint8_t token[BT_MAX_TOKEN];  /* --token-file's, or $BT_TOKEN's: each connection's HELLO */
+    size_t token_len;
     unsigned want;   /* BT_WANT_* for remote renders */
     bt_renderer rd;  /* in process */
 } source;
@@ -231,7 +233,7 @@ static int write_frame(const bt_cli *cli, const char *path, const bt_frame *f, c
     int wrc = bt_image_write_desc(path, &d, msg);
     free(flags);
     if (wrc != 0) {
-        snprintf(err, BT_ERR_LEN, "cannot write %.240s", msg);
+        bt_fail(err, "cannot write %.240s", msg);
         return -1;
     }
     return 0;
@@ -655,7 +657,8 @@ static int cmd_watch(const bt_cli *cli, source *src)
                 nap(pause);
                 if (stop_sig)
                     break;
-                src->conn = bt_conn_open(cli->host, cli->timeout_ms, err);
+                src->conn =
+                    bt_conn_open_token(cli->host, cli->timeout_ms, src->token, src->token_len, err);
                 if (src->conn)
                     break;
                 fprintf(stderr, "%s: watch: %s: %s\n", prog, cli->host, err);
@@ -842,6 +845,39 @@ static int cmd_server(const bt_cli *cli, bt_conn *c)
     }
 }
 
+/* The token for a protected server into src: from --token-file, else from
+ * $BT_TOKEN (so the secret stays off the command line).  BT_EXIT_OK, or the
+ * exit code: a file that cannot be opened is I/O (1); one that can, but
+ * does not hold a token, a bad value (2). */
+static int read_token(const bt_cli *cli, source *src)
+{
+    char err[BT_ERR_LEN];
+    src->token_len = 0;
+    if (!cli->token_file) {
+        const char *env = getenv("BT_TOKEN");
+        size_t n = env ? strlen(env) : 0;
+        if (n > BT_MAX_TOKEN) {
+            fprintf(stderr, "%s: BT_TOKEN is longer than %u bytes\n", prog, BT_MAX_TOKEN);
+            return BT_EXIT_RUNTIME;
+        }
+        memcpy(src->token, env ? env : "", n);
+        src->token_len = n;
+        return BT_EXIT_OK;
+    }
+    int probe = open(cli->token_file, O_RDONLY | O_CLOEXEC);
+    if (probe < 0) {
+        fprintf(stderr, "%s: --token-file: cannot open '%s': %s\n", prog, cli->token_file,
+                strerror(errno));
+        return BT_EXIT_RUNTIME;
+    }
+    close(probe);
+    if (bt_token_read(cli->token_file, src->token, &src->token_len, NULL, err) != 0) {
+        fprintf(stderr, "%s: --token-file: %s\n", prog, err);
+        return BT_EXIT_USAGE;
+    }
+    return BT_EXIT_OK;
+}
+
 int main(int argc, char **argv)
 {
     char err[BT_ERR_LEN];
@@ -873,35 +909,17 @@ int main(int argc, char **argv)
     /* the float planes: for EXR, alpha and the sRGB encoding (image.h) */
     if (cli.alpha || cli.srgb || (cli.out && bt_image_is_exr(cli.out)))
         src.rd.planes = BT_FRAME_LINEAR;
-    if (cli.host && cli.token_file) { /* the connection takes it from BT_TOKEN */
-        uint8_t tok[BT_MAX_TOKEN];
-        char text[BT_MAX_TOKEN + 1];
-        size_t n;
-        /* a file that cannot be opened is I/O (1); one that can, but does not
-         * hold a token, a bad value (2) */
-        int probe = open(cli.token_file, O_RDONLY | O_CLOEXEC);
-        if (probe < 0) {
-            fprintf(stderr, "%s: --token-file: cannot open '%s': %s\n", prog, cli.token_file,
-                    strerror(errno));
-            return BT_EXIT_RUNTIME;
-        }
-        close(probe);
-        if (bt_token_read(cli.token_file, tok, &n, NULL, err) != 0) {
-            fprintf(stderr, "%s: --token-file: %s\n", prog, err);
-            return BT_EXIT_USAGE;
-        }
-        memcpy(text, tok, n);
-        text[n] = '\0';
-        int set = setenv("BT_TOKEN", text, 1);
-        explicit_bzero(tok, sizeof tok);
-        explicit_bzero(text, sizeof text);
-        if (set != 0) {
-            fprintf(stderr, "%s: --token-file: setenv: %s\n", prog, strerror(errno));
-            return BT_EXIT_RUNTIME;
-        }
+    if (cli.host) {
+        int rc = read_token(&cli, &src);
+        if (rc != BT_EXIT_OK)
+            return rc;
     }
     if (cli.host) {
-        src.conn = bt_conn_open(cli.host, cli.timeout_ms, err);
+        src.conn = bt_conn_open_token(cli.host, cli.timeout_ms, src.token, src.token_len, err);
+        if (!cli.watch) { /* --watch keeps it to connect again */
+            explicit_bzero(src.token, sizeof src.token);
+            src.token_len = 0;
+        }
         if (!src.conn) {
             fprintf(stderr, "%s: %s: %s\n", prog, cli.host, err);
             return stop_sig ? stop_status() : BT_EXIT_RUNTIME;

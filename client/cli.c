@@ -16,22 +16,11 @@
 #include "client/net.h"
 #include "worker/scenetext.h"
 
-static int fail(char *err, const char *fmt, ...)
-{
-    if (err) {
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(err, BT_ERR_LEN, fmt, ap);
-        va_end(ap);
-    }
-    return -1;
-}
-
 static int parse_vec(const char *flag, const char *v, bt_vec3 *out, char *err)
 {
     double d[3];
     if (bt_parse_doubles(v, d, 3) != 0)
-        return fail(err, "%s: expected " BT_SYN_VEC ", got '%s'", flag, v);
+        return bt_fail(err, "%s: expected " BT_SYN_VEC ", got '%s'", flag, v);
     *out = v3(d[0], d[1], d[2]);
     return 0;
 }
@@ -43,7 +32,7 @@ typedef int (*set_fn)(bt_cli *c, const char *flag, const char *v, char *err);
 static int set_size(bt_cli *c, const char *flag, const char *v, char *err)
 {
     if (bt_parse_size(v, &c->scene.cam.width, &c->scene.cam.height) != 0)
-        return fail(err, "%s: expected " BT_SYN_SIZE ", got '%s'", flag, v);
+        return bt_fail(err, "%s: expected " BT_SYN_SIZE ", got '%s'", flag, v);
     return 0;
 }
 
@@ -59,7 +48,7 @@ static int set_light(bt_cli *c, const char *f, const char *v, char *err) { retur
 static int set_fov(bt_cli *c, const char *flag, const char *v, char *err)
 {
     if (bt_parse_doubles(v, &c->scene.cam.fov_deg, 1) != 0)
-        return fail(err, "%s: expected a number of degrees, got '%s'", flag, v);
+        return bt_fail(err, "%s: expected a number of degrees, got '%s'", flag, v);
     return 0;
 }
 
@@ -67,7 +56,7 @@ static int set_torus(bt_cli *c, const char *flag, const char *v, char *err)
 {
     double d[2];
     if (bt_parse_doubles(v, d, 2) != 0)
-        return fail(err, "%s: expected " BT_SYN_TORUS ", got '%s'", flag, v);
+        return bt_fail(err, "%s: expected " BT_SYN_TORUS ", got '%s'", flag, v);
     /* the first --torus is the first torus, each later one adds one */
     if (c->torus_flags++ == 0) {
         c->scene.torus.R = d[0];
@@ -75,7 +64,7 @@ static int set_torus(bt_cli *c, const char *flag, const char *v, char *err)
     } else {
         char msg[BT_ERR_LEN];
         if (bt_scene_add_torus(&c->scene, d[0], d[1], msg) != 0)
-            return fail(err, "%s: %s", flag, msg);
+            return bt_fail(err, "%s: %s", flag, msg);
         c->cur_torus = c->scene.more_tori;
         c->other_object = 1;
     }
@@ -90,7 +79,7 @@ static int set_prim(bt_cli *c, const char *flag, const char *v, char *err)
     char msg[BT_ERR_LEN];
     int plane = strcmp(flag, "--plane") == 0;
     if (bt_scene_add_prim(&c->scene, plane, v, NULL, msg) != 0)
-        return fail(err, "%s: %s", flag, msg);
+        return bt_fail(err, "%s: %s", flag, msg);
     c->color_kind = plane ? 2 : 1;
     c->color_idx = (plane ? c->scene.nplanes : c->scene.nspheres) - 1;
     return 0;
@@ -105,14 +94,14 @@ static int set_scene_file(bt_cli *c, const char *flag, const char *v, char *err)
     FILE *f = fopen(v, "rb");
     if (!f) {
         c->io_error = 1;
-        return fail(err, "%s: cannot open '%s': %s", flag, v, strerror(errno));
+        return bt_fail(err, "%s: cannot open '%s': %s", flag, v, strerror(errno));
     }
     /* the cap before the buffer: one byte more tells a file that is too long */
     char *buf = malloc(BT_SCENE_TEXT_MAX + 1);
     if (!buf) {
         fclose(f);
         c->io_error = 1;
-        return fail(err, "%s: out of memory", flag);
+        return bt_fail(err, "%s: out of memory", flag);
     }
     size_t n = fread(buf, 1, BT_SCENE_TEXT_MAX + 1, f);
     int read_errno = ferror(f) ? errno : 0;
@@ -120,13 +109,13 @@ static int set_scene_file(bt_cli *c, const char *flag, const char *v, char *err)
     if (read_errno) {
         free(buf);
         c->io_error = 1;
-        return fail(err, "%s: cannot read '%s': %s", flag, v, strerror(read_errno));
+        return bt_fail(err, "%s: cannot read '%s': %s", flag, v, strerror(read_errno));
     }
     char msg[BT_ERR_LEN];
     int rc = bt_scene_text_parse(buf, n, v, &c->scene, msg);
     free(buf);
     if (rc != 0)
-        return fail(err, "%s: %s", flag, msg);
+        return bt_fail(err, "%s: %s", flag, msg);
     c->torus_flags = 0; /* a --torus then changes the file's first torus */
     return 0;
 }
@@ -138,7 +127,7 @@ static int set_color(bt_cli *c, const char *flag, const char *v, char *err)
                   : c->color_kind == 2 ? s->planes[c->color_idx].color
                                        : s->tori[c->color_idx].color;
     if (bt_parse_color(v, to) != 0)
-        return fail(err, "%s: expected " BT_SYN_COLOR ", got '%s'", flag, v);
+        return bt_fail(err, "%s: expected " BT_SYN_COLOR ", got '%s'", flag, v);
     c->other_object = to != s->torus.color;
     return 0;
 }
@@ -146,7 +135,7 @@ static int set_color(bt_cli *c, const char *flag, const char *v, char *err)
 static int set_method(bt_cli *c, const char *flag, const char *v, char *err)
 {
     if (bt_method_parse(v, &c->scene.method) != 0)
-        return fail(err, "%s: unknown method '%s' (backtrace, paper, analytic, march, "
+        return bt_fail(err, "%s: unknown method '%s' (backtrace, paper, analytic, march, "
                          "constgrid, iterative, hybrid)", flag, v);
     return 0;
 }
@@ -154,7 +143,7 @@ static int set_method(bt_cli *c, const char *flag, const char *v, char *err)
 static int set_policy(bt_cli *c, const char *flag, const char *v, char *err)
 {
     if (bt_policy_parse(v, &c->scene.policy) != 0)
-        return fail(err, "%s: unknown policy '%s' (depth, center, first)", flag, v);
+        return bt_fail(err, "%s: unknown policy '%s' (depth, center, first)", flag, v);
     return 0;
 }
 
@@ -163,7 +152,7 @@ static int set_aa(bt_cli *c, const char *flag, const char *v, char *err)
     unsigned long u;
     const char *e;
     if (bt_take_uint(v, BT_MAX_AA, &u, &e) != 0 || *e || u == 0)
-        return fail(err, "%s: expected an anti-aliasing level in 1..%u, got '%s'", flag, BT_MAX_AA,
+        return bt_fail(err, "%s: expected an anti-aliasing level in 1..%u, got '%s'", flag, BT_MAX_AA,
                     v);
     c->scene.aa = (uint32_t)u;
     return 0;
@@ -176,7 +165,7 @@ static int set_orbit(bt_cli *c, const char *flag, const char *v, char *err)
     unsigned long u;
     const char *e;
     if (bt_take_uint(v, BT_CLI_MAX_ORBIT, &u, &e) != 0 || *e || u == 0)
-        return fail(err, "%s: expected a frame count in 1..%u, got '%s'", flag, BT_CLI_MAX_ORBIT,
+        return bt_fail(err, "%s: expected a frame count in 1..%u, got '%s'", flag, BT_CLI_MAX_ORBIT,
                     v);
     c->orbit = (unsigned)u;
     return 0;
@@ -187,13 +176,13 @@ static int check_orbit(const bt_cli *c, char *err)
 {
     if (!c->orbit)
         return bt_image_is_gif(c->out)
-                   ? fail(err, "--out: a .gif is written only as an --orbit animation")
+                   ? bt_fail(err, "--out: a .gif is written only as an --orbit animation")
                    : 0;
     if (c->current || c->watch)
-        return fail(err, "--orbit: orbits the scene given by flags; it does not go with "
+        return bt_fail(err, "--orbit: orbits the scene given by flags; it does not go with "
                          "--current or --watch");
     if (c->repeat > 1)
-        return fail(err, "--orbit: does not go with --repeat");
+        return bt_fail(err, "--orbit: does not go with --repeat");
     return 0;
 }
 
@@ -205,7 +194,7 @@ static int set_out(bt_cli *c, const char *flag, const char *v, char *err)
         return 0;
     }
     if (bt_image_check_path(v, msg) != 0)
-        return fail(err, "%s: %s", flag, msg);
+        return bt_fail(err, "%s: %s", flag, msg);
     c->out = v;
     return 0;
 }
@@ -215,7 +204,7 @@ static int set_repeat(bt_cli *c, const char *flag, const char *v, char *err)
     unsigned long u;
     const char *e;
     if (bt_take_uint(v, BT_CLI_MAX_REPEAT, &u, &e) != 0 || *e || u == 0)
-        return fail(err, "%s: expected a count in 1..%u, got '%s'", flag, BT_CLI_MAX_REPEAT, v);
+        return bt_fail(err, "%s: expected a count in 1..%u, got '%s'", flag, BT_CLI_MAX_REPEAT, v);
     c->repeat = (unsigned)u;
     return 0;
 }
@@ -225,7 +214,7 @@ static int set_timeout(bt_cli *c, const char *flag, const char *v, char *err)
     unsigned long u;
     const char *e;
     if (bt_take_uint(v, INT_MAX, &u, &e) != 0 || *e)
-        return fail(err, "%s: expected milliseconds in 0..%d (0: no limit), got '%s'", flag,
+        return bt_fail(err, "%s: expected milliseconds in 0..%d (0: no limit), got '%s'", flag,
                     INT_MAX, v);
     c->timeout_ms = (int)u;
     return 0;
@@ -235,9 +224,9 @@ static int set_host(bt_cli *c, const char *flag, const char *v, char *err)
 {
     char msg[BT_ERR_LEN];
     if (!*v)
-        return fail(err, "%s: expected HOST or HOST:PORT, got an empty string", flag);
+        return bt_fail(err, "%s: expected HOST or HOST:PORT, got an empty string", flag);
     if (bt_addr_check(v, msg) != 0) /* a bad port is a bad value, like any other */
-        return fail(err, "%s: %s", flag, msg);
+        return bt_fail(err, "%s: %s", flag, msg);
     c->host = v;
     return 0;
 }
@@ -245,7 +234,7 @@ static int set_host(bt_cli *c, const char *flag, const char *v, char *err)
 static int set_token_file(bt_cli *c, const char *flag, const char *v, char *err)
 {
     if (!*v)
-        return fail(err, "%s: expected the path of a file holding the token", flag);
+        return bt_fail(err, "%s: expected the path of a file holding the token", flag);
     c->token_file = v; /* read by btclient before it connects */
     return 0;
 }
@@ -396,14 +385,14 @@ static int take_command(bt_cli *c, int argc, char **argv, int *i, char *err)
         else if (strcmp(sub, "set") == 0)
             cmd = BT_CMD_SCENE_SET;
         else
-            return fail(err, "scene: expected 'scene get' or 'scene set', got 'scene %s'", sub);
+            return bt_fail(err, "scene: expected 'scene get' or 'scene set', got 'scene %s'", sub);
         (*i)++;
     } else {
-        return fail(err, "unknown command or stray value '%s' (commands: ping, stats, scene get, "
+        return bt_fail(err, "unknown command or stray value '%s' (commands: ping, stats, scene get, "
                          "scene set; see --help)", w);
     }
     if (c->cmd != BT_CMD_RENDER)
-        return fail(err, "%s: only one command at a time", w);
+        return bt_fail(err, "%s: only one command at a time", w);
     c->cmd = cmd;
     return 0;
 }
@@ -446,7 +435,7 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         if (o->set != set_scene_file || !v)
             continue;
         if (scene_file)
-            return fail(err, "%s: given twice ('%s', '%s')", o->name, scene_file, v);
+            return bt_fail(err, "%s: given twice ('%s', '%s')", o->name, scene_file, v);
         scene_file = v;
     }
     if (scene_file && set_scene_file(c, "--scene", scene_file, err) != 0)
@@ -465,11 +454,11 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         size_t len = eq ? (size_t)(eq - a) : strlen(a);
         const opt *o = find_opt(a, len);
         if (!o)
-            return fail(err, "unknown flag '%.*s' (see --help)", (int)len, a);
+            return bt_fail(err, "unknown flag '%.*s' (see --help)", (int)len, a);
         given[o - opts] = 1;
         if (!o->set) {
             if (eq)
-                return fail(err, "%s: takes no value", o->name);
+                return bt_fail(err, "%s: takes no value", o->name);
             *(int *)((char *)c + o->sw) = 1;
             continue;
         }
@@ -479,7 +468,7 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         } else if (i + 1 < argc) {
             v = argv[++i];
         } else {
-            return fail(err, "%s: needs a value %s", o->name, o->arg);
+            return bt_fail(err, "%s: needs a value %s", o->name, o->arg);
         }
         c->other_object = 0;
         c->out_given |= o->set == set_out;
@@ -500,32 +489,32 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
             continue;
         const opt *o = &opts[k];
         if ((o->where & WHERE_HOST) && !c->host)
-            return fail(err, "%s: needs --host (it is about a server's scene)", o->name);
+            return bt_fail(err, "%s: needs --host (it is about a server's scene)", o->name);
         if ((o->where & WHERE_RENDER) && c->cmd != BT_CMD_RENDER)
-            return fail(err, "%s: only goes with rendering, not with '%s'", o->name,
+            return bt_fail(err, "%s: only goes with rendering, not with '%s'", o->name,
                         cmd_name(c->cmd));
         if (o->where & WHERE_SCENE) {
             if (c->cmd != BT_CMD_RENDER && c->cmd != BT_CMD_SCENE_SET)
-                return fail(err, "%s: scene flags do not go with '%s'", o->name, cmd_name(c->cmd));
+                return bt_fail(err, "%s: scene flags do not go with '%s'", o->name, cmd_name(c->cmd));
             if (from_server)
-                return fail(err, "%s: --current and --watch render the server's scene; scene "
+                return bt_fail(err, "%s: --current and --watch render the server's scene; scene "
                                  "flags do not go with them", o->name);
         }
     }
     if (c->cmd != BT_CMD_RENDER && !c->host)
-        return fail(err, "%s: needs --host", cmd_name(c->cmd));
+        return bt_fail(err, "%s: needs --host", cmd_name(c->cmd));
     if (c->cmd == BT_CMD_SCENE_SET && c->scene_mask == 0)
-        return fail(err, "scene set: give at least one scene flag (see --help)");
+        return bt_fail(err, "scene set: give at least one scene flag (see --help)");
     if (c->watch && c->repeat > 1)
-        return fail(err, "--watch: does not go with --repeat");
+        return bt_fail(err, "--watch: does not go with --repeat");
     if (c->alpha && c->out) {
         const char *dot = strrchr(c->out, '.');
         if (!dot || (strcasecmp(dot, ".png") && strcasecmp(dot, ".tif") && strcasecmp(dot, ".tiff") &&
                      strcasecmp(dot, ".exr")))
-            return fail(err, "--alpha: %s cannot hold alpha; use .png, .tif or .exr", c->out);
+            return bt_fail(err, "--alpha: %s cannot hold alpha; use .png, .tif or .exr", c->out);
     }
     if (c->json && (c->watch || c->orbit || c->cmd == BT_CMD_PING || c->cmd == BT_CMD_SCENE_SET))
-        return fail(err, "--json: goes with a render's summary, 'stats' and 'scene get', not "
+        return bt_fail(err, "--json: goes with a render's summary, 'stats' and 'scene get', not "
                          "with %s", c->watch ? "--watch" : c->orbit ? "--orbit" : cmd_name(c->cmd));
     return check_orbit(c, err);
 }

@@ -39,18 +39,6 @@ struct bt_conn {
     uint32_t last_lit[4];    /* outside which it is black (bt_runs_decode_over) */
 };
 
-static int fail(char *err, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
-static int fail(char *err, const char *fmt, ...)
-{
-    if (err) {
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(err, BT_ERR_LEN, fmt, ap);
-        va_end(ap);
-    }
-    return -1;
-}
-
 /* ---- deadlines -------------------------------------------------------- */
 
 /* Absolute deadline on the monotonic clock; negative means none. */
@@ -79,12 +67,12 @@ static int wait_fd(int fd, short ev, double deadline, const char *what, char *er
 {
     for (;;) {
         if (cancelled())
-            return fail(err, "interrupted %s", what);
+            return bt_fail(err, "interrupted %s", what);
         int ms = -1;
         if (deadline >= 0) {
             double left = deadline - bt_now_ms();
             if (left <= 0)
-                return fail(err, "timed out %s", what);
+                return bt_fail(err, "timed out %s", what);
             ms = (int)left + 1;
         }
         struct pollfd pfd = {.fd = fd, .events = ev};
@@ -92,7 +80,7 @@ static int wait_fd(int fd, short ev, double deadline, const char *what, char *er
         if (n < 0) {
             if (errno == EINTR)
                 continue;
-            return fail(err, "poll: %s", strerror(errno));
+            return bt_fail(err, "poll: %s", strerror(errno));
         }
         if (n > 0)
             return 0; /* readiness or an error condition: the next call reports which */
@@ -109,17 +97,17 @@ static int split_host_port(const char *hp, char *host, size_t hcap, char *port, 
     const char *h = hp, *p = NULL;
     size_t hl;
     if (!hp || !*hp)
-        return fail(err, "empty server address");
+        return bt_fail(err, "empty server address");
     if (hp[0] == '[') {
         const char *close = strchr(hp, ']');
         if (!close)
-            return fail(err, "address \"%s\": '[' without ']'", hp);
+            return bt_fail(err, "address \"%s\": '[' without ']'", hp);
         h = hp + 1;
         hl = (size_t)(close - h);
         if (close[1] == ':')
             p = close + 2;
         else if (close[1] != '\0')
-            return fail(err, "address \"%s\": junk after ']'", hp);
+            return bt_fail(err, "address \"%s\": junk after ']'", hp);
     } else {
         const char *c = strchr(hp, ':');
         if (c && !strchr(c + 1, ':')) {
@@ -130,9 +118,9 @@ static int split_host_port(const char *hp, char *host, size_t hcap, char *port, 
         }
     }
     if (hl == 0)
-        return fail(err, "address \"%s\" has no host", hp);
+        return bt_fail(err, "address \"%s\" has no host", hp);
     if (hl >= hcap)
-        return fail(err, "address \"%s\": host name too long", hp);
+        return bt_fail(err, "address \"%s\": host name too long", hp);
     memcpy(host, h, hl);
     host[hl] = '\0';
     if (!p) {
@@ -143,7 +131,7 @@ static int split_host_port(const char *hp, char *host, size_t hcap, char *port, 
     errno = 0;
     long v = strtol(p, &end, 10);
     if (!*p || *end || errno || v < 1 || v > 65535)
-        return fail(err, "address \"%s\": port must be 1..65535", hp);
+        return bt_fail(err, "address \"%s\": port must be 1..65535", hp);
     snprintf(port, pcap, "%ld", v);
     return 0;
 }
@@ -160,10 +148,10 @@ static int connect_one(const struct addrinfo *ai, double deadline, char *err)
     int fd = socket(ai->ai_family, ai->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC,
                     ai->ai_protocol);
     if (fd < 0)
-        return fail(err, "socket: %s", strerror(errno));
+        return bt_fail(err, "socket: %s", strerror(errno));
     if (connect(fd, ai->ai_addr, ai->ai_addrlen) < 0) {
         if (errno != EINPROGRESS) {
-            fail(err, "connect: %s", strerror(errno));
+            bt_fail(err, "connect: %s", strerror(errno));
             close(fd);
             return -1;
         }
@@ -176,7 +164,7 @@ static int connect_one(const struct addrinfo *ai, double deadline, char *err)
         if (getsockopt(fd, SOL_SOCKET, SO_ERROR, &soerr, &sl) < 0)
             soerr = errno;
         if (soerr) {
-            fail(err, "connect: %s", strerror(soerr));
+            bt_fail(err, "connect: %s", strerror(soerr));
             close(fd);
             return -1;
         }
@@ -203,7 +191,7 @@ static int send_all(bt_conn *c, const uint8_t *p, size_t n, double deadline, cha
                     return -1;
                 continue;
             }
-            return fail(err, "send: %s", strerror(errno));
+            return bt_fail(err, "send: %s", strerror(errno));
         }
         p += k;
         n -= (size_t)k;
@@ -219,11 +207,11 @@ static int recv_some(bt_conn *c, uint8_t *p, size_t n, double deadline, const ch
         if (k > 0)
             return (int)k;
         if (k == 0)
-            return fail(err, "server closed the connection %s", what);
+            return bt_fail(err, "server closed the connection %s", what);
         if (errno == EINTR)
             continue;
         if (errno != EAGAIN && errno != EWOULDBLOCK)
-            return fail(err, "recv: %s", strerror(errno));
+            return bt_fail(err, "recv: %s", strerror(errno));
         if (wait_fd(c->fd, POLLIN, deadline, what, err) < 0)
             return -1;
     }
@@ -293,7 +281,7 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
         return -1;
     c->in.len = pre;
     if (bt_dec_frame_head(c->in.data, pre, len, wf, &head, derr) < 0)
-        return fail(err, "bad FRAME reply from server: %s", derr);
+        return bt_fail(err, "bad FRAME reply from server: %s", derr);
     size_t px = (size_t)wf->width * wf->height;
     int runs = (wf->planes & BT_PLANE_RUNS) != 0;
     /* the caller's last frame, when it is the size of this one */
@@ -313,7 +301,7 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
     if (!wf->rgb || ((wf->planes & BT_PLANE_DEPTH) && !wf->depth) || (runs && !coded)) {
         drop_frame(wf, reuse);
         free(coded);
-        return fail(err, "malloc for a %ux%u frame: %s", wf->width, wf->height, strerror(errno));
+        return bt_fail(err, "malloc for a %ux%u frame: %s", wf->width, wf->height, strerror(errno));
     }
     uint8_t *dst[2] = {runs ? coded : wf->rgb, (uint8_t *)wf->depth};
     size_t dn[2] = {runs ? wf->runs_len : 3 * px, wf->depth ? 4 * px : 0}, have = pre - head;
@@ -335,7 +323,7 @@ static int recv_frame(bt_conn *c, uint32_t len, double deadline, bt_wire_frame *
         free(coded);
         if (rc < 0) {
             drop_frame(wf, reuse);
-            return fail(err, "bad FRAME reply from server: %s", derr);
+            return bt_fail(err, "bad FRAME reply from server: %s", derr);
         }
     } else {
         lit[0] = lit[1] = 0; /* raw: anything anywhere */
@@ -358,13 +346,13 @@ static int server_error(bt_conn *c, const bt_hdr *h, double deadline, char *err)
     if (recv_payload(c, h->len, deadline, derr) < 0 ||
         bt_dec_error(c->in.data, c->in.len, &m, derr) < 0) {
         c->dead = 1;
-        return fail(err, "bad ERROR reply from server: %s", derr);
+        return bt_fail(err, "bad ERROR reply from server: %s", derr);
     }
     if ((h->flags & BT_HF_CLOSE) || bt_err_fatal(m.code))
         c->dead = 1;
     /* the code's number and name whatever they are (a newer server's codes
      * too: UNKNOWN here), and the server's own words */
-    return fail(err, "server error %u (%s): %s", m.code, bt_err_name(m.code),
+    return bt_fail(err, "server error %u (%s): %s", m.code, bt_err_name(m.code),
                 m.msg[0] ? m.msg : "(no message)");
 }
 
@@ -375,7 +363,7 @@ static int server_error(bt_conn *c, const bt_hdr *h, double deadline, char *err)
 static int roundtrip(bt_conn *c, uint8_t want, int extra_ms, char *err)
 {
     if (c->dead)
-        return fail(err, "connection is no longer usable after an earlier error");
+        return bt_fail(err, "connection is no longer usable after an earlier error");
     uint32_t rid = c->rid;
     double deadline = c->timeout_ms > 0 ? bt_now_ms() + c->timeout_ms + extra_ms : -1.0;
     /* Every failure below leaves the stream in an unknown state. */
@@ -400,7 +388,7 @@ static int roundtrip(bt_conn *c, uint8_t want, int extra_ms, char *err)
             return -1;
         }
         if (v == BT_PARSE_FATAL)
-            return fail(err, "bad reply from server: %s", perr);
+            return bt_fail(err, "bad reply from server: %s", perr);
         if (v == BT_PARSE_SKIP) {
             /* A message this version does not know: step over it (it is
              * bounded by BT_MAX_REQUEST) and keep waiting for ours. */
@@ -413,10 +401,10 @@ static int roundtrip(bt_conn *c, uint8_t want, int extra_ms, char *err)
             return server_error(c, &h, deadline, err);
         }
         if (h.rid != rid)
-            return fail(err, "reply %s has request id %u, expected %u", bt_msg_name(h.type),
+            return bt_fail(err, "reply %s has request id %u, expected %u", bt_msg_name(h.type),
                         h.rid, rid);
         if (h.type != want)
-            return fail(err, "server answered %s with %s", bt_msg_name(want),
+            return bt_fail(err, "server answered %s with %s", bt_msg_name(want),
                         bt_msg_name(h.type));
         if (c->sink && h.type == BT_MSG_FRAME) {
             if (recv_frame(c, h.len, deadline, c->sink, err) < 0)
@@ -442,13 +430,23 @@ static uint32_t next_request(bt_conn *c)
 static int bad_reply(bt_conn *c, const char *what, const char *derr, char *err)
 {
     c->dead = 1;
-    return fail(err, "bad %s reply from server: %s", what, derr);
+    return bt_fail(err, "bad %s reply from server: %s", what, derr);
 }
 
 /* ---- the API ---------------------------------------------------------- */
 
 bt_conn *bt_conn_open(const char *host_port, int timeout_ms, char err[BT_ERR_LEN])
 {
+    return bt_conn_open_token(host_port, timeout_ms, NULL, 0, err);
+}
+
+bt_conn *bt_conn_open_token(const char *host_port, int timeout_ms, const uint8_t *token,
+                            size_t token_len, char err[BT_ERR_LEN])
+{
+    if (token_len > BT_MAX_TOKEN) {
+        bt_fail(err, "the token is longer than %u bytes", BT_MAX_TOKEN);
+        return NULL;
+    }
     char host[256], port[8];
     if (split_host_port(host_port, host, sizeof host, port, sizeof port, err) < 0)
         return NULL;
@@ -458,7 +456,7 @@ bt_conn *bt_conn_open(const char *host_port, int timeout_ms, char err[BT_ERR_LEN
     struct addrinfo *res;
     int gai = getaddrinfo(host, port, &hints, &res);
     if (gai != 0) {
-        fail(err, "resolve %s: %s", host, gai_strerror(gai));
+        bt_fail(err, "resolve %s: %s", host, gai_strerror(gai));
         return NULL;
     }
     int fd = -1;
@@ -467,13 +465,13 @@ bt_conn *bt_conn_open(const char *host_port, int timeout_ms, char err[BT_ERR_LEN
         fd = connect_one(ai, deadline, cerr);
     freeaddrinfo(res);
     if (fd < 0) {
-        fail(err, "%s port %s: %s", host, port, cerr);
+        bt_fail(err, "%s port %s: %s", host, port, cerr);
         return NULL;
     }
 
     bt_conn *c = calloc(1, sizeof *c);
     if (!c) {
-        fail(err, "calloc: %s", strerror(errno));
+        bt_fail(err, "calloc: %s", strerror(errno));
         close(fd);
         return NULL;
     }
@@ -483,34 +481,25 @@ bt_conn *bt_conn_open(const char *host_port, int timeout_ms, char err[BT_ERR_LEN
     bt_buf_init(&c->out, BT_HDR_SIZE + BT_MAX_REQUEST);
     bt_buf_init(&c->in, 0);
 
-    /* Handshake: our version and, for a protected server, the token.  The
-     * token comes from the environment so it stays off the command line
-     * (and out of ps). */
+    /* Handshake: our version and, for a protected server, the token. */
     bt_hello hello = {.version = BT_PROTO_VERSION};
-    const char *tok = getenv("BT_TOKEN");
-    if (tok && *tok) {
-        size_t n = strlen(tok);
-        if (n > BT_MAX_TOKEN) {
-            fail(err, "BT_TOKEN is longer than %u bytes", BT_MAX_TOKEN);
-            bt_conn_close(c);
-            return NULL;
-        }
-        memcpy(hello.token, tok, n);
-        hello.token_len = (uint16_t)n;
-    }
+    if (token_len > 0)
+        memcpy(hello.token, token, token_len);
+    hello.token_len = (uint16_t)token_len;
     char derr[BT_ERR_LEN];
-    if (bt_enc_hello(&c->out, next_request(c), &hello, err) < 0 ||
-        roundtrip(c, BT_MSG_HELLO_OK, 0, err) < 0) {
+    int sent = bt_enc_hello(&c->out, next_request(c), &hello, err);
+    explicit_bzero(hello.token, sizeof hello.token);
+    if (sent < 0 || roundtrip(c, BT_MSG_HELLO_OK, 0, err) < 0) {
         bt_conn_close(c);
         return NULL;
     }
     if (bt_dec_hello_ok(c->in.data, c->in.len, &c->server, derr) < 0) {
-        fail(err, "bad HELLO_OK from server: %s", derr);
+        bt_fail(err, "bad HELLO_OK from server: %s", derr);
         bt_conn_close(c);
         return NULL;
     }
     if (c->server.min_version > BT_PROTO_VERSION) {
-        fail(err, "server speaks protocol %u..%u, this client %u", c->server.min_version,
+        bt_fail(err, "server speaks protocol %u..%u, this client %u", c->server.min_version,
              c->server.version, BT_PROTO_VERSION);
         bt_conn_close(c);
         return NULL;
@@ -558,13 +547,13 @@ static int take_frame(bt_conn *c, unsigned want, const bt_scene *s, bt_frame *ou
         ((want & BT_WANT_STATS) && !(wf.planes & BT_PLANE_STATS))) {
         drop_frame(&wf, mine);
         c->last_rgb = NULL;
-        return fail(err, "server's FRAME lacks asked-for planes (asked 0x%x, got 0x%x)", want,
+        return bt_fail(err, "server's FRAME lacks asked-for planes (asked 0x%x, got 0x%x)", want,
                     wf.planes);
     }
     if (s && (wf.width != s->cam.width || wf.height != s->cam.height)) {
         drop_frame(&wf, mine);
         c->last_rgb = NULL;
-        return fail(err, "server's FRAME is %ux%u, the scene %ux%u", wf.width, wf.height,
+        return bt_fail(err, "server's FRAME is %ux%u, the scene %ux%u", wf.width, wf.height,
                     s->cam.width, s->cam.height);
     }
     if (want & BT_WANT_OVER) { /* out held the last frame: let go of what is not reused */
@@ -688,14 +677,14 @@ int bt_conn_stats(bt_conn *c, char *text, size_t cap, char err[BT_ERR_LEN])
     char derr[BT_ERR_LEN];
     uint32_t n;
     if (!text || cap == 0)
-        return fail(err, "stats: no room for the text");
+        return bt_fail(err, "stats: no room for the text");
     if (bt_enc_empty(&c->out, BT_MSG_STATS, next_request(c), err) < 0 ||
         roundtrip(c, BT_MSG_STATS_REPLY, 0, err) < 0)
         return -1;
     /* 18 KiB at most: on the heap, not on a caller's thread stack. */
     bt_stat_kv *kv = malloc(BT_MAX_STATS * sizeof *kv);
     if (!kv)
-        return fail(err, "malloc: %s", strerror(errno));
+        return bt_fail(err, "malloc: %s", strerror(errno));
     if (bt_dec_stats_reply(c->in.data, c->in.len, kv, BT_MAX_STATS, &n, derr) < 0) {
         free(kv);
         return bad_reply(c, "STATS_REPLY", derr, err);

@@ -43,6 +43,11 @@ typedef struct bt_remote_stats {
  * protocol's (PROTOCOL.md).  timeout_ms bounds connect and every reply
  * (0: no bound).  Performs the version handshake if the protocol has one. */
 bt_conn *bt_conn_open(const char *host_port, int timeout_ms, char err[BT_ERR_LEN]);
+/* The same, the HELLO carrying token (token_len bytes, at most
+ * BT_MAX_TOKEN; 0: none) for a token-protected server.  The caller reads
+ * the token (bt_token_read, proto/token.h); only the HELLO holds a copy. */
+bt_conn *bt_conn_open_token(const char *host_port, int timeout_ms, const uint8_t *token,
+                            size_t token_len, char err[BT_ERR_LEN]);
 void bt_conn_close(bt_conn *c);
 /* 1 while c can take another request; 0 once the stream is gone or out of
  * step (the server closed it, a timeout, a fatal ERROR): a caller that

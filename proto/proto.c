@@ -12,18 +12,6 @@
 #include <stdlib.h>
 #include <string.h>
 
-static int fail(char *err, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
-static int fail(char *err, const char *fmt, ...)
-{
-    if (err) {
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(err, BT_ERR_LEN, fmt, ap);
-        va_end(ap);
-    }
-    return -1;
-}
-
 /* ---- byte order, at the door ------------------------------------------ */
 
 static void put_u16(uint8_t *p, uint16_t v)
@@ -198,7 +186,7 @@ void bt_buf_consume(bt_buf *b, size_t n)
 int bt_buf_reserve(bt_buf *b, size_t n, char err[BT_ERR_LEN])
 {
     if (n > b->max || b->len > b->max - n)
-        return fail(err, "message of %zu bytes would pass the %zu-byte buffer cap", b->len + n,
+        return bt_fail(err, "message of %zu bytes would pass the %zu-byte buffer cap", b->len + n,
                     b->max);
     if (b->len + n <= b->cap)
         return 0;
@@ -207,7 +195,7 @@ int bt_buf_reserve(bt_buf *b, size_t n, char err[BT_ERR_LEN])
         want = want > b->max / 2 ? b->max : want * 2;
     uint8_t *p = realloc(b->data, want);
     if (!p)
-        return fail(err, "realloc %zu bytes: %s", want, strerror(errno));
+        return bt_fail(err, "realloc %zu bytes: %s", want, strerror(errno));
     b->data = p;
     b->cap = want;
     return 0;
@@ -264,12 +252,12 @@ bt_parse bt_hdr_parse(const uint8_t *buf, size_t len, bt_role role, bt_hdr *h, u
      * next header. */
     if (h->magic != BT_PROTO_MAGIC) {
         *code = BT_E_BAD_MAGIC;
-        fail(err, "bad magic 0x%08x (want 0x%08x)", h->magic, BT_PROTO_MAGIC);
+        bt_fail(err, "bad magic 0x%08x (want 0x%08x)", h->magic, BT_PROTO_MAGIC);
         return BT_PARSE_FATAL;
     }
     if (h->version < BT_PROTO_MIN_VERSION || h->version > BT_PROTO_VERSION) {
         *code = BT_E_BAD_VERSION;
-        fail(err, "protocol version %u not supported (this side speaks %u..%u)", h->version,
+        bt_fail(err, "protocol version %u not supported (this side speaks %u..%u)", h->version,
              BT_PROTO_MIN_VERSION, BT_PROTO_VERSION);
         return BT_PARSE_FATAL;
     }
@@ -277,7 +265,7 @@ bt_parse bt_hdr_parse(const uint8_t *buf, size_t len, bt_role role, bt_hdr *h, u
     uint32_t cap = known ? bt_msg_max_payload(h->type) : BT_MAX_REQUEST;
     if (h->len > cap && h->len > BT_MAX_REQUEST) {
         *code = BT_E_TOO_BIG;
-        fail(err, "%s payload of %u bytes is over the cap of %u", bt_msg_name(h->type), h->len,
+        bt_fail(err, "%s payload of %u bytes is over the cap of %u", bt_msg_name(h->type), h->len,
              cap > BT_MAX_REQUEST ? cap : BT_MAX_REQUEST);
         return BT_PARSE_FATAL;
     }
@@ -285,18 +273,18 @@ bt_parse bt_hdr_parse(const uint8_t *buf, size_t len, bt_role role, bt_hdr *h, u
      * a legal size for its type), so the receiver can skip it and go on. */
     if (!known) {
         *code = BT_E_UNKNOWN_TYPE;
-        fail(err, "message type 0x%02x (%s) is not a %s", h->type, bt_msg_name(h->type),
+        bt_fail(err, "message type 0x%02x (%s) is not a %s", h->type, bt_msg_name(h->type),
              role == BT_ROLE_SERVER ? "request" : "reply");
         return BT_PARSE_SKIP;
     }
     if (h->flags & ~BT_HF_KNOWN) {
         *code = BT_E_BAD_FLAGS;
-        fail(err, "undefined header flags 0x%04x", h->flags & ~BT_HF_KNOWN);
+        bt_fail(err, "undefined header flags 0x%04x", h->flags & ~BT_HF_KNOWN);
         return BT_PARSE_SKIP;
     }
     if (h->len > cap) {
         *code = BT_E_MALFORMED;
-        fail(err, "%s payload of %u bytes is over its size of %u", bt_msg_name(h->type), h->len,
+        bt_fail(err, "%s payload of %u bytes is over its size of %u", bt_msg_name(h->type), h->len,
              cap);
         return BT_PARSE_SKIP;
     }
@@ -309,7 +297,7 @@ static uint8_t *begin(bt_buf *b, uint8_t type, uint16_t flags, uint32_t rid, siz
                       char *err)
 {
     if (plen > bt_msg_max_payload(type)) {
-        fail(err, "%s payload of %zu bytes is over its cap", bt_msg_name(type), plen);
+        bt_fail(err, "%s payload of %zu bytes is over its cap", bt_msg_name(type), plen);
         return NULL;
     }
     if (bt_buf_reserve(b, BT_HDR_SIZE + plen, err) < 0)
@@ -350,13 +338,13 @@ void bt_scene_put(uint8_t out[BT_SCENE_WIRE_SIZE], const bt_scene *s)
 int bt_scene_get(const uint8_t in[BT_SCENE_WIRE_SIZE], bt_scene *s, char err[BT_ERR_LEN])
 {
     if (in[179] >= BT_METHOD_COUNT)
-        return fail(err, "scene method %u out of range 0..%d", in[179], BT_METHOD_COUNT - 1);
+        return bt_fail(err, "scene method %u out of range 0..%d", in[179], BT_METHOD_COUNT - 1);
     if (in[180] >= BT_POLICY_COUNT)
-        return fail(err, "scene policy %u out of range 0..%d", in[180], BT_POLICY_COUNT - 1);
+        return bt_fail(err, "scene policy %u out of range 0..%d", in[180], BT_POLICY_COUNT - 1);
     if (in[181] > BT_MAX_AA)
-        return fail(err, "scene aa %u out of range 0..%u", in[181], BT_MAX_AA);
+        return bt_fail(err, "scene aa %u out of range 0..%u", in[181], BT_MAX_AA);
     if (in[182] || in[183])
-        return fail(err, "scene reserved bytes 182..183 are not zero");
+        return bt_fail(err, "scene reserved bytes 182..183 are not zero");
     memset(s, 0, sizeof *s);
     s->aa = in[181]; /* 0 counts as 1 (scene.h); kept as sent, so it re-encodes the same */
     s->cam.eye = get_vec(in + 0);
@@ -389,7 +377,7 @@ static void put_rgb(uint8_t *p, const uint8_t c[3])
 static int get_rgb(const uint8_t *p, uint8_t c[3], const char *what, uint32_t k, char *err)
 {
     if (p[3])
-        return fail(err, "scene %s[%u] reserved byte is not zero", what, k);
+        return bt_fail(err, "scene %s[%u] reserved byte is not zero", what, k);
     memcpy(c, p, 3);
     return 0;
 }
@@ -432,14 +420,14 @@ void bt_scene_put_all(uint8_t *out, const bt_scene *s)
 int bt_scene_get_all(const uint8_t *in, size_t len, bt_scene *s, char err[BT_ERR_LEN])
 {
     if (len < BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE)
-        return fail(err, "scene is %zu bytes, at least %u needed", len,
+        return bt_fail(err, "scene is %zu bytes, at least %u needed", len,
                     BT_SCENE_WIRE_SIZE + BT_OBJS_FIXED_SIZE);
     const uint8_t *p = in + BT_SCENE_WIRE_SIZE;
     /* the counts first: nothing is read or sized from them until they pass */
     if (bt_scene_check_counts(1u + p[0], p[1], p[2], err) != 0)
         return -1;
     if (p[3])
-        return fail(err, "scene object list reserved byte is not zero");
+        return bt_fail(err, "scene object list reserved byte is not zero");
     if (bt_scene_get(in, s, err) != 0)
         return -1;
     s->more_tori = p[0];
@@ -447,7 +435,7 @@ int bt_scene_get_all(const uint8_t *in, size_t len, bt_scene *s, char err[BT_ERR
     s->nplanes = p[2];
     size_t want = bt_scene_wire_size(s);
     if (len != want)
-        return fail(err, "scene with %u tori, %u spheres and %u planes is %zu bytes, got %zu",
+        return bt_fail(err, "scene with %u tori, %u spheres and %u planes is %zu bytes, got %zu",
                     bt_scene_ntori(s), s->nspheres, s->nplanes, want, len);
     p += BT_OBJS_FIXED_SIZE;
     for (uint32_t k = 1; k <= s->more_tori; k++, p += BT_TORUS_WIRE_SIZE) {
@@ -483,7 +471,7 @@ static int scene_counts(const bt_scene *s, char *err)
 static int want_size(const char *what, size_t len, size_t want, char *err)
 {
     if (len != want)
-        return fail(err, "%s payload is %zu bytes, must be %zu", what, len, want);
+        return bt_fail(err, "%s payload is %zu bytes, must be %zu", what, len, want);
     return 0;
 }
 
@@ -503,7 +491,7 @@ int bt_dec_empty(const uint8_t *p, size_t len, char err[BT_ERR_LEN])
 int bt_enc_hello(bt_buf *b, uint32_t rid, const bt_hello *m, char err[BT_ERR_LEN])
 {
     if (m->token_len > BT_MAX_TOKEN)
-        return fail(err, "token of %u bytes is over the cap of %u", m->token_len, BT_MAX_TOKEN);
+        return bt_fail(err, "token of %u bytes is over the cap of %u", m->token_len, BT_MAX_TOKEN);
     uint8_t *p = begin(b, BT_MSG_HELLO, 0, rid, BT_HELLO_FIXED_SIZE + m->token_len, err);
     if (!p)
         return -1;
@@ -517,13 +505,13 @@ int bt_enc_hello(bt_buf *b, uint32_t rid, const bt_hello *m, char err[BT_ERR_LEN
 int bt_dec_hello(const uint8_t *p, size_t len, bt_hello *m, char err[BT_ERR_LEN])
 {
     if (len < BT_HELLO_FIXED_SIZE)
-        return fail(err, "HELLO payload is %zu bytes, under its fixed %u", len,
+        return bt_fail(err, "HELLO payload is %zu bytes, under its fixed %u", len,
                     BT_HELLO_FIXED_SIZE);
     memset(m, 0, sizeof *m);
     m->version = get_u16(p);
     m->token_len = get_u16(p + 2);
     if (m->token_len > BT_MAX_TOKEN)
-        return fail(err, "HELLO token of %u bytes is over the cap of %u", m->token_len,
+        return bt_fail(err, "HELLO token of %u bytes is over the cap of %u", m->token_len,
                     BT_MAX_TOKEN);
     if (want_size("HELLO", len, BT_HELLO_FIXED_SIZE + (size_t)m->token_len, err) < 0)
         return -1;
@@ -558,9 +546,9 @@ int bt_dec_hello_ok(const uint8_t *p, size_t len, bt_hello_ok *m, char err[BT_ER
     m->max_pixels = get_u64(p + 16);
     m->max_request = get_u32(p + 24);
     if (m->flags & ~BT_SRV_KNOWN)
-        return fail(err, "HELLO_OK has undefined server flags 0x%x", m->flags & ~BT_SRV_KNOWN);
+        return bt_fail(err, "HELLO_OK has undefined server flags 0x%x", m->flags & ~BT_SRV_KNOWN);
     if (m->min_version > m->version)
-        return fail(err, "HELLO_OK min_version %u is above version %u", m->min_version,
+        return bt_fail(err, "HELLO_OK min_version %u is above version %u", m->min_version,
                     m->version);
     return 0;
 }
@@ -568,7 +556,7 @@ int bt_dec_hello_ok(const uint8_t *p, size_t len, bt_hello_ok *m, char err[BT_ER
 static int check_want(uint32_t want, char *err)
 {
     if (want & ~BT_OUT_KNOWN)
-        return fail(err, "undefined output bits 0x%x", want & ~BT_OUT_KNOWN);
+        return bt_fail(err, "undefined output bits 0x%x", want & ~BT_OUT_KNOWN);
     return 0;
 }
 
@@ -589,7 +577,7 @@ int bt_enc_render(bt_buf *b, uint32_t rid, uint32_t want, const bt_scene *s, cha
 int bt_dec_render(const uint8_t *p, size_t len, uint32_t *want, bt_scene *s, char err[BT_ERR_LEN])
 {
     if (len < 4)
-        return fail(err, "RENDER payload is %zu bytes, too short for the want word", len);
+        return bt_fail(err, "RENDER payload is %zu bytes, too short for the want word", len);
     *want = get_u32(p);
     if (check_want(*want, err) < 0)
         return -1;
@@ -599,7 +587,7 @@ int bt_dec_render(const uint8_t *p, size_t len, uint32_t *want, bt_scene *s, cha
 int bt_enc_want(bt_buf *b, uint8_t type, uint32_t rid, uint32_t want, char err[BT_ERR_LEN])
 {
     if (type != BT_MSG_RENDER_CURRENT && type != BT_MSG_GET_LAST_FRAME)
-        return fail(err, "%s does not carry a want word", bt_msg_name(type));
+        return bt_fail(err, "%s does not carry a want word", bt_msg_name(type));
     if (check_want(want, err) < 0)
         return -1;
     uint8_t *p = begin(b, type, 0, rid, 4, err);
@@ -637,7 +625,7 @@ int bt_enc_wait_scene(bt_buf *b, uint32_t rid, uint32_t known, uint32_t timeout_
                       char err[BT_ERR_LEN])
 {
     if (timeout_ms > BT_MAX_WAIT_MS)
-        return fail(err, "wait of %u ms is over the cap of %u", timeout_ms, BT_MAX_WAIT_MS);
+        return bt_fail(err, "wait of %u ms is over the cap of %u", timeout_ms, BT_MAX_WAIT_MS);
     uint8_t *p = begin(b, BT_MSG_WAIT_SCENE, 0, rid, 8, err);
     if (!p)
         return -1;
@@ -654,7 +642,7 @@ int bt_dec_wait_scene(const uint8_t *p, size_t len, uint32_t *known, uint32_t *t
     *known = get_u32(p);
     *timeout_ms = get_u32(p + 4);
     if (*timeout_ms > BT_MAX_WAIT_MS)
-        return fail(err, "WAIT_SCENE timeout %u ms is over the cap of %u", *timeout_ms,
+        return bt_fail(err, "WAIT_SCENE timeout %u ms is over the cap of %u", *timeout_ms,
                     BT_MAX_WAIT_MS);
     return 0;
 }
@@ -676,7 +664,7 @@ int bt_dec_scene_reply(const uint8_t *p, size_t len, uint32_t *generation, bt_sc
                        char err[BT_ERR_LEN])
 {
     if (len < 4)
-        return fail(err, "SCENE payload is %zu bytes, too short for the generation", len);
+        return bt_fail(err, "SCENE payload is %zu bytes, too short for the generation", len);
     *generation = get_u32(p);
     return bt_scene_get_all(p + 4, len - 4, s, err);
 }
@@ -689,16 +677,16 @@ int bt_dec_scene_reply(const uint8_t *p, size_t len, uint32_t *generation, bt_sc
 static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, size_t runs_len, char *err)
 {
     if (planes & ~BT_PLANE_KNOWN) {
-        fail(err, "FRAME has undefined plane bits 0x%x", planes & ~BT_PLANE_KNOWN);
+        bt_fail(err, "FRAME has undefined plane bits 0x%x", planes & ~BT_PLANE_KNOWN);
         return 0;
     }
     if (w == 0 || h == 0 || w > BT_WIRE_MAX_DIM || h > BT_WIRE_MAX_DIM) {
-        fail(err, "FRAME size %ux%u is outside 1..%u", w, h, BT_WIRE_MAX_DIM);
+        bt_fail(err, "FRAME size %ux%u is outside 1..%u", w, h, BT_WIRE_MAX_DIM);
         return 0;
     }
     uint64_t px = (uint64_t)w * h;
     if (px > BT_WIRE_MAX_PIXELS) {
-        fail(err, "FRAME of %llu pixels is over the cap of %u", (unsigned long long)px,
+        bt_fail(err, "FRAME of %llu pixels is over the cap of %u", (unsigned long long)px,
              BT_WIRE_MAX_PIXELS);
         return 0;
     }
@@ -706,7 +694,7 @@ static size_t frame_size(uint32_t w, uint32_t h, uint32_t planes, size_t runs_le
     if (planes & BT_PLANE_RUNS) {
         /* never larger than the raw plane, so the raw caps bound it */
         if (runs_len < 8 || runs_len >= 3 * (size_t)px) {
-            fail(err, "FRAME run-coded plane of %zu bytes is outside 8..%zu", runs_len,
+            bt_fail(err, "FRAME run-coded plane of %zu bytes is outside 8..%zu", runs_len,
                  3 * (size_t)px - 1);
             return 0;
         }
@@ -729,13 +717,13 @@ int bt_enc_frame_head(bt_buf *b, uint32_t rid, const bt_frame *f, uint32_t plane
     if (!n)
         return -1;
     if ((planes & BT_PLANE_STATS) && !st)
-        return fail(err, "FRAME with statistics needs the statistics");
+        return bt_fail(err, "FRAME with statistics needs the statistics");
     if ((planes & BT_PLANE_DEPTH) && !f->depth)
-        return fail(err, "FRAME with depth needs a depth plane");
+        return bt_fail(err, "FRAME with depth needs a depth plane");
     if (!f->rgb)
-        return fail(err, "FRAME needs an RGB plane");
+        return bt_fail(err, "FRAME needs an RGB plane");
     if (n > bt_msg_max_payload(BT_MSG_FRAME))
-        return fail(err, "FRAME payload of %zu bytes is over its cap", n);
+        return bt_fail(err, "FRAME payload of %zu bytes is over its cap", n);
     size_t head = BT_FRAME_FIXED_SIZE + ((planes & BT_PLANE_STATS) ? BT_STATS_WIRE_SIZE : 0) +
                   ((planes & BT_PLANE_RUNS) ? BT_RUNS_LEN_SIZE : 0);
     if (bt_buf_reserve(b, BT_HDR_SIZE + head, err) < 0)
@@ -928,19 +916,19 @@ int bt_runs_decode_over(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uin
     size_t o = 0;
     while (o < n) {
         if (n - o < 8)
-            return fail(err, "RGB runs end inside a pair at byte %zu of %zu", o, n);
+            return bt_fail(err, "RGB runs end inside a pair at byte %zu of %zu", o, n);
         uint64_t skip = get_u32(in + o), cnt = get_u32(in + o + 4);
         o += 8;
         if (skip > total - px)
-            return fail(err, "RGB runs pass the frame's %llu pixels",
+            return bt_fail(err, "RGB runs pass the frame's %llu pixels",
                         (unsigned long long)total);
         zero_in_box(rgb, w, px, px + skip, was);
         px += skip;
         if (cnt > total - px)
-            return fail(err, "RGB runs pass the frame's %llu pixels",
+            return bt_fail(err, "RGB runs pass the frame's %llu pixels",
                         (unsigned long long)total);
         if (3 * cnt > n - o)
-            return fail(err, "RGB run of %llu pixels runs past the plane's %zu bytes",
+            return bt_fail(err, "RGB run of %llu pixels runs past the plane's %zu bytes",
                         (unsigned long long)cnt, n);
         if (cnt > 0) {
             memcpy(rgb + 3 * px, in + o, 3 * cnt);
@@ -956,7 +944,7 @@ int bt_runs_decode_over(const uint8_t *in, size_t n, uint32_t w, uint32_t h, uin
         o += 3 * cnt;
     }
     if (px != total)
-        return fail(err, "RGB runs cover %llu of the frame's %llu pixels", (unsigned long long)px,
+        return bt_fail(err, "RGB runs cover %llu of the frame's %llu pixels", (unsigned long long)px,
                     (unsigned long long)total);
     if (box[0] >= box[2]) /* nothing lit */
         box[0] = box[1] = box[2] = box[3] = 0;
@@ -1012,7 +1000,7 @@ int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame 
 {
     memset(f, 0, sizeof *f);
     if (len < BT_FRAME_FIXED_SIZE || avail < BT_FRAME_FIXED_SIZE)
-        return fail(err, "FRAME payload is %zu bytes, under its fixed %u", len < avail ? len : avail,
+        return bt_fail(err, "FRAME payload is %zu bytes, under its fixed %u", len < avail ? len : avail,
                     BT_FRAME_FIXED_SIZE);
     if (avail > len)
         avail = len;
@@ -1023,7 +1011,7 @@ int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame 
     size_t at = BT_FRAME_FIXED_SIZE + ((f->planes & BT_PLANE_STATS) ? BT_STATS_WIRE_SIZE : 0);
     if (f->planes & BT_PLANE_RUNS) {
         if (avail < at + BT_RUNS_LEN_SIZE)
-            return fail(err, "FRAME head is %zu bytes, its run count needs %zu", avail,
+            return bt_fail(err, "FRAME head is %zu bytes, its run count needs %zu", avail,
                         at + BT_RUNS_LEN_SIZE);
         f->runs_len = get_u32(p + at);
     }
@@ -1031,11 +1019,11 @@ int bt_dec_frame_head(const uint8_t *p, size_t avail, size_t len, bt_wire_frame 
     if (!n)
         return -1;
     if (n != len)
-        return fail(err, "FRAME %ux%u planes 0x%x needs %zu payload bytes, got %zu", f->width,
+        return bt_fail(err, "FRAME %ux%u planes 0x%x needs %zu payload bytes, got %zu", f->width,
                     f->height, f->planes, n, len);
     if (f->planes & BT_PLANE_STATS) {
         if (avail < BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE)
-            return fail(err, "FRAME head is %zu bytes, its statistics need %u", avail,
+            return bt_fail(err, "FRAME head is %zu bytes, its statistics need %u", avail,
                         BT_FRAME_FIXED_SIZE + BT_STATS_WIRE_SIZE);
         const uint8_t *q = p + BT_FRAME_FIXED_SIZE;
         f->stats.dispatch_ms = get_f64(q);
@@ -1070,7 +1058,7 @@ int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR
     p += head;
     f->rgb = malloc(3 * px);
     if (!f->rgb)
-        return fail(err, "malloc %zu bytes for RGB: %s", 3 * px, strerror(errno));
+        return bt_fail(err, "malloc %zu bytes for RGB: %s", 3 * px, strerror(errno));
     if (f->planes & BT_PLANE_RUNS) {
         if (bt_runs_decode(p, f->runs_len, f->width, f->height, f->rgb, err) < 0) {
             bt_wire_frame_free(f);
@@ -1085,7 +1073,7 @@ int bt_dec_frame(const uint8_t *p, size_t len, bt_wire_frame *f, char err[BT_ERR
         f->depth = malloc(4 * px);
         if (!f->depth) {
             bt_wire_frame_free(f);
-            return fail(err, "malloc %zu bytes for depth: %s", 4 * px, strerror(errno));
+            return bt_fail(err, "malloc %zu bytes for depth: %s", 4 * px, strerror(errno));
         }
         memcpy(f->depth, p, 4 * px);
         bt_dec_depth_plane(f->depth, px);
@@ -1111,12 +1099,12 @@ int bt_enc_stats_reply(bt_buf *b, uint32_t rid, const bt_stat_kv *kv, uint32_t n
                        char err[BT_ERR_LEN])
 {
     if (n > BT_MAX_STATS)
-        return fail(err, "%u counters is over the cap of %u", n, BT_MAX_STATS);
+        return bt_fail(err, "%u counters is over the cap of %u", n, BT_MAX_STATS);
     size_t plen = 4;
     for (uint32_t i = 0; i < n; i++) {
         size_t nl = strnlen(kv[i].name, sizeof kv[i].name);
         if (!stat_name_ok(kv[i].name, nl))
-            return fail(err, "counter name \"%.*s\" is not 1..%u of [a-z0-9_.]", (int)nl,
+            return bt_fail(err, "counter name \"%.*s\" is not 1..%u of [a-z0-9_.]", (int)nl,
                         kv[i].name, BT_MAX_STAT_NAME);
         plen += 1 + nl + 8;
     }
@@ -1140,22 +1128,22 @@ int bt_dec_stats_reply(const uint8_t *p, size_t len, bt_stat_kv *kv, uint32_t ca
                        char err[BT_ERR_LEN])
 {
     if (len < 4)
-        return fail(err, "STATS_REPLY payload is %zu bytes, under its fixed 4", len);
+        return bt_fail(err, "STATS_REPLY payload is %zu bytes, under its fixed 4", len);
     uint32_t count = get_u32(p);
     if (count > BT_MAX_STATS)
-        return fail(err, "STATS_REPLY has %u counters, over the cap of %u", count, BT_MAX_STATS);
+        return bt_fail(err, "STATS_REPLY has %u counters, over the cap of %u", count, BT_MAX_STATS);
     if (count > cap)
-        return fail(err, "STATS_REPLY has %u counters, room for %u", count, cap);
+        return bt_fail(err, "STATS_REPLY has %u counters, room for %u", count, cap);
     size_t off = 4;
     for (uint32_t i = 0; i < count; i++) {
         if (off >= len)
-            return fail(err, "STATS_REPLY counter %u starts past the payload", i);
+            return bt_fail(err, "STATS_REPLY counter %u starts past the payload", i);
         size_t nl = p[off++];
         if (nl > len - off || len - off - nl < 8)
-            return fail(err, "STATS_REPLY counter %u (%zu name bytes) runs past the payload", i,
+            return bt_fail(err, "STATS_REPLY counter %u (%zu name bytes) runs past the payload", i,
                         nl);
         if (!stat_name_ok((const char *)p + off, nl))
-            return fail(err, "STATS_REPLY counter %u name is not 1..%u of [a-z0-9_.]", i,
+            return bt_fail(err, "STATS_REPLY counter %u name is not 1..%u of [a-z0-9_.]", i,
                         BT_MAX_STAT_NAME);
         memcpy(kv[i].name, p + off, nl);
         kv[i].name[nl] = '\0';
@@ -1164,7 +1152,7 @@ int bt_dec_stats_reply(const uint8_t *p, size_t len, bt_stat_kv *kv, uint32_t ca
         off += 8;
     }
     if (off != len)
-        return fail(err, "STATS_REPLY has %zu bytes after its last counter", len - off);
+        return bt_fail(err, "STATS_REPLY has %zu bytes after its last counter", len - off);
     *n = count;
     return 0;
 }
@@ -1175,7 +1163,7 @@ int bt_enc_error(bt_buf *b, uint32_t rid, uint16_t flags, uint16_t code, const c
                  char err[BT_ERR_LEN])
 {
     if (flags & ~BT_HF_KNOWN)
-        return fail(err, "undefined header flags 0x%x", flags & ~BT_HF_KNOWN);
+        return bt_fail(err, "undefined header flags 0x%x", flags & ~BT_HF_KNOWN);
     if (!msg)
         msg = "";
     size_t n = strlen(msg);
@@ -1231,12 +1219,12 @@ static size_t utf8_seq(const uint8_t *s, size_t n)
 int bt_dec_error(const uint8_t *p, size_t len, bt_error_msg *m, char err[BT_ERR_LEN])
 {
     if (len < BT_ERROR_FIXED_SIZE)
-        return fail(err, "ERROR payload is %zu bytes, under its fixed %u", len,
+        return bt_fail(err, "ERROR payload is %zu bytes, under its fixed %u", len,
                     BT_ERROR_FIXED_SIZE);
     m->code = get_u16(p);
     size_t n = get_u16(p + 2);
     if (n > BT_MAX_ERROR_MSG)
-        return fail(err, "ERROR message of %zu bytes is over the cap of %u", n, BT_MAX_ERROR_MSG);
+        return bt_fail(err, "ERROR message of %zu bytes is over the cap of %u", n, BT_MAX_ERROR_MSG);
     if (want_size("ERROR", len, BT_ERROR_FIXED_SIZE + n, err) < 0)
         return -1;
     /* The message ends up on a terminal: control bytes and broken UTF-8

@@ -17,12 +17,12 @@ int bt_token_read(const char *path, uint8_t out[BT_MAX_TOKEN], size_t *len, int 
     *len = 0;
     int fd = open(path, O_RDONLY | O_CLOEXEC | O_NOCTTY);
     if (fd < 0) {
-        snprintf(err, BT_ERR_LEN, "token file %.200s: %s", path, strerror(errno));
+        bt_fail(err, "token file %.200s: %s", path, strerror(errno));
         return -1;
     }
     struct stat st;
     if (fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
-        snprintf(err, BT_ERR_LEN, "token file %.200s: not a regular file", path);
+        bt_fail(err, "token file %.200s: not a regular file", path);
         close(fd);
         return -1;
     }
@@ -34,7 +34,7 @@ int bt_token_read(const char *path, uint8_t out[BT_MAX_TOKEN], size_t *len, int 
         if (r < 0 && errno == EINTR)
             continue;
         if (r < 0) {
-            snprintf(err, BT_ERR_LEN, "token file %.200s: %s", path, strerror(errno));
+            bt_fail(err, "token file %.200s: %s", path, strerror(errno));
             close(fd);
             explicit_bzero(buf, sizeof buf);
             return -1;
@@ -50,12 +50,12 @@ int bt_token_read(const char *path, uint8_t out[BT_MAX_TOKEN], size_t *len, int 
         n--;
     int bad = 0;
     if (n == 0)
-        snprintf(err, BT_ERR_LEN, "token file %.200s is empty", path), bad = 1;
+        bt_fail(err, "token file %.200s is empty", path), bad = 1;
     else if (n > BT_MAX_TOKEN)
-        snprintf(err, BT_ERR_LEN, "token file %.200s: the token is longer than %u bytes", path,
+        bt_fail(err, "token file %.200s: the token is longer than %u bytes", path,
                  BT_MAX_TOKEN), bad = 1;
     else if (memchr(buf, '\0', n))
-        snprintf(err, BT_ERR_LEN, "token file %.200s: the token has a NUL byte", path), bad = 1;
+        bt_fail(err, "token file %.200s: the token has a NUL byte", path), bad = 1;
     if (!bad) {
         memcpy(out, buf, n);
         *len = n;

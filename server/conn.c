@@ -24,6 +24,7 @@
 #include <unistd.h>
 
 #include "proto/token.h"
+#include "server/sock.h"
 
 /* ---- blobs: planes kept once for every connection still sending them -- */
 
@@ -310,13 +311,7 @@ void bt_client_free(bt_server *s, bt_client *c)
 {
     if (c->queued)
         bt_server_dequeue(s, c);
-    if (s->busy && s->fr_client == c) {
-        s->fr_client = NULL;
-        s->fr_cancelled = 1;
-        s->fr.failed = 1; /* no more tiles for it; the running ones settle */
-        snprintf(s->fr.err, sizeof s->fr.err, "client left");
-        bt_pool_cancel(&s->pool);
-    }
+    bt_server_cancel_frame(s, c, "client left");
     if (c->prev)
         c->prev->next = c->next;
     else
@@ -809,39 +804,25 @@ short bt_client_events(const bt_server *s, const bt_client *c)
 void bt_client_on_read(bt_server *s, bt_client *c)
 {
     if (c->state == BT_CS_LINGER) {
-        uint8_t sink[4096];
-        for (;;) {
-            ssize_t n = read(c->fd, sink, sizeof sink);
-            if (n > 0)
-                continue;
-            if (n < 0 && errno == EINTR)
-                continue;
-            if (n == 0 || (errno != EAGAIN && errno != EWOULDBLOCK))
-                c->state = BT_CS_DEAD;
-            return;
-        }
-    }
-    while (!c->read_eof && c->in_len < sizeof c->in) {
-        ssize_t n = read(c->fd, c->in + c->in_len, sizeof c->in - c->in_len);
-        if (n > 0) {
-            c->last_active = bt_now_ms();
-            if (c->in_len == 0)
-                c->req_t0 = c->last_active;
-            c->in_len += (size_t)n;
-            s->c.bytes_in += (uint64_t)n;
-            continue;
-        }
-        if (n == 0) {
-            c->read_eof = 1;
-            break;
-        }
-        if (errno == EINTR)
-            continue;
-        if (errno != EAGAIN && errno != EWOULDBLOCK) {
-            bt_debug("client %llu: read: %s", (unsigned long long)c->id, strerror(errno));
+        if (bt_sock_drain(c->fd) != BT_SOCK_AGAIN)
             c->state = BT_CS_DEAD;
-        }
-        break;
+        return;
+    }
+    if (c->read_eof)
+        return;
+    size_t before = c->in_len, got;
+    bt_sock_rd r = bt_sock_read(c->fd, c->in, &c->in_len, sizeof c->in, &got);
+    if (got > 0) {
+        c->last_active = bt_now_ms();
+        if (before == 0)
+            c->req_t0 = c->last_active;
+        s->c.bytes_in += got;
+    }
+    if (r == BT_SOCK_EOF) {
+        c->read_eof = 1;
+    } else if (r == BT_SOCK_ERROR) {
+        bt_debug("client %llu: read: %s", (unsigned long long)c->id, strerror(errno));
+        c->state = BT_CS_DEAD;
     }
 }
 

@@ -161,8 +161,9 @@ int bt_fr_plan(bt_fr *f, const bt_view *v, uint32_t id, int workers, char err[BT
     bt_domain(v, &nu, &nv);
     if (nu == 0 || nv == 0)
         nu = nv = 1; /* nothing to do; one empty tile keeps the flow uniform */
-    int parametric = v->s.method == BT_METHOD_BACKTRACE || v->s.method == BT_METHOD_PAPER;
-    int single = workers == 1 || (v->s.method == BT_METHOD_PAPER && v->s.policy != BT_POLICY_DEPTH);
+    bt_tiling how = bt_method_tiling(&v->s); /* the renderer says (render.h) */
+    int parametric = how == BT_TILING_PARAM;
+    int single = workers == 1 || how == BT_TILING_ONE;
     uint64_t want = single ? 1 : (uint64_t)workers * BT_TILES_PER_WORKER;
     if (want > BT_FR_MAX_TILES)
         want = BT_FR_MAX_TILES;
@@ -189,7 +190,7 @@ int bt_fr_plan(bt_fr *f, const bt_view *v, uint32_t id, int workers, char err[BT
     if (!f->tiles || !f->cost || !f->slot || !f->tries || !f->map) {
         bt_fr_free(f);
         if (err)
-            snprintf(err, BT_ERR_LEN, "out of memory planning %u tiles", n);
+            bt_fail(err, "out of memory planning %u tiles", n);
         return -1;
     }
     f->ntiles = n;
@@ -374,25 +375,160 @@ void bt_fr_merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *
     free(rects);
 }
 
+/* One band's merge and shade: the sources, the scratch P, the rows shaded
+ * and what the plane set showed there last; the time spent merging and the
+ * pixels covered, added up. */
+typedef struct ms_ctx {
+    const bt_view *v;
+    const bt_fr_src *src;
+    int n;
+    bt_zbuf P;
+    bt_rect band, prev;
+    bt_zlook look;
+    bt_shade_out out;
+    double tm;
+    uint64_t cov;
+} ms_ctx;
+
+/* Every rectangle's top and bottom edge in the band, sorted, into cut (the
+ * band's own edges first); the union of the rectangles into *live.
+ * Returns the count. */
+static int band_cuts(const ms_ctx *m, int32_t *cut, bt_rect *live)
+{
+    int ncut = 2;
+    cut[0] = m->band.y0;
+    cut[1] = m->band.y1;
+    for (int s = 0; s < m->n; s++)
+        for (int i = 0; i < m->src[s].n; i++) {
+            bt_rect c = bt_rect_clip(m->src[s].rects[i], m->band);
+            if (bt_rect_is_empty(c))
+                continue;
+            cut[ncut++] = c.y0;
+            cut[ncut++] = c.y1;
+            *live = bt_rect_union(*live, c);
+        }
+    if (!bt_rect_is_empty(m->prev)) {
+        cut[ncut++] = m->prev.y0;
+        cut[ncut++] = m->prev.y1;
+    }
+    qsort(cut, (size_t)ncut, sizeof cut[0], cmp_i32);
+    return ncut;
+}
+
+/* Each source's intervals over rows [ya, yb) (where each rectangle covers
+ * every row or none), merged per source, into sp.  Returns the count. */
+static int band_spans(const ms_ctx *m, int32_t ya, int32_t yb, span *sp)
+{
+    int ns = 0;
+    for (int s = 0; s < m->n; s++) {
+        int first = ns;
+        for (int i = 0; i < m->src[s].n; i++) {
+            bt_rect r = bt_rect_clip(m->src[s].rects[i], m->band);
+            if (bt_rect_is_empty(r) || r.y0 > ya || r.y1 < yb)
+                continue;
+            sp[ns++] = (span){r.x0, r.x1, s};
+        }
+        qsort(sp + first, (size_t)(ns - first), sizeof *sp, by_x0);
+        int k = first;
+        for (int i = first; i < ns; i++) {
+            if (k > first && sp[i].x0 <= sp[k - 1].x1) {
+                if (sp[i].x1 > sp[k - 1].x1)
+                    sp[k - 1].x1 = sp[i].x1;
+            } else {
+                sp[k++] = sp[i];
+            }
+        }
+        ns = k;
+    }
+    return ns;
+}
+
+/* Segment seg, covered by k of the spans (one of them `one`'s source):
+ * background, a source shaded in place, or several merged into the
+ * scratch a few rows at a time and shaded from there. */
+static void shade_segment(ms_ctx *m, bt_rect seg, const span *sp, int ns, int k, int one)
+{
+    if (k == 0) {
+        m->cov += bt_shade_region_ex(m->v, &m->P, seg, bt_rect_empty(), &m->look, &m->out);
+        return;
+    }
+    if (k == 1) {
+        m->cov += bt_shade_region_ex(m->v, &m->src[one].zb, seg, seg, &m->look, &m->out);
+        return;
+    }
+    for (int32_t y = seg.y0; y < seg.y1; y += BAND_ROWS) {
+        int32_t ye = y + BAND_ROWS < seg.y1 ? y + BAND_ROWS : seg.y1;
+        bt_rect piece = {seg.x0, y, seg.x1, ye};
+        double a = bt_now_ms();
+        for (int i = 0; i < ns; i++)
+            if (sp[i].x0 <= seg.x0 && seg.x1 <= sp[i].x1)
+                bt_zbuf_merge(&m->P, &m->src[sp[i].src].zb, piece);
+        double b = bt_now_ms();
+        m->cov += bt_shade_region_ex(m->v, &m->P, piece, piece, &m->look, &m->out);
+        double d = bt_now_ms();
+        bt_zbuf_clear(&m->P, piece);
+        m->tm += (b - a) + (bt_now_ms() - d);
+    }
+}
+
+/* Rows [ya, yb): what must be painted (this frame's samples and whatever
+ * the previous frame painted here, now background unless covered), cut
+ * into elementary segments between every span edge. */
+static void shade_rows_between(ms_ctx *m, int32_t ya, int32_t yb, span *sp, int32_t *xs)
+{
+    int ns = band_spans(m, ya, yb, sp);
+    int32_t rx0 = INT32_MAX, rx1 = INT32_MIN;
+    for (int i = 0; i < ns; i++) {
+        if (sp[i].x0 < rx0) rx0 = sp[i].x0;
+        if (sp[i].x1 > rx1) rx1 = sp[i].x1;
+    }
+    const bt_rect prev = m->prev;
+    if (prev.y0 <= ya && yb <= prev.y1 && prev.x0 < prev.x1) {
+        if (prev.x0 < rx0) rx0 = prev.x0;
+        if (prev.x1 > rx1) rx1 = prev.x1;
+    }
+    if (rx0 >= rx1)
+        return; /* background then and now */
+    int nx = 0;
+    xs[nx++] = rx0;
+    xs[nx++] = rx1;
+    for (int i = 0; i < ns; i++) {
+        xs[nx++] = sp[i].x0;
+        xs[nx++] = sp[i].x1;
+    }
+    qsort(xs, (size_t)nx, sizeof *xs, cmp_i32);
+    for (int e = 0; e + 1 < nx; e++) {
+        int32_t xa = xs[e], xb = xs[e + 1];
+        if (xa >= xb || xa < rx0 || xb > rx1)
+            continue;
+        int k = 0, one = -1;
+        for (int i = 0; i < ns; i++)
+            if (sp[i].x0 <= xa && xb <= sp[i].x1) {
+                k++;
+                one = sp[i].src;
+            }
+        shade_segment(m, (bt_rect){xa, ya, xb, yb}, sp, ns, k, one);
+    }
+}
+
 static void merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t *scratch,
                         uint8_t *rgb, float *depth, uint32_t y0, uint32_t y1, bt_rect *shown,
                         double *merge_ms, double *shade_ms, uint64_t *covered)
 {
     const merged_look mlook = {src, n, v->width};
-    const bt_zlook look = {merged_at, &mlook};
-    const bt_shade_out out = {rgb, depth, NULL, NULL};
     if (y1 > v->height)
         y1 = v->height;
     if (y0 > y1)
         y0 = y1;
     /* everything below is clipped to these rows */
     const bt_rect band = {0, (int32_t)y0, (int32_t)v->width, (int32_t)y1};
-    bt_zbuf P = {scratch, v->width, v->height};
-    bt_rect prev = bt_rect_clip(*shown, band), live_all = bt_rect_empty();
+    ms_ctx m = {v, src, n, {scratch, v->width, v->height}, band, bt_rect_clip(*shown, band),
+                {merged_at, &mlook}, {rgb, depth, NULL, NULL}, 0, 0};
+    bt_rect live_all = bt_rect_empty();
 
     /* Bands of rows between every rectangle's edges: within a band each
      * rectangle covers every row or none. */
-    int ncut = 2, nrect = 0;
+    int nrect = 0;
     for (int s = 0; s < n; s++)
         nrect += src[s].n;
     int32_t *cut = malloc((size_t)(2 * nrect + 4) * sizeof *cut);
@@ -404,118 +540,23 @@ static void merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t 
         free(xs);
         for (int s = 0; s < n; s++)
             for (int i = 0; i < src[s].n; i++)
-                bt_zbuf_merge(&P, &src[s].zb, bt_rect_clip(src[s].rects[i], band));
-        *covered += bt_shade_region_ex(v, &P, band, band, &look, &out);
-        bt_zbuf_clear(&P, band);
+                bt_zbuf_merge(&m.P, &src[s].zb, bt_rect_clip(src[s].rects[i], band));
+        *covered += bt_shade_region_ex(v, &m.P, band, band, &m.look, &m.out);
+        bt_zbuf_clear(&m.P, band);
         *shown = band;
         return;
     }
-    cut[0] = band.y0;
-    cut[1] = band.y1;
-    for (int s = 0; s < n; s++)
-        for (int i = 0; i < src[s].n; i++) {
-            bt_rect c = bt_rect_clip(src[s].rects[i], band);
-            if (bt_rect_is_empty(c))
-                continue;
-            cut[ncut++] = c.y0;
-            cut[ncut++] = c.y1;
-            live_all = bt_rect_union(live_all, c);
-        }
-    if (!bt_rect_is_empty(prev)) {
-        cut[ncut++] = prev.y0;
-        cut[ncut++] = prev.y1;
-    }
-    qsort(cut, (size_t)ncut, sizeof cut[0], cmp_i32);
-
-    double tm = 0, t0 = bt_now_ms();
-    uint64_t cov = 0;
-    for (int c = 0; c + 1 < ncut; c++) {
-        int32_t ya = cut[c], yb = cut[c + 1];
-        if (ya >= yb)
-            continue;
-        /* each source's intervals over this band, merged per source */
-        int ns = 0;
-        for (int s = 0; s < n; s++) {
-            int first = ns;
-            for (int i = 0; i < src[s].n; i++) {
-                bt_rect r = bt_rect_clip(src[s].rects[i], band);
-                if (bt_rect_is_empty(r) || r.y0 > ya || r.y1 < yb)
-                    continue;
-                sp[ns++] = (span){r.x0, r.x1, s};
-            }
-            qsort(sp + first, (size_t)(ns - first), sizeof *sp, by_x0);
-            int m = first;
-            for (int i = first; i < ns; i++) {
-                if (m > first && sp[i].x0 <= sp[m - 1].x1) {
-                    if (sp[i].x1 > sp[m - 1].x1)
-                        sp[m - 1].x1 = sp[i].x1;
-                } else {
-                    sp[m++] = sp[i];
-                }
-            }
-            ns = m;
-        }
-        /* what must be painted: this frame's samples and whatever the
-         * previous frame painted here (now background, unless covered) */
-        int32_t rx0 = INT32_MAX, rx1 = INT32_MIN;
-        for (int i = 0; i < ns; i++) {
-            if (sp[i].x0 < rx0) rx0 = sp[i].x0;
-            if (sp[i].x1 > rx1) rx1 = sp[i].x1;
-        }
-        if (prev.y0 <= ya && yb <= prev.y1 && prev.x0 < prev.x1) {
-            if (prev.x0 < rx0) rx0 = prev.x0;
-            if (prev.x1 > rx1) rx1 = prev.x1;
-        }
-        if (rx0 >= rx1)
-            continue; /* background then and now */
-        /* elementary segments between every span edge */
-        int nx = 0;
-        xs[nx++] = rx0;
-        xs[nx++] = rx1;
-        for (int i = 0; i < ns; i++) {
-            xs[nx++] = sp[i].x0;
-            xs[nx++] = sp[i].x1;
-        }
-        qsort(xs, (size_t)nx, sizeof *xs, cmp_i32);
-        for (int e = 0; e + 1 < nx; e++) {
-            int32_t xa = xs[e], xb = xs[e + 1];
-            if (xa >= xb || xa < rx0 || xb > rx1)
-                continue;
-            int k = 0, one = -1;
-            for (int i = 0; i < ns; i++)
-                if (sp[i].x0 <= xa && xb <= sp[i].x1) {
-                    k++;
-                    one = sp[i].src;
-                }
-            bt_rect seg = {xa, ya, xb, yb};
-            if (k == 0) {
-                bt_rect none = bt_rect_empty();
-                cov += bt_shade_region_ex(v, &P, seg, none, &look, &out);
-            } else if (k == 1) {
-                cov += bt_shade_region_ex(v, &src[one].zb, seg, seg, &look, &out);
-            } else {
-                for (int32_t y = ya; y < yb; y += BAND_ROWS) {
-                    int32_t ye = y + BAND_ROWS < yb ? y + BAND_ROWS : yb;
-                    bt_rect piece = {xa, y, xb, ye};
-                    double a = bt_now_ms();
-                    for (int i = 0; i < ns; i++)
-                        if (sp[i].x0 <= xa && xb <= sp[i].x1)
-                            bt_zbuf_merge(&P, &src[sp[i].src].zb, piece);
-                    double b = bt_now_ms();
-                    cov += bt_shade_region_ex(v, &P, piece, piece, &look, &out);
-                    double d = bt_now_ms();
-                    bt_zbuf_clear(&P, piece);
-                    tm += (b - a) + (bt_now_ms() - d);
-                }
-            }
-        }
-    }
+    int ncut = band_cuts(&m, cut, &live_all);
+    double t0 = bt_now_ms();
+    for (int c = 0; c + 1 < ncut; c++)
+        if (cut[c] < cut[c + 1])
+            shade_rows_between(&m, cut[c], cut[c + 1], sp, xs);
     free(cut);
     free(sp);
     free(xs);
-    *merge_ms += tm;
-    *shade_ms += bt_now_ms() - t0 - tm;
-    *covered += cov;
+    *merge_ms += m.tm;
+    *shade_ms += bt_now_ms() - t0 - m.tm;
+    *covered += m.cov;
     *shown = live_all;
 }
 

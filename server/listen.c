@@ -37,7 +37,7 @@ int bt_listen(const char *bind_addr, int port, int backlog, const char *what, in
     snprintf(ps, sizeof ps, "%d", port);
     int rc = getaddrinfo(bind_addr, ps, &hints, &res);
     if (rc != 0) {
-        snprintf(err, BT_ERR_LEN, "%sbind address %s: %s", what, bind_addr, gai_strerror(rc));
+        bt_fail(err, "%sbind address %s: %s", what, bind_addr, gai_strerror(rc));
         errno = EINVAL;
         return -1;
     }
@@ -46,7 +46,7 @@ int bt_listen(const char *bind_addr, int port, int backlog, const char *what, in
         fd = socket(ai->ai_family, ai->ai_socktype | SOCK_NONBLOCK | SOCK_CLOEXEC, ai->ai_protocol);
         if (fd < 0) {
             last_errno = errno;
-            snprintf(err, BT_ERR_LEN, "%ssocket: %s", what, strerror(errno));
+            bt_fail(err, "%ssocket: %s", what, strerror(errno));
             continue;
         }
         int one = 1;
@@ -57,7 +57,7 @@ int bt_listen(const char *bind_addr, int port, int backlog, const char *what, in
         if (!step)
             break;
         last_errno = errno;
-        snprintf(err, BT_ERR_LEN, "%s%s %s port %d: %s", what, step, bind_addr, port,
+        bt_fail(err, "%s%s %s port %d: %s", what, step, bind_addr, port,
                  strerror(errno));
         close(fd);
         fd = -1;
@@ -70,7 +70,7 @@ int bt_listen(const char *bind_addr, int port, int backlog, const char *what, in
     struct sockaddr_storage ss;
     socklen_t sl = sizeof ss;
     if (getsockname(fd, (struct sockaddr *)&ss, &sl) != 0) {
-        snprintf(err, BT_ERR_LEN, "%sgetsockname: %s", what, strerror(errno));
+        bt_fail(err, "%sgetsockname: %s", what, strerror(errno));
         close(fd);
         return -1;
     }

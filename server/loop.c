@@ -4,6 +4,7 @@
 #include "server/server.h"
 #include "server/listen.h"
 #include "server/priv.h"
+#include "server/sock.h"
 #include "worker/budget.h"
 
 #include <arpa/inet.h>
@@ -46,7 +47,7 @@ static int setup_signals(bt_server *s, char err[BT_ERR_LEN])
 {
     int p[2];
     if (pipe2(p, O_NONBLOCK | O_CLOEXEC) != 0) {
-        snprintf(err, BT_ERR_LEN, "pipe2: %s", strerror(errno));
+        bt_fail(err, "pipe2: %s", strerror(errno));
         return -1;
     }
     s->sig_r = p[0];
@@ -60,7 +61,7 @@ static int setup_signals(bt_server *s, char err[BT_ERR_LEN])
     int sigs[] = {SIGINT, SIGTERM, SIGCHLD};
     for (size_t i = 0; i < sizeof sigs / sizeof sigs[0]; i++)
         if (sigaction(sigs[i], &sa, NULL) != 0) {
-            snprintf(err, BT_ERR_LEN, "sigaction: %s", strerror(errno));
+            bt_fail(err, "sigaction: %s", strerror(errno));
             return -1;
         }
     sa.sa_handler = SIG_IGN;
@@ -85,19 +86,19 @@ static int write_port_file(const bt_server *s, char err[BT_ERR_LEN])
 {
     char tmp[4096];
     if (snprintf(tmp, sizeof tmp, "%s.tmp.%d", s->o.port_file, (int)getpid()) >= (int)sizeof tmp) {
-        snprintf(err, BT_ERR_LEN, "port file name too long");
+        bt_fail(err, "port file name too long");
         return -1;
     }
     FILE *f = fopen(tmp, "w");
     if (!f) {
-        snprintf(err, BT_ERR_LEN, "open %.200s: %s", tmp, strerror(errno));
+        bt_fail(err, "open %.200s: %s", tmp, strerror(errno));
         return -1;
     }
     fprintf(f, "proto=%d\n", s->port);
     if (s->mb)
         fprintf(f, "modbus=%d\n", bt_mb_port(s->mb));
     if (fclose(f) != 0 || rename(tmp, s->o.port_file) != 0) {
-        snprintf(err, BT_ERR_LEN, "write %.200s: %s", s->o.port_file, strerror(errno));
+        bt_fail(err, "write %.200s: %s", s->o.port_file, strerror(errno));
         unlink(tmp);
         return -1;
     }
@@ -173,7 +174,7 @@ static int serve_client(bt_server *s, bt_client *c)
 static int round_owed(const bt_server *s)
 {
     for (int i = 0; i < s->pool.n; i++)
-        if (bt_pool_owes(&s->pool, i, s->fr.id, s->fr.round))
+        if (bt_pool_owes(&s->pool, i, s->fl.fr.id, s->fl.fr.round))
             return 1;
     return 0;
 }
@@ -185,12 +186,12 @@ static int round_owed(const bt_server *s)
  * tiles nobody took go into the next round. */
 static int round_open(const bt_server *s)
 {
-    if (s->fr.round == 0)
+    if (s->fl.fr.round == 0)
         return 0;
     int owed = round_owed(s);
-    for (uint32_t j = 0; j < s->fr.nmap; j++) {
+    for (uint32_t j = 0; j < s->fl.fr.nmap; j++) {
         int o = bt_pool_owner(&s->pool, j);
-        if (o < 0 ? owed : bt_pool_owes(&s->pool, o, s->fr.id, s->fr.round))
+        if (o < 0 ? owed : bt_pool_owes(&s->pool, o, s->fl.fr.id, s->fl.fr.round))
             return 1;
     }
     return 0;
@@ -204,30 +205,30 @@ static void start_round(bt_server *s)
     static bt_tile tiles[BT_FR_MAX_TILES];
     static double cost[BT_FR_MAX_TILES];
     int up[BT_POOL_MAX_WORKERS], nup = 0;
-    if (!s->busy || s->fr.failed || s->fr_shading || round_open(s) || s->fr.ndone == s->fr.ntiles)
+    if (s->fl.stage != BT_FL_RENDER || round_open(s) || s->fl.fr.ndone == s->fl.fr.ntiles)
         return;
     for (int i = 0; i < s->pool.n; i++)
         nup += (up[i] = bt_pool_up(&s->pool, i));
     if (nup == 0)
         return;
-    uint32_t n = bt_fr_round(&s->fr, tiles, cost);
-    bt_pool_publish(&s->pool, s->fr.id, s->fr.round, tiles, cost, s->fr.map, n, up);
-    s->fr_t_round = bt_now_ms();
-    if (s->fr.round == 1)
-        s->fr_t_disp = s->fr_t_round; /* the render stage starts with the first job */
+    uint32_t n = bt_fr_round(&s->fl.fr, tiles, cost);
+    bt_pool_publish(&s->pool, s->fl.fr.id, s->fl.fr.round, tiles, cost, s->fl.fr.map, n, up);
+    s->fl.t_round = bt_now_ms();
+    if (s->fl.fr.round == 1)
+        s->fl.t_disp = s->fl.t_round; /* the render stage starts with the first job */
     int order[BT_POOL_MAX_WORKERS];
     for (int k = 0, m = bt_pool_wake_order(&s->pool, order); k < m; k++)
         if (up[order[k]])
-            bt_pool_send_frame(&s->pool, order[k], &s->fr.view.s, s->fr.id, s->fr.round);
-    if (s->fr.round > 1)
-        bt_debug("frame %u: round %u with %u tiles", s->fr.id, s->fr.round, n);
+            bt_pool_send_frame(&s->pool, order[k], &s->fl.fr.view.s, s->fl.fr.id, s->fl.fr.round);
+    if (s->fl.fr.round > 1)
+        bt_debug("frame %u: round %u with %u tiles", s->fl.fr.id, s->fl.fr.round, n);
 }
 
-/* Plans a frame of scene (a client's, or the current one for the Modbus
- * render coil) and starts its first round.  Returns 0, or the bt_errcode to
- * answer with (err set). */
-static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, uint32_t generation,
-                            char err[BT_ERR_LEN])
+/* Plans a frame of scene for client c (NULL: the Modbus render coil, the
+ * current scene) and starts its first round.  Returns 0, or the bt_errcode
+ * to answer with (err set). */
+static uint16_t begin_frame(bt_server *s, bt_client *c, const bt_scene *scene, double t_req,
+                            uint32_t generation, char err[BT_ERR_LEN])
 {
     bt_view v;
     double t0 = bt_now_ms();
@@ -239,24 +240,12 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
         return BT_E_CANNOT_RENDER;
     if (++s->frame_seq == 0)
         s->frame_seq = 1;
-    if (bt_fr_plan(&s->fr, &v, s->frame_seq, s->pool.n, err) != 0)
+    if (bt_fr_plan(&s->fl.fr, &v, s->frame_seq, s->pool.n, err) != 0)
         return BT_E_INTERNAL;
-    s->busy = 1;
-    s->fr_client = NULL;
-    s->fr_modbus = 0;
-    s->fr_cancelled = 0;
-    s->fr_timed_out = 0;
-    s->fr_deadline = s->o.frame_timeout_ms > 0 ? t0 + s->o.frame_timeout_ms : 0;
-    s->fr_t0 = t0;
-    s->fr_t_req = t_req;
-    s->fr_generation = generation;
-    s->fr_shading = 0;
-    s->fr_reshade = 0;
-    s->fr_shade_lost = 0;
-    s->fr_out = NULL;
-    s->fr_t_done = 0;
+    bt_fl_begin(&s->fl, c, t0, t_req, generation,
+                s->o.frame_timeout_ms > 0 ? t0 + s->o.frame_timeout_ms : 0);
     bt_pool_begin_frame(&s->pool); /* the other buffer of every slot, clean */
-    s->fr_t_disp = bt_now_ms(); /* if no worker is up yet, from now */
+    s->fl.t_disp = bt_now_ms(); /* if no worker is up yet, from now */
     start_round(s);
     return 0;
 }
@@ -267,15 +256,15 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
 static void start_frame(bt_server *s)
 {
     char err[BT_ERR_LEN];
-    while (!s->busy) {
+    while (!bt_fl_busy(&s->fl)) {
         if (s->mb && !s->stopping && (!s->mb_prev || !s->qhead) && bt_mb_take_render(s->mb)) {
-            uint16_t code = begin_frame(s, &s->state.scene, bt_now_ms(), s->state.generation, err);
+            uint16_t code =
+                begin_frame(s, NULL, &s->state.scene, bt_now_ms(), s->state.generation, err);
             s->mb_prev = 1;
             if (code == 0) {
-                s->fr_modbus = 1;
-                bt_debug("frame %u: %ux%u %s, %u tiles, for the modbus render coil", s->fr.id,
-                         s->fr.view.width, s->fr.view.height, bt_method_name(s->fr.view.s.method),
-                         s->fr.ntiles);
+                bt_debug("frame %u: %ux%u %s, %u tiles, for the modbus render coil", s->fl.fr.id,
+                         s->fl.fr.view.width, s->fl.fr.view.height, bt_method_name(s->fl.fr.view.s.method),
+                         s->fl.fr.ntiles);
             } else {
                 bt_warn("modbus render: %s", err);
                 s->last_error = code;
@@ -287,16 +276,15 @@ static void start_frame(bt_server *s)
             break;
         s->mb_prev = 0;
         bt_client *c = queue_pop(s);
-        uint16_t code = begin_frame(s, &c->scene, c->t_req, c->generation, err);
+        uint16_t code = begin_frame(s, c, &c->scene, c->t_req, c->generation, err);
         if (code != 0) {
             c->state = BT_CS_READY;
             bt_client_error(s, c, c->rid, code, "%s", err);
             s->more = 1;
             continue;
         }
-        s->fr_client = c;
-        bt_debug("frame %u: %ux%u %s, %u tiles, for client %llu", s->fr.id, s->fr.view.width,
-                 s->fr.view.height, bt_method_name(s->fr.view.s.method), s->fr.ntiles,
+        bt_debug("frame %u: %ux%u %s, %u tiles, for client %llu", s->fl.fr.id, s->fl.fr.view.width,
+                 s->fl.fr.view.height, bt_method_name(s->fl.fr.view.s.method), s->fl.fr.ntiles,
                  (unsigned long long)c->id);
     }
 }
@@ -329,6 +317,150 @@ static double band_units(const double *pre, uint32_t rows, uint32_t y0, uint32_t
     return pre[hi] - pre[lo];
 }
 
+/* The shade stage's plan: what the workers' buffers hold, which rows need
+ * painting, who shades and where each band ends. */
+typedef struct shade_plan {
+    bt_fr_src src[BT_POOL_MAX_WORKERS];
+    bt_rect need;                    /* this frame's rectangles and what the set painted last */
+    uint32_t y0, rows;               /* need's rows */
+    int order[BT_POOL_MAX_WORKERS], norder; /* the workers in wake order */
+    int who[BT_POOL_MAX_WORKERS], nup; /* the workers that get a band */
+    int bands;                       /* nup, and one for the parent if it takes one */
+    uint32_t end[BT_FR_MAX_SHADERS]; /* band k ends at row y0 + end[k] */
+    double *rowcost;                 /* prefix costs of need's rows (bands > 1) */
+} shade_plan;
+
+/* The workers' buffers as merge sources, and the rows they and the plane
+ * set's last frame cover. */
+static void shade_sources(bt_server *s, const bt_planes *out, shade_plan *p)
+{
+    const bt_view *v = &s->fl.fr.view;
+    const bt_zbuf frame = {NULL, v->width, v->height};
+    p->need = bt_rect_clip(out->shown, bt_zbuf_full(&frame));
+    for (int i = 0; i < s->pool.n; i++) {
+        const bt_slotbuf *b = &s->pool.w[i].buf[s->pool.cur];
+        p->src[i].zb = bt_pool_zbuf(&s->pool, i, s->pool.cur, v->width, v->height);
+        p->src[i].rects = b->dirty;
+        p->src[i].n = b->ndirty;
+        for (int k = 0; k < b->ndirty; k++)
+            p->need = bt_rect_union(p->need, bt_rect_clip(b->dirty[k], bt_zbuf_full(&frame)));
+    }
+    p->y0 = bt_rect_is_empty(p->need) ? 0 : (uint32_t)p->need.y0;
+    p->rows = bt_rect_is_empty(p->need) ? 0 : (uint32_t)p->need.y1 - p->y0;
+}
+
+/* Who shades: every live worker when there is enough to paint, and the
+ * parent while there is a core for it. */
+static void shade_shaders(bt_server *s, shade_plan *p)
+{
+    const bt_view *v = &s->fl.fr.view;
+    p->nup = 0;
+    p->norder = bt_pool_wake_order(&s->pool, p->order);
+    /* after a worker died shading this frame, the parent shades it alone:
+       whatever killed it (a fault that follows the frame) cannot again */
+    if ((uint64_t)p->rows * v->width >= SHADE_SPLIT_MIN_PX && !s->fl.parent_shades)
+        for (int k = 0; k < p->norder; k++)
+            if (bt_pool_up(&s->pool, p->order[k]))
+                p->who[p->nup++] = p->order[k];
+    /* The parent takes a band too only while there is a core for it: with
+     * a worker on every core it would only slow one of them down. */
+    int parent = p->nup == 0 || p->nup < s->ncpu;
+    p->bands = p->nup + parent;
+}
+
+/* Bands of equal time: a row costs the width of the rectangles over it
+ * (the samples to shade), plus a little for its background; each shader
+ * gets a share of that cost in proportion to its measured speed (equal
+ * shares until every one has been measured on frames of about this size).
+ * The CPUs need not be equally fast, and the parent reads the workers'
+ * samples from another core's cache. */
+static void shade_cut(bt_server *s, shade_plan *p)
+{
+    static double rowcost[BT_WIRE_MAX_DIM + 1];
+    p->rowcost = rowcost;
+    if (p->bands <= 1) {
+        p->end[0] = p->rows;
+        return;
+    }
+    uint32_t rows = p->rows;
+    memset(rowcost, 0, (rows + 1) * sizeof rowcost[0]);
+    for (int i = 0; i < s->pool.n; i++)
+        for (int k = 0; k < p->src[i].n; k++) {
+            bt_rect r = bt_rect_clip(p->src[i].rects[k], p->need);
+            if (bt_rect_is_empty(r))
+                continue;
+            rowcost[r.y0 - (int32_t)p->y0] += r.x1 - r.x0;
+            rowcost[r.y1 - (int32_t)p->y0] -= r.x1 - r.x0;
+        }
+    double run = 0, acc = 0;
+    for (uint32_t y = 0; y < rows; y++) { /* prefix: rowcost[y] = cost of rows [0, y) */
+        run += rowcost[y];
+        double c = run + 0.1 * (p->need.x1 - p->need.x0);
+        rowcost[y] = acc;
+        acc += c;
+    }
+    rowcost[rows] = acc;
+    double weight[BT_FR_MAX_SHADERS];
+    const bt_shade_rate *rate[BT_FR_MAX_SHADERS];
+    for (int k = 0; k < p->bands; k++)
+        rate[k] = &s->shade_rate[k < p->nup ? p->who[k] : s->pool.n];
+    bt_shade_split(rate, p->bands, acc, s->fl.shade_area, weight);
+    bt_fr_cut_bands(rowcost, rows, weight, p->bands, p->end);
+}
+
+/* The workers' SHADE jobs.  The bands cover every row, the first from row
+ * 0 and the last to the bottom (rows outside need cost nothing to shade,
+ * and little to code), so that their runs join into the frame's.  Returns
+ * the first row left to the parent. */
+static uint32_t shade_send(bt_server *s, const bt_planes *out, const shade_plan *p)
+{
+    bt_flight *fl = &s->fl;
+    const bt_view *v = &fl->fr.view;
+    uint32_t at = 0;
+    fl->npieces = 0;
+    for (int k = 0; k < p->nup; k++) {
+        uint32_t e = k + 1 < p->bands ? p->y0 + p->end[k] : v->height;
+        if (e > at && bt_pool_send_shade(&s->pool, p->who[k], &v->s, fl->fr.id, fl->fr.round,
+                                         s->state.cur ^ 1, at, e, out->shown) != 0)
+            e = at; /* gone: its rows fall to the next band */
+        if (e > at) {
+            fl->piece_of[p->who[k]] = fl->npieces;
+            fl->pieces[fl->npieces++] = (bt_runs_piece){at, e, 0};
+            if (p->bands > 1)
+                fl->band_units[p->who[k]] = band_units(p->rowcost, p->rows, p->y0, at, e);
+        }
+        at = e;
+    }
+    /* the previous frame's samples, cleared by each worker after its rows
+       (while the parent encodes and sends) */
+    for (int k = 0; k < p->norder; k++)
+        if (bt_pool_up(&s->pool, p->order[k]))
+            bt_pool_clear_other(&s->pool, p->order[k]);
+    return at;
+}
+
+/* The parent's band: rows [at, height), whatever was not handed out. */
+static void shade_own(bt_server *s, bt_planes *out, const shade_plan *p, uint32_t at)
+{
+    bt_flight *fl = &s->fl;
+    const bt_view *v = &fl->fr.view;
+    if (p->bands > 1 && at < v->height)
+        fl->band_units[s->pool.n] = band_units(p->rowcost, p->rows, p->y0, at, v->height);
+    bt_rect shown = out->shown;
+    double merge_ms = 0, shade_ms = 0, t_band = bt_now_ms();
+    bt_fr_merge_shade(v, p->src, s->pool.n, s->pool.shm.scratch, out->rgb, out->depth, at,
+                      v->height, &shown, &merge_ms, &shade_ms, &fl->covered);
+    if (at < v->height)
+        fl->pieces[fl->npieces++] = (bt_runs_piece){
+            at, v->height,
+            bt_planes_code_rows(out->rgb, v->width, at, v->height, shown, out->runs)};
+    fl->shown = bt_rect_union(fl->shown, shown);
+    fl->merge_ms = merge_ms;
+    if (fl->band_units[s->pool.n] > 0)
+        bt_shade_rate_add(&s->shade_rate[s->pool.n], t_band - fl->t_shade,
+                          fl->band_units[s->pool.n], bt_now_ms() - t_band, fl->shade_area);
+}
+
 /* Every tile is in: the shade stage.  The rows that need painting (this
  * frame's rectangles and what the plane set's last frame painted) are cut
  * into one band per live worker plus one for the parent; the workers get
@@ -336,130 +468,25 @@ static double band_units(const double *pre, uint32_t rows, uint32_t y0, uint32_t
  * when every worker has answered (finish_frame). */
 static void begin_shade(bt_server *s)
 {
-    bt_fr *f = &s->fr;
+    bt_fr *f = &s->fl.fr;
     const bt_view *v = &f->view;
-    if (!s->fr_reshade)
-        s->fr_t_done = bt_now_ms();
-    s->fr_reshade = 0;
-    s->fr_shading = 1;
-    s->fr_t_shade = bt_now_ms();
-    s->fr_merge_ms = 0;
-    s->fr_covered = 0;
-    s->fr_shown = bt_rect_empty();
-    bt_planes *out = s->fr_out = bt_state_next(&s->state, v->width, v->height);
+    bt_planes *out = bt_state_next(&s->state, v->width, v->height);
+    bt_fl_shade(&s->fl, out, bt_now_ms());
     /* the set about to be painted may still be on its way to a client */
     bt_server_detach_frames(s, out);
     scratch_ready(s, (size_t)v->width * v->height);
     bt_pool_publish_rects(&s->pool);
     f->round++; /* the SHADE round: a late answer of the last render round is stale */
 
-    const bt_zbuf frame = {NULL, v->width, v->height};
-    bt_rect need = bt_rect_clip(out->shown, bt_zbuf_full(&frame));
-    bt_fr_src src[BT_POOL_MAX_WORKERS];
-    for (int i = 0; i < s->pool.n; i++) {
-        const bt_slotbuf *b = &s->pool.w[i].buf[s->pool.cur];
-        src[i].zb = bt_pool_zbuf(&s->pool, i, s->pool.cur, v->width, v->height);
-        src[i].rects = b->dirty;
-        src[i].n = b->ndirty;
-        for (int k = 0; k < b->ndirty; k++)
-            need = bt_rect_union(need, bt_rect_clip(b->dirty[k], bt_zbuf_full(&frame)));
-    }
-    uint32_t y0 = 0, y1 = 0;
-    if (!bt_rect_is_empty(need)) {
-        y0 = (uint32_t)need.y0;
-        y1 = (uint32_t)need.y1;
-    }
-    int order[BT_POOL_MAX_WORKERS], who[BT_POOL_MAX_WORKERS], nup = 0;
-    int norder = bt_pool_wake_order(&s->pool, order);
-    /* after a worker died shading this frame, the parent shades it alone:
-       whatever killed it (a fault that follows the frame) cannot again */
-    if ((uint64_t)(y1 - y0) * v->width >= SHADE_SPLIT_MIN_PX && !s->fr_shade_lost)
-        for (int k = 0; k < norder; k++)
-            if (bt_pool_up(&s->pool, order[k]))
-                who[nup++] = order[k];
-    /* The parent takes a band too only while there is a core for it: with
-     * a worker on every core it would only slow one of them down. */
-    int parent = nup == 0 || nup < s->ncpu;
-    int bands = nup + parent;
-    /* Bands of equal time: a row costs the width of the rectangles over it
-     * (the samples to shade), plus a little for its background; each
-     * shader gets a share of that cost in proportion to its measured speed
-     * (equal shares until every one has been measured on frames of about
-     * this size).  The CPUs need not be equally fast, and the parent reads
-     * the workers' samples from another core's cache. */
-    static double rowcost[BT_WIRE_MAX_DIM + 1];
-    uint32_t rows = y1 - y0;
-    double area = (double)rows * v->width;
-    uint32_t end[BT_FR_MAX_SHADERS];
+    shade_plan p;
+    shade_sources(s, out, &p);
+    shade_shaders(s, &p);
     for (int k = 0; k <= s->pool.n; k++)
-        s->fr_band_units[k] = 0;
-    s->fr_shade_area = area;
-    if (bands > 1) {
-        memset(rowcost, 0, (rows + 1) * sizeof rowcost[0]);
-        for (int i = 0; i < s->pool.n; i++)
-            for (int k = 0; k < src[i].n; k++) {
-                bt_rect r = bt_rect_clip(src[i].rects[k], need);
-                if (bt_rect_is_empty(r))
-                    continue;
-                rowcost[r.y0 - (int32_t)y0] += r.x1 - r.x0;
-                rowcost[r.y1 - (int32_t)y0] -= r.x1 - r.x0;
-            }
-        double run = 0, acc = 0;
-        for (uint32_t y = 0; y < rows; y++) { /* prefix: rowcost[y] = cost of rows [0, y) */
-            run += rowcost[y];
-            double c = run + 0.1 * (need.x1 - need.x0);
-            rowcost[y] = acc;
-            acc += c;
-        }
-        rowcost[rows] = acc;
-        double weight[BT_FR_MAX_SHADERS];
-        const bt_shade_rate *rate[BT_FR_MAX_SHADERS];
-        for (int k = 0; k < bands; k++)
-            rate[k] = &s->shade_rate[k < nup ? who[k] : s->pool.n];
-        bt_shade_split(rate, bands, acc, area, weight);
-        bt_fr_cut_bands(rowcost, rows, weight, bands, end);
-    } else {
-        end[0] = rows;
-    }
-    /* The bands cover every row, the first from row 0 and the last to the
-     * bottom (rows outside need cost nothing to shade, and little to code),
-     * so that their runs join into the frame's. */
-    uint32_t at = 0;
-    s->fr_npieces = 0;
-    for (int k = 0; k < nup; k++) {
-        uint32_t e = k + 1 < bands ? y0 + end[k] : v->height;
-        if (e > at && bt_pool_send_shade(&s->pool, who[k], &v->s, f->id, f->round,
-                                         s->state.cur ^ 1, at, e, out->shown) != 0)
-            e = at; /* gone: its rows fall to the next band */
-        if (e > at) {
-            s->fr_piece_of[who[k]] = s->fr_npieces;
-            s->fr_pieces[s->fr_npieces++] = (bt_runs_piece){at, e, 0};
-            if (bands > 1)
-                s->fr_band_units[who[k]] = band_units(rowcost, rows, y0, at, e);
-        }
-        at = e;
-    }
-    /* the previous frame's samples, cleared by each worker after its rows
-       (while the parent encodes and sends) */
-    for (int k = 0; k < norder; k++)
-        if (bt_pool_up(&s->pool, order[k]))
-            bt_pool_clear_other(&s->pool, order[k]);
-    /* whatever is not handed out: the parent's */
-    if (bands > 1 && at < v->height)
-        s->fr_band_units[s->pool.n] = band_units(rowcost, rows, y0, at, v->height);
-    bt_rect shown = out->shown;
-    double merge_ms = 0, shade_ms = 0, t_band = bt_now_ms();
-    bt_fr_merge_shade(v, src, s->pool.n, s->pool.shm.scratch, out->rgb, out->depth, at,
-                      v->height, &shown, &merge_ms, &shade_ms, &s->fr_covered);
-    if (at < v->height)
-        s->fr_pieces[s->fr_npieces++] = (bt_runs_piece){
-            at, v->height,
-            bt_planes_code_rows(out->rgb, v->width, at, v->height, shown, out->runs)};
-    s->fr_shown = bt_rect_union(s->fr_shown, shown);
-    s->fr_merge_ms = merge_ms;
-    if (s->fr_band_units[s->pool.n] > 0)
-        bt_shade_rate_add(&s->shade_rate[s->pool.n], t_band - s->fr_t_shade,
-                          s->fr_band_units[s->pool.n], bt_now_ms() - t_band, area);
+        s->fl.band_units[k] = 0;
+    s->fl.shade_area = (double)p.rows * v->width;
+    shade_cut(s, &p);
+    uint32_t at = shade_send(s, out, &p);
+    shade_own(s, out, &p, at);
 }
 
 /* The shade stage went wrong (a worker died in it or failed its rows):
@@ -467,11 +494,11 @@ static void begin_shade(bt_server *s)
  * has answered the frame is shaded again, by the parent alone. */
 static void shade_spoiled(bt_server *s)
 {
-    s->fr_reshade = 1;
-    s->fr_shade_lost = 1;
+    if (s->fl.stage == BT_FL_SHADE)
+        bt_fl_spoil(&s->fl);
     s->scratch_ready = 0;
-    if (s->fr_out)
-        bt_planes_unknown(s->fr_out);
+    if (s->fl.out)
+        bt_planes_unknown(s->fl.out);
 }
 
 /* A worker's answer to the SHADE round. */
@@ -482,72 +509,85 @@ static void shade_answer(bt_server *s, int slot, const bt_job_done *d)
         shade_spoiled(s);
         return;
     }
-    s->fr_shown = bt_rect_union(s->fr_shown, d->shown);
-    s->fr_covered += d->st.covered;
-    s->fr_pieces[s->fr_piece_of[slot]].len = (size_t)d->runs_len;
-    if (s->fr_band_units[slot] > 0)
-        bt_shade_rate_add(&s->shade_rate[slot], d->t_start - s->fr_t_shade, s->fr_band_units[slot],
-                          d->t_done - d->t_start, s->fr_shade_area);
-    if (d->merge_ms > s->fr_merge_ms)
-        s->fr_merge_ms = d->merge_ms;
+    s->fl.shown = bt_rect_union(s->fl.shown, d->shown);
+    s->fl.covered += d->st.covered;
+    s->fl.pieces[s->fl.piece_of[slot]].len = (size_t)d->runs_len;
+    if (s->fl.band_units[slot] > 0)
+        bt_shade_rate_add(&s->shade_rate[slot], d->t_start - s->fl.t_shade, s->fl.band_units[slot],
+                          d->t_done - d->t_start, s->fl.shade_area);
+    if (d->merge_ms > s->fl.merge_ms)
+        s->fl.merge_ms = d->merge_ms;
+}
+
+/* A frame shaded whole becomes the state's last frame, with its figures. */
+static void publish_frame(bt_server *s)
+{
+    bt_flight *fl = &s->fl;
+    bt_fr *f = &fl->fr;
+    double merge_ms = fl->merge_ms, shade_ms = bt_now_ms() - fl->t_shade - merge_ms;
+    fl->out->shown = fl->shown;
+    bt_planes_join_runs(fl->out, fl->pieces, fl->npieces);
+    bt_state_publish(&s->state);
+    bt_server_forget_depth(s); /* the last frame's, encoded for its readers */
+    bt_state *st = &s->state;
+    st->last.stats = f->st;
+    st->last.stats.covered = fl->covered;
+    st->last.stats.shade_ms = shade_ms;
+    st->has_last = 1;
+    st->last_generation = fl->generation;
+    st->last_samples = f->st.samples;
+    st->last_tiles = f->ntiles;
+    st->last_workers = (uint32_t)s->pool.n;
+    s->stage_ms[0] = fl->t_disp - fl->t0;
+    s->stage_ms[1] = fl->t_done - fl->t_disp;
+    s->stage_ms[2] = merge_ms;
+    s->stage_ms[3] = shade_ms;
+    s->stage_ms[5] = bt_now_ms() - fl->t_req;
+    memcpy(st->last_stage_ms, s->stage_ms, sizeof st->last_stage_ms);
+    s->c.frames++;
+    s->last_error = 0;
+    bt_debug("frame %u done: dispatch %.2f render %.2f (workers busy %.2f) merge %.2f "
+             "shade %.2f ms",
+             f->id, s->stage_ms[0], s->stage_ms[1], f->st.sample_ms, merge_ms, shade_ms);
+}
+
+/* The code a failed frame is answered with. */
+static uint16_t fail_code(bt_fl_why why, const char *err)
+{
+    if (why == BT_FL_TIMEOUT)
+        return BT_E_TIMEOUT;
+    /* a method's own refusal, from a worker */
+    return bt_work_refused(err) ? BT_E_CANNOT_RENDER : BT_E_INTERNAL;
 }
 
 /* The frame is settled: every tile done and shaded (or the frame failed)
  * and no worker still owes an answer. */
 static void finish_frame(bt_server *s)
 {
-    bt_fr *f = &s->fr;
-    bt_client *c = s->fr_client;
-    char err[BT_ERR_LEN] = "";
-    int ok = !f->failed;
-    if (!s->fr_t_done)
-        s->fr_t_done = bt_now_ms();
-    if (!ok && s->fr_out) /* half painted: nothing known of it */
-        bt_planes_unknown(s->fr_out);
+    bt_flight *fl = &s->fl;
+    int ok = fl->stage == BT_FL_SHADE;
+    bt_fl_why why = fl->why;
+    char err[BT_ERR_LEN];
+    snprintf(err, sizeof err, "%s", fl->fr.err);
+    if (!fl->t_done)
+        fl->t_done = bt_now_ms();
     if (ok) {
-        double merge_ms = s->fr_merge_ms, shade_ms = bt_now_ms() - s->fr_t_shade - merge_ms;
-        uint64_t covered = s->fr_covered;
-        s->fr_out->shown = s->fr_shown;
-        bt_planes_join_runs(s->fr_out, s->fr_pieces, s->fr_npieces);
-        bt_state_publish(&s->state);
-        bt_server_forget_depth(s); /* the last frame's, encoded for its readers */
-        bt_state *st = &s->state;
-        st->last.stats = f->st;
-        st->last.stats.covered = covered;
-        st->last.stats.shade_ms = shade_ms;
-        st->has_last = 1;
-        st->last_generation = s->fr_generation;
-        st->last_samples = f->st.samples;
-        st->last_tiles = f->ntiles;
-        st->last_workers = (uint32_t)s->pool.n;
-        s->stage_ms[0] = s->fr_t_disp - s->fr_t0;
-        s->stage_ms[1] = s->fr_t_done - s->fr_t_disp;
-        s->stage_ms[2] = merge_ms;
-        s->stage_ms[3] = shade_ms;
-        s->stage_ms[5] = bt_now_ms() - s->fr_t_req;
-        memcpy(st->last_stage_ms, s->stage_ms, sizeof st->last_stage_ms);
-        s->c.frames++;
-        s->last_error = 0;
-        bt_debug("frame %u done: dispatch %.2f render %.2f (workers busy %.2f) merge %.2f "
-                 "shade %.2f ms",
-                 f->id, s->stage_ms[0], s->stage_ms[1], f->st.sample_ms, merge_ms, shade_ms);
-    } else if (!s->fr_cancelled) {
-        bt_warn("frame %u failed: %s", f->id, f->err);
-        s->last_error = s->fr_timed_out         ? BT_E_TIMEOUT
-                        : bt_work_refused(f->err) ? BT_E_CANNOT_RENDER
-                                                  : BT_E_INTERNAL;
+        publish_frame(s);
+    } else {
+        if (fl->out) /* half painted: nothing known of it */
+            bt_planes_unknown(fl->out);
+        if (why != BT_FL_CANCELLED) {
+            bt_warn("frame %u failed: %s", fl->fr.id, err);
+            s->last_error = fail_code(why, err);
+        }
     }
     /* the buffers keep this frame's samples until the next frame's jobs
      * queue their CLEAR (bt_pool_send_frame) */
-    snprintf(err, sizeof err, "%s", f->err);
-    int timed_out = s->fr_timed_out;
-    bt_fr_free(f);
-    s->busy = 0;
-    s->fr_client = NULL;
-    if (s->fr_modbus) { /* the render coil clears (unless it was set again meanwhile) */
-        s->fr_modbus = 0;
+    bt_client *c = bt_fl_release(fl);
+    int modbus = fl->modbus;
+    bt_fl_end(fl);
+    if (modbus) /* the render coil clears (unless it was set again meanwhile) */
         bt_mb_render_done(s->mb, ok);
-    }
 
     start_frame(s); /* the workers start on the next one while we encode this */
 
@@ -555,17 +595,29 @@ static void finish_frame(bt_server *s)
         c->state = BT_CS_READY;
         if (ok)
             bt_server_reply_frame(s, c, c->rid, c->want);
-        else if (s->stopping && !s->fr_cancelled)
+        else if (s->stopping)
             bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping");
-        else if (timed_out)
-            bt_client_error(s, c, c->rid, BT_E_TIMEOUT, "%s", err);
-        else if (bt_work_refused(err)) /* a method's own refusal, from a worker */
-            bt_client_error(s, c, c->rid, BT_E_CANNOT_RENDER, "%s", err);
-        else
+        else if (fail_code(why, err) == BT_E_INTERNAL)
             bt_client_error(s, c, c->rid, BT_E_INTERNAL, "render failed: %s", err);
+        else
+            bt_client_error(s, c, c->rid, fail_code(why, err), "%s", err);
         if (serve_client(s, c))
             s->more = 1;
     }
+}
+
+/* Fails the frame in flight (see bt_fl_fail); the workers stop taking its
+ * tiles. */
+static void fail_frame(bt_server *s, bt_fl_why why, const char *err)
+{
+    if (bt_fl_fail(&s->fl, why, "%s", err))
+        bt_pool_cancel(&s->pool);
+}
+
+void bt_server_cancel_frame(bt_server *s, const bt_client *c, const char *why)
+{
+    if (c && s->fl.client == c)
+        fail_frame(s, BT_FL_CANCELLED, why); /* the running tiles settle */
 }
 
 static int board_owner(void *ctx, uint32_t j) { return bt_pool_owner(ctx, j); }
@@ -574,18 +626,21 @@ static void on_worker_death(void *ctx, int slot)
 {
     bt_server *s = ctx;
     bt_worker *w = &s->pool.w[slot];
-    if (!s->busy)
+    if (!bt_fl_busy(&s->fl))
         return;
-    if (s->fr_shading) {
+    if (bt_fl_shade_round(&s->fl)) {
         /* Its buffer is about to be cleared, under the others' feet, and its
          * rows of the planes and the scratch may be half written: its tiles
          * are rendered again and every row shaded again (reshade). */
-        bt_fr_lost(&s->fr, slot, 0, board_owner, &s->pool);
-        shade_spoiled(s);
+        bt_fr_lost(&s->fl.fr, slot, 0, board_owner, &s->pool);
+        if (!bt_fl_sync(&s->fl))
+            shade_spoiled(s);
         return;
     }
-    bt_fr_lost(&s->fr, slot, w->owed > 0 && w->frame_id == s->fr.id && w->round == s->fr.round,
+    bt_fr_lost(&s->fl.fr, slot,
+               w->owed > 0 && w->frame_id == s->fl.fr.id && w->round == s->fl.fr.round,
                board_owner, &s->pool);
+    bt_fl_sync(&s->fl); /* out of tries: the frame fails */
 }
 
 static void on_worker_readable(bt_server *s, int slot)
@@ -594,24 +649,24 @@ static void on_worker_readable(bt_server *s, int slot)
     int r;
     while ((r = bt_pool_recv(&s->pool, slot, &d)) == 1) {
         s->c.tiles += d.tiles;
-        if (!s->busy || d.frame_id != s->fr.id || d.round != s->fr.round) {
+        if (!bt_fl_busy(&s->fl) || d.frame_id != s->fl.fr.id || d.round != s->fl.fr.round) {
             bt_debug("worker %d: stale answer for frame %u round %u", slot, d.frame_id, d.round);
             continue;
         }
-        if (s->fr_shading) {
+        if (bt_fl_shade_round(&s->fl)) {
             shade_answer(s, slot, &d);
             continue;
         }
-        const bt_view *v = &s->fr.view;
+        const bt_view *v = &s->fl.fr.view;
         for (uint32_t k = 0; k < d.nrects && k < BT_DIRTY_MAX; k++)
             bt_pool_dirty(&s->pool, slot, d.rects[k], v->width, v->height);
-        for (uint32_t j = 0; j < s->fr.nmap; j++)
+        for (uint32_t j = 0; j < s->fl.fr.nmap; j++)
             if (bt_pool_owner(&s->pool, j) == slot)
-                bt_fr_took(&s->fr, j, slot);
-        bt_fr_add(&s->fr, &d.st, d.rc, d.err);
-        if (d.rc != 0 && !s->fr_cancelled)
+                bt_fr_took(&s->fl.fr, j, slot);
+        bt_fr_add(&s->fl.fr, &d.st, d.rc, d.err);
+        if (d.rc != 0 && s->fl.why != BT_FL_CANCELLED)
             bt_warn("worker %d: frame %u failed: %s", slot, d.frame_id, d.err);
-        if (s->fr.failed)
+        if (bt_fl_sync(&s->fl))
             bt_pool_cancel(&s->pool); /* the others stop taking tiles */
     }
 }
@@ -621,11 +676,12 @@ static void on_worker_readable(bt_server *s, int slot)
  * frame failed and nobody owes it anything. */
 static int frame_settled(const bt_server *s)
 {
-    if (!s->busy)
+    if (!bt_fl_busy(&s->fl))
         return 0;
-    if (s->fr.failed || s->fr_shading) /* tiles may be left untaken: wait for every answer */
+    if (!bt_fl_live(&s->fl) || bt_fl_shading(&s->fl)) /* tiles may be left untaken: wait for
+                                                          every answer */
         return !round_owed(s);
-    return s->fr.ndone == s->fr.ntiles && !round_open(s);
+    return s->fl.fr.ndone == s->fl.fr.ntiles && !round_open(s);
 }
 
 /* Moves a settled frame on: from rendering to shading, from shading back to
@@ -633,22 +689,23 @@ static int frame_settled(const bt_server *s)
 static void settle(bt_server *s)
 {
     while (frame_settled(s)) {
-        if (s->fr.failed) {
-            finish_frame(s);
-            return;
-        }
-        if (!s->fr_shading) {
+        switch (s->fl.stage) {
+        case BT_FL_RENDER:
             begin_shade(s);
             continue; /* settled at once if the parent shaded alone */
-        }
-        if (!s->fr_reshade) {
+        case BT_FL_SHADE:
+        case BT_FL_FAILED:
             finish_frame(s);
             return;
+        case BT_FL_SPOILED:
+            break;
+        case BT_FL_IDLE:
+            return;
         }
-        s->fr_shading = 0; /* its tiles go out again (start_round), then shade again */
+        bt_fl_rerender(&s->fl); /* its tiles go out again (start_round), then shade again */
         bt_info("frame %u: a worker died while shading; its tiles are rendered again and the "
-                "parent shades the frame", s->fr.id);
-        if (s->fr.ndone < s->fr.ntiles)
+                "parent shades the frame", s->fl.fr.id);
+        if (s->fl.fr.ndone < s->fl.fr.ntiles)
             return;
     }
 }
@@ -659,19 +716,17 @@ static void settle(bt_server *s)
  * frame being failed, and respawns it).  Nothing here waits. */
 static void frame_timeout(bt_server *s, double now)
 {
-    if (!s->busy || s->fr.failed || s->fr_deadline <= 0 || now < s->fr_deadline)
+    if (!bt_fl_live(&s->fl) || s->fl.deadline <= 0 || now < s->fl.deadline)
         return;
-    s->fr.failed = 1;
-    s->fr_timed_out = 1;
     s->c.frame_timeouts++;
-    snprintf(s->fr.err, sizeof s->fr.err,
-             "frame %u not done within %d ms (--frame-timeout); its workers were restarted",
-             s->fr.id, s->o.frame_timeout_ms);
+    bt_fl_fail(&s->fl, BT_FL_TIMEOUT,
+               "frame %u not done within %d ms (--frame-timeout); its workers were restarted",
+               s->fl.fr.id, s->o.frame_timeout_ms);
     bt_pool_cancel(&s->pool);
     for (int i = 0; i < s->pool.n; i++) {
         bt_worker *w = &s->pool.w[i];
-        if (w->pid > 0 && bt_pool_owes(&s->pool, i, s->fr.id, s->fr.round)) {
-            bt_warn("frame %u: deadline of %d ms passed; killing worker %d (pid %d)", s->fr.id,
+        if (w->pid > 0 && bt_pool_owes(&s->pool, i, s->fl.fr.id, s->fl.fr.round)) {
+            bt_warn("frame %u: deadline of %d ms passed; killing worker %d (pid %d)", s->fl.fr.id,
                     s->o.frame_timeout_ms, i, (int)w->pid);
             bt_pool_kill(&s->pool, i);
         }
@@ -679,11 +734,10 @@ static void frame_timeout(bt_server *s, double now)
     /* The client is answered now, not when the killed workers have been
      * reaped: a process with a big buffer takes tens of ms to exit.  The
      * pool stays busy until they are. */
-    bt_client *c = s->fr_client;
+    bt_client *c = bt_fl_release(&s->fl);
     if (c) {
-        s->fr_client = NULL;
         c->state = BT_CS_READY;
-        bt_client_error(s, c, c->rid, BT_E_TIMEOUT, "%s", s->fr.err);
+        bt_client_error(s, c, c->rid, BT_E_TIMEOUT, "%s", s->fl.fr.err);
         s->more = 1;
     }
 }
@@ -783,7 +837,7 @@ uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap)
     KV("worker_deaths", s->pool.died);
     KV("tiles_done", s->c.tiles);
     KV("frames_queued", queued);
-    KV("frame_in_flight", s->busy);
+    KV("frame_in_flight", bt_fl_busy(&s->fl));
     KV("scene_generation", s->state.generation);
     KV("max_pixels", s->lim.max_pixels);
     KV("last_width", s->state.has_last ? s->state.last.width : 0);
@@ -830,21 +884,11 @@ static void on_accept(bt_server *s)
 {
     for (;;) {
         struct sockaddr_storage ss;
-        socklen_t sl = sizeof ss;
-        int fd = accept4(s->lfd, (struct sockaddr *)&ss, &sl, SOCK_NONBLOCK | SOCK_CLOEXEC);
-        if (fd < 0) {
-            if (errno == EINTR || errno == ECONNABORTED)
-                continue;
-            if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM) {
-                bt_warn("accept: %s; pausing the listener for 100 ms", strerror(errno));
-                s->accept_paused_until = bt_now_ms() + 100;
-            } else if (errno != EAGAIN && errno != EWOULDBLOCK) {
-                bt_warn("accept: %s", strerror(errno));
-            }
-            return;
-        }
         char peer[64];
-        bt_fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
+        int fd = bt_sock_accept(s->lfd, "proto", bt_now_ms(), &s->accept_paused_until, &ss, peer,
+                                sizeof peer);
+        if (fd < 0)
+            return;
         int live = s->nclients - s->nrefused - s->nevicted;
         if (live >= s->o.max_clients && evict_one(s, peer))
             live--;
@@ -867,8 +911,7 @@ static void on_accept(bt_server *s)
             }
             continue;
         }
-        int one = 1;
-        setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+        bt_sock_nodelay(fd);
         bt_client *c = bt_client_new(s, fd, peer);
         if (!c) {
             bt_warn("client %s rejected: out of memory", peer);
@@ -895,8 +938,8 @@ static void begin_stop(bt_server *s)
         close(s->lfd);
         s->lfd = -1;
     }
-    if (s->mb)
-        bt_mb_stop_listening(s->mb);
+    for (int d = 0; d < s->ndoors; d++)
+        s->doors[d].stop_listening(s->doors[d].ctx);
     bt_client *c;
     while ((c = queue_pop(s))) {
         c->state = BT_CS_READY;
@@ -912,7 +955,7 @@ static int stop_done(const bt_server *s)
 {
     if (bt_now_ms() >= s->stop_deadline)
         return 1;
-    if (s->busy)
+    if (bt_fl_busy(&s->fl))
         return 0;
     for (const bt_client *c = s->clients; c; c = c->next)
         if (c->state != BT_CS_DEAD && c->state != BT_CS_LINGER && bt_client_pending(c) > 0)
@@ -925,17 +968,17 @@ static int stop_done(const bt_server *s)
  * What every connection has unsent gets one last non-blocking write. */
 static void stop_now(bt_server *s)
 {
-    if (s->busy && s->fr_client) {
-        bt_client *c = s->fr_client;
-        s->fr_client = NULL;
-        s->fr_cancelled = 1;
+    bt_client *c = s->fl.client;
+    fail_frame(s, BT_FL_CANCELLED, "the server stopped");
+    bt_fl_release(&s->fl); /* (a frame that failed before keeps its client until now) */
+    if (c) {
         c->state = BT_CS_READY;
         bt_warn("stopping: frame %u not done within %.0f s; dropping it (client %llu gets "
                 "ERROR SHUTDOWN)",
-                s->fr.id, BT_SRV_SHUTDOWN_MS / 1000, (unsigned long long)c->id);
+                s->fl.fr.id, BT_SRV_SHUTDOWN_MS / 1000, (unsigned long long)c->id);
         bt_client_error(s, c, c->rid, BT_E_SHUTDOWN, "server is stopping: frame dropped");
     }
-    for (bt_client *c = s->clients; c; c = c->next)
+    for (c = s->clients; c; c = c->next)
         if (c->state != BT_CS_DEAD && bt_client_pending(c) > 0)
             bt_client_on_write(s, c);
 }
@@ -947,7 +990,7 @@ static void modbus_status(void *ctx, bt_mb_status *out)
 {
     const bt_server *s = ctx;
     const bt_state *st = &s->state;
-    out->rendering = s->busy;
+    out->rendering = bt_fl_busy(&s->fl);
     out->last_error = s->last_error;
     out->frames = s->c.frames;
     out->last_render_ms = st->has_last ? st->last_stage_ms[5] : 0;
@@ -959,6 +1002,25 @@ static void modbus_status(void *ctx, bt_mb_status *out)
     out->last_height = st->has_last ? st->last.height : 0;
 }
 
+int bt_server_add_door(bt_server *s, const bt_door *d)
+{
+    if (s->ndoors >= BT_SRV_MAX_DOORS)
+        return -1;
+    s->doors[s->ndoors++] = *d;
+    return 0;
+}
+
+static size_t mb_poll_max(void *ctx) { return bt_mb_poll_max(ctx); }
+static size_t mb_poll_fill(void *ctx, struct pollfd *pfd, double now, double *deadline)
+{
+    return bt_mb_poll_fill(ctx, pfd, now, deadline);
+}
+static void mb_poll_done(void *ctx, const struct pollfd *pfd, size_t n, double now)
+{
+    bt_mb_poll_done(ctx, pfd, n, now);
+}
+static void mb_stop_listening(void *ctx) { bt_mb_stop_listening(ctx); }
+
 /* The door over s->state.  The default port being taken is not fatal (a
  * second server on this machine, e.g. in tests): it runs without the door. */
 static int open_modbus(bt_server *s, char err[BT_ERR_LEN])
@@ -966,8 +1028,10 @@ static int open_modbus(bt_server *s, char err[BT_ERR_LEN])
     s->mb = bt_mb_new(&s->o.mb, &s->state, modbus_status, s, err);
     if (!s->mb)
         return -1;
-    if (bt_mb_listen(s->mb, err) == 0)
-        return 0;
+    if (bt_mb_listen(s->mb, err) == 0) {
+        bt_door d = {"modbus", s->mb, mb_poll_max, mb_poll_fill, mb_poll_done, mb_stop_listening};
+        return bt_server_add_door(s, &d);
+    }
     if (errno == EADDRINUSE && !s->o.modbus_port_set) {
         bt_warn("%s: running without the Modbus door (--modbus-port P makes this fatal, "
                 "--modbus-port 0 picks a free port)",
@@ -983,223 +1047,295 @@ static int open_modbus(bt_server *s, char err[BT_ERR_LEN])
 
 /* ---- the loop -------------------------------------------------------- */
 
-enum { K_SIG, K_LISTEN, K_WORKER, K_CLIENT, K_MODBUS };
+/* One turn's poll set: entry 0 the self-pipe, then the listener, the
+ * workers and the clients (kind and ref say which), then each door's own
+ * entries, in its own order. */
+enum { K_SIG, K_LISTEN, K_WORKER, K_CLIENT, K_DOOR };
 
+typedef struct poll_set {
+    size_t cap, n;
+    struct pollfd *pfd;
+    int *kind;
+    void **ref;
+    size_t door_at[BT_SRV_MAX_DOORS], door_n[BT_SRV_MAX_DOORS];
+    double deadline;                 /* -1: none */
+    int ready;                       /* poll's count */
+} poll_set;
+
+static void poll_set_free(poll_set *ps)
+{
+    free(ps->pfd);
+    free(ps->kind);
+    free(ps->ref);
+}
+
+static int poll_set_room(bt_server *s, poll_set *ps)
+{
+    size_t need = 2 + (size_t)s->pool.n + (size_t)s->nclients;
+    for (int d = 0; d < s->ndoors; d++)
+        need += s->doors[d].poll_max(s->doors[d].ctx);
+    if (need <= ps->cap)
+        return 0;
+    ps->cap = need * 2;
+    struct pollfd *pfd = realloc(ps->pfd, ps->cap * sizeof *pfd);
+    if (pfd)
+        ps->pfd = pfd;
+    int *kind = realloc(ps->kind, ps->cap * sizeof *kind);
+    if (kind)
+        ps->kind = kind;
+    void **ref = realloc(ps->ref, ps->cap * sizeof *ref);
+    if (ref)
+        ps->ref = ref;
+    if (!pfd || !kind || !ref) {
+        bt_error("out of memory for the poll set");
+        return -1;
+    }
+    return 0;
+}
+
+static void poll_add(poll_set *ps, int fd, short ev, int kind, void *ref)
+{
+    ps->pfd[ps->n] = (struct pollfd){fd, ev, 0};
+    ps->kind[ps->n] = kind;
+    ps->ref[ps->n++] = ref;
+}
+
+static void poll_due(poll_set *ps, double t) { ps->deadline = min_deadline(ps->deadline, t); }
+
+/* Phase 1: what to wait for, and until when.  Respawns workers that are
+ * due (a frame waiting for them gets its round in this turn). */
+static int phase_prepare(bt_server *s, poll_set *ps)
+{
+    if (poll_set_room(s, ps) != 0)
+        return -1;
+    double now = bt_now_ms();
+    ps->n = 0;
+    ps->deadline = -1;
+    poll_add(ps, s->sig_r, POLLIN, K_SIG, NULL);
+    if (s->lfd >= 0 && s->accept_paused_until <= now)
+        poll_add(ps, s->lfd, POLLIN, K_LISTEN, NULL);
+    else if (s->lfd >= 0)
+        poll_due(ps, s->accept_paused_until);
+    for (int i = 0; i < s->pool.n; i++)
+        if (s->pool.w[i].fd >= 0)
+            poll_add(ps, s->pool.w[i].fd, POLLIN, K_WORKER, &s->pool.w[i]);
+    if (bt_fl_live(&s->fl) && s->fl.deadline > 0)
+        poll_due(ps, s->fl.deadline);
+    for (bt_client *c = s->clients; c; c = c->next) {
+        poll_due(ps, idle_due(s, c));
+        poll_due(ps, request_due(s, c));
+        if (c->state == BT_CS_WAIT || c->state == BT_CS_LINGER)
+            poll_due(ps, c->deadline);
+        if (bt_client_pending(c))
+            poll_due(ps, c->last_progress + BT_SRV_SEND_STALL_MS);
+        short ev = bt_client_events(s, c);
+        if (ev)
+            poll_add(ps, c->fd, ev, K_CLIENT, c);
+    }
+    for (int d = 0; d < s->ndoors; d++) {
+        ps->door_at[d] = ps->n;
+        ps->door_n[d] = s->doors[d].poll_fill(s->doors[d].ctx, ps->pfd + ps->n, now, &ps->deadline);
+        for (size_t k = 0; k < ps->door_n[d]; k++)
+            ps->kind[ps->n + k] = K_DOOR;
+        ps->n += ps->door_n[d];
+    }
+    int alive = bt_pool_alive(&s->pool);
+    int respawn = bt_pool_respawn(&s->pool, now);
+    if (respawn >= 0)
+        poll_due(ps, now + respawn);
+    /* Workers just forked: a frame waiting for them gets its round in this
+     * turn (start_round below), not after whatever poll would sleep for
+     * (with every worker respawned at once, that was the frame's deadline) */
+    if (bt_pool_alive(&s->pool) > alive)
+        s->more = 1;
+    if (s->stopping)
+        poll_due(ps, s->stop_deadline);
+    for (int i = 0; i < s->pool.n; i++)
+        if (s->pool.w[i].owed > 0)
+            poll_due(ps, s->pool.w[i].owed_since + BT_SRV_ROUND_TIMEOUT_MS);
+    return 0;
+}
+
+/* Phase 2: poll, not sleeping when some client has work left. */
+static int phase_poll(bt_server *s, poll_set *ps)
+{
+    double now = bt_now_ms();
+    int timeout = ps->deadline < 0 ? -1 : (int)ceil(ps->deadline - now);
+    if ((ps->deadline >= 0 && timeout < 0) || s->more)
+        timeout = 0;
+    int pr = poll(ps->pfd, ps->n, timeout);
+    if (pr < 0 && errno != EINTR) {
+        bt_error("poll: %s", strerror(errno));
+        return -1;
+    }
+    ps->ready = pr < 0 ? 0 : pr;
+    return 0;
+}
+
+/* Phase 3: signals first (the self-pipe only wakes us, the flags say
+ * what): dead workers are reaped, a stop begins. */
+static void phase_signals(bt_server *s, const poll_set *ps)
+{
+    if (ps->ready > 0 && (ps->pfd[0].revents & POLLIN)) {
+        char buf[64];
+        while (read(s->sig_r, buf, sizeof buf) > 0)
+            ;
+    }
+    if (g_chld) {
+        g_chld = 0;
+        bt_pool_reap(&s->pool, on_worker_death, s);
+    }
+    if (g_term) {
+        g_term = 0;
+        begin_stop(s);
+    }
+}
+
+/* Phase 4: the sockets poll reported, then each door's. */
+static void phase_io(bt_server *s, poll_set *ps)
+{
+    for (size_t k = 1; ps->ready > 0 && k < ps->n; k++) {
+        short rev = ps->pfd[k].revents;
+        if (!rev)
+            continue;
+        if (ps->kind[k] == K_LISTEN && s->lfd >= 0) {
+            on_accept(s);
+        } else if (ps->kind[k] == K_WORKER) {
+            bt_worker *w = ps->ref[k];
+            on_worker_readable(s, (int)(w - s->pool.w));
+        } else if (ps->kind[k] == K_CLIENT) {
+            bt_client *c = ps->ref[k];
+            if (rev & (POLLIN | POLLHUP | POLLERR))
+                bt_client_on_read(s, c);
+            if ((rev & POLLOUT) && c->state != BT_CS_DEAD)
+                bt_client_on_write(s, c);
+            if (rev & POLLNVAL)
+                c->state = BT_CS_DEAD;
+        }
+    }
+    for (int d = 0; d < s->ndoors; d++) { /* each answers its requests, minds its timeouts */
+        struct pollfd *p = ps->pfd + ps->door_at[d];
+        if (ps->ready <= 0)
+            for (size_t k = 0; k < ps->door_n[d]; k++)
+                p[k].revents = 0;
+        s->doors[d].poll_done(s->doors[d].ctx, p, ps->door_n[d], bt_now_ms());
+    }
+}
+
+/* Why c is closed by the clock now, or NULL: a request not whole in time,
+ * silence, output not taken. */
+static const char *client_overdue(bt_server *s, bt_client *c, double now)
+{
+    double rq = request_due(s, c);
+    if (rq >= 0 && now >= rq) {
+        bt_info("client %llu (%s) sent %zu bytes of a request in %d ms (--request-timeout); "
+                "closing",
+                (unsigned long long)c->id, c->peer, c->in_len, s->o.request_timeout_ms);
+        s->c.slow_request++;
+        return "request";
+    }
+    double idle = idle_due(s, c);
+    if (idle >= 0 && now >= idle) {
+        bt_info("client %llu (%s) silent for %d ms (--idle-timeout); closing",
+                (unsigned long long)c->id, c->peer, s->o.idle_timeout_ms);
+        s->c.idle_closed++;
+        return "idle";
+    }
+    if (bt_client_pending(c) && now - c->last_progress >= BT_SRV_SEND_STALL_MS) {
+        bt_warn("client %llu (%s) took no output for %.0f s; dropping it",
+                (unsigned long long)c->id, c->peer, BT_SRV_SEND_STALL_MS / 1000);
+        s->c.dropped_slow++;
+        return "stalled";
+    }
+    return NULL;
+}
+
+/* Phase 5: every client's requests, wake-ups and clocks; then the output
+ * budget over all of them. */
+static void phase_clients(bt_server *s)
+{
+    double now = bt_now_ms();
+    s->more = 0;
+    for (bt_client *c = s->clients; c; c = c->next) {
+        if (c->state == BT_CS_DEAD)
+            continue;
+        if (c->state == BT_CS_WAIT && (c->generation != s->state.generation || now >= c->deadline))
+            bt_client_wake(s, c);
+        /* serve, write, and serve again: the write may have made room
+         * for the next pipelined request, and no poll event would say so */
+        if (serve_client(s, c))
+            s->more = 1; /* its turn is over; poll without sleeping */
+        if (c->state == BT_CS_LINGER && now >= c->deadline)
+            c->state = BT_CS_DEAD;
+        if (c->state != BT_CS_DEAD && client_overdue(s, c, now))
+            c->state = BT_CS_DEAD;
+    }
+    /* replies of every size, added up: over --max-output-bytes, the
+     * connection that holds the most is dropped */
+    bt_server_output_fit(s, 0, NULL);
+}
+
+/* Phase 6: the frame in the pool moves on; the next one starts. */
+static void phase_frames(bt_server *s)
+{
+    double now = bt_now_ms();
+    for (int i = 0; i < s->pool.n; i++) {
+        bt_worker *w = &s->pool.w[i];
+        if (w->owed > 0 && w->pid > 0 && now - w->owed_since >= BT_SRV_ROUND_TIMEOUT_MS) {
+            bt_warn("worker %d (pid %d) has not answered for %.0f s: killing it", i, (int)w->pid,
+                    (now - w->owed_since) / 1000);
+            bt_pool_kill(&s->pool, i);
+            w->owed_since = now; /* once per timeout; the reap does the rest */
+        }
+    }
+    frame_timeout(s, now);
+    if (bt_fl_live(&s->fl) && !round_owed(s) && !bt_pool_viable(&s->pool))
+        bt_fl_fail(&s->fl, BT_FL_ERROR, "no worker left (they exit with code %d)",
+                   BT_WORKER_EXIT_FATAL);
+    settle(s);
+    start_frame(s);
+    start_round(s); /* a lost worker's tiles, or workers back after a respawn */
+    settle(s);      /* e.g. a frame cancelled before any tile ran */
+}
+
+/* Phase 7: the connections marked dead are freed. */
+static void phase_close(bt_server *s)
+{
+    for (bt_client *c = s->clients, *nx; c; c = nx) {
+        nx = c->next;
+        if (c->state == BT_CS_DEAD)
+            bt_client_free(s, c);
+    }
+}
+
+/* The turns of the loop, as libuv's uv_run: each phase named, in order. */
 static int loop(bt_server *s)
 {
-    size_t cap = 0;
-    struct pollfd *pfd = NULL;
-    int *kind = NULL;
-    void **ref = NULL;
-
+    poll_set ps = {0};
+    int rc = 0;
     for (;;) {
-        size_t need = 2 + (size_t)s->pool.n + (size_t)s->nclients +
-                      (s->mb ? bt_mb_poll_max(s->mb) : 0);
-        if (need > cap) {
-            cap = need * 2;
-            pfd = realloc(pfd, cap * sizeof *pfd);
-            kind = realloc(kind, cap * sizeof *kind);
-            ref = realloc(ref, cap * sizeof *ref);
-            if (!pfd || !kind || !ref) {
-                bt_error("out of memory for the poll set");
-                return 1;
-            }
+        if (phase_prepare(s, &ps) != 0 || phase_poll(s, &ps) != 0) {
+            rc = 1;
+            break;
         }
-        double now = bt_now_ms(), deadline = -1;
-        size_t n = 0;
-        pfd[n] = (struct pollfd){s->sig_r, POLLIN, 0};
-        kind[n++] = K_SIG;
-        if (s->lfd >= 0) {
-            if (s->accept_paused_until <= now) {
-                pfd[n] = (struct pollfd){s->lfd, POLLIN, 0};
-                kind[n++] = K_LISTEN;
-            } else {
-                deadline = min_deadline(deadline, s->accept_paused_until);
-            }
-        }
-        for (int i = 0; i < s->pool.n; i++)
-            if (s->pool.w[i].fd >= 0) {
-                pfd[n] = (struct pollfd){s->pool.w[i].fd, POLLIN, 0};
-                kind[n] = K_WORKER;
-                ref[n++] = &s->pool.w[i];
-            }
-        if (s->busy && !s->fr.failed && s->fr_deadline > 0)
-            deadline = min_deadline(deadline, s->fr_deadline);
-        for (bt_client *c = s->clients; c; c = c->next) {
-            short ev = bt_client_events(s, c);
-            deadline = min_deadline(deadline, idle_due(s, c));
-            deadline = min_deadline(deadline, request_due(s, c));
-            if (c->state == BT_CS_WAIT || c->state == BT_CS_LINGER)
-                deadline = min_deadline(deadline, c->deadline);
-            if (bt_client_pending(c))
-                deadline = min_deadline(deadline, c->last_progress + BT_SRV_SEND_STALL_MS);
-            if (!ev)
-                continue;
-            pfd[n] = (struct pollfd){c->fd, ev, 0};
-            kind[n] = K_CLIENT;
-            ref[n++] = c;
-        }
-        size_t mb_at = n, mb_n = 0; /* the Modbus door's entries, in its own order */
-        if (s->mb) {
-            mb_n = bt_mb_poll_fill(s->mb, pfd + n, now, &deadline);
-            for (size_t k = 0; k < mb_n; k++)
-                kind[n + k] = K_MODBUS;
-            n += mb_n;
-        }
-        int alive = bt_pool_alive(&s->pool);
-        int respawn = bt_pool_respawn(&s->pool, now);
-        if (respawn >= 0)
-            deadline = min_deadline(deadline, now + respawn);
-        /* Workers just forked: a frame waiting for them gets its round in this
-         * turn (start_round below), not after whatever poll would sleep for
-         * (with every worker respawned at once, that was the frame's deadline) */
-        if (bt_pool_alive(&s->pool) > alive)
-            s->more = 1;
-        if (s->stopping)
-            deadline = min_deadline(deadline, s->stop_deadline);
-        for (int i = 0; i < s->pool.n; i++)
-            if (s->pool.w[i].owed > 0)
-                deadline = min_deadline(deadline,
-                                        s->pool.w[i].owed_since + BT_SRV_ROUND_TIMEOUT_MS);
-        int timeout = deadline < 0 ? -1 : (int)ceil(deadline - now);
-        if ((deadline >= 0 && timeout < 0) || s->more)
-            timeout = 0;
-
-        int pr = poll(pfd, n, timeout);
-        if (pr < 0 && errno != EINTR) {
-            bt_error("poll: %s", strerror(errno));
-            return 1;
-        }
-        if (pr < 0)
-            pr = 0;
-
-        /* signals first: the self-pipe only wakes us, the flags say what */
-        if (pr > 0 && (pfd[0].revents & POLLIN)) {
-            char buf[64];
-            while (read(s->sig_r, buf, sizeof buf) > 0)
-                ;
-        }
-        if (g_chld) {
-            g_chld = 0;
-            bt_pool_reap(&s->pool, on_worker_death, s);
-        }
-        if (g_term) {
-            g_term = 0;
-            begin_stop(s);
-        }
-
-        for (size_t k = 1; pr > 0 && k < n; k++) {
-            if (!pfd[k].revents)
-                continue;
-            if (kind[k] == K_LISTEN && s->lfd >= 0) {
-                on_accept(s);
-            } else if (kind[k] == K_WORKER) {
-                bt_worker *w = ref[k];
-                on_worker_readable(s, (int)(w - s->pool.w));
-            } else if (kind[k] == K_CLIENT) {
-                bt_client *c = ref[k];
-                if (pfd[k].revents & (POLLIN | POLLHUP | POLLERR))
-                    bt_client_on_read(s, c);
-                if ((pfd[k].revents & POLLOUT) && c->state != BT_CS_DEAD)
-                    bt_client_on_write(s, c);
-                if (pfd[k].revents & POLLNVAL)
-                    c->state = BT_CS_DEAD;
-            }
-        }
-        if (s->mb) { /* Modbus requests are answered here, with its idle timeouts */
-            if (pr <= 0)
-                for (size_t k = 0; k < mb_n; k++)
-                    pfd[mb_at + k].revents = 0;
-            bt_mb_poll_done(s->mb, pfd + mb_at, mb_n, bt_now_ms());
-        }
-
-        /* requests, timers, writes */
-        now = bt_now_ms();
-        s->more = 0;
-        for (bt_client *c = s->clients; c; c = c->next) {
-            if (c->state == BT_CS_DEAD)
-                continue;
-            if (c->state == BT_CS_WAIT &&
-                (c->generation != s->state.generation || now >= c->deadline))
-                bt_client_wake(s, c);
-            /* serve, write, and serve again: the write may have made room
-             * for the next pipelined request, and no poll event would say so */
-            if (serve_client(s, c))
-                s->more = 1; /* its turn is over; poll without sleeping */
-            if (c->state == BT_CS_LINGER && now >= c->deadline)
-                c->state = BT_CS_DEAD;
-            double rq = request_due(s, c);
-            if (rq >= 0 && now >= rq) {
-                bt_info("client %llu (%s) sent %zu bytes of a request in %d ms "
-                        "(--request-timeout); closing",
-                        (unsigned long long)c->id, c->peer, c->in_len, s->o.request_timeout_ms);
-                s->c.slow_request++;
-                c->state = BT_CS_DEAD;
-            }
-            double idle = idle_due(s, c);
-            if (idle >= 0 && now >= idle && c->state != BT_CS_DEAD) {
-                bt_info("client %llu (%s) silent for %d ms (--idle-timeout); closing",
-                        (unsigned long long)c->id, c->peer, s->o.idle_timeout_ms);
-                s->c.idle_closed++;
-                c->state = BT_CS_DEAD;
-            }
-            if (bt_client_pending(c) && c->state != BT_CS_DEAD) {
-                if (bt_client_pending(c) && now - c->last_progress >= BT_SRV_SEND_STALL_MS) {
-                    bt_warn("client %llu (%s) took no output for %.0f s; dropping it",
-                            (unsigned long long)c->id, c->peer, BT_SRV_SEND_STALL_MS / 1000);
-                    s->c.dropped_slow++;
-                    c->state = BT_CS_DEAD;
-                }
-            }
-        }
-
-        /* replies of every size, added up: over --max-output-bytes, the
-         * connection that holds the most is dropped */
-        bt_server_output_fit(s, 0, NULL);
-
-        /* frames */
-        for (int i = 0; i < s->pool.n; i++) {
-            bt_worker *w = &s->pool.w[i];
-            if (w->owed > 0 && w->pid > 0 && now - w->owed_since >= BT_SRV_ROUND_TIMEOUT_MS) {
-                bt_warn("worker %d (pid %d) has not answered for %.0f s: killing it", i,
-                        (int)w->pid, (now - w->owed_since) / 1000);
-                bt_pool_kill(&s->pool, i);
-                w->owed_since = now; /* once per timeout; the reap does the rest */
-            }
-        }
-        frame_timeout(s, now);
-        if (s->busy && !s->fr.failed && !round_owed(s) && !bt_pool_viable(&s->pool)) {
-            s->fr.failed = 1;
-            snprintf(s->fr.err, sizeof s->fr.err, "no worker left (they exit with code %d)",
-                     BT_WORKER_EXIT_FATAL);
-        }
-        settle(s);
-        start_frame(s);
-        start_round(s); /* a lost worker's tiles, or workers back after a respawn */
-        settle(s); /* e.g. a frame cancelled before any tile ran */
-
-        /* the dead */
-        for (bt_client *c = s->clients, *nx; c; c = nx) {
-            nx = c->next;
-            if (c->state == BT_CS_DEAD)
-                bt_client_free(s, c);
-        }
-
+        phase_signals(s, &ps);
+        phase_io(s, &ps);
+        phase_clients(s);
+        phase_frames(s);
+        phase_close(s);
         if (s->stopping && stop_done(s)) {
             stop_now(s);
             break;
         }
     }
-    free(pfd);
-    free(kind);
-    free(ref);
-    return 0;
+    poll_set_free(&ps);
+    return rc;
 }
 
-int bt_server_run(const bt_srv_opts *o)
+/* The server's limits and budgets from the options, and the state with a
+ * default scene that fits them. */
+static void server_init(bt_server *s, const bt_srv_opts *o)
 {
-    static bt_server srv; /* large (the pool table); one per process */
-    bt_server *s = &srv;
     char err[BT_ERR_LEN];
     memset(s, 0, sizeof *s);
     s->o = *o;
@@ -1222,38 +1358,28 @@ int bt_server_run(const bt_srv_opts *o)
             s->max_output = 2 * (uint64_t)s->max_frame_bytes;
     }
     bt_state_init(&s->state, &s->lim);
-    {
-        bt_scene d;
-        bt_scene_default(&d);
-        if (bt_scene_validate(&d, &s->lim, err) != 0) { /* e.g. --max-pixels under 1280x720 */
-            bt_scene_default(&s->state.scene);
-            uint64_t w = s->state.scene.cam.width, h = s->state.scene.cam.height;
-            while (w * h > s->lim.max_pixels && w > 16 && h > 9) {
-                w /= 2;
-                h /= 2;
-            }
-            s->state.scene.cam.width = (uint32_t)w;
-            s->state.scene.cam.height = (uint32_t)h;
-            bt_info("default scene reduced to %llux%llu to fit --max-pixels",
-                    (unsigned long long)w, (unsigned long long)h);
+    bt_scene d;
+    bt_scene_default(&d);
+    if (bt_scene_validate(&d, &s->lim, err) != 0) { /* e.g. --max-pixels under 1280x720 */
+        bt_scene_default(&s->state.scene);
+        uint64_t w = s->state.scene.cam.width, h = s->state.scene.cam.height;
+        while (w * h > s->lim.max_pixels && w > 16 && h > 9) {
+            w /= 2;
+            h /= 2;
         }
+        s->state.scene.cam.width = (uint32_t)w;
+        s->state.scene.cam.height = (uint32_t)h;
+        bt_info("default scene reduced to %llux%llu to fit --max-pixels", (unsigned long long)w,
+                (unsigned long long)h);
     }
+}
 
-    int rc = 1;
-    if (setup_signals(s, err) != 0 || open_listener(s, err) != 0) {
-        bt_error("%s", err);
-        goto out;
-    }
-    if (o->modbus && open_modbus(s, err) != 0) {
-        bt_error("%s", err);
-        goto out;
-    }
-    /* both ports are bound: root is no longer needed, and no worker exists yet */
+/* Both ports are bound: root is no longer needed, and no worker exists yet. */
+static int drop_root(const bt_srv_opts *o, char err[BT_ERR_LEN])
+{
     if (geteuid() == 0 && o->user) {
-        if (bt_priv_drop(o->user, err) != 0) {
-            bt_error("%s", err);
-            goto out;
-        }
+        if (bt_priv_drop(o->user, err) != 0)
+            return -1;
         bt_info("dropped root: running as %s (uid %u, gid %u)", o->user, (unsigned)getuid(),
                 (unsigned)getgid());
     } else if (geteuid() == 0) {
@@ -1263,32 +1389,47 @@ int bt_server_run(const bt_srv_opts *o)
         bt_warn("--user %s ignored: not started as root (running as uid %u)", o->user,
                 (unsigned)geteuid());
     }
-    if (bt_pool_init(&s->pool, o->workers, &s->lim, o->cpu_affinity, err) != 0) {
-        bt_error("%s", err);
-        goto out;
-    }
+    return 0;
+}
+
+/* Signals, the doors, the workers, the port file: in that order (the port
+ * file says the server is ready).  0, or -1 with err. */
+static int server_open(bt_server *s, char err[BT_ERR_LEN])
+{
+    const bt_srv_opts *o = &s->o;
+    if (setup_signals(s, err) != 0 || open_listener(s, err) != 0)
+        return -1;
+    if (o->modbus && open_modbus(s, err) != 0)
+        return -1;
+    if (drop_root(o, err) != 0)
+        return -1;
+    if (bt_pool_init(&s->pool, o->workers, &s->lim, o->cpu_affinity, err) != 0)
+        return -1;
     bt_state_planes(&s->state, s->pool.shm.rgb, s->pool.shm.depth, s->pool.shm.runs);
     s->ncpu = (int)sysconf(_SC_NPROCESSORS_ONLN);
-    if (o->port_file && write_port_file(s, err) != 0) {
-        bt_error("%s", err);
-        goto out;
-    }
+    if (o->port_file && write_port_file(s, err) != 0)
+        return -1;
     bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d "
             "frame-timeout=%d idle-timeout=%d request-timeout=%d max-output-bytes=%llu token=%s",
             s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off", o->workers,
             (unsigned long long)o->max_pixels, o->max_clients, o->frame_timeout_ms,
             o->idle_timeout_ms, o->request_timeout_ms, (unsigned long long)s->max_output,
             o->token_len ? "required" : "none");
-    rc = loop(s);
-    bt_info("stopped: %llu frames, %llu clients served", (unsigned long long)s->c.frames,
-            (unsigned long long)s->c.clients_total);
-out:
+    return 0;
+}
+
+/* Everything server_open made and the loop left, let go of (whatever got
+ * made: it is also the cleanup of a failed start). */
+static void server_close(bt_server *s, int rc)
+{
     while (s->clients)
         bt_client_free(s, s->clients);
     bt_mb_free(s->mb);
     s->mb = NULL;
-    if (s->busy)
-        bt_fr_free(&s->fr);
+    s->ndoors = 0;
+    fail_frame(s, BT_FL_CANCELLED, "the server stopped");
+    if (bt_fl_busy(&s->fl))
+        bt_fl_end(&s->fl);
     if (s->pool.n)
         bt_pool_stop(&s->pool, BT_SRV_WORKER_GRACE_MS);
     bt_server_forget_depth(s);
@@ -1297,12 +1438,29 @@ out:
             munmap(s->bspare[i].data, s->bspare[i].map);
     if (s->lfd >= 0)
         close(s->lfd);
-    if (o->port_file && s->port > 0 && rc == 0)
-        unlink(o->port_file);
+    if (s->o.port_file && s->port > 0 && rc == 0)
+        unlink(s->o.port_file);
     bt_state_free(&s->state);
     if (s->sig_r >= 0)
         close(s->sig_r);
     if (s->sig_w >= 0)
         close(s->sig_w);
+}
+
+int bt_server_run(const bt_srv_opts *o)
+{
+    static bt_server srv; /* large (the pool table); one per process */
+    bt_server *s = &srv;
+    char err[BT_ERR_LEN];
+    server_init(s, o);
+    int rc = 1;
+    if (server_open(s, err) != 0) {
+        bt_error("%s", err);
+    } else {
+        rc = loop(s);
+        bt_info("stopped: %llu frames, %llu clients served", (unsigned long long)s->c.frames,
+                (unsigned long long)s->c.clients_total);
+    }
+    server_close(s, rc);
     return rc;
 }

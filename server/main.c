@@ -141,197 +141,213 @@ static int parse_size(const char *flag, const char *s, uint64_t *out)
     return 0;
 }
 
-int main(int argc, char **argv)
-{
-    bt_srv_opts o;
-    memset(&o, 0, sizeof o);
-    o.bind = "127.0.0.1";
-    o.port = BT_DEFAULT_PORT;
-    long cores = sysconf(_SC_NPROCESSORS_ONLN);
-    o.workers = cores < 1 ? 1 : cores > BT_POOL_MAX_WORKERS ? BT_POOL_MAX_WORKERS : (int)cores;
-    o.cpu_affinity = 1;
-    o.max_pixels = BT_WIRE_MAX_PIXELS;
-    o.max_clients = BT_SRV_DEFAULT_MAX_CLIENTS;
-    o.frame_timeout_ms = BT_SRV_DEFAULT_FRAME_TIMEOUT_MS;
-    o.idle_timeout_ms = BT_SRV_DEFAULT_IDLE_TIMEOUT_MS;
-    o.request_timeout_ms = BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS;
-    o.modbus = 1;
-    bt_mb_opts_default(&o.mb);
+enum {
+    O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
+    O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION,
+    O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER, O_CPU_AFFINITY,
+    O_REQUEST_TIMEOUT, O_MAX_OUTPUT
+};
 
-    enum {
-        O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
-        O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION,
-        O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER, O_CPU_AFFINITY,
-        O_REQUEST_TIMEOUT, O_MAX_OUTPUT
-    };
-    static const struct option opts[] = {
-        {"bind", required_argument, NULL, O_BIND},
-        {"port", required_argument, NULL, O_PORT},
-        {"port-file", required_argument, NULL, O_PORT_FILE},
-        {"workers", required_argument, NULL, O_WORKERS},
-        {"cpu-affinity", required_argument, NULL, O_CPU_AFFINITY},
-        {"max-pixels", required_argument, NULL, O_MAX_PIXELS},
-        {"max-clients", required_argument, NULL, O_MAX_CLIENTS},
-        {"frame-timeout", required_argument, NULL, O_FRAME_TIMEOUT},
-        {"idle-timeout", required_argument, NULL, O_IDLE_TIMEOUT},
-        {"request-timeout", required_argument, NULL, O_REQUEST_TIMEOUT},
-        {"max-output-bytes", required_argument, NULL, O_MAX_OUTPUT},
-        {"token-file", required_argument, NULL, O_TOKEN_FILE},
-        {"user", required_argument, NULL, O_USER},
-        {"log-level", required_argument, NULL, O_LOG},
-        {"help", no_argument, NULL, O_HELP},
-        {"version", no_argument, NULL, O_VERSION},
-        {"modbus-bind", required_argument, NULL, O_MB_BIND},
-        {"modbus-port", required_argument, NULL, O_MB_PORT},
-        {"no-modbus", no_argument, NULL, O_NO_MB},
-        {"modbus-allow", required_argument, NULL, O_MB_ALLOW},
-        {"modbus-read-only", no_argument, NULL, O_MB_RO},
-        {"modbus-max-clients", required_argument, NULL, O_MB_MAX_CLIENTS},
-        {"modbus-idle-timeout", required_argument, NULL, O_MB_IDLE},
-        {NULL, 0, NULL, 0},
-    };
-    int ch;
+static const struct option opts[] = {
+    {"bind", required_argument, NULL, O_BIND},
+    {"port", required_argument, NULL, O_PORT},
+    {"port-file", required_argument, NULL, O_PORT_FILE},
+    {"workers", required_argument, NULL, O_WORKERS},
+    {"cpu-affinity", required_argument, NULL, O_CPU_AFFINITY},
+    {"max-pixels", required_argument, NULL, O_MAX_PIXELS},
+    {"max-clients", required_argument, NULL, O_MAX_CLIENTS},
+    {"frame-timeout", required_argument, NULL, O_FRAME_TIMEOUT},
+    {"idle-timeout", required_argument, NULL, O_IDLE_TIMEOUT},
+    {"request-timeout", required_argument, NULL, O_REQUEST_TIMEOUT},
+    {"max-output-bytes", required_argument, NULL, O_MAX_OUTPUT},
+    {"token-file", required_argument, NULL, O_TOKEN_FILE},
+    {"user", required_argument, NULL, O_USER},
+    {"log-level", required_argument, NULL, O_LOG},
+    {"help", no_argument, NULL, O_HELP},
+    {"version", no_argument, NULL, O_VERSION},
+    {"modbus-bind", required_argument, NULL, O_MB_BIND},
+    {"modbus-port", required_argument, NULL, O_MB_PORT},
+    {"no-modbus", no_argument, NULL, O_NO_MB},
+    {"modbus-allow", required_argument, NULL, O_MB_ALLOW},
+    {"modbus-read-only", no_argument, NULL, O_MB_RO},
+    {"modbus-max-clients", required_argument, NULL, O_MB_MAX_CLIENTS},
+    {"modbus-idle-timeout", required_argument, NULL, O_MB_IDLE},
+    {NULL, 0, NULL, 0},
+};
+
+/* The flags' outcome: go on, or exit with this code. */
+#define OPT_OK (-1)
+
+/* A whole number flag in [lo, hi] into *out. */
+static int int_opt(const char *flag, const char *arg, unsigned long long lo, unsigned long long hi,
+                   int *out)
+{
     unsigned long long v;
+    if (parse_u64(flag, arg, lo, hi, &v) != 0)
+        return 2;
+    *out = (int)v;
+    return OPT_OK;
+}
+
+static void opts_default(bt_srv_opts *o)
+{
+    memset(o, 0, sizeof *o);
+    o->bind = "127.0.0.1";
+    o->port = BT_DEFAULT_PORT;
+    long cores = sysconf(_SC_NPROCESSORS_ONLN);
+    o->workers = cores < 1 ? 1 : cores > BT_POOL_MAX_WORKERS ? BT_POOL_MAX_WORKERS : (int)cores;
+    o->cpu_affinity = 1;
+    o->max_pixels = BT_WIRE_MAX_PIXELS;
+    o->max_clients = BT_SRV_DEFAULT_MAX_CLIENTS;
+    o->frame_timeout_ms = BT_SRV_DEFAULT_FRAME_TIMEOUT_MS;
+    o->idle_timeout_ms = BT_SRV_DEFAULT_IDLE_TIMEOUT_MS;
+    o->request_timeout_ms = BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS;
+    o->modbus = 1;
+    bt_mb_opts_default(&o->mb);
+}
+
+/* --token-file, --user and --log-level: each read and checked now. */
+static int access_option(bt_srv_opts *o, int ch, const char *arg)
+{
+    char err[BT_ERR_LEN];
+    if (ch == O_TOKEN_FILE) {
+        int loose = 0;
+        if (bt_token_read(arg, o->token, &o->token_len, &loose, err) != 0) {
+            fprintf(stderr, "btserver: --token-file: %s\n", err);
+            return 2;
+        }
+        if (loose)
+            fprintf(stderr, "btserver: warning: token file %s is readable by others "
+                            "(chmod 600 it)\n", arg);
+        return OPT_OK;
+    }
+    if (ch == O_USER) {
+        uid_t uid;
+        gid_t gid;
+        if (bt_priv_lookup(arg, &uid, &gid, err) != 0) {
+            fprintf(stderr, "btserver: %s\n", err);
+            return 2;
+        }
+        if (uid == 0) {
+            fprintf(stderr, "btserver: --user %s: that user is root; name an unprivileged one\n",
+                    arg);
+            return 2;
+        }
+        o->user = arg;
+        return OPT_OK;
+    }
+    bt_log_level l; /* O_LOG */
+    if (bt_log_parse_level(arg, &l) != 0) {
+        fprintf(stderr, "btserver: --log-level: \"%s\" is not debug, info, warn or error\n", arg);
+        return 2;
+    }
+    bt_log_set_level(l);
+    return OPT_OK;
+}
+
+/* The --modbus-* flags and --no-modbus. */
+static int modbus_option(bt_srv_opts *o, int ch, const char *arg)
+{
+    switch (ch) {
+    case O_MB_BIND:
+        o->mb.bind = arg;
+        return OPT_OK;
+    case O_MB_PORT:
+        o->modbus_port_set = 1;
+        return int_opt("--modbus-port", arg, 0, 65535, &o->mb.port);
+    case O_NO_MB:
+        o->modbus = 0;
+        return OPT_OK;
+    case O_MB_ALLOW: {
+        bt_mb_cidr list[BT_MB_MAX_ALLOW];
+        int nl;
+        char err[BT_ERR_LEN];
+        if (bt_mb_allow_parse(arg, list, BT_MB_MAX_ALLOW, &nl, err) != 0) {
+            fprintf(stderr, "btserver: %s\n", err);
+            return 2;
+        }
+        o->mb.allow = arg;
+        return OPT_OK;
+    }
+    case O_MB_RO:
+        o->mb.read_only = 1;
+        return OPT_OK;
+    case O_MB_MAX_CLIENTS:
+        return int_opt("--modbus-max-clients", arg, 1, 10000, &o->mb.max_clients);
+    default: /* O_MB_IDLE */
+        return int_opt("--modbus-idle-timeout", arg, 0, 86400000, &o->mb.idle_ms);
+    }
+}
+
+/* One flag (getopt_long's ch, its value arg): OPT_OK, or the exit code. */
+static int apply_option(bt_srv_opts *o, int ch, const char *arg)
+{
+    unsigned long long v;
+    switch (ch) {
+    case O_BIND:
+        o->bind = arg;
+        return OPT_OK;
+    case O_PORT:
+        return int_opt("--port", arg, 0, 65535, &o->port);
+    case O_PORT_FILE:
+        o->port_file = arg;
+        return OPT_OK;
+    case O_WORKERS:
+        return int_opt("--workers", arg, 1, BT_POOL_MAX_WORKERS, &o->workers);
+    case O_CPU_AFFINITY:
+        if (strcmp(arg, "auto") != 0 && strcmp(arg, "none") != 0) {
+            fprintf(stderr, "btserver: --cpu-affinity: \"%s\" is not auto or none\n", arg);
+            return 2;
+        }
+        o->cpu_affinity = strcmp(arg, "auto") == 0;
+        return OPT_OK;
+    case O_MAX_PIXELS:
+        if (parse_u64("--max-pixels", arg, 1, BT_WIRE_MAX_PIXELS, &v) != 0)
+            return 2;
+        o->max_pixels = v;
+        return OPT_OK;
+    case O_MAX_CLIENTS:
+        return int_opt("--max-clients", arg, 1, 100000, &o->max_clients);
+    case O_FRAME_TIMEOUT:
+        return int_opt("--frame-timeout", arg, 0, 86400000, &o->frame_timeout_ms);
+    case O_IDLE_TIMEOUT:
+        return int_opt("--idle-timeout", arg, 0, 86400000, &o->idle_timeout_ms);
+    case O_REQUEST_TIMEOUT:
+        return int_opt("--request-timeout", arg, 0, 86400000, &o->request_timeout_ms);
+    case O_MAX_OUTPUT:
+        return parse_size("--max-output-bytes", arg, &o->max_output_bytes) != 0 ? 2 : OPT_OK;
+    case O_TOKEN_FILE:
+    case O_USER:
+    case O_LOG:
+        return access_option(o, ch, arg);
+    case O_MB_BIND:
+    case O_MB_PORT:
+    case O_NO_MB:
+    case O_MB_ALLOW:
+    case O_MB_RO:
+    case O_MB_MAX_CLIENTS:
+    case O_MB_IDLE:
+        return modbus_option(o, ch, arg);
+    default:
+        return 2;
+    }
+}
+
+/* The flags into o: OPT_OK, or the exit code (--help and --version: 0). */
+static int parse_args(int argc, char **argv, bt_srv_opts *o)
+{
+    int ch;
     opterr = 0;
     while ((ch = getopt_long(argc, argv, "h", opts, NULL)) != -1) {
-        switch (ch) {
-        case O_VERSION:
+        if (ch == O_VERSION) {
             printf("btserver %s (protocol %u)\n", BT_VERSION, BT_PROTO_VERSION);
             return 0;
-        case O_BIND:
-            o.bind = optarg;
-            break;
-        case O_PORT:
-            if (parse_u64("--port", optarg, 0, 65535, &v) != 0)
-                return 2;
-            o.port = (int)v;
-            break;
-        case O_PORT_FILE:
-            o.port_file = optarg;
-            break;
-        case O_WORKERS:
-            if (parse_u64("--workers", optarg, 1, BT_POOL_MAX_WORKERS, &v) != 0)
-                return 2;
-            o.workers = (int)v;
-            break;
-        case O_CPU_AFFINITY:
-            if (strcmp(optarg, "auto") == 0) {
-                o.cpu_affinity = 1;
-            } else if (strcmp(optarg, "none") == 0) {
-                o.cpu_affinity = 0;
-            } else {
-                fprintf(stderr, "btserver: --cpu-affinity: \"%s\" is not auto or none\n", optarg);
-                return 2;
-            }
-            break;
-        case O_MAX_PIXELS:
-            if (parse_u64("--max-pixels", optarg, 1, BT_WIRE_MAX_PIXELS, &v) != 0)
-                return 2;
-            o.max_pixels = v;
-            break;
-        case O_MAX_CLIENTS:
-            if (parse_u64("--max-clients", optarg, 1, 100000, &v) != 0)
-                return 2;
-            o.max_clients = (int)v;
-            break;
-        case O_FRAME_TIMEOUT:
-            if (parse_u64("--frame-timeout", optarg, 0, 86400000, &v) != 0)
-                return 2;
-            o.frame_timeout_ms = (int)v;
-            break;
-        case O_IDLE_TIMEOUT:
-            if (parse_u64("--idle-timeout", optarg, 0, 86400000, &v) != 0)
-                return 2;
-            o.idle_timeout_ms = (int)v;
-            break;
-        case O_REQUEST_TIMEOUT:
-            if (parse_u64("--request-timeout", optarg, 0, 86400000, &v) != 0)
-                return 2;
-            o.request_timeout_ms = (int)v;
-            break;
-        case O_MAX_OUTPUT:
-            if (parse_size("--max-output-bytes", optarg, &o.max_output_bytes) != 0)
-                return 2;
-            break;
-        case O_TOKEN_FILE: {
-            char err[BT_ERR_LEN];
-            int loose = 0;
-            if (bt_token_read(optarg, o.token, &o.token_len, &loose, err) != 0) {
-                fprintf(stderr, "btserver: --token-file: %s\n", err);
-                return 2;
-            }
-            if (loose)
-                fprintf(stderr, "btserver: warning: token file %s is readable by others "
-                                "(chmod 600 it)\n", optarg);
-            break;
         }
-        case O_USER: {
-            char err[BT_ERR_LEN];
-            uid_t uid;
-            gid_t gid;
-            if (bt_priv_lookup(optarg, &uid, &gid, err) != 0) {
-                fprintf(stderr, "btserver: %s\n", err);
-                return 2;
-            }
-            if (uid == 0) {
-                fprintf(stderr, "btserver: --user %s: that user is root; name an unprivileged "
-                                "one\n", optarg);
-                return 2;
-            }
-            o.user = optarg;
-            break;
-        }
-        case O_LOG: {
-            bt_log_level l;
-            if (bt_log_parse_level(optarg, &l) != 0) {
-                fprintf(stderr, "btserver: --log-level: \"%s\" is not debug, info, warn or error\n",
-                        optarg);
-                return 2;
-            }
-            bt_log_set_level(l);
-            break;
-        }
-        case O_MB_BIND:
-            o.mb.bind = optarg;
-            break;
-        case O_MB_PORT:
-            if (parse_u64("--modbus-port", optarg, 0, 65535, &v) != 0)
-                return 2;
-            o.mb.port = (int)v;
-            o.modbus_port_set = 1;
-            break;
-        case O_NO_MB:
-            o.modbus = 0;
-            break;
-        case O_MB_ALLOW: {
-            bt_mb_cidr list[BT_MB_MAX_ALLOW];
-            int nl;
-            char err[BT_ERR_LEN];
-            if (bt_mb_allow_parse(optarg, list, BT_MB_MAX_ALLOW, &nl, err) != 0) {
-                fprintf(stderr, "btserver: %s\n", err);
-                return 2;
-            }
-            o.mb.allow = optarg;
-            break;
-        }
-        case O_MB_RO:
-            o.mb.read_only = 1;
-            break;
-        case O_MB_MAX_CLIENTS:
-            if (parse_u64("--modbus-max-clients", optarg, 1, 10000, &v) != 0)
-                return 2;
-            o.mb.max_clients = (int)v;
-            break;
-        case O_MB_IDLE:
-            if (parse_u64("--modbus-idle-timeout", optarg, 0, 86400000, &v) != 0)
-                return 2;
-            o.mb.idle_ms = (int)v;
-            break;
-        case 'h':
-        case O_HELP:
+        if (ch == 'h' || ch == O_HELP) {
             usage(stdout);
             return 0;
-        default:
+        }
+        if (ch == '?' || ch == ':') {
             if (optopt)
                 fprintf(stderr, "btserver: option needs a value or is unknown: %s\n",
                         argv[optind - 1]);
@@ -340,19 +356,32 @@ int main(int argc, char **argv)
             usage(stderr);
             return 2;
         }
+        int rc = apply_option(o, ch, optarg);
+        if (rc != OPT_OK)
+            return rc;
     }
     if (optind < argc) {
         fprintf(stderr, "btserver: unexpected argument \"%s\"\n", argv[optind]);
         return 2;
     }
-    size_t frame = bt_srv_max_frame_bytes(o.max_pixels);
-    if (o.max_output_bytes && o.max_output_bytes < frame) {
+    size_t frame = bt_srv_max_frame_bytes(o->max_pixels);
+    if (o->max_output_bytes && o->max_output_bytes < frame) {
         fprintf(stderr,
                 "btserver: --max-output-bytes %llu is less than one largest frame (%zu bytes "
                 "for --max-pixels %llu)\n",
-                (unsigned long long)o.max_output_bytes, frame, (unsigned long long)o.max_pixels);
+                (unsigned long long)o->max_output_bytes, frame, (unsigned long long)o->max_pixels);
         return 2;
     }
+    return OPT_OK;
+}
+
+int main(int argc, char **argv)
+{
+    bt_srv_opts o;
+    opts_default(&o);
+    int rc = parse_args(argc, argv, &o);
+    if (rc != OPT_OK)
+        return rc;
     raise_nofile(&o);
     return bt_server_run(&o);
 }

@@ -7,6 +7,7 @@
  */
 #define _GNU_SOURCE
 #include "server/modbus.h"
+#include "server/sock.h"
 
 #include <arpa/inet.h>
 #include <errno.h>
@@ -160,7 +161,7 @@ int bt_mb_allow_parse(const char *spec, bt_mb_cidr *out, int cap, int *n, char e
     *n = 0;
     if (!spec || !*spec) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "--modbus-allow: empty list");
+            bt_fail(err, "--modbus-allow: empty list");
         return -1;
     }
     const char *p = spec;
@@ -170,12 +171,12 @@ int bt_mb_allow_parse(const char *spec, bt_mb_cidr *out, int cap, int *n, char e
         char item[INET6_ADDRSTRLEN + 8];
         if (len == 0 || len >= sizeof item) {
             if (err)
-                snprintf(err, BT_ERR_LEN, "--modbus-allow: bad entry \"%.*s\"", (int)len, p);
+                bt_fail(err, "--modbus-allow: bad entry \"%.*s\"", (int)len, p);
             return -1;
         }
         if (*n >= cap) {
             if (err)
-                snprintf(err, BT_ERR_LEN, "--modbus-allow: more than %d entries", cap);
+                bt_fail(err, "--modbus-allow: more than %d entries", cap);
             return -1;
         }
         memcpy(item, p, len);
@@ -189,7 +190,7 @@ int bt_mb_allow_parse(const char *spec, bt_mb_cidr *out, int cap, int *n, char e
             bits = strtol(slash + 1, &e, 10);
             if (!slash[1] || *e || errno || bits < 0) {
                 if (err)
-                    snprintf(err, BT_ERR_LEN, "--modbus-allow: bad prefix in \"%.*s\"", (int)len, p);
+                    bt_fail(err, "--modbus-allow: bad prefix in \"%.*s\"", (int)len, p);
                 return -1;
             }
         }
@@ -207,13 +208,13 @@ int bt_mb_allow_parse(const char *spec, bt_mb_cidr *out, int cap, int *n, char e
                 c->prefix = -1;
         } else {
             if (err)
-                snprintf(err, BT_ERR_LEN, "--modbus-allow: \"%s\" is not an IPv4 or IPv6 address",
+                bt_fail(err, "--modbus-allow: \"%s\" is not an IPv4 or IPv6 address",
                          item);
             return -1;
         }
         if (c->prefix < 0) {
             if (err)
-                snprintf(err, BT_ERR_LEN, "--modbus-allow: prefix too long in \"%.*s\"", (int)len,
+                bt_fail(err, "--modbus-allow: prefix too long in \"%.*s\"", (int)len,
                          p);
             return -1;
         }
@@ -223,7 +224,7 @@ int bt_mb_allow_parse(const char *spec, bt_mb_cidr *out, int cap, int *n, char e
             p++;
         if (end && !*p) { /* trailing comma */
             if (err)
-                snprintf(err, BT_ERR_LEN, "--modbus-allow: empty entry at the end");
+                bt_fail(err, "--modbus-allow: empty entry at the end");
             return -1;
         }
     }
@@ -285,7 +286,7 @@ bt_mb *bt_mb_new(const bt_mb_opts *o, bt_state *st, bt_mb_status_fn status, void
     bt_mb *m = calloc(1, sizeof *m);
     if (!m) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "out of memory for the Modbus door");
+            bt_fail(err, "out of memory for the Modbus door");
         return NULL;
     }
     m->o = *o;
@@ -302,12 +303,12 @@ bt_mb *bt_mb_new(const bt_mb_opts *o, bt_state *st, bt_mb_status_fn status, void
     m->polled = calloc(m->polled_cap, sizeof *m->polled);
     if (!m->polled) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "out of memory for the Modbus door");
+            bt_fail(err, "out of memory for the Modbus door");
         goto fail;
     }
     if (socketpair(AF_UNIX, SOCK_STREAM | SOCK_NONBLOCK | SOCK_CLOEXEC, 0, m->sp) != 0) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "socketpair: %s", strerror(errno));
+            bt_fail(err, "socketpair: %s", strerror(errno));
         m->sp[0] = m->sp[1] = -1;
         goto fail;
     }
@@ -315,12 +316,12 @@ bt_mb *bt_mb_new(const bt_mb_opts *o, bt_state *st, bt_mb_status_fn status, void
     m->ctx = modbus_new_tcp("127.0.0.1", BT_MB_DEFAULT_PORT);
     if (!m->ctx) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "modbus_new_tcp: %s", modbus_strerror(errno));
+            bt_fail(err, "modbus_new_tcp: %s", modbus_strerror(errno));
         goto fail;
     }
     if (modbus_set_socket(m->ctx, m->sp[0]) != 0) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "modbus_set_socket: %s", modbus_strerror(errno));
+            bt_fail(err, "modbus_set_socket: %s", modbus_strerror(errno));
         goto fail;
     }
     /* modbus_reply sleeps for the response timeout on a request it finds
@@ -330,7 +331,7 @@ bt_mb *bt_mb_new(const bt_mb_opts *o, bt_state *st, bt_mb_status_fn status, void
                                               BT_MB_HR_COUNT, 0, BT_MB_IR_COUNT);
     if (!m->map) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "modbus_mapping_new: %s", modbus_strerror(errno));
+            bt_fail(err, "modbus_mapping_new: %s", modbus_strerror(errno));
         goto fail;
     }
     return m;
@@ -566,83 +567,66 @@ static int splits_float(unsigned addr, unsigned qty)
     return 0;
 }
 
-/* Checks the PDU (plen bytes: function code and data) completely, and
- * applies a write.  Returns 0 when the request is good (libmodbus may build
- * the normal reply), else the exception code, with why set. */
-static int check_and_apply(bt_mb *m, const uint8_t *pdu, size_t plen, char why[BT_ERR_LEN])
+/* FC01..FC04: a read, checked (libmodbus answers it from the map). */
+static int check_read(unsigned fc, unsigned addr, unsigned qty, size_t plen, char why[BT_ERR_LEN])
 {
-    unsigned fc = pdu[0];
-    unsigned addr = plen >= 3 ? be16(pdu + 1) : 0, qty = plen >= 5 ? be16(pdu + 3) : 0;
-    switch (fc) {
-    case FC_READ_COILS:
-    case FC_READ_DISCRETE:
-    case FC_READ_HOLDING:
-    case FC_READ_INPUT: {
-        unsigned maxq = fc <= FC_READ_DISCRETE ? MODBUS_MAX_READ_BITS : MODBUS_MAX_READ_REGISTERS;
-        unsigned count = fc == FC_READ_COILS      ? BT_MB_COIL_COUNT
-                         : fc == FC_READ_DISCRETE ? BT_MB_DI_COUNT
-                         : fc == FC_READ_HOLDING  ? BT_MB_HR_COUNT
-                                                  : BT_MB_IR_COUNT;
-        if (plen != 5) {
-            snprintf(why, BT_ERR_LEN, "function %u: %zu data bytes, expected 4", fc, plen - 1);
+    unsigned maxq = fc <= FC_READ_DISCRETE ? MODBUS_MAX_READ_BITS : MODBUS_MAX_READ_REGISTERS;
+    unsigned count = fc == FC_READ_COILS      ? BT_MB_COIL_COUNT
+                     : fc == FC_READ_DISCRETE ? BT_MB_DI_COUNT
+                     : fc == FC_READ_HOLDING  ? BT_MB_HR_COUNT
+                                              : BT_MB_IR_COUNT;
+    if (plen != 5) {
+        snprintf(why, BT_ERR_LEN, "function %u: %zu data bytes, expected 4", fc, plen - 1);
+        return BT_MB_EX_ILLEGAL_VALUE;
+    }
+    if (qty < 1 || qty > maxq) {
+        snprintf(why, BT_ERR_LEN, "function %u: quantity %u not in 1..%u", fc, qty, maxq);
+        return BT_MB_EX_ILLEGAL_VALUE;
+    }
+    if (addr + qty > count) {
+        snprintf(why, BT_ERR_LEN, "function %u: %u..%u outside 0..%u", fc, addr, addr + qty - 1,
+                 count - 1);
+        return BT_MB_EX_ILLEGAL_ADDRESS;
+    }
+    return 0;
+}
+
+/* FC05, FC06: one coil or one register (the "quantity" field is its value). */
+static int write_single(bt_mb *m, unsigned fc, unsigned addr, unsigned val, const uint8_t *pdu,
+                        size_t plen, char why[BT_ERR_LEN])
+{
+    if (plen != 5) {
+        snprintf(why, BT_ERR_LEN, "function %u: %zu data bytes, expected 4", fc, plen - 1);
+        return BT_MB_EX_ILLEGAL_VALUE;
+    }
+    if (fc == FC_WRITE_COIL) {
+        if (val != 0xFF00u && val != 0) {
+            snprintf(why, BT_ERR_LEN, "coil value 0x%04X is not 0xFF00 or 0x0000", val);
             return BT_MB_EX_ILLEGAL_VALUE;
         }
-        if (qty < 1 || qty > maxq) {
-            snprintf(why, BT_ERR_LEN, "function %u: quantity %u not in 1..%u", fc, qty, maxq);
-            return BT_MB_EX_ILLEGAL_VALUE;
-        }
-        if (addr + qty > count) {
-            snprintf(why, BT_ERR_LEN, "function %u: %u..%u outside 0..%u", fc, addr,
-                     addr + qty - 1, count - 1);
+        if (addr >= BT_MB_COIL_COUNT) {
+            snprintf(why, BT_ERR_LEN, "coil %u outside 0..%u", addr, BT_MB_COIL_COUNT - 1);
             return BT_MB_EX_ILLEGAL_ADDRESS;
         }
+        write_coil(m, val != 0);
         return 0;
     }
-    case FC_WRITE_COIL:
-    case FC_WRITE_COILS:
-    case FC_WRITE_REGISTER:
-    case FC_WRITE_REGISTERS:
-        break;
-    default:
-        snprintf(why, BT_ERR_LEN, "function %u not supported", fc);
-        return BT_MB_EX_ILLEGAL_FUNCTION;
+    if (addr >= BT_MB_HR_COUNT) {
+        snprintf(why, BT_ERR_LEN, "holding register %u outside 0..%u", addr, BT_MB_HR_COUNT - 1);
+        return BT_MB_EX_ILLEGAL_ADDRESS;
     }
+    if (addr < BT_MB_HR_FLOAT_END) {
+        snprintf(why, BT_ERR_LEN, "register %u is half of the float %s: write both with FC16",
+                 addr, float_name[addr / 2]);
+        return BT_MB_EX_ILLEGAL_ADDRESS;
+    }
+    return write_holding(m, addr, 1, pdu + 3, why);
+}
 
-    if (m->o.read_only) {
-        snprintf(why, BT_ERR_LEN, "function %u: writes are off (--modbus-read-only)", fc);
-        return BT_MB_EX_ILLEGAL_FUNCTION;
-    }
-    if (fc == FC_WRITE_COIL || fc == FC_WRITE_REGISTER) {
-        if (plen != 5) {
-            snprintf(why, BT_ERR_LEN, "function %u: %zu data bytes, expected 4", fc, plen - 1);
-            return BT_MB_EX_ILLEGAL_VALUE;
-        }
-        if (fc == FC_WRITE_COIL) {
-            if (qty != 0xFF00u && qty != 0) { /* the "quantity" field is the value here */
-                snprintf(why, BT_ERR_LEN, "coil value 0x%04X is not 0xFF00 or 0x0000", qty);
-                return BT_MB_EX_ILLEGAL_VALUE;
-            }
-            if (addr >= BT_MB_COIL_COUNT) {
-                snprintf(why, BT_ERR_LEN, "coil %u outside 0..%u", addr, BT_MB_COIL_COUNT - 1);
-                return BT_MB_EX_ILLEGAL_ADDRESS;
-            }
-            write_coil(m, qty != 0);
-            return 0;
-        }
-        if (addr >= BT_MB_HR_COUNT) {
-            snprintf(why, BT_ERR_LEN, "holding register %u outside 0..%u", addr,
-                     BT_MB_HR_COUNT - 1);
-            return BT_MB_EX_ILLEGAL_ADDRESS;
-        }
-        if (addr < BT_MB_HR_FLOAT_END) {
-            snprintf(why, BT_ERR_LEN, "register %u is half of the float %s: write both with FC16",
-                     addr, float_name[addr / 2]);
-            return BT_MB_EX_ILLEGAL_ADDRESS;
-        }
-        return write_holding(m, addr, 1, pdu + 3, why);
-    }
-
-    /* FC15, FC16: address, quantity, byte count, values */
+/* FC15, FC16: address, quantity, byte count, values. */
+static int write_multiple(bt_mb *m, unsigned fc, unsigned addr, unsigned qty, const uint8_t *pdu,
+                          size_t plen, char why[BT_ERR_LEN])
+{
     if (plen < 6) {
         snprintf(why, BT_ERR_LEN, "function %u: %zu data bytes, too short", fc, plen - 1);
         return BT_MB_EX_ILLEGAL_VALUE;
@@ -676,13 +660,44 @@ static int check_and_apply(bt_mb *m, const uint8_t *pdu, size_t plen, char why[B
     return write_holding(m, addr, qty, pdu + 6, why);
 }
 
+/* Checks the PDU (plen bytes: function code and data) completely, and
+ * applies a write.  Returns 0 when the request is good (libmodbus may build
+ * the normal reply), else the exception code, with why set. */
+static int check_and_apply(bt_mb *m, const uint8_t *pdu, size_t plen, char why[BT_ERR_LEN])
+{
+    unsigned fc = pdu[0];
+    unsigned addr = plen >= 3 ? be16(pdu + 1) : 0, qty = plen >= 5 ? be16(pdu + 3) : 0;
+    switch (fc) {
+    case FC_READ_COILS:
+    case FC_READ_DISCRETE:
+    case FC_READ_HOLDING:
+    case FC_READ_INPUT:
+        return check_read(fc, addr, qty, plen, why);
+    case FC_WRITE_COIL:
+    case FC_WRITE_COILS:
+    case FC_WRITE_REGISTER:
+    case FC_WRITE_REGISTERS:
+        break;
+    default:
+        snprintf(why, BT_ERR_LEN, "function %u not supported", fc);
+        return BT_MB_EX_ILLEGAL_FUNCTION;
+    }
+    if (m->o.read_only) {
+        snprintf(why, BT_ERR_LEN, "function %u: writes are off (--modbus-read-only)", fc);
+        return BT_MB_EX_ILLEGAL_FUNCTION;
+    }
+    if (fc == FC_WRITE_COIL || fc == FC_WRITE_REGISTER)
+        return write_single(m, fc, addr, qty, pdu, plen, why);
+    return write_multiple(m, fc, addr, qty, pdu, plen, why);
+}
+
 /* Runs one libmodbus reply call (its bytes land in sp[1]) and moves the
  * reply into out. */
 static int take_reply(bt_mb *m, int rc, bt_buf *out, char err[BT_ERR_LEN])
 {
     if (rc <= 0 || rc > (int)BT_MB_MAX_ADU) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "libmodbus reply failed: %s",
+            bt_fail(err, "libmodbus reply failed: %s",
                      rc < 0 ? modbus_strerror(errno) : "empty");
         return -1;
     }
@@ -697,7 +712,7 @@ static int take_reply(bt_mb *m, int rc, bt_buf *out, char err[BT_ERR_LEN])
         if (n < 0 && errno == EINTR)
             continue;
         if (err)
-            snprintf(err, BT_ERR_LEN, "reading libmodbus's reply: %s",
+            bt_fail(err, "reading libmodbus's reply: %s",
                      n == 0 ? "end of file" : strerror(errno));
         return -1;
     }
@@ -715,7 +730,7 @@ int bt_mb_serve(bt_mb *m, const uint8_t *adu, size_t len, bt_buf *out, char err[
 {
     if (len < BT_MB_MBAP_SIZE + 1 || len > BT_MB_MAX_ADU) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "ADU of %zu bytes", len);
+            bt_fail(err, "ADU of %zu bytes", len);
         return -1;
     }
     char why[BT_ERR_LEN] = "";
@@ -755,21 +770,11 @@ static void on_accept(bt_mb *m, double now)
 {
     for (;;) {
         struct sockaddr_storage ss;
-        socklen_t sl = sizeof ss;
-        int fd = accept4(m->lfd, (struct sockaddr *)&ss, &sl, SOCK_NONBLOCK | SOCK_CLOEXEC);
-        if (fd < 0) {
-            if (errno == EINTR || errno == ECONNABORTED)
-                continue;
-            if (errno == EMFILE || errno == ENFILE || errno == ENOBUFS || errno == ENOMEM) {
-                bt_warn("modbus accept: %s; pausing the listener for 100 ms", strerror(errno));
-                m->accept_paused_until = now + 100;
-            } else if (errno != EAGAIN && errno != EWOULDBLOCK) {
-                bt_warn("modbus accept: %s", strerror(errno));
-            }
-            return;
-        }
         char peer[64];
-        bt_fmt_addr((struct sockaddr *)&ss, peer, sizeof peer);
+        int fd = bt_sock_accept(m->lfd, "modbus", now, &m->accept_paused_until, &ss, peer,
+                                sizeof peer);
+        if (fd < 0)
+            return;
         if (!bt_mb_allowed(m->allow, m->nallow, (struct sockaddr *)&ss)) {
             bt_warn("modbus client %s refused: not in --modbus-allow", peer);
             close(fd);
@@ -790,8 +795,7 @@ static void on_accept(bt_mb *m, double now)
             m->c.rejected++;
             continue;
         }
-        int one = 1;
-        setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+        bt_sock_nodelay(fd);
         c->fd = fd;
         c->id = ++m->next_id;
         snprintf(c->peer, sizeof c->peer, "%s", peer);
@@ -808,24 +812,17 @@ static void on_accept(bt_mb *m, double now)
 static void conn_read(bt_mb *m, mb_conn *c, double now)
 {
     (void)m;
-    while (!c->read_eof && c->in_len < sizeof c->in) {
-        ssize_t n = read(c->fd, c->in + c->in_len, sizeof c->in - c->in_len);
-        if (n > 0) {
-            c->in_len += (size_t)n;
-            c->last_activity = now;
-            continue;
-        }
-        if (n == 0) {
-            c->read_eof = 1;
-            break;
-        }
-        if (errno == EINTR)
-            continue;
-        if (errno != EAGAIN && errno != EWOULDBLOCK) {
-            bt_debug("modbus client %llu: read: %s", (unsigned long long)c->id, strerror(errno));
-            c->dead = 1;
-        }
-        break;
+    if (c->read_eof)
+        return;
+    size_t got;
+    bt_sock_rd r = bt_sock_read(c->fd, c->in, &c->in_len, sizeof c->in, &got);
+    if (got > 0)
+        c->last_activity = now;
+    if (r == BT_SOCK_EOF) {
+        c->read_eof = 1;
+    } else if (r == BT_SOCK_ERROR) {
+        bt_debug("modbus client %llu: read: %s", (unsigned long long)c->id, strerror(errno));
+        c->dead = 1;
     }
 }
 

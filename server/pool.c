@@ -1,5 +1,6 @@
-/* pool.c - fork, channels, reaping and respawn of the worker processes, and
- * the worker's own job loop (what a child runs after fork). */
+/* pool.c - the parent's side of the worker processes: the shared mappings,
+ * fork, channels, jobs, reaping and respawn.  What a child runs after fork
+ * is worker.c (as nginx keeps the worker's cycle in ngx_process_cycle.c). */
 #define _GNU_SOURCE
 #include "server/pool.h"
 
@@ -21,393 +22,13 @@
 #include "server/frame.h"
 #include "server/state.h"
 #include "server/log.h"
-
-#define CHILD_FD 3 /* the worker's channel, after it drops every other descriptor */
-
-static void fail(char *err, const char *what)
-{
-    if (err)
-        snprintf(err, BT_ERR_LEN, "%s: %s", what, strerror(errno));
-}
+#include "server/shm.h"
 
 /* Entry 0 of buffer k of slot i. */
-static uint64_t *buf_base(const bt_pool *p, int i, int k)
-{
-    return p->shm.addr + ((size_t)i * 2 + (size_t)k) * p->shm.slot_px;
-}
-
 bt_zbuf bt_pool_zbuf(const bt_pool *p, int i, int k, uint32_t width, uint32_t height)
 {
-    bt_zbuf zb = {buf_base(p, i, k), width, height};
+    bt_zbuf zb = {p->shm.addr + ((size_t)i * 2 + (size_t)k) * p->shm.slot_px, width, height};
     return zb;
-}
-
-/* ---- the worker process ---------------------------------------------- */
-
-/* Closes every descriptor from lo up. */
-static void close_from(int lo)
-{
-#ifdef SYS_close_range
-    if (syscall(SYS_close_range, (unsigned)lo, ~0u, 0u) == 0)
-        return;
-#endif
-    long max = sysconf(_SC_OPEN_MAX);
-    if (max < 0 || max > 65536)
-        max = 65536;
-    for (int fd = lo; fd < max; fd++)
-        close(fd);
-}
-
-static void write_done(int fd, const bt_job_done *d)
-{
-    for (;;) {
-        ssize_t n = send(fd, d, sizeof *d, MSG_NOSIGNAL);
-        if (n == (ssize_t)sizeof *d)
-            return;
-        if (n < 0 && errno == EINTR)
-            continue;
-        _exit(n < 0 && errno == EPIPE ? 0 : 1); /* the parent is gone or the channel broke */
-    }
-}
-
-/* A run word: epoch (16 bits) | lo (24) | hi (24). */
-static inline uint64_t pack(uint32_t epoch, uint32_t lo, uint32_t hi)
-{
-    return ((uint64_t)(epoch & 0xffffu) << 48) | ((uint64_t)(lo & 0xffffffu) << 24) |
-           (hi & 0xffffffu);
-}
-static inline uint32_t r_epoch(uint64_t r) { return (uint32_t)(r >> 48); }
-static inline uint32_t r_lo(uint64_t r) { return (uint32_t)(r >> 24) & 0xffffffu; }
-static inline uint32_t r_hi(uint64_t r) { return (uint32_t)r & 0xffffffu; }
-
-/* A tile of publication `epoch` for slot: the front of its own run, else
- * the back of the run with the most expected cost left.  -1 when every run
- * is empty or the board has moved on to another publication. */
-static int take(bt_board *b, int slot, uint32_t epoch)
-{
-    epoch &= 0xffffu;
-    if ((uint32_t)slot < b->nslots) {
-        uint64_t r = atomic_load(&b->run[slot]);
-        for (;;) {
-            uint32_t lo = r_lo(r), hi = r_hi(r);
-            if (r_epoch(r) != epoch)
-                return -1;
-            if (lo >= hi)
-                break;
-            if (atomic_compare_exchange_weak(&b->run[slot], &r, pack(epoch, lo + 1, hi)))
-                return (int)lo;
-        }
-    }
-    for (;;) {
-        int victim = -1;
-        double most = -1;
-        uint64_t vr = 0;
-        for (uint32_t s = 0; s < b->nslots; s++) {
-            uint64_t r = atomic_load(&b->run[s]);
-            uint32_t lo = r_lo(r), hi = r_hi(r);
-            if (r_epoch(r) != epoch)
-                return -1;
-            if (lo >= hi)
-                continue;
-            double c = b->prefix[hi] - b->prefix[lo];
-            if (c > most) {
-                most = c;
-                victim = (int)s;
-                vr = r;
-            }
-        }
-        if (victim < 0)
-            return -1;
-        uint32_t lo = r_lo(vr), hi = r_hi(vr);
-        if (atomic_compare_exchange_strong(&b->run[victim], &vr, pack(epoch, lo, hi - 1)))
-            return (int)(hi - 1);
-        /* someone moved that run meanwhile: look again */
-    }
-}
-
-/* ---- fault injection (tests only; inert unless BT_FAULT is set) -------- */
-
-int bt_fault_parse(const char *spec, bt_fault *f, char err[BT_ERR_LEN])
-{
-    memset(f, 0, sizeof *f);
-    if (!spec || !*spec)
-        return 0;
-    static const struct { const char *name; bt_fault_act act; } acts[] = {
-        {"crash", BT_FAULT_SEGV}, {"segv", BT_FAULT_SEGV}, {"abort", BT_FAULT_ABORT},
-        {"exit", BT_FAULT_EXIT},  {"hang", BT_FAULT_HANG},  {"stall", BT_FAULT_STALL},
-    };
-    const char *colon = strchr(spec, ':');
-    size_t alen = colon ? (size_t)(colon - spec) : strlen(spec);
-    for (size_t i = 0; i < sizeof acts / sizeof acts[0]; i++)
-        if (strlen(acts[i].name) == alen && strncmp(spec, acts[i].name, alen) == 0)
-            f->act = acts[i].act;
-    int have_tile = 0, have_ms = 0;
-    const char *q = colon ? colon + 1 : "";
-    while (f->act != BT_FAULT_NONE && *q) {
-        char key[8];
-        unsigned long v;
-        int used = 0;
-        if (sscanf(q, "%7[a-z]=%lu%n", key, &v, &used) != 2 || v > UINT32_MAX ||
-            (q[used] != ',' && q[used] != '\0'))
-            break;
-        if (strcmp(key, "tile") == 0)
-            f->tile = (uint32_t)v, have_tile = 1;
-        else if (strcmp(key, "frame") == 0 && v > 0)
-            f->frame = (uint32_t)v;
-        else if (strcmp(key, "width") == 0 && v > 0)
-            f->width = (uint32_t)v;
-        else if (strcmp(key, "ms") == 0 && f->act == BT_FAULT_STALL && v <= 3600000)
-            f->ms = (uint32_t)v, have_ms = 1;
-        else if (strcmp(key, "shade") == 0 && v == 1)
-            f->shade = 1;
-        else
-            break;
-        q += used + (q[used] == ',');
-    }
-    if (f->act == BT_FAULT_NONE || *q || have_tile == f->shade) {
-        snprintf(err, BT_ERR_LEN,
-                 "BT_FAULT=\"%.100s\": expected ACTION:tile=N or ACTION:shade=1, then "
-                 "[,frame=F][,width=W][,ms=M], with ACTION crash, segv, abort, exit, hang or stall",
-                 spec);
-        memset(f, 0, sizeof *f);
-        return -1;
-    }
-    if (f->act == BT_FAULT_STALL && !have_ms)
-        f->ms = 1000;
-    return 0;
-}
-
-/* Does what BT_FAULT says, at `what` of frame frame_id. */
-static void fault_act(const bt_fault *f, const char *what, uint32_t frame_id)
-{
-    bt_warn("BT_FAULT: %s on %s of frame %u (pid %d)",
-            f->act == BT_FAULT_HANG ? "hanging" : f->act == BT_FAULT_STALL ? "stalling" : "crashing",
-            what, frame_id, (int)getpid());
-    struct sigaction sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = SIG_DFL; /* no sanitizer handler: die as an unguarded crash would */
-    switch (f->act) {
-    case BT_FAULT_SEGV:
-        sigaction(SIGSEGV, &sa, NULL);
-        raise(SIGSEGV);
-        break;
-    case BT_FAULT_ABORT:
-        sigaction(SIGABRT, &sa, NULL);
-        raise(SIGABRT);
-        break;
-    case BT_FAULT_EXIT:
-        _exit(1);
-    case BT_FAULT_HANG:
-        for (;;)
-            pause(); /* SIGTERM and SIGKILL still end it */
-    case BT_FAULT_STALL: {
-        struct timespec ts = {f->ms / 1000, (long)(f->ms % 1000) * 1000000L};
-        while (nanosleep(&ts, &ts) != 0 && errno == EINTR)
-            ;
-        return;
-    }
-    case BT_FAULT_NONE:
-        break;
-    }
-    _exit(1);
-}
-
-/* Called by a worker before it renders frame tile `id`. */
-static void fault_point(const bt_fault *f, uint32_t id, uint32_t frame_id, uint32_t width)
-{
-    if (f->act == BT_FAULT_NONE || f->shade || id != f->tile || (f->frame && f->frame != frame_id) ||
-        (f->width && f->width != width))
-        return;
-    char what[32];
-    snprintf(what, sizeof what, "tile %u", id);
-    fault_act(f, what, frame_id);
-}
-
-/* Called by a worker before it shades its rows of a frame. */
-static void fault_shade(const bt_fault *f, uint32_t frame_id, uint32_t width)
-{
-    if (f->act == BT_FAULT_NONE || !f->shade || (f->frame && f->frame != frame_id) ||
-        (f->width && f->width != width))
-        return;
-    fault_act(f, "its rows", frame_id);
-}
-
-/* A SHADE job: rows of the merged frame into the shared planes. */
-static void shade_rows(bt_pool *p, const bt_job *job, bt_job_done *done)
-{
-    done->t_start = bt_now_ms();
-    bt_view view;
-    if (bt_view_init(&view, &job->scene, &p->lim, done->err) != 0) {
-        done->rc = -1;
-        return;
-    }
-    size_t px = (size_t)view.width * view.height;
-    bt_board *b = p->shm.board;
-    if (px > p->shm.slot_px || job->plane > 1 || job->y0 > job->y1 || job->y1 > view.height ||
-        b->nslots > (uint32_t)p->n) {
-        done->rc = -1;
-        snprintf(done->err, sizeof done->err, "bad SHADE job");
-        return;
-    }
-    fault_shade(&p->fault, job->frame_id, view.width);
-    bt_fr_src src[BT_POOL_MAX_WORKERS];
-    for (uint32_t i = 0; i < b->nslots; i++) {
-        src[i].zb = bt_pool_zbuf(p, (int)i, (int)job->buf, view.width, view.height);
-        src[i].rects = b->rects[i];
-        src[i].n = (int)(b->nrects[i] < BT_DIRTY_MAX ? b->nrects[i] : BT_DIRTY_MAX);
-    }
-    bt_rect shown = job->prev;
-    double merge_ms = 0, shade_ms = 0;
-    uint64_t covered = 0;
-    bt_fr_merge_shade(&view, src, (int)b->nslots, p->shm.scratch, p->shm.rgb[job->plane],
-                      p->shm.depth[job->plane], job->y0, job->y1, &shown, &merge_ms, &shade_ms,
-                      &covered);
-    double t0 = bt_now_ms();
-    done->runs_len = bt_planes_code_rows(p->shm.rgb[job->plane], view.width, job->y0, job->y1,
-                                         shown, p->shm.runs[job->plane]);
-    shade_ms += bt_now_ms() - t0;
-    done->shown = shown;
-    done->merge_ms = merge_ms;
-    done->st.shade_ms = merge_ms + shade_ms;
-    done->st.covered = covered;
-    done->t_done = bt_now_ms();
-}
-
-/* The most depth-buffer bytes a worker asks back into the caches before
- * sampling (bt_zbuf_prefetch).  Measured with srvbench on the 2-core VM,
- * 1 worker, the first frame of a burst: the 1080p box (3.8 MB) took the
- * render stage from 3.40-3.57 ms to 3.22-3.43 ms; 1440p (6.7 MB) gained
- * nothing; the 4K box (15 MB) lost 0.45-2.2 ms, its lines pushed out again
- * before the sampler reached them. */
-#define PREFETCH_MAX (8u << 20)
-
-static void worker_main(bt_pool *p, int slot, int chan)
-{
-    char tag[32];
-    snprintf(tag, sizeof tag, "worker %d", slot);
-    bt_log_set_tag(tag);
-
-    /* die with the parent; if it is already gone, do not linger */
-    if (prctl(PR_SET_PDEATHSIG, SIGKILL) != 0 || getppid() != p->parent)
-        _exit(BT_WORKER_EXIT_FATAL);
-
-    struct sigaction sa;
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = SIG_DFL;
-    sigaction(SIGTERM, &sa, NULL);
-    sigaction(SIGCHLD, &sa, NULL);
-    sigaction(SIGHUP, &sa, NULL);
-    sa.sa_handler = SIG_IGN;
-    sigaction(SIGINT, &sa, NULL); /* a terminal's ^C goes to the group; the parent stops us */
-    sigaction(SIGPIPE, &sa, NULL);
-    sigset_t none;
-    sigemptyset(&none);
-    sigprocmask(SIG_SETMASK, &none, NULL);
-
-    if (chan != CHILD_FD) {
-        if (dup2(chan, CHILD_FD) < 0)
-            _exit(BT_WORKER_EXIT_FATAL);
-        chan = CHILD_FD;
-    }
-    /* listening sockets, clients, the self-pipe, other workers' channels */
-    close_from(CHILD_FD + 1);
-    int fl = fcntl(chan, F_GETFL);
-    if (fl >= 0)
-        fcntl(chan, F_SETFL, fl & ~O_NONBLOCK);
-
-    bt_board *b = p->shm.board;
-    bt_job job;
-    bt_job_done done;
-    /* per buffer: the box its last CLEAR covered, and that frame's width */
-    bt_rect warm[2] = {bt_rect_empty(), bt_rect_empty()};
-    uint32_t warm_w[2] = {0, 0};
-    for (;;) {
-        ssize_t n = read(chan, &job, sizeof job);
-        if (n == 0)
-            _exit(0); /* the parent closed the channel: stop */
-        if (n < 0) {
-            if (errno == EINTR)
-                continue;
-            _exit(1);
-        }
-        if (n != (ssize_t)sizeof job)
-            _exit(1);
-        if (job.buf > 1)
-            _exit(1);
-        if (job.kind == BT_JOB_CLEAR) {
-            if ((size_t)job.width * job.height <= p->shm.slot_px) {
-                bt_zbuf zb = bt_pool_zbuf(p, slot, (int)job.buf, job.width, job.height);
-                warm[job.buf] = bt_rect_empty();
-                for (uint32_t k = 0; k < job.nrects && k < BT_DIRTY_MAX; k++) {
-                    bt_zbuf_clear(&zb, job.rects[k]);
-                    warm[job.buf] = bt_rect_union(warm[job.buf], job.rects[k]);
-                }
-                warm_w[job.buf] = job.width;
-            }
-            continue;
-        }
-        memset(&done, 0, sizeof done);
-        done.frame_id = job.frame_id;
-        done.round = job.round;
-        bt_stats_init(&done.st);
-        if (job.kind == BT_JOB_SHADE) {
-            shade_rows(p, &job, &done);
-            write_done(chan, &done);
-            continue;
-        }
-        bt_view view;
-        if (bt_view_init(&view, &job.scene, &p->lim, done.err) != 0) {
-            done.rc = -1;
-            write_done(chan, &done);
-            continue;
-        }
-        size_t px = (size_t)view.width * view.height;
-        if (px > p->shm.slot_px) {
-            done.rc = -1;
-            snprintf(done.err, sizeof done.err, "frame of %ux%u is over the slot", view.width,
-                     view.height);
-            write_done(chan, &done);
-            continue;
-        }
-        if (job.init_from < px)
-            memset(buf_base(p, slot, (int)job.buf) + job.init_from, 0xff,
-                   (px - job.init_from) * sizeof(uint64_t));
-        bt_zbuf zb = bt_pool_zbuf(p, slot, (int)job.buf, view.width, view.height);
-        /* The last frame in this buffer is the best guess of where this
-           one's samples land.  Since its CLEAR, other frames and processes
-           may have pushed those lines out of the caches, so they are asked
-           back first, unless there are too many to stay (PREFETCH_MAX). */
-        bt_rect wr = bt_rect_clip(warm[job.buf], bt_zbuf_full(&zb));
-        if (warm_w[job.buf] == view.width && !bt_rect_is_empty(wr) &&
-            (uint64_t)(wr.x1 - wr.x0) * (uint64_t)(wr.y1 - wr.y0) * sizeof(uint64_t) <=
-                PREFETCH_MAX)
-            bt_zbuf_prefetch(&zb, wr);
-        int k;
-        while (!atomic_load(&b->cancel) && (k = take(b, slot, job.epoch)) >= 0) {
-            atomic_store(&b->owner[k], (int16_t)slot);
-            fault_point(&p->fault, b->id[k], job.frame_id, view.width);
-            bt_stats st;
-            bt_stats_init(&st);
-            int rc = bt_render_tile(&view, &b->tiles[k], &zb, &st, done.err);
-            if (rc != 0) { /* it may have written anywhere in the frame */
-                st.bbox = bt_zbuf_full(&zb);
-            }
-            if (!bt_rect_is_empty(st.bbox)) {
-                if (done.nrects < BT_DIRTY_MAX)
-                    done.rects[done.nrects++] = st.bbox;
-                else
-                    done.rects[BT_DIRTY_MAX - 1] =
-                        bt_rect_union(done.rects[BT_DIRTY_MAX - 1], st.bbox);
-            }
-            bt_stats_add(&done.st, &st);
-            if (rc != 0) {
-                done.rc = -1;
-                break;
-            }
-            done.tiles++;
-        }
-        write_done(chan, &done);
-    }
 }
 
 /* ---- the parent's side ----------------------------------------------- */
@@ -417,7 +38,7 @@ static int spawn(bt_pool *p, int i, char err[BT_ERR_LEN])
     bt_worker *w = &p->w[i];
     int sv[2];
     if (socketpair(AF_UNIX, SOCK_SEQPACKET | SOCK_CLOEXEC, 0, sv) != 0) {
-        fail(err, "socketpair");
+        bt_fail(err, "socketpair: %s", strerror(errno));
         return -1;
     }
     /* no handler of the parent's may run in the child before it resets them */
@@ -428,14 +49,14 @@ static int spawn(bt_pool *p, int i, char err[BT_ERR_LEN])
     if (pid != 0)
         sigprocmask(SIG_SETMASK, &old, NULL);
     if (pid < 0) {
-        fail(err, "fork");
+        bt_fail(err, "fork: %s", strerror(errno));
         close(sv[0]);
         close(sv[1]);
         return -1;
     }
     if (pid == 0) {
         close(sv[0]);
-        worker_main(p, i, sv[1]);
+        bt_worker_main(p, i, sv[1]);
         _exit(1);
     }
     close(sv[1]);
@@ -499,18 +120,29 @@ static void choose_cpus(int *cpu, cpu_set_t *parent, int n, int pin)
         cpu[i] = have[i % m];
 }
 
+/* Every shared mapping of the pool, unmapped (those made). */
+static void shm_free(bt_pool *p)
+{
+    bt_shm_unmap(p->shm.addr, p->shm.bytes);
+    bt_shm_unmap(p->shm.board, sizeof(bt_board));
+    bt_shm_unmap(p->shm.out, p->shm.out_bytes);
+    p->shm.addr = NULL;
+    p->shm.board = NULL;
+    p->shm.out = NULL;
+}
+
 int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_ERR_LEN])
 {
     memset(p, 0, sizeof *p);
     if (n < 1 || n > BT_POOL_MAX_WORKERS) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "workers: %d is not in 1..%d", n, BT_POOL_MAX_WORKERS);
+            bt_fail(err, "workers: %d is not in 1..%d", n, BT_POOL_MAX_WORKERS);
         return -1;
     }
     char ferr[BT_ERR_LEN];
     if (bt_fault_parse(getenv("BT_FAULT"), &p->fault, ferr) != 0) {
         if (err)
-            snprintf(err, BT_ERR_LEN, "%s", ferr);
+            bt_fail(err, "%s", ferr);
         return -1;
     }
     if (p->fault.act != BT_FAULT_NONE)
@@ -522,34 +154,14 @@ int bt_pool_init(bt_pool *p, int n, const bt_limits *lim, int pin, char err[BT_E
     p->shm.slot_px = (size_t)lim->max_pixels;
     p->shm.slots = n;
     p->shm.bytes = p->shm.slot_px * sizeof(uint64_t) * 2 * (size_t)n;
-    void *a = mmap(NULL, p->shm.bytes, PROT_READ | PROT_WRITE,
-                   MAP_SHARED | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
-    if (a == MAP_FAILED) {
-        fail(err, "mmap of the depth buffers");
-        p->shm.addr = NULL;
-        return -1;
-    }
-    p->shm.addr = a;
-    void *bd = mmap(NULL, sizeof(bt_board), PROT_READ | PROT_WRITE, MAP_SHARED | MAP_ANONYMOUS,
-                    -1, 0);
-    if (bd == MAP_FAILED) {
-        fail(err, "mmap of the tile board");
-        munmap(p->shm.addr, p->shm.bytes);
-        p->shm.addr = NULL;
-        return -1;
-    }
-    p->shm.board = bd;
     /* the scratch, then depth, rgb and runs (x2): 8 + 2 * (4 + 3 + 3) bytes a pixel */
     size_t px = p->shm.slot_px;
     p->shm.out_bytes = px * (2 * (3 + sizeof(float) + 3) + sizeof(uint64_t));
-    void *o = mmap(NULL, p->shm.out_bytes, PROT_READ | PROT_WRITE,
-                   MAP_SHARED | MAP_ANONYMOUS | MAP_NORESERVE, -1, 0);
-    if (o == MAP_FAILED) {
-        fail(err, "mmap of the frame planes");
-        munmap(p->shm.addr, p->shm.bytes);
-        munmap(p->shm.board, sizeof(bt_board));
-        p->shm.addr = NULL;
-        p->shm.board = NULL;
+    p->shm.addr = bt_shm_map(p->shm.bytes, 1, "the depth buffers", err);
+    p->shm.board = p->shm.addr ? bt_shm_map(sizeof(bt_board), 0, "the tile board", err) : NULL;
+    void *o = p->shm.board ? bt_shm_map(p->shm.out_bytes, 1, "the frame planes", err) : NULL;
+    if (!o) {
+        shm_free(p);
         return -1;
     }
     p->shm.out = o;
@@ -986,16 +598,5 @@ void bt_pool_stop(bt_pool *p, int grace_ms)
             ;
         w->pid = 0;
     }
-    if (p->shm.addr) {
-        munmap(p->shm.addr, p->shm.bytes);
-        p->shm.addr = NULL;
-    }
-    if (p->shm.board) {
-        munmap(p->shm.board, sizeof(bt_board));
-        p->shm.board = NULL;
-    }
-    if (p->shm.out) {
-        munmap(p->shm.out, p->shm.out_bytes);
-        p->shm.out = NULL;
-    }
+    shm_free(p);
 }

@@ -296,4 +296,22 @@ void bt_pool_kill(bt_pool *p, int i);
  * SIGKILL and reap.  Unmaps the shared regions. */
 void bt_pool_stop(bt_pool *p, int grace_ms);
 
+/* ---- the parent and the workers -------------------------------------- */
+
+/* What a worker process runs after fork (worker.c): slot's job loop on the
+ * channel chan.  Never returns. */
+void bt_worker_main(bt_pool *p, int slot, int chan) __attribute__((noreturn));
+
+/* A board run word: epoch (16 bits) | lo (24) | hi (24).  The parent
+ * publishes runs, the workers take tiles from their fronts and backs. */
+static inline uint64_t pack(uint32_t epoch, uint32_t lo, uint32_t hi)
+{
+    return ((uint64_t)(epoch & 0xffffu) << 48) | ((uint64_t)(lo & 0xffffffu) << 24) |
+           (hi & 0xffffffu);
+}
+static inline uint32_t r_epoch(uint64_t r) { return (uint32_t)(r >> 48); }
+static inline uint32_t r_lo(uint64_t r) { return (uint32_t)(r >> 24) & 0xffffffu; }
+static inline uint32_t r_hi(uint64_t r) { return (uint32_t)r & 0xffffffu; }
+
+
 #endif

@@ -25,6 +25,8 @@
 #include <stddef.h>
 #include <stdint.h>
 #include "proto/proto.h"
+#include "server/door.h"
+#include "server/flight.h"
 #include "server/frame.h"
 #include "server/log.h"
 #include "server/modbus.h"
@@ -180,42 +182,16 @@ typedef struct bt_server {
     uint64_t next_id;
     bt_client *qhead, *qtail;        /* frame queue, round-robin over connections */
 
-    /* the frame in the pool */
-    int busy;
-    bt_fr fr;
-    bt_client *fr_client;            /* NULL once its client left (the frame is cancelled) */
-    int fr_cancelled;
-    int fr_timed_out;                /* missed --frame-timeout: answered BT_E_TIMEOUT */
-    double fr_deadline;              /* > 0: when the frame times out */
-    double fr_t0, fr_t_disp, fr_t_done;
-    double fr_t_req;                 /* when its request was parsed */
-    double fr_t_round;               /* when the current round was published */
-    uint32_t fr_generation;          /* scene generation (0: an explicit RENDER) */
-    int fr_modbus;                   /* the frame was asked for by the Modbus render coil */
+    bt_flight fl;                    /* the frame in the pool (flight.h) */
     int mb_prev;                     /* the last frame started was the coil's: the queue goes next */
     uint16_t last_error;             /* bt_errcode of the last failed frame; 0 after a good one */
     uint32_t frame_seq;
     size_t scratch_ready;            /* entries of the pool's merge scratch known to hold EMPTY */
     int ncpu;                        /* online cores, at start */
-    /* the shade stage: the frame's rows are merged and shaded by the live
-       workers and the parent side by side, into the plane set fr_out */
-    int fr_shading;                  /* every tile is in; SHADE jobs are out */
-    int fr_reshade;                  /* a worker died meanwhile: render its tiles again, then
-                                        shade again */
-    int fr_shade_lost;               /* that happened: the parent shades this frame alone */
-    bt_planes *fr_out;
-    double fr_t_shade, fr_merge_ms;  /* the stage's start; its slowest band's merge time */
-    uint64_t fr_covered;
-    bt_rect fr_shown;                /* what the bands painted */
-    bt_runs_piece fr_pieces[BT_POOL_MAX_WORKERS + 1]; /* the bands' runs, top to bottom */
-    int fr_npieces;
-    int fr_piece_of[BT_POOL_MAX_WORKERS]; /* a SHADE job's band in fr_pieces, by slot */
     /* how fast each shader went, by slot, the parent's last: the weights
        of the next frames' split (bt_shade_rate, frame.h); this frame's
        band cost of each (0: none) and its area to shade */
     bt_shade_rate shade_rate[BT_POOL_MAX_WORKERS + 1];
-    double fr_band_units[BT_POOL_MAX_WORKERS + 1];
-    double fr_shade_area;
 
     /* last frame's stage times: dispatch, render, merge, shade, send, total (ms) */
     double stage_ms[6];
@@ -227,6 +203,8 @@ typedef struct bt_server {
     double stop_deadline;
     size_t max_frame_bytes;          /* the largest FRAME message for --max-pixels */
     bt_mb *mb;                       /* the Modbus door; NULL when off */
+    bt_door doors[BT_SRV_MAX_DOORS]; /* the other doors the loop runs (door.h) */
+    int ndoors;
 } bt_server;
 
 /* The largest FRAME message for max_pixels: header, fixed fields,
@@ -282,8 +260,22 @@ uint64_t bt_server_output_bytes(const bt_server *s);
 int bt_server_output_fit(bt_server *s, size_t extra, bt_client *self);
 /* Poll events wanted for c (0: none). */
 short bt_client_events(const bt_server *s, const bt_client *c);
+/* Encodes FRAME of the state's last frame for c's request.  The RGB plane
+ * is not copied: c sends it from the state's last frame (bt_client.seg). */
+int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t want);
+/* Every client's external plane that lies in plane set `set` (its RGB
+ * plane or its runs) copied into a blob or the client's own buffer: call
+ * before that set is painted again.  Clients sending from the other set
+ * keep sending from it. */
+void bt_server_detach_frames(bt_server *s, const bt_planes *set);
 
-/* ---- loop.c: services conn.c calls ----------------------------------- */
+/* ---- loop.c: the queue, the frame in flight, the doors, STATS --------- */
+
+/* Adds a door to the loop (door.h).  0, or -1 when BT_SRV_MAX_DOORS are in. */
+int bt_server_add_door(bt_server *s, const bt_door *d);
+/* c (the frame's client) is going away: the frame in flight for it, if
+ * any, is cancelled (its running tiles settle, nobody is answered). */
+void bt_server_cancel_frame(bt_server *s, const bt_client *c, const char *why);
 
 /* Puts c (in BT_CS_FRAME with its request filled) at the queue's tail. */
 void bt_server_enqueue(bt_server *s, bt_client *c);
@@ -291,13 +283,5 @@ void bt_server_enqueue(bt_server *s, bt_client *c);
 void bt_server_dequeue(bt_server *s, bt_client *c);
 /* Text of STATS into kv (cap entries); returns the count. */
 uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap);
-/* Encodes FRAME of the state's last frame for c's request.  The RGB plane
- * is not copied: c sends it from the state's last frame (bt_client.ext). */
-int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t want);
-/* Every client's external plane that lies in plane set `set` (its RGB
- * plane or its runs) copied into the client's own buffer: call before that
- * set is painted again.  Clients sending from the other set keep sending
- * from it. */
-void bt_server_detach_frames(bt_server *s, const bt_planes *set);
 
 #endif

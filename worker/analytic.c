@@ -32,6 +32,7 @@
 #include "render.h"
 #include "sampling.h"
 #include "hit.h"
+#include "pixloop.h"
 
 #include <float.h>
 #include <math.h>
@@ -344,30 +345,22 @@ bt_rect bt_torus_screen_rect(const bt_view *v)
 int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
 {
     (void)err;
-    bt_rect tr = {(int32_t)t->u0, (int32_t)t->v0, (int32_t)t->u1, (int32_t)t->v1};
-    bt_rect span = bt_rect_clip(bt_torus_screen_rect(v), tr);
-    if (bt_rect_is_empty(span))
+    bt_pixspan sp;
+    if (!bt_pixspan_init(&sp, v, t, bt_torus_screen_rect(v)))
         return 0;
-    const uint32_t i0 = (uint32_t)span.x0, i1 = (uint32_t)span.x1;
-    const uint32_t j0 = (uint32_t)span.y0, j1 = (uint32_t)span.y1;
-
-    /* The camera frame in torus coordinates, so that a pixel's direction is
-     * formed directly in the frame the quartic lives in. */
-    bt_local_cam lc;
-    bt_view_local_cam(v, &lc);
-    const bt_vec3 fwd = lc.fwd, right = lc.right, up = lc.up, o = lc.eye;
+    /* The camera frame in torus coordinates (sp.lc), so that a pixel's
+     * direction is formed directly in the frame the quartic lives in. */
+    const bt_vec3 o = sp.lc.eye;
     const double R = v->R, r = v->r;
     uint64_t rays = 0, hits = 0;
     bt_rect bb = bt_rect_empty();
 
-    for (uint32_t j = j0; j < j1; j++) {
-        double py = (double)j + 0.5 - v->cy;
-        bt_vec3 row = v3_lin(fwd, v->focal, up, -py);
+    for (uint32_t j = sp.j0; j < sp.j1; j++) {
+        bt_vec3 row = bt_pix_row(v, &sp.lc, j);
         uint64_t *out = zb->px + (size_t)j * v->width;
-        for (uint32_t i = i0; i < i1; i++) {
-            double px = (double)i + 0.5 - v->cx;
+        for (uint32_t i = sp.i0; i < sp.i1; i++) {
             /* the same direction bt_view_ray gives, expressed in b1 b2 b3 */
-            bt_vec3 d = v3_norm(v3_lin(row, 1.0, right, px));
+            bt_vec3 d = bt_pix_dir(v, &sp.lc, row, i);
             rays++;
             double th;
             if (bt_torus_ray(o, d, R, r, &th) != 0)
@@ -379,9 +372,7 @@ int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *
             bt_rect_add(&bb, (int32_t)i, (int32_t)j);
         }
     }
-    st->samples += rays;
-    st->written += hits;
-    st->bbox = bt_rect_union(st->bbox, bb);
+    bt_pix_report(st, rays, hits, bb);
     return 0;
 }
 
@@ -390,9 +381,7 @@ int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *
 int bt_analytic_pixel(const bt_view *v, const bt_local_cam *lc, uint32_t i, uint32_t j,
                       uint64_t *z)
 {
-    double py = (double)j + 0.5 - v->cy, px = (double)i + 0.5 - v->cx;
-    bt_vec3 row = v3_lin(lc->fwd, v->focal, lc->up, -py);
-    bt_vec3 d = v3_norm(v3_lin(row, 1.0, lc->right, px));
+    bt_vec3 d = bt_pix_dir(v, lc, bt_pix_row(v, lc, j), i);
     double th;
     if (bt_torus_ray(lc->eye, d, v->R, v->r, &th) != 0)
         return 0;

@@ -27,6 +27,7 @@
  * and only then rounded.
  */
 #include "render.h"
+#include "pixloop.h"
 
 #include <float.h>
 #include <math.h>
@@ -87,16 +88,10 @@ static bt_rect sphere_box(const bt_view *v)
 int bt_march_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
 {
     (void)err;
-    bt_rect tr = {(int32_t)t->u0, (int32_t)t->v0, (int32_t)t->u1, (int32_t)t->v1};
-    bt_rect span = bt_rect_clip(sphere_box(v), tr);
-    if (bt_rect_is_empty(span))
+    bt_pixspan sp;
+    if (!bt_pixspan_init(&sp, v, t, sphere_box(v)))
         return 0;
-    const uint32_t i0 = (uint32_t)span.x0, i1 = (uint32_t)span.x1;
-    const uint32_t j0 = (uint32_t)span.y0, j1 = (uint32_t)span.y1;
-
-    bt_local_cam lc;
-    bt_view_local_cam(v, &lc);
-    const bt_vec3 fwd = lc.fwd, right = lc.right, up = lc.up, od = lc.eye;
+    const bt_vec3 od = sp.lc.eye;
     const fvec3 o = f3(od);
     const float R = (float)v->R, r = (float)v->r;
     const double Rb = v->R + v->r;
@@ -109,13 +104,11 @@ int bt_march_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
     uint64_t rays = 0, hits = 0;
     bt_rect bb = bt_rect_empty();
 
-    for (uint32_t j = j0; j < j1; j++) {
-        double py = (double)j + 0.5 - v->cy;
-        bt_vec3 row = v3_lin(fwd, v->focal, up, -py);
+    for (uint32_t j = sp.j0; j < sp.j1; j++) {
+        bt_vec3 row = bt_pix_row(v, &sp.lc, j);
         uint64_t *out = zb->px + (size_t)j * v->width;
-        for (uint32_t i = i0; i < i1; i++) {
-            double px = (double)i + 0.5 - v->cx;
-            bt_vec3 dd = v3_norm(v3_lin(row, 1.0, right, px));
+        for (uint32_t i = sp.i0; i < sp.i1; i++) {
+            bt_vec3 dd = bt_pix_dir(v, &sp.lc, row, i);
             rays++;
             /* bounding sphere: enter it, or give up when the ray misses it */
             double b = v3_dot(od, dd), disc = b * b - c_sph;
@@ -176,8 +169,6 @@ int bt_march_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
             bt_rect_add(&bb, (int32_t)i, (int32_t)j);
         }
     }
-    st->samples += rays;
-    st->written += hits;
-    st->bbox = bt_rect_union(st->bbox, bb);
+    bt_pix_report(st, rays, hits, bb);
     return 0;
 }

@@ -58,6 +58,15 @@ void bt_stats_add(bt_stats *acc, const bt_stats *add);
 /* Size of the method's work domain for this view. */
 void bt_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
 
+/* How s's domain may be cut into tiles for several workers (tiling.c):
+ * BT_TILING_ONE, one tile only (paper with policy center or first, above);
+ * BT_TILING_PARAM, slices along u of the whole v range, so that neighbouring
+ * tiles are neighbouring arcs of the ring (backtrace, paper); BT_TILING_ROWS,
+ * bands of whole rows (the per-pixel methods; a one-unit domain stays one
+ * tile whatever is asked). */
+typedef enum bt_tiling { BT_TILING_ONE, BT_TILING_PARAM, BT_TILING_ROWS } bt_tiling;
+bt_tiling bt_method_tiling(const bt_scene *s);
+
 /* Renders one tile of v->s.method into zb (which must be v->width x
  * v->height and hold BT_Z_EMPTY or earlier samples of the same frame).
  * Adds to *st.  Returns 0, or -1 with err set (bad tile, out of memory). */

@@ -38,17 +38,6 @@ void bt_limits_default(bt_limits *l)
     l->max_pixels = BT_DEFAULT_MAX_PIXELS;
 }
 
-int bt_fail(char *err, const char *fmt, ...)
-{
-    if (err) {
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(err, BT_ERR_LEN, fmt, ap);
-        va_end(ap);
-    }
-    return -1;
-}
-
 /* Finite, within BT_MAX_COORD, and (if asked) not the zero vector. */
 static int check_vec(const char *name, bt_vec3 v, int nonzero, char *err)
 {

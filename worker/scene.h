@@ -14,11 +14,7 @@
 #include <stdint.h>
 #include "vec.h"
 
-#define BT_ERR_LEN 256
-
-/* Formats a message into err (if not NULL) and returns -1: the convention
- * above in one call. */
-int bt_fail(char *err, const char *fmt, ...) __attribute__((format(printf, 2, 3)));
+#include "err.h" /* BT_ERR_LEN, bt_fail */
 
 /* Rendering methods.  The numeric values are part of the wire protocol and
  * of the Modbus map (holding register 47): never renumber them. */

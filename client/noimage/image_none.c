@@ -22,7 +22,7 @@ static int has_ext(const char *path, const char *ext)
 
 int bt_image_check_path(const char *path, char err[BT_ERR_LEN])
 {
-    snprintf(err, BT_ERR_LEN, "%s: %s", path ? path : "", NO_WRITER);
+    bt_fail(err, "%s: %s", path ? path : "", NO_WRITER);
     return -1;
 }
 
@@ -60,7 +60,7 @@ bt_anim *bt_anim_open(const char *path, uint32_t width, uint32_t height, unsigne
 int bt_anim_frame(bt_anim *a, const uint8_t *rgb, char err[BT_ERR_LEN])
 {
     (void)a, (void)rgb;
-    snprintf(err, BT_ERR_LEN, "%s", NO_WRITER);
+    bt_fail(err, "%s", NO_WRITER);
     return -1;
 }
 

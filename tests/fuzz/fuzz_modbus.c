@@ -28,16 +28,7 @@
 #include "server/log.h"
 #include "server/modbus.h"
 
-#ifndef BT_FUZZ_CHECK
-#define BT_FUZZ_CHECK
-#define CHECK(c)                                                                         \
-    do {                                                                                 \
-        if (!(c)) {                                                                      \
-            fprintf(stderr, "%s:%d: invariant failed: %s\n", __FILE__, __LINE__, #c);    \
-            abort();                                                                     \
-        }                                                                                \
-    } while (0)
-#endif
+#include "tests/fuzz/fuzz.h"
 
 typedef struct fm_door {
     bt_state st;
@@ -226,10 +217,4 @@ void bt_fuzz_modbus_teardown(void)
     fm_ready = 0;
 }
 
-#ifndef BT_FUZZ_NO_MAIN
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
-{
-    return bt_fuzz_modbus_one(data, size);
-}
-#endif
+BT_FUZZ_ENTRY(bt_fuzz_modbus_one)

@@ -26,16 +26,7 @@
 
 #include "proto/proto.h"
 
-#ifndef BT_FUZZ_CHECK
-#define BT_FUZZ_CHECK
-#define CHECK(c)                                                                         \
-    do {                                                                                 \
-        if (!(c)) {                                                                      \
-            fprintf(stderr, "%s:%d: invariant failed: %s\n", __FILE__, __LINE__, #c);    \
-            abort();                                                                     \
-        }                                                                                \
-    } while (0)
-#endif
+#include "tests/fuzz/fuzz.h"
 
 #define FP_BUF_MAX ((size_t)BT_HDR_SIZE + BT_MAX_PAYLOAD)
 
@@ -407,10 +398,4 @@ int bt_fuzz_proto_one(const uint8_t *data, size_t size)
     return 0;
 }
 
-#ifndef BT_FUZZ_NO_MAIN
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
-{
-    return bt_fuzz_proto_one(data, size);
-}
-#endif
+BT_FUZZ_ENTRY(bt_fuzz_proto_one)

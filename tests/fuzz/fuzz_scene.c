@@ -46,16 +46,7 @@
 #include "worker/render.h"
 #include "worker/sampling.h"
 
-#ifndef BT_FUZZ_CHECK
-#define BT_FUZZ_CHECK
-#define CHECK(c)                                                                         \
-    do {                                                                                 \
-        if (!(c)) {                                                                      \
-            fprintf(stderr, "%s:%d: invariant failed: %s\n", __FILE__, __LINE__, #c);    \
-            abort();                                                                     \
-        }                                                                                \
-    } while (0)
-#endif
+#include "tests/fuzz/fuzz.h"
 
 #define FS_DIM 16u
 #define FS_PX (FS_DIM * FS_DIM)
@@ -359,10 +350,4 @@ int bt_fuzz_scene_one(const uint8_t *data, size_t size)
     return 0;
 }
 
-#ifndef BT_FUZZ_NO_MAIN
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size);
-int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
-{
-    return bt_fuzz_scene_one(data, size);
-}
-#endif
+BT_FUZZ_ENTRY(bt_fuzz_scene_one)

@@ -100,39 +100,36 @@ Test(protocol_doc, busy_is_fatal_and_closes, .fini = stop, .timeout = 60)
 
 /* ---- 2. CLOSE on a request -------------------------------------------------------- */
 
+/* Sends b's message with CLOSE on a new connection; expects a reply of
+ * type with rid, carrying CLOSE, then the connection closed. */
+static void closing_request(bt_buf *b, uint8_t type, uint32_t rid, const char *what)
+{
+    int fd = conn();
+    send_closing(fd, b);
+    wmsg m;
+    cr_assert_eq(w_read(fd, &m, IO_MS), 0, "%s: no reply", what);
+    cr_expect_eq(m.h.type, type, "%s: type 0x%02x", what, m.h.type);
+    cr_expect_eq(m.h.rid, rid);
+    cr_expect(m.h.flags & BT_HF_CLOSE, "%s: the reply lacks CLOSE", what);
+    w_free(&m);
+    cr_expect_eq(bt_wait_closed(fd, 5000), 1, "%s: left open after the reply", what);
+    close(fd);
+}
+
 Test(protocol_doc, close_on_request_is_echoed, .init = start2, .fini = stop, .timeout = 60)
 {
     bt_buf b;
     w_buf(&b);
-    /* answered at once */
-    int fd = conn();
     cr_assert_eq(bt_enc_empty(&b, BT_MSG_PING, 5, NULL), 0);
-    send_closing(fd, &b);
-    wmsg m;
-    cr_assert_eq(w_read(fd, &m, IO_MS), 0);
-    cr_expect_eq(m.h.type, BT_MSG_PONG);
-    cr_expect_eq(m.h.rid, 5u);
-    cr_expect(m.h.flags & BT_HF_CLOSE, "PONG to a PING with CLOSE lacks CLOSE");
-    w_free(&m);
-    cr_expect_eq(bt_wait_closed(fd, 5000), 1, "left open after the reply");
-    close(fd);
-
-    /* answered when the frame is done */
-    fd = conn();
+    closing_request(&b, BT_MSG_PONG, 5, "PING (answered at once)");
     bt_scene s;
     small_scene(&s, BT_METHOD_ANALYTIC, 96, 64);
     cr_assert_eq(bt_enc_render(&b, 6, BT_OUT_DEPTH, &s, NULL), 0);
-    send_closing(fd, &b);
-    cr_assert_eq(w_read(fd, &m, IO_MS), 0);
-    cr_expect_eq(m.h.type, BT_MSG_FRAME, "type 0x%02x", m.h.type);
-    cr_expect_eq(m.h.rid, 6u);
-    cr_expect(m.h.flags & BT_HF_CLOSE, "FRAME to a RENDER with CLOSE lacks CLOSE");
-    w_free(&m);
-    cr_expect_eq(bt_wait_closed(fd, 5000), 1, "left open after the FRAME");
-    close(fd);
+    closing_request(&b, BT_MSG_FRAME, 6, "RENDER (answered when the frame is done)");
 
+    wmsg m;
     /* and a request without it leaves a reply without it */
-    fd = conn();
+    int fd = conn();
     cr_assert_eq(bt_enc_empty(&b, BT_MSG_PING, 7, NULL), 0);
     cr_assert_eq(w_flush(fd, &b), 0);
     cr_assert_eq(w_read(fd, &m, IO_MS), 0);

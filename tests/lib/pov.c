@@ -13,17 +13,6 @@
 #include <time.h>
 #include <unistd.h>
 
-static int fail(char *err, const char *fmt, ...)
-{
-    if (err) {
-        va_list ap;
-        va_start(ap, fmt);
-        vsnprintf(err, BT_ERR_LEN, fmt, ap);
-        va_end(ap);
-    }
-    return -1;
-}
-
 /* Our right-handed z-up (x, y, z) is POV's left-handed y-up <x, z, y>. */
 static void put_vec(FILE *f, bt_vec3 a)
 {
@@ -177,28 +166,28 @@ int bt_ppm_read(const char *path, bt_image *out, char err[BT_ERR_LEN])
     memset(out, 0, sizeof *out);
     FILE *f = fopen(path, "rb");
     if (!f)
-        return fail(err, "fopen %s: %s", path, strerror(errno));
+        return bt_fail(err, "fopen %s: %s", path, strerror(errno));
     unsigned long w, h, maxv;
     if (fgetc(f) != 'P' || fgetc(f) != '6' || ppm_uint(f, &w) || ppm_uint(f, &h) ||
         ppm_uint(f, &maxv)) {
         fclose(f);
-        return fail(err, "%s: not a binary PPM (P6) header", path);
+        return bt_fail(err, "%s: not a binary PPM (P6) header", path);
     }
     if (w == 0 || h == 0 || w > 65536 || h > 65536 || maxv != 255) {
         fclose(f);
-        return fail(err, "%s: unsupported PPM %lux%lu maxval %lu", path, w, h, maxv);
+        return bt_fail(err, "%s: unsupported PPM %lux%lu maxval %lu", path, w, h, maxv);
     }
     size_t n = (size_t)w * h * 3;
     out->rgb = malloc(n);
     if (!out->rgb) {
         fclose(f);
-        return fail(err, "%s: out of memory", path);
+        return bt_fail(err, "%s: out of memory", path);
     }
     size_t got = fread(out->rgb, 1, n, f);
     fclose(f);
     if (got != n) {
         bt_image_free(out);
-        return fail(err, "%s: %zu of %zu pixel bytes", path, got, n);
+        return bt_fail(err, "%s: %zu of %zu pixel bytes", path, got, n);
     }
     out->width = (uint32_t)w;
     out->height = (uint32_t)h;
@@ -241,7 +230,7 @@ static int run_povray(const char *dir, uint32_t w, uint32_t h, const char *const
     snprintf(hopt, sizeof hopt, "+H%u", h);
     pid_t pid = fork();
     if (pid < 0)
-        return fail(err, "fork: %s", strerror(errno));
+        return bt_fail(err, "fork: %s", strerror(errno));
     if (pid == 0) {
         /* POV-Ray's I/O restrictions allow the working directory: run there
          * with relative names.  No terminal, no display, no questions. */
@@ -270,11 +259,11 @@ static int run_povray(const char *dir, uint32_t w, uint32_t h, const char *const
         if (r == pid)
             break;
         if (r < 0 && errno != EINTR)
-            return fail(err, "waitpid: %s", strerror(errno));
+            return bt_fail(err, "waitpid: %s", strerror(errno));
         if ((double)time(NULL) > deadline) {
             kill(pid, SIGKILL);
             waitpid(pid, &st, 0);
-            return fail(err, "povray: no result after %.0f s, killed", timeout_s);
+            return bt_fail(err, "povray: no result after %.0f s, killed", timeout_s);
         }
         struct timespec ts = {0, 5 * 1000 * 1000};
         nanosleep(&ts, NULL);
@@ -285,8 +274,8 @@ static int run_povray(const char *dir, uint32_t w, uint32_t h, const char *const
     snprintf(logpath, sizeof logpath, "%s/pov.log", dir);
     last_line(logpath, tail, sizeof tail);
     if (WIFEXITED(st))
-        return fail(err, "povray exited with %d: %s", WEXITSTATUS(st), tail);
-    return fail(err, "povray killed by signal %d: %s", WTERMSIG(st), tail);
+        return bt_fail(err, "povray exited with %d: %s", WEXITSTATUS(st), tail);
+    return bt_fail(err, "povray killed by signal %d: %s", WTERMSIG(st), tail);
 }
 
 int bt_pov_render(const bt_scene *s, bt_pov_mode mode, double timeout_s, bt_image *out,
@@ -301,7 +290,7 @@ int bt_pov_render_opts(const bt_scene *s, bt_pov_mode mode, const char *const *o
     memset(out, 0, sizeof *out);
     char dir[] = "/tmp/bt-pov.XXXXXX";
     if (!mkdtemp(dir))
-        return fail(err, "mkdtemp: %s", strerror(errno));
+        return bt_fail(err, "mkdtemp: %s", strerror(errno));
     char scene[64], ppm[64], log[64];
     snprintf(scene, sizeof scene, "%s/scene.pov", dir);
     snprintf(ppm, sizeof ppm, "%s/out.ppm", dir);
@@ -310,17 +299,17 @@ int bt_pov_render_opts(const bt_scene *s, bt_pov_mode mode, const char *const *o
     int rc = -1;
     FILE *f = fopen(scene, "w");
     if (!f) {
-        fail(err, "fopen %s: %s", scene, strerror(errno));
+        bt_fail(err, "fopen %s: %s", scene, strerror(errno));
     } else {
         bt_pov_write_scene(s, mode, f);
         if (fclose(f) != 0)
-            fail(err, "write %s: %s", scene, strerror(errno));
+            bt_fail(err, "write %s: %s", scene, strerror(errno));
         else if (run_povray(dir, s->cam.width, s->cam.height, options, timeout_s, err) == 0 &&
                  bt_ppm_read(ppm, out, err) == 0) {
             if (out->width == s->cam.width && out->height == s->cam.height)
                 rc = 0;
             else {
-                fail(err, "povray wrote %ux%u, asked for %ux%u", out->width, out->height,
+                bt_fail(err, "povray wrote %ux%u, asked for %ux%u", out->width, out->height,
                      s->cam.width, s->cam.height);
                 bt_image_free(out);
             }

@@ -46,7 +46,6 @@
 #include <stdlib.h>
 #include <string.h>
 
-#define BT_FUZZ_CHECK
 #define CHECK(c) cr_assert((c), "fuzz invariant failed: %s", #c)
 #define BT_FUZZ_NO_MAIN
 #include "tests/lib/chain.h"

@@ -25,9 +25,7 @@
 
 #include "proto/proto.h"
 #include "tests/lib/chain.h"
-/* The Makefile links client objects into btclient only, so the client
- * under test is compiled into this file. */
-#include "client/net.c"
+#include "client/net.h"
 
 /* ---- vector inputs ----------------------------------------------------- */
 
