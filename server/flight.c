@@ -134,6 +134,18 @@ int bt_fl_fail(bt_flight *f, bt_fl_why why, const char *fmt, ...)
     return 1;
 }
 
+int bt_fl_cancel(bt_flight *f, const char *why)
+{
+    if (bt_fl_live(f))
+        return bt_fl_fail(f, BT_FL_CANCELLED, "%s", why);
+    if (f->stage == BT_FL_FAILED) { /* it waits for owed answers: nobody to answer then */
+        f->why = BT_FL_CANCELLED;
+        f->client = NULL;
+        bt_fl_check(f);
+    }
+    return 0;
+}
+
 int bt_fl_sync(bt_flight *f)
 {
     if (!bt_fl_live(f) || !f->fr.failed)

@@ -115,6 +115,10 @@ void bt_fl_rerender(bt_flight *f);
  * Returns 1 if this call failed it (the caller stops the pool's tiles). */
 int bt_fl_fail(bt_flight *f, bt_fl_why why, const char *fmt, ...)
     __attribute__((format(printf, 3, 4)));
+/* Nobody wants the frame any more (its client left, the server stops): a
+ * live frame fails (BT_FL_CANCELLED), a failed one only lets go of its
+ * client and is not reported as a failure.  Returns 1 if it was live. */
+int bt_fl_cancel(bt_flight *f, const char *why);
 /* A call into frame.c (bt_fr_add, bt_fr_lost) may have failed the frame:
  * moves a live frame whose fr.failed is set to FAILED.  1 if it did. */
 int bt_fl_sync(bt_flight *f);

@@ -606,18 +606,12 @@ static void finish_frame(bt_server *s)
     }
 }
 
-/* Fails the frame in flight (see bt_fl_fail); the workers stop taking its
- * tiles. */
-static void fail_frame(bt_server *s, bt_fl_why why, const char *err)
-{
-    if (bt_fl_fail(&s->fl, why, "%s", err))
-        bt_pool_cancel(&s->pool);
-}
-
 void bt_server_cancel_frame(bt_server *s, const bt_client *c, const char *why)
 {
-    if (c && s->fl.client == c)
-        fail_frame(s, BT_FL_CANCELLED, why); /* the running tiles settle */
+    if (!c || s->fl.client != c)
+        return;
+    bt_fl_cancel(&s->fl, why);
+    bt_pool_cancel(&s->pool); /* no more tiles for it; the running ones settle */
 }
 
 static int board_owner(void *ctx, uint32_t j) { return bt_pool_owner(ctx, j); }
@@ -969,8 +963,8 @@ static int stop_done(const bt_server *s)
 static void stop_now(bt_server *s)
 {
     bt_client *c = s->fl.client;
-    fail_frame(s, BT_FL_CANCELLED, "the server stopped");
-    bt_fl_release(&s->fl); /* (a frame that failed before keeps its client until now) */
+    if (bt_fl_cancel(&s->fl, "the server stopped"))
+        bt_pool_cancel(&s->pool);
     if (c) {
         c->state = BT_CS_READY;
         bt_warn("stopping: frame %u not done within %.0f s; dropping it (client %llu gets "
@@ -1427,7 +1421,8 @@ static void server_close(bt_server *s, int rc)
     bt_mb_free(s->mb);
     s->mb = NULL;
     s->ndoors = 0;
-    fail_frame(s, BT_FL_CANCELLED, "the server stopped");
+    if (bt_fl_cancel(&s->fl, "the server stopped"))
+        bt_pool_cancel(&s->pool);
     if (bt_fl_busy(&s->fl))
         bt_fl_end(&s->fl);
     if (s->pool.n)

@@ -131,6 +131,30 @@ Test(flight, failures_and_their_reasons)
     bt_fl_end(&f);
 }
 
+Test(flight, a_failed_frame_lets_its_client_go)
+{
+    bt_flight f;
+    planned(&f);
+    bt_fl_begin(&f, (struct bt_client *)&fake_client, 1, 1, 1, 0);
+    cr_expect_eq(bt_fl_fail(&f, BT_FL_ERROR, "tile failed"), 1);
+    cr_expect_eq(f.client, (struct bt_client *)&fake_client, "answered once it settles");
+    /* its client leaves while workers still owe it answers */
+    cr_expect_eq(bt_fl_cancel(&f, "client left"), 0, "it was not live");
+    cr_expect_null(f.client, "a client that left is still held");
+    cr_expect_eq(f.why, BT_FL_CANCELLED, "reported as a failure nobody waits for");
+    cr_expect_str_eq(f.fr.err, "tile failed");
+    bt_fl_end(&f);
+    /* live: it fails, cancelled */
+    planned(&f);
+    bt_fl_begin(&f, (struct bt_client *)&fake_client, 1, 1, 1, 0);
+    cr_expect_eq(bt_fl_cancel(&f, "client left"), 1);
+    cr_expect_eq(f.stage, BT_FL_FAILED);
+    cr_expect_null(f.client);
+    bt_fl_end(&f);
+    cr_expect_eq(bt_fl_cancel(&f, "idle"), 0, "nothing to cancel");
+    cr_expect_eq(f.stage, BT_FL_IDLE);
+}
+
 Test(flight, no_shade_before_every_tile, .signal = SIGABRT)
 {
     bt_flight f;
