@@ -491,7 +491,8 @@ static void begin_shade(bt_server *s)
 
 /* The shade stage went wrong (a worker died in it or failed its rows):
  * whatever the planes and the scratch hold is unknown, and once everyone
- * has answered the frame is shaded again, by the parent alone. */
+ * has answered the frame is shaded again, by the parent alone (unless it
+ * failed meanwhile). */
 static void shade_spoiled(bt_server *s)
 {
     if (s->fl.stage == BT_FL_SHADE)
@@ -627,14 +628,16 @@ static void on_worker_death(void *ctx, int slot)
          * rows of the planes and the scratch may be half written: its tiles
          * are rendered again and every row shaded again (reshade). */
         bt_fr_lost(&s->fl.fr, slot, 0, board_owner, &s->pool);
-        if (!bt_fl_sync(&s->fl))
-            shade_spoiled(s);
+        if (bt_fl_sync(&s->fl)) /* out of tries: the frame fails */
+            bt_pool_cancel(&s->pool);
+        shade_spoiled(s); /* either way, the planes and the scratch are unknown */
         return;
     }
     bt_fr_lost(&s->fl.fr, slot,
                w->owed > 0 && w->frame_id == s->fl.fr.id && w->round == s->fl.fr.round,
                board_owner, &s->pool);
-    bt_fl_sync(&s->fl); /* out of tries: the frame fails */
+    if (bt_fl_sync(&s->fl)) /* out of tries: the frame fails, the others stop taking tiles */
+        bt_pool_cancel(&s->pool);
 }
 
 static void on_worker_readable(bt_server *s, int slot)
