@@ -46,15 +46,15 @@ const uint8_t *bt_state_last_linear(const bt_state *st)
     return st->has_last && c->has_linear ? c->linear : NULL;
 }
 
-uint32_t bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN])
+int bt_state_set_scene(bt_state *st, const bt_scene *s, char err[BT_ERR_LEN])
 {
     if (bt_scene_validate(s, &st->lim, err) != 0)
-        return 0;
+        return -1;
     st->scene = *s;
     st->generation++;
     if (st->generation == 0) /* 0 means "no generation" on the wire; skip it on wrap */
         st->generation = 1;
-    return st->generation;
+    return 0;
 }
 
 bt_planes *bt_state_next(bt_state *st, uint32_t w, uint32_t h)
