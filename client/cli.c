@@ -408,17 +408,10 @@ static const char *cmd_name(bt_cli_cmd cmd)
     }
 }
 
-int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
+/* --scene first, wherever it stands (as POV-Ray reads its INI file before
+ * the command line): parse_flags then skips it. */
+static int scene_file_first(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
 {
-    unsigned char given[NOPTS] = {0};
-    memset(c, 0, sizeof *c);
-    bt_scene_default(&c->scene);
-    c->out = BT_CLI_DEFAULT_OUT;
-    c->repeat = 1;
-    c->timeout_ms = BT_CLI_DEFAULT_TIMEOUT_MS;
-
-    /* --scene first, wherever it stands (as POV-Ray reads its INI file
-     * before the command line): the loop below then skips it. */
     const char *scene_file = NULL;
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
@@ -428,7 +421,7 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         size_t len = eq ? (size_t)(eq - a) : strlen(a);
         const opt *o = find_opt(a, len);
         if (!o || !o->set)
-            continue; /* unknown flags and switches: the loop below reports them */
+            continue; /* unknown flags and switches: parse_flags reports them */
         const char *v = eq ? eq + 1 : i + 1 < argc ? argv[i + 1] : NULL;
         if (!eq)
             i++;
@@ -438,9 +431,13 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
             return bt_fail(err, "%s: given twice ('%s', '%s')", o->name, scene_file, v);
         scene_file = v;
     }
-    if (scene_file && set_scene_file(c, "--scene", scene_file, err) != 0)
-        return -1;
+    return scene_file ? set_scene_file(c, "--scene", scene_file, err) : 0;
+}
 
+/* Every flag and the command, in order; given[k] marks opts[k] as seen. */
+static int parse_flags(int argc, char **argv, bt_cli *c, unsigned char *given,
+                       char err[BT_ERR_LEN])
+{
     for (int i = 1; i < argc; i++) {
         const char *a = argv[i];
         if (a[0] != '-' || a[1] == '\0') {
@@ -478,11 +475,13 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
         /* a field of another object than the first torus is in the list */
         c->scene_mask |= c->other_object ? BT_SF_OBJECTS : o->mask;
     }
-    if (c->help || c->version)
-        return 0;
+    return 0;
+}
 
-    /* Which flags go with which request: refused rather than ignored, so a
-     * typo in intent is not a silent no-op. */
+/* Which flags go with which request: refused rather than ignored, so a
+ * typo in intent is not a silent no-op. */
+static int check_combinations(const bt_cli *c, const unsigned char *given, char err[BT_ERR_LEN])
+{
     int from_server = c->current || c->watch;
     for (size_t k = 0; k < NOPTS; k++) {
         if (!given[k])
@@ -516,6 +515,23 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
     if (c->json && (c->watch || c->orbit || c->cmd == BT_CMD_PING || c->cmd == BT_CMD_SCENE_SET))
         return bt_fail(err, "--json: goes with a render's summary, 'stats' and 'scene get', not "
                          "with %s", c->watch ? "--watch" : c->orbit ? "--orbit" : cmd_name(c->cmd));
+    return 0;
+}
+
+int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
+{
+    unsigned char given[NOPTS] = {0};
+    memset(c, 0, sizeof *c);
+    bt_scene_default(&c->scene);
+    c->out = BT_CLI_DEFAULT_OUT;
+    c->repeat = 1;
+    c->timeout_ms = BT_CLI_DEFAULT_TIMEOUT_MS;
+    if (scene_file_first(argc, argv, c, err) != 0 || parse_flags(argc, argv, c, given, err) != 0)
+        return -1;
+    if (c->help || c->version)
+        return 0;
+    if (check_combinations(c, given, err) != 0)
+        return -1;
     return check_orbit(c, err);
 }
 

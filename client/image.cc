@@ -305,7 +305,10 @@ void put_be32(std::vector<unsigned char> &v, size_t at, uint32_t x)
 // primaries: the sRGB profile's D50-adapted colourants with identity tone
 // curves.  TIFF and JPEG have no gamma field of their own; this is how a
 // viewer learns that the bytes are linear, not sRGB-encoded.
-std::vector<unsigned char> linear_icc()
+// An ICC profile (version 2.1, display class) of the sRGB primaries and
+// white: with the identity curve for the linear bytes, or the sRGB curve
+// (a 256-entry table) for --srgb.
+std::vector<unsigned char> rgb_icc(bool srgb)
 {
     struct tag { const char *sig; std::vector<unsigned char> data; };
     auto xyz = [](double X, double Y, double Z) {
@@ -320,7 +323,18 @@ std::vector<unsigned char> linear_icc()
     };
     std::vector<unsigned char> curve(12, 0); // curveType, 0 entries: identity
     std::memcpy(curve.data(), "curv", 4);
-    const char *name = "backtrace linear sRGB primaries";
+    if (srgb) { // the decoding curve: encoded value -> linear, sampled
+        const uint32_t n = 256;
+        put_be32(curve, 8, n);
+        for (uint32_t k = 0; k < n; k++) {
+            double e = k / double(n - 1);
+            double l = e <= 0.04045 ? e / 12.92 : std::pow((e + 0.055) / 1.055, 2.4);
+            uint16_t q = (uint16_t)(l * 65535.0 + 0.5);
+            curve.push_back((unsigned char)(q >> 8));
+            curve.push_back((unsigned char)q);
+        }
+    }
+    const char *name = srgb ? "backtrace sRGB" : "backtrace linear sRGB primaries";
     std::vector<unsigned char> desc(12 + std::strlen(name) + 1 + 12 + 67, 0);
     std::memcpy(desc.data(), "desc", 4);
     put_be32(desc, 8, (uint32_t)std::strlen(name) + 1);
@@ -411,16 +425,92 @@ void describe(OIIO::ImageSpec &spec, const char *path, const bt_image_desc *d, b
         return;
     }
     const bool png = strcasecmp(extension_of(path), ".png") == 0;
-    if (d->srgb) {
-        spec.attribute("oiio:ColorSpace", "sRGB");
-    } else if (png) {
-        // PNG states linear values with gAMA 1.0
-        spec.attribute("oiio:ColorSpace", "Linear");
-    } else {
-        std::vector<unsigned char> icc = linear_icc();
+    // OpenImageIO 2.4 writes a TIFF whose header points at its Exif
+    // directory instead of the image's when it writes through an IOProxy
+    // (as TempFile's writes go): no Exif then; nothing of ours is in it.
+    const char *ext = extension_of(path);
+    if (strcasecmp(ext, ".tif") == 0 || strcasecmp(ext, ".tiff") == 0)
+        spec.attribute("tiff:write_exif", 0);
+    spec.attribute("oiio:ColorSpace", d->srgb ? "sRGB" : "Linear");
+    if (!png) { // PNG states linear values with gAMA 1.0, sRGB with its sRGB chunk
+        std::vector<unsigned char> icc = rgb_icc(d->srgb);
         spec.attribute("ICCProfile", TypeDesc(TypeDesc::UINT8, (int)icc.size()), icc.data());
-        spec.attribute("oiio:ColorSpace", "Linear");
     }
+}
+
+// EXR: R, G, B, A as half (premultiplied, as OpenEXR has it), Z as float.
+// 8-bit formats: R, G, B and with --alpha a straight A.
+OIIO::ImageSpec make_spec(const char *path, const bt_image_desc *d, bool exr, bool with_a,
+                          bool with_z)
+{
+    using namespace OIIO;
+    const int nch = 3 + (with_a ? 1 : 0) + (with_z ? 1 : 0);
+    ImageSpec spec(int(d->width), int(d->height), nch, exr ? TypeDesc::HALF : TypeDesc::UINT8);
+    spec.channelnames = {"R", "G", "B"};
+    if (with_a) {
+        spec.channelnames.push_back("A");
+        spec.alpha_channel = 3;
+    }
+    if (with_z) {
+        spec.channelnames.push_back("Z");
+        spec.z_channel = nch - 1;
+        spec.channelformats.assign(size_t(nch), TypeDesc::HALF);
+        spec.channelformats[size_t(nch - 1)] = TypeDesc::FLOAT;
+    }
+    if (!exr && with_a)
+        spec.attribute("oiio:UnassociatedAlpha", 1); // the bytes below are straight
+    describe(spec, path, d, exr);
+    return spec;
+}
+
+// The pixels, one row at a time, so a 4K frame needs no second full-size
+// copy: floats for an EXR (nch 4, or 5 with Z).
+bool write_float_rows(OIIO::ImageOutput *out, const bt_image_desc *d, int nch)
+{
+    const uint32_t w = d->width, h = d->height;
+    std::vector<float> row(size_t(w) * size_t(nch));
+    for (uint32_t y = 0; y < h; y++) {
+        for (uint32_t x = 0; x < w; x++) {
+            size_t i = size_t(y) * w + x;
+            float *px = &row[size_t(x) * nch];
+            for (int c = 0; c < 3; c++)
+                px[c] = lin_of(d, i, c);
+            px[3] = alpha_of(d, i);
+            if (nch > 4) // the background: far, but finite (image.h)
+                px[4] = std::isfinite(d->depth[i]) ? d->depth[i] : BT_IMAGE_Z_BACKGROUND;
+        }
+        if (!out->write_scanline(int(y), 0, OIIO::TypeDesc::FLOAT, row.data()))
+            return false;
+    }
+    return true;
+}
+
+// Bytes: the frame's own (today's) unless they carry a straight alpha or
+// the sRGB curve, which come from the float planes.
+bool write_byte_rows(OIIO::ImageOutput *out, const bt_image_desc *d, bool with_a)
+{
+    const uint32_t w = d->width, h = d->height;
+    if (!with_a && !d->srgb)
+        return out->write_image(OIIO::TypeDesc::UINT8, d->rgb);
+    const int nch = with_a ? 4 : 3;
+    std::vector<unsigned char> row(size_t(w) * size_t(nch));
+    for (uint32_t y = 0; y < h; y++) {
+        for (uint32_t x = 0; x < w; x++) {
+            size_t i = size_t(y) * w + x;
+            unsigned char *px = &row[size_t(x) * nch];
+            float a = with_a ? alpha_of(d, i) : 1.0f;
+            for (int c = 0; c < 3; c++) {
+                float v = lin_of(d, i, c) / (a > 0.0f ? a : 1.0f); // straight colour
+                v = d->srgb ? srgb_encode(v) : (v > 1.0f ? 1.0f : v);
+                px[c] = (unsigned char)(v * 255.0f + 0.5f);
+            }
+            if (with_a)
+                px[3] = (unsigned char)(a * 255.0f + 0.5f);
+        }
+        if (!out->write_scanline(int(y), 0, OIIO::TypeDesc::UINT8, row.data()))
+            return false;
+    }
+    return true;
 }
 
 int write_image(const char *path, const bt_image_desc *d, char *err)
@@ -453,71 +543,13 @@ int write_image(const char *path, const bt_image_desc *d, char *err)
                          one_line(out ? out->geterror() : OIIO::geterror()));
         return -1;
     }
-
-    // EXR: R, G, B, A as half (premultiplied, as OpenEXR has it), Z as
-    // float.  8-bit formats: R, G, B and with --alpha a straight A.
-    const int nch = 3 + (with_a ? 1 : 0) + (with_z ? 1 : 0);
-    ImageSpec spec(int(w), int(h), nch, exr ? TypeDesc::HALF : TypeDesc::UINT8);
-    spec.channelnames = {"R", "G", "B"};
-    if (with_a) {
-        spec.channelnames.push_back("A");
-        spec.alpha_channel = 3;
-    }
-    if (with_z) {
-        spec.channelnames.push_back("Z");
-        spec.z_channel = nch - 1;
-        spec.channelformats.assign(size_t(nch), TypeDesc::HALF);
-        spec.channelformats[size_t(nch - 1)] = TypeDesc::FLOAT;
-    }
-    if (!exr && with_a)
-        spec.attribute("oiio:UnassociatedAlpha", 1); // the bytes below are straight
-    describe(spec, path, d, exr);
-
+    ImageSpec spec = make_spec(path, d, exr, with_a, with_z);
     if (!out->open(tmp.tmp(), spec)) {
         set_err(err, tmp.why(out->geterror()));
         return -1;
     }
-
-    // One row at a time, so a 4K frame needs no second full-size copy.
-    bool ok = true;
-    if (exr) {
-        std::vector<float> row(size_t(w) * size_t(nch));
-        for (uint32_t y = 0; ok && y < h; y++) {
-            for (uint32_t x = 0; x < w; x++) {
-                size_t i = size_t(y) * w + x;
-                float *px = &row[size_t(x) * nch];
-                for (int c = 0; c < 3; c++)
-                    px[c] = lin_of(d, i, c);
-                px[3] = alpha_of(d, i);
-                if (with_z) // the background: far, but finite (image.h)
-                    px[4] = std::isfinite(d->depth[i]) ? d->depth[i] : BT_IMAGE_Z_BACKGROUND;
-            }
-            ok = out->write_scanline(int(y), 0, TypeDesc::FLOAT, row.data());
-        }
-    } else if (!with_a && !d->srgb) {
-        ok = out->write_image(TypeDesc::UINT8, d->rgb); // today's bytes
-    } else {
-        std::vector<unsigned char> row(size_t(w) * size_t(nch));
-        for (uint32_t y = 0; ok && y < h; y++) {
-            for (uint32_t x = 0; x < w; x++) {
-                size_t i = size_t(y) * w + x;
-                unsigned char *px = &row[size_t(x) * nch];
-                float a = with_a ? alpha_of(d, i) : 1.0f;
-                for (int c = 0; c < 3; c++) {
-                    float v;
-                    if (!with_a && !d->srgb)
-                        v = d->rgb[3 * i + (size_t)c] / 255.0f;
-                    else
-                        v = lin_of(d, i, c) / (a > 0.0f ? a : 1.0f); // straight colour
-                    v = d->srgb ? srgb_encode(v) : (v > 1.0f ? 1.0f : v);
-                    px[c] = (unsigned char)(v * 255.0f + 0.5f);
-                }
-                if (with_a)
-                    px[3] = (unsigned char)(a * 255.0f + 0.5f);
-            }
-            ok = out->write_scanline(int(y), 0, TypeDesc::UINT8, row.data());
-        }
-    }
+    bool ok = exr ? write_float_rows(out.get(), d, spec.nchannels)
+                  : write_byte_rows(out.get(), d, with_a);
     if (!ok || tmp.failed()) {
         set_err(err, tmp.why(out->geterror()));
         out->close();

@@ -413,6 +413,21 @@ Test(cli, alpha_and_colour_labels)
     char *srgb[] = {"iinfo", "-v", (char *)in_work("s.png"), NULL};
     run_argv(&r, NULL, srgb);
     cr_expect_not_null(strstr(r.out, "oiio:ColorSpace: \"sRGB\""), "sRGB PNG: %s", r.out);
+    /* an sRGB TIFF (with and without alpha) is a TIFF a reader opens, and
+     * carries an sRGB profile: OpenImageIO 2.4 wrote one whose header
+     * pointed at its Exif directory when it went through our temporary */
+    static const char *const stiff[] = {"s.tif", "sa.tif"};
+    for (int k = 0; k < 2; k++) {
+        btclient(&r, "--size", "40x24", "--srgb", k ? "--alpha" : "--quiet", "-o",
+                 in_work(stiff[k]), NULL);
+        cr_assert_eq(r.status, 0, "exit %d:\n%s", r.status, r.out);
+        char *tinfo[] = {"iinfo", "-v", (char *)in_work(stiff[k]), NULL};
+        run_argv(&r, NULL, tinfo);
+        cr_expect_eq(r.status, 0, "%s unreadable: %s", stiff[k], r.out);
+        cr_expect_not_null(strstr(r.out, "40 x   24"), "%s: %s", stiff[k], r.out);
+        cr_expect_not_null(strstr(r.out, "profile_description: \"backtrace sRGB\""), "%s: %s",
+                           stiff[k], r.out);
+    }
     /* the default bytes are the linear ones of before: --aa 1 PNG equals
      * the frame's RGB8 (a PPM carries the same bytes) */
     btclient(&r, "--size", "40x24", "-o", in_work("d.png"), NULL);
