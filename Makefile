@@ -158,8 +158,12 @@ soak: all $(BIN)/tests/test_soak
 bench: all bench-server $(BIN)/aabench
 	$(BIN)/btbench
 	$(BIN)/aabench
-	$(BIN)/btbench --target 0,-3,0 --sizes 640x480,1920x1080 \
+	$(BIN)/btbench --no-anchors --target 0,-3,0 --sizes 640x480,1920x1080 \
 	    --methods backtrace,paper,hybrid,constgrid,iterative
+
+# btbench builds the lab prototype (if present) with the project's own flags.
+$(BUILD)/tests/bench/anchors.o: CFLAGS += -DBT_BUILD_FLAGS='"$(OPT) $(ARCH)"'
+
 
 # What anti-aliasing costs and buys, beside POV-Ray's (tests/bench/aa/).
 AABENCH_SRC := $(wildcard tests/bench/aa/*.c)

@@ -262,7 +262,10 @@ static size_t frame_stats(const source *src, const bt_frame *f, const render_inf
             ST_U("samples", st->samples), ST_U("written", st->written), ST_U("cells", st->cells),
             ST_U("covered", st->covered),
             ST_D("samples/covered", st->covered ? (double)st->samples / st->covered : 0.0),
-            ST_D("sample_ms", st->sample_ms), ST_D("shade_ms", st->shade_ms),
+            ST_D("sample_ms", st->sample_ms), ST_D("bound_ms", st->bound_ms),
+            ST_D("bound/sample", st->sample_ms > 0.0 ? st->bound_ms / st->sample_ms : 0.0),
+            ST_D("shade_ms", st->shade_ms),
+            ST_D("shade_ns/covered", st->covered ? st->shade_ms * 1e6 / st->covered : 0.0),
             ST_D("frame_ms", info->ms),
         };
         n = sizeof l / sizeof l[0];

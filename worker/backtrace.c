@@ -43,6 +43,9 @@
 #include <float.h>
 #include <stdio.h>
 #include <stdlib.h>
+#if defined(__x86_64__) || defined(__i386__)
+#include <x86intrin.h>
+#endif
 
 /* The vector helpers below are static and inlined, so GCC's note that their
  * ABI differs without -mavx / -mavx512f (an ARCH= build) says nothing here. */
@@ -84,6 +87,7 @@ typedef struct bt_ctx {
     uint64_t budget;    /* samples (and cells, at BT_CELL_COST) this tile may spend */
     uint64_t spent;
     int over;           /* spent passed budget: every further cell returns at once */
+    uint64_t dice_ticks; /* time stamp counts inside dice(), for stats.bound_ms */
     /* Level-0 cells all have the same size, so the cos/sin they need come
      * from tables: offsets inside a cell, and the dicing steps dT/m, dP/m
      * (filled on first use). */
@@ -96,6 +100,16 @@ static inline bt_vec3 to_cam(const bt_view *v, bt_vec3 w)
 {
     return v3(v3_dot(w, v->right), v3_dot(w, v->up), v3_dot(w, v->fwd));
 }
+
+/* A cheap clock for splitting the sampling time between the per-cell work
+ * and dice(): the time stamp counter where there is one (a few ns a read;
+ * two reads per diced cell cost about 1% of the stage), else the monotonic
+ * clock.  Only ratios of it are used. */
+#if defined(__x86_64__) || defined(__i386__)
+static inline uint64_t ticks(void) { return __rdtsc(); }
+#else
+static inline uint64_t ticks(void) { return (uint64_t)(bt_now_ms() * 1e6); }
+#endif
 
 static int iclamp(int a, int lo, int hi) { return a < lo ? lo : a > hi ? hi : a; }
 
@@ -316,92 +330,107 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
 }
 
 /* Interval bounds on the screen derivatives over the SPLIT_T x SPLIT_P
- * sub-boxes of a cell (half-widths sht, shp), one sub-box per lane (the spare
- * lanes repeat lane 0).  In a sub-box with centre p (camera coordinates,
- * relative to the eye) and derivative d = dx/ds there, each coordinate of
- * the points and of the derivative stays within a radius of its value at
- * the centre (below), so with (a, b, z) = x - e
+ * sub-boxes of a cell (half-widths sht, shp), one sub-box per lane of two
+ * blocks of four doubles (the spare lanes repeat sub-box 0).  In a sub-box
+ * with centre p (camera coordinates, relative to the eye) and derivative
+ * d = dx/ds there, each coordinate of the points and of the derivative
+ * stays within a radius of its value at the centre (below), so with
+ * (a, b, z) = x - e
  *     |d(screen x)/ds| = F |da z - a dz| / z^2
  * is at most F/zs^2 times the interval bound of the numerator, zs being no
  * more than any z in the sub-box (nor than zmin, the whole cell's bound).
  * g gets the largest over the sub-boxes: theta x, theta y, phi x, phi y.
  * TA, PA: the cell's corner; ot, op: cos and sin of the offsets inside it
- * (cell()). */
-typedef double v8d __attribute__((vector_size(VW * sizeof(double))));
-typedef int64_t v8l __attribute__((vector_size(VW * sizeof(int64_t))));
-static inline v8d dsplat(double a) { return (v8d){a, a, a, a, a, a, a, a}; }
-static inline v8d dvsel(v8l m, v8d a, v8d b) { return (v8d)(((v8l)a & m) | ((v8l)b & ~m)); }
-static inline v8d dvmin(v8d a, v8d b) { return dvsel(a < b, a, b); }
-static inline v8d dvmax(v8d a, v8d b) { return dvsel(a > b, a, b); }
-static inline v8d dvabs(v8d a) { return dvmax(a, -a); }
+ * (cell()).
+ *
+ * Four lanes, not eight: a vector of four doubles is one AVX2 register (two
+ * SSE2 ones), so the forty-odd live values of the bound stay in registers
+ * on every x86-64; eight-lane vectors spilled most of them to the stack
+ * without AVX-512 (measured, Zen 3: this function took 24% of a 1080p
+ * frame).  Each lane computes exactly what it did before, and the maximum
+ * runs over the lanes in the same order, so the rates are unchanged. */
+#define DW 4
+typedef double v4d __attribute__((vector_size(DW * sizeof(double))));
+typedef int64_t v4l __attribute__((vector_size(DW * sizeof(int64_t))));
+static inline v4d dsplat(double a) { return (v4d){a, a, a, a}; }
+static inline v4d dvsel(v4l m, v4d a, v4d b) { return (v4d)(((v4l)a & m) | ((v4l)b & ~m)); }
+static inline v4d dvmin(v4d a, v4d b) { return dvsel(a < b, a, b); }
+static inline v4d dvmax(v4d a, v4d b) { return dvsel(a > b, a, b); }
+static inline v4d dvabs(v4d a) { return dvmax(a, -a); }
 /* max |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on (iv_mul, iv_sub) */
-static inline v8d dv_absdiff(v8d xm, v8d xr, v8d ym, v8d yr, v8d um, v8d ur, v8d wm, v8d wr)
+static inline v4d dv_absdiff(v4d xm, v4d xr, v4d ym, v4d yr, v4d um, v4d ur, v4d wm, v4d wr)
 {
-    v8d xl = xm - xr, xh = xm + xr, yl = ym - yr, yh = ym + yr;
-    v8d ul = um - ur, uh = um + ur, wl = wm - wr, wh = wm + wr;
-    v8d p1 = xl * yl, p2 = xl * yh, p3 = xh * yl, p4 = xh * yh;
-    v8d q1 = ul * wl, q2 = ul * wh, q3 = uh * wl, q4 = uh * wh;
-    v8d plo = dvmin(dvmin(p1, p2), dvmin(p3, p4)), phi = dvmax(dvmax(p1, p2), dvmax(p3, p4));
-    v8d qlo = dvmin(dvmin(q1, q2), dvmin(q3, q4)), qhi = dvmax(dvmax(q1, q2), dvmax(q3, q4));
+    v4d xl = xm - xr, xh = xm + xr, yl = ym - yr, yh = ym + yr;
+    v4d ul = um - ur, uh = um + ur, wl = wm - wr, wh = wm + wr;
+    v4d p1 = xl * yl, p2 = xl * yh, p3 = xh * yl, p4 = xh * yh;
+    v4d q1 = ul * wl, q2 = ul * wh, q3 = uh * wl, q4 = uh * wh;
+    v4d plo = dvmin(dvmin(p1, p2), dvmin(p3, p4)), phi = dvmax(dvmax(p1, p2), dvmax(p3, p4));
+    v4d qlo = dvmin(dvmin(q1, q2), dvmin(q3, q4)), qhi = dvmax(dvmax(q1, q2), dvmax(q3, q4));
     return dvmax(dvabs(plo - qhi), dvabs(phi - qlo));
 }
-_Static_assert(SPLIT_T * SPLIT_P <= VW, "one sub-box per lane");
+#define NSUB (SPLIT_T * SPLIT_P)
+#define NSUB_BLK ((NSUB + DW - 1) / DW)
 static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], const double (*op)[2],
                        double sht, double shp, double zmin, double g[4])
 {
     const bt_view *v = k->v;
-    v8d tc, ts, pc, psn;
-    for (int l = 0; l < VW; l++) {
-        int c = l < SPLIT_T * SPLIT_P ? l : 0, a = c / SPLIT_P, b = c % SPLIT_P;
-        cs TB = cs_add(TA, (cs){ot[2 * a + 1][0], ot[2 * a + 1][1]});
-        cs PB = cs_add(PA, (cs){op[2 * b + 1][0], op[2 * b + 1][1]});
-        tc[l] = TB.c;
-        ts[l] = TB.s;
-        pc[l] = PB.c;
-        psn[l] = PB.s;
-    }
-    /* u, du/dtheta, the sub-box centre relative to the eye, the derivatives */
-    v8d Ux = k->B1.x * tc + k->B2.x * ts, Uy = k->B1.y * tc + k->B2.y * ts,
-        Uz = k->B1.z * tc + k->B2.z * ts;
-    v8d Tx = k->B2.x * tc - k->B1.x * ts, Ty = k->B2.y * tc - k->B1.y * ts,
-        Tz = k->B2.z * tc - k->B1.z * ts;
-    v8d rho = v->R + v->r * pc, h = v->r * psn, hc = v->r * pc;
-    v8d px = k->q.x + Ux * rho + k->B3.x * h, py = k->q.y + Uy * rho + k->B3.y * h,
-        pz = k->q.z + Uz * rho + k->B3.z * h;
-    v8d dtx = Tx * rho, dty = Ty * rho, dtz = Tz * rho;
-    v8d dpx = k->B3.x * hc - Ux * h, dpy = k->B3.y * hc - Uy * h, dpz = k->B3.z * hc - Uz * h;
-    /* How far each coordinate of x, x_theta and x_phi strays from its value
-     * at the centre: Taylor, the first order from the centre's derivatives
-     * and the rest at most (1/2) M (sht + shp)^2, M bounding the second
-     * derivatives (R + r for x and x_theta, r for x_phi); or the cruder
-     * norm bounds srad, srad and svar, whichever is smaller. */
     const double srad = k->rho_theta * sht + v->r * shp, svar = v->r * (sht + shp);
-    const v8d Sr = dsplat(srad), Sv = dsplat(svar);
-    double e = 0.5 * (sht + shp) * (sht + shp), eR = (v->R + v->r) * e, er = v->r * e;
-    v8d rx = dvmin(Sr, dvabs(dtx) * sht + dvabs(dpx) * shp + eR),
-        ry = dvmin(Sr, dvabs(dty) * sht + dvabs(dpy) * shp + eR),
-        rz = dvmin(Sr, dvabs(dtz) * sht + dvabs(dpz) * shp + eR);
-    /* d/dtheta of x_theta = -rho u, d/dphi of it = -r sin phi u' */
-    v8d vtx = dvmin(Sr, dvabs(rho * Ux) * sht + dvabs(h * Tx) * shp + eR),
-        vty = dvmin(Sr, dvabs(rho * Uy) * sht + dvabs(h * Ty) * shp + eR),
-        vtz = dvmin(Sr, dvabs(rho * Uz) * sht + dvabs(h * Tz) * shp + eR);
-    /* d/dphi of x_phi = -(r cos phi u + r sin phi b3), d/dtheta of it = -r sin phi u' */
-    v8d vpx = dvmin(Sv, dvabs(hc * Ux + h * k->B3.x) * shp + dvabs(h * Tx) * sht + er),
-        vpy = dvmin(Sv, dvabs(hc * Uy + h * k->B3.y) * shp + dvabs(h * Ty) * sht + er),
-        vpz = dvmin(Sv, dvabs(hc * Uz + h * k->B3.z) * shp + dvabs(h * Tz) * sht + er);
-    v8d zs = dvmax(pz - rz, dsplat(zmin));
-    v8d sc = v->focal / (zs * zs);
-    /* d(a/z) = (da z - a dz) / z^2, the same for b */
-    v8d gtx = dv_absdiff(dtx, vtx, pz, rz, px, rx, dtz, vtz) * sc;
-    v8d gty = dv_absdiff(dty, vty, pz, rz, py, ry, dtz, vtz) * sc;
-    v8d gpx = dv_absdiff(dpx, vpx, pz, rz, px, rx, dpz, vpz) * sc;
-    v8d gpy = dv_absdiff(dpy, vpy, pz, rz, py, ry, dpz, vpz) * sc;
-    g[0] = g[1] = g[2] = g[3] = 0.0;
-    for (int l = 0; l < VW; l++) {
-        g[0] = dmax(g[0], gtx[l]);
-        g[1] = dmax(g[1], gty[l]);
-        g[2] = dmax(g[2], gpx[l]);
-        g[3] = dmax(g[3], gpy[l]);
+    const v4d Sr = dsplat(srad), Sv = dsplat(svar);
+    const double e = 0.5 * (sht + shp) * (sht + shp), eR = (v->R + v->r) * e, er = v->r * e;
+    v4d G[4][NSUB_BLK];
+    for (int blk = 0; blk < NSUB_BLK; blk++) {
+        v4d tc, ts, pc, psn;
+        for (int l = 0; l < DW; l++) {
+            int sb = blk * DW + l, c = sb < NSUB ? sb : 0, a = c / SPLIT_P, b = c % SPLIT_P;
+            cs TB = cs_add(TA, (cs){ot[2 * a + 1][0], ot[2 * a + 1][1]});
+            cs PB = cs_add(PA, (cs){op[2 * b + 1][0], op[2 * b + 1][1]});
+            tc[l] = TB.c;
+            ts[l] = TB.s;
+            pc[l] = PB.c;
+            psn[l] = PB.s;
+        }
+        /* u, du/dtheta, the sub-box centre relative to the eye, the derivatives */
+        v4d Ux = k->B1.x * tc + k->B2.x * ts, Uy = k->B1.y * tc + k->B2.y * ts,
+            Uz = k->B1.z * tc + k->B2.z * ts;
+        v4d Tx = k->B2.x * tc - k->B1.x * ts, Ty = k->B2.y * tc - k->B1.y * ts,
+            Tz = k->B2.z * tc - k->B1.z * ts;
+        v4d rho = v->R + v->r * pc, h = v->r * psn, hc = v->r * pc;
+        v4d px = k->q.x + Ux * rho + k->B3.x * h, py = k->q.y + Uy * rho + k->B3.y * h,
+            pz = k->q.z + Uz * rho + k->B3.z * h;
+        v4d dtx = Tx * rho, dty = Ty * rho, dtz = Tz * rho;
+        v4d dpx = k->B3.x * hc - Ux * h, dpy = k->B3.y * hc - Uy * h, dpz = k->B3.z * hc - Uz * h;
+        /* How far each coordinate of x, x_theta and x_phi strays from its
+         * value at the centre: Taylor, the first order from the centre's
+         * derivatives and the rest at most (1/2) M (sht + shp)^2, M bounding
+         * the second derivatives (R + r for x and x_theta, r for x_phi); or
+         * the cruder norm bounds srad, srad and svar, whichever is smaller. */
+        v4d rx = dvmin(Sr, dvabs(dtx) * sht + dvabs(dpx) * shp + eR),
+            ry = dvmin(Sr, dvabs(dty) * sht + dvabs(dpy) * shp + eR),
+            rz = dvmin(Sr, dvabs(dtz) * sht + dvabs(dpz) * shp + eR);
+        /* d/dtheta of x_theta = -rho u, d/dphi of it = -r sin phi u' */
+        v4d vtx = dvmin(Sr, dvabs(rho * Ux) * sht + dvabs(h * Tx) * shp + eR),
+            vty = dvmin(Sr, dvabs(rho * Uy) * sht + dvabs(h * Ty) * shp + eR),
+            vtz = dvmin(Sr, dvabs(rho * Uz) * sht + dvabs(h * Tz) * shp + eR);
+        /* d/dphi of x_phi = -(r cos phi u + r sin phi b3), d/dtheta of it = -r sin phi u' */
+        v4d vpx = dvmin(Sv, dvabs(hc * Ux + h * k->B3.x) * shp + dvabs(h * Tx) * sht + er),
+            vpy = dvmin(Sv, dvabs(hc * Uy + h * k->B3.y) * shp + dvabs(h * Ty) * sht + er),
+            vpz = dvmin(Sv, dvabs(hc * Uz + h * k->B3.z) * shp + dvabs(h * Tz) * sht + er);
+        v4d zs = dvmax(pz - rz, dsplat(zmin));
+        v4d sc = v->focal / (zs * zs);
+        /* d(a/z) = (da z - a dz) / z^2, the same for b */
+        G[0][blk] = dv_absdiff(dtx, vtx, pz, rz, px, rx, dtz, vtz) * sc;
+        G[1][blk] = dv_absdiff(dty, vty, pz, rz, py, ry, dtz, vtz) * sc;
+        G[2][blk] = dv_absdiff(dpx, vpx, pz, rz, px, rx, dpz, vpz) * sc;
+        G[3][blk] = dv_absdiff(dpy, vpy, pz, rz, py, ry, dpz, vpz) * sc;
+    }
+    /* the lanes in order, as the eight-lane code took them (with a NaN the
+     * order decides the result) */
+    for (int q = 0; q < 4; q++) {
+        double m = 0.0;
+        for (int blk = 0; blk < NSUB_BLK; blk++)
+            for (int l = 0; l < DW; l++)
+                m = dmax(m, G[q][blk][l]);
+        g[q] = m;
     }
 }
 
@@ -512,7 +541,9 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
     k->spent += n;
     cs DT = step_cs(k->stepT, k->haveT, level, 2.0 * ht, mt);
     cs DP = step_cs(k->stepP, k->haveP, level, 2.0 * hp, mp);
+    uint64_t t0 = ticks();
     dice(k, ta, TA, dt, DT, mt, pa, PA, dp, DP, mp, tau);
+    k->dice_ticks += ticks() - t0;
 }
 
 int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
@@ -573,12 +604,17 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
         k.offP[j][0] = cos(j * (0.5 * dP) / SPLIT_P);
         k.offP[j][1] = sin(j * (0.5 * dP) / SPLIT_P);
     }
+    const double ms0 = bt_now_ms();
+    const uint64_t t0 = ticks();
     for (uint32_t iu = t->u0; iu < t->u1; iu++)
         for (uint32_t jv = t->v0; jv < t->v1; jv++) {
             cs TA = {tb[iu - t->u0][0], tb[iu - t->u0][1]};
             cs PA = {pb[jv - t->v0][0], pb[jv - t->v0][1]};
             cell(&k, iu * dT, 0.5 * dT, TA, jv * dP, 0.5 * dP, PA, 0);
         }
+    const uint64_t all = ticks() - t0;
+    if (all > 0 && k.dice_ticks <= all)
+        st->bound_ms += (bt_now_ms() - ms0) * (double)(all - k.dice_ticks) / (double)all;
     if (k.over) {
         /* the eye's distance to the surface: to the tube's centre circle, less r */
         double dc = hypot(qperp - v->R, k.qb3);

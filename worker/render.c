@@ -29,6 +29,7 @@ void bt_stats_add(bt_stats *acc, const bt_stats *add)
     acc->cells += add->cells;
     acc->covered += add->covered;
     acc->sample_ms += add->sample_ms;
+    acc->bound_ms += add->bound_ms;
     acc->shade_ms += add->shade_ms;
     acc->bbox = bt_rect_union(acc->bbox, add->bbox);
 }

@@ -47,6 +47,7 @@ typedef struct bt_stats {
     uint64_t cells;        /* parametric cells diced (backtrace) or queue pops (paper) */
     uint64_t covered;      /* pixels with a sample, set by bt_shade */
     double sample_ms;      /* wall time in the sampling stage */
+    double bound_ms;       /* of it, backtrace's per-cell work: bounds, rates, culling */
     double shade_ms;       /* wall time in bt_shade */
     bt_rect bbox;          /* every pixel written lies inside */
 } bt_stats;

@@ -24,6 +24,7 @@
 #include <string.h>
 #include <unistd.h>
 
+#include "tests/bench/anchors.h"
 #include "tests/lib/median.h"
 #include "tests/lib/refcmp.h"
 #include "worker/render.h"
@@ -41,6 +42,14 @@
 #define TARGET_1080P_MS 6.0   /* backtrace per 1920x1080 frame, at most */
 #define TARGET_SPP 5.0        /* backtrace samples per covered pixel, at most */
 #define TARGET_SLOPE 1.05     /* backtrace log-log slope of time over pixels, at most */
+#define TARGET_LAB 1.15       /* backtrace / lab prototype at 1080p, -march=native builds */
+#define TARGET_LAB_GENERIC 1.3 /* the same, both built for generic x86-64 */
+#define TARGET_BOUND 0.10     /* per-cell work over the sampling stage, at most */
+#define TARGET_POV 100.0      /* POV-Ray trace time / backtrace frame at 1080p, at least */
+#define TARGET_CHAIN 2.0      /* chain scene frame / its tori alone, at most */
+#define TARGET_PRIM_NS 3.0    /* sampling ns per pixel per sphere or plane, at most */
+#define TARGET_MSHADE_NS 5.0  /* multi-object shading ns per covered pixel, at most */
+#define LAB_DEFAULT "../shared/lab/torus.c"
 #define PAPER_SLOPE 1.12      /* what the paper reports, for comparison */
 
 typedef struct size2 {
@@ -69,6 +78,8 @@ typedef struct opts {
     int strict;
     int aimed;       /* --target given: the camera looks at target instead of the origin */
     bt_vec3 target;
+    int anchors;     /* the lab prototype, POV-Ray and the chain scene (anchors.h) */
+    const char *lab;
 } opts;
 
 static void usage(FILE *f)
@@ -84,8 +95,12 @@ static void usage(FILE *f)
             "                  camera is not aimed at the PLC: give them with --target\n"
             "  --target X,Y,Z  aim the camera there instead of the origin (0,-3,0, the near\n"
             "                  tube's centre, is the PLC case of constgrid and iterative)\n"
+            "  --lab PATH      the lab prototype to time beside backtrace at 1920x1080,\n"
+            "                  built with this btbench's flags (default %s;\n"
+            "                  skipped when absent)\n"
+            "  --no-anchors    skip the prototype, POV-Ray and the chain scene\n"
             "  --strict        exit 1 if a target is missed\n",
-            SLOW_MS, SLOW_RUNS);
+            SLOW_MS, SLOW_RUNS, LAB_DEFAULT);
 }
 
 static int bad(const char *fmt, const char *v)
@@ -146,6 +161,8 @@ static int parse_args(int argc, char **argv, opts *o)
 {
     o->runs = 5;
     o->strict = 0;
+    o->anchors = 1;
+    o->lab = LAB_DEFAULT;
     parse_sizes("640x480,1920x1080,3840x2160", o);
     parse_methods("backtrace,paper,analytic,march,hybrid", o);
     for (int i = 1; i < argc; i++) {
@@ -156,6 +173,11 @@ static int parse_args(int argc, char **argv, opts *o)
             exit(0);
         } else if (strcmp(a, "--strict") == 0) {
             o->strict = 1;
+        } else if (strcmp(a, "--no-anchors") == 0) {
+            o->anchors = 0;
+        } else if (strcmp(a, "--lab") == 0 && v) {
+            o->lab = v;
+            i++;
         } else if (strcmp(a, "--runs") == 0 && v) {
             char *e;
             long n = strtol(v, &e, 10);
@@ -406,6 +428,63 @@ static void target(const char *what, int measured, int pass, const char *fmt, ..
     printf("  %-4s  %-52s %s\n", verdict, what, got);
 }
 
+/* The prototype, POV-Ray and the chain scene (anchors.h): their tables,
+ * machine-readable lines and targets. */
+static void anchor_targets(const opts *o, double bt1080_ms)
+{
+    int rounds = 2 * o->runs + 1;
+    bt_lab_result lab;
+    bt_pov_result pov;
+    bt_chain_result ch;
+    fflush(stdout);
+    bt_bench_lab(o->lab, rounds, &lab);
+    bt_bench_povray(1920, 1080, 3, &pov);
+    bt_bench_chain(1920, 1080, o->runs, &ch);
+    int generic = strstr(lab.flags, "-march") == NULL;
+    double want = generic ? TARGET_LAB_GENERIC : TARGET_LAB;
+    if (lab.ok) {
+        printf("  lab prototype (%s, both built '%s'), 1920x1080, %d rounds: backtrace %.3f ms, "
+               "prototype %.3f ms\n", o->lab, lab.flags, lab.rounds, lab.bt_ms, lab.lab_ms);
+        printf("bench anchor=lab flags=\"%s\" bt_ms=%.3f lab_ms=%.3f ratio=%.3f bound_share=%.3f "
+               "shade_ns=%.2f rounds=%d\n", lab.flags, lab.bt_ms, lab.lab_ms, lab.ratio,
+               lab.bound_share, lab.shade_ns, lab.rounds);
+    } else {
+        printf("  (lab prototype: %s)\n", lab.why);
+    }
+    char what[96];
+    snprintf(what, sizeof what, "at most %.2fx the lab prototype at 1920x1080 (%s)", want,
+             generic ? "generic" : "native");
+    target(what, lab.ok, lab.ratio <= want, "%.3fx (median of per-round ratios)", lab.ratio);
+    target("per-cell bound work at most 10% of sampling (1080p)", lab.ok,
+           lab.bound_share <= TARGET_BOUND, "%.1f%%, shading %.2f ns/covered px",
+           100.0 * lab.bound_share, lab.shade_ns);
+    if (pov.ok)
+        printf("bench anchor=povray size=1920x1080 trace_ms=%.1f bt_ms=%.3f ratio=%.1f "
+               "(earlier rows: backtrace %.3f ms)\n", pov.pov_ms, pov.bt_ms, pov.ratio, bt1080_ms);
+    else
+        printf("  (POV-Ray: %s)\n", pov.why);
+    target("at least 100x POV-Ray's trace time (1 thread, no AA, 1080p)", pov.ok,
+           pov.ratio >= TARGET_POV, "%.1fx (%.0f ms / %.3f ms)", pov.ratio, pov.pov_ms, pov.bt_ms);
+    if (ch.ok) {
+        printf("  chain scene %ux%u: backtrace %.3f ms (sampling %.3f, shading %.3f over %llu "
+               "covered), its tori alone %.3f ms (sampling %.3f, shading %.3f), analytic %.3f "
+               "ms (%.1fx)\n", ch.w, ch.h, ch.chain_ms, ch.chain_sample_ms, ch.chain_shade_ms,
+               (unsigned long long)ch.chain_covered, ch.tori_ms, ch.tori_sample_ms,
+               ch.tori_shade_ms, ch.analytic_ms, ch.analytic_ms / ch.chain_ms);
+        printf("bench anchor=chain size=%ux%u chain_ms=%.3f tori_ms=%.3f analytic_ms=%.3f "
+               "prim_ns_px=%.2f shade_ns=%.2f\n", ch.w, ch.h, ch.chain_ms, ch.tori_ms,
+               ch.analytic_ms, ch.prim_ns_px, ch.shade_ns);
+    } else {
+        printf("  (chain scene: %s)\n", ch.why);
+    }
+    target("chain scene at most 2.0x its tori alone (1080p)", ch.ok,
+           ch.chain_ms <= TARGET_CHAIN * ch.tori_ms, "%.2fx", ch.chain_ms / ch.tori_ms);
+    target("sphere, plane: at most 3 ns a pixel each (sampling)", ch.ok,
+           ch.prim_ns_px <= TARGET_PRIM_NS, "%.2f ns", ch.prim_ns_px);
+    target("multi-object shading at most 5 ns a covered pixel", ch.ok,
+           ch.shade_ns <= TARGET_MSHADE_NS, "%.2f ns", ch.shade_ns);
+}
+
 int main(int argc, char **argv)
 {
     opts o;
@@ -552,6 +631,8 @@ int main(int argc, char **argv)
            "%llu", (unsigned long long)holes);
     if (!bt_listed || !all_ok)
         printf("  (SKIP: backtrace not measured at every size)\n");
+    if (o.anchors)
+        anchor_targets(&o, have1080 ? b1080->median_ms : NAN);
     printf("targets: %d passed, %d failed%s\n", n_pass, n_fail,
            o.strict ? "" : " (reporting only; --strict makes a miss exit 1)");
     return o.strict && n_fail ? 1 : 0;

@@ -295,10 +295,36 @@ int bt_pov_render(const bt_scene *s, bt_pov_mode mode, double timeout_s, bt_imag
     return bt_pov_render_opts(s, mode, NULL, timeout_s, out, err);
 }
 
+/* The seconds of the log's "Trace Time: ... (S seconds)" line, or NAN. */
+static double trace_seconds(const char *path)
+{
+    double t = NAN;
+    FILE *f = fopen(path, "r");
+    if (!f)
+        return t;
+    char line[512];
+    while (fgets(line, sizeof line, f)) {
+        const char *p = strstr(line, "Trace Time:");
+        p = p ? strchr(p, '(') : NULL;
+        if (p)
+            t = strtod(p + 1, NULL);
+    }
+    fclose(f);
+    return t;
+}
+
 int bt_pov_render_opts(const bt_scene *s, bt_pov_mode mode, const char *const *options,
                        double timeout_s, bt_image *out, char err[BT_ERR_LEN])
 {
+    return bt_pov_render_timed(s, mode, options, timeout_s, out, NULL, err);
+}
+
+int bt_pov_render_timed(const bt_scene *s, bt_pov_mode mode, const char *const *options,
+                        double timeout_s, bt_image *out, double *trace_ms, char err[BT_ERR_LEN])
+{
     memset(out, 0, sizeof *out);
+    if (trace_ms)
+        *trace_ms = NAN;
     char dir[] = "/tmp/bt-pov.XXXXXX";
     if (!mkdtemp(dir))
         return fail(err, "mkdtemp: %s", strerror(errno));
@@ -326,6 +352,8 @@ int bt_pov_render_opts(const bt_scene *s, bt_pov_mode mode, const char *const *o
             }
         }
     }
+    if (rc == 0 && trace_ms)
+        *trace_ms = 1e3 * trace_seconds(log);
     unlink(scene);
     unlink(ppm);
     unlink(log);

@@ -58,6 +58,11 @@ int bt_pov_render(const bt_scene *s, bt_pov_mode mode, double timeout_s, bt_imag
 int bt_pov_render_opts(const bt_scene *s, bt_pov_mode mode, const char *const *options,
                        double timeout_s, bt_image *out, char err[BT_ERR_LEN]);
 
+/* The same, and in *trace_ms POV-Ray's own "Trace Time" (the render
+ * without parsing and start-up; NAN when its log has none). */
+int bt_pov_render_timed(const bt_scene *s, bt_pov_mode mode, const char *const *options,
+                        double timeout_s, bt_image *out, double *trace_ms, char err[BT_ERR_LEN]);
+
 /* Reads a binary PPM (P6, maxval 255; comments allowed) into *out. */
 int bt_ppm_read(const char *path, bt_image *out, char err[BT_ERR_LEN]);
 
