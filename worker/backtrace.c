@@ -158,14 +158,23 @@ static inline v8f rate_cost(v8f t, v8f A, v8f B, v8f C, v8f D, v8f T)
     return fsel((rb > vsplat(0.0f)) & (rd > vsplat(0.0f)), cost, vsplat(INFINITY));
 }
 
-/* Index of the smallest lane (the first of equals). */
+/* Index of the smallest lane (the first of equals; the costs are never
+ * NaN): the minimum by halving, then the first lane equal to it.  A scalar
+ * scan kept the vector in memory and took a tenth of cell(). */
 static inline int argmin8(v8f c)
 {
-    int best = 0;
-    for (int l = 1; l < VW; l++)
-        if (c[l] < c[best])
-            best = l;
-    return best;
+    v8f m = c;
+    m = fsel(m < __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3), m,
+             __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
+    m = fsel(m < __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5), m,
+             __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
+    m = fsel(m < __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6), m,
+             __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
+    v8i eq = c == m;
+    unsigned bits = 0;
+    for (int l = 0; l < VW; l++)
+        bits |= (unsigned)(eq[l] & 1) << l;
+    return __builtin_ctz(bits);
 }
 
 /* Smallest (m_t + 1)(m_p + 1) with A/m_t + B/m_p <= T and C/m_t + D/m_p <= T.

@@ -107,7 +107,9 @@ static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, float *d
         who = (int)k;
         bestp = v3_lin(lc->eye, 1.0, d, t);
     }
-    bt_vec3 dir = v3_norm(v3_add(v3_scale(v->fwd, v->focal), v3_lin(v->right, px, v->up, -py)));
+    bt_vec3 dir = v3(0, 0, 0); /* only the spheres and planes need the world ray */
+    if (c->nprims)
+        dir = v3_norm(v3_add(v3_scale(v->fwd, v->focal), v3_lin(v->right, px, v->up, -py)));
     for (uint32_t k = 0; k < c->nprims; k++) {
         double t = k < s->nspheres ? bt_sphere_ray(&s->spheres[k], v->eye, dir)
                                    : bt_plane_ray(&s->planes[k - s->nspheres], v->eye, dir);
@@ -273,6 +275,13 @@ static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], 
     return resolve(c, x, y, tori, e, smooth) - was;
 }
 
+/* The marks' memory for boxes up to BT_EDGE_SCRATCH bytes (a 1080p frame's
+ * box takes about 2 MB), kept for the process's next frame; one shading at
+ * a time per thread. */
+#define BT_EDGE_SCRATCH ((size_t)8 << 20)
+static _Thread_local uint8_t *scratch;
+static _Thread_local size_t scratch_cap;
+
 int bt_edge_marks_init(bt_edge_marks *m, const bt_view *v, bt_rect region, bt_rect live)
 {
     memset(m, 0, sizeof *m);
@@ -281,11 +290,29 @@ int bt_edge_marks_init(bt_edge_marks *m, const bt_view *v, bt_rect region, bt_re
     m->box = bt_rect_clip((bt_rect){live.x0 - 1, live.y0 - 1, live.x1 + 1, live.y1 + 1}, region);
     m->stride = m->box.x1 - m->box.x0 + 2;
     size_t bw = (size_t)(m->box.x1 - m->box.x0), bh = (size_t)(m->box.y1 - m->box.y0);
-    m->key = calloc((bw + 2) * (bh + 2), 1);
-    m->mark = calloc(bw * bh, 1);
-    if (!m->key || !m->mark) {
-        bt_edge_marks_free(m);
-        return -1;
+    const size_t nkey = (bw + 2) * (bh + 2), need = nkey + bw * bh;
+    if (need <= BT_EDGE_SCRATCH) {
+        /* Kept from call to call: a fresh calloc of this size is fresh
+         * pages, and their faults cost more than zeroing warm memory
+         * (measured: 0.2 ms of a 1080p frame). */
+        if (scratch_cap < need) {
+            free(scratch);
+            scratch = malloc(need);
+            scratch_cap = scratch ? need : 0;
+            if (!scratch)
+                return -1;
+        }
+        memset(scratch, 0, need);
+        m->key = scratch;
+        m->mark = scratch + nkey;
+    } else {
+        m->key = calloc(nkey, 1);
+        m->mark = calloc(bw * bh, 1);
+        m->owned = 1;
+        if (!m->key || !m->mark) {
+            bt_edge_marks_free(m);
+            return -1;
+        }
     }
     const double aa = bt_scene_aa(&v->s);
     m->graze = (float)(2.0 * (aa > 1 ? BT_EDGE_REACH : BT_EDGE_REACH_CENTRE) / v->focal);
@@ -295,9 +322,12 @@ int bt_edge_marks_init(bt_edge_marks *m, const bt_view *v, bt_rect region, bt_re
 
 void bt_edge_marks_free(bt_edge_marks *m)
 {
-    free(m->key);
-    free(m->mark);
+    if (m->owned) {
+        free(m->key);
+        free(m->mark);
+    }
     m->key = m->mark = NULL;
+    m->owned = 0;
 }
 
 int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,

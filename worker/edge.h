@@ -94,6 +94,7 @@ typedef struct bt_edge_marks {
     int32_t stride;  /* box width + 2: a row of key */
     uint8_t *key;    /* (box width + 2) x (box height + 2), zeroed; [1][1] is box's corner */
     uint8_t *mark;   /* box width x box height, zeroed */
+    int owned;       /* key and mark were allocated for this call (else the scratch) */
     float graze;     /* 2 reach / focal: rule 2 is c^2 < graze k d */
     float turn2;     /* (focal BT_EDGE_TURN)^2: rule 3 is c^2 turn2 < k^2 d^2 */
 } bt_edge_marks;

@@ -212,48 +212,130 @@ static uint8_t torus_mark(const bt_edge_marks *m, const bt_tshade *T, uint64_t z
     return bt_edge_mark(m, k, away * away / d2, d2);
 }
 
+/* The Lambert factors of sphere or plane k (its object index obj) for the
+ * entries z[0..n) of pixels (i0 .. i0 + n, j), as bt_prim_lambert computes
+ * them from bt_entry_shade's point, operation for operation (the same
+ * floats), with what does not depend on the pixel out of the loop so that
+ * the compiler vectorises it. */
+static void prim_lambert_run(const bt_view *v, uint32_t obj, const uint64_t *z, uint32_t i0,
+                             uint32_t j, int n, float *out)
+{
+    const uint32_t k = obj - BT_MAX_TORI;
+    const int sphere = k < v->s.nspheres;
+    const bt_vec3 e = v->eye, li = v->s.light;
+    bt_vec3 c = v3(0, 0, 0), pn = v3(0, 0, 0);
+    double inv = 0.0;
+    if (sphere) {
+        c = v->s.spheres[k].center;
+        inv = 1.0 / v->s.spheres[k].radius;
+    } else {
+        pn = v3_norm(v->s.planes[k - v->s.nspheres].normal);
+    }
+    for (int q = 0; q < n; q++) {
+        bt_vec3 dir = bt_view_ray(v, i0 + (uint32_t)q, j);
+        double d = bt_z_depth(z[q]);
+        double px = e.x + dir.x * d, py = e.y + dir.y * d, pz = e.z + dir.z * d;
+        double nx = sphere ? (px - c.x) * inv : pn.x, ny = sphere ? (py - c.y) * inv : pn.y,
+               nz = sphere ? (pz - c.z) * inv : pn.z;
+        double Lx = li.x - px, Ly = li.y - py, Lz = li.z - pz;
+        double kk = (nx * Lx + ny * Ly + nz * Lz) / sqrt(Lx * Lx + Ly * Ly + Lz * Lz);
+        double away = nx * (px - e.x) + ny * (py - e.y) + nz * (pz - e.z);
+        kk = away > 0.0 ? -kk : kk;
+        kk = kk > 0.0 ? kk : 0.0;
+        out[q] = (float)(kk < 1.0 ? kk : 1.0);
+    }
+}
+
 /* Pixels [a, b) of row j, with any object in the entries; with marks
  * (key, mark not NULL) also edge.h's key and marks of each, from key[0]
- * and mark[0] for pixel a. */
+ * and mark[0] for pixel a.  In chunks: the tori's entries a pixel at a
+ * time, each sphere and plane seen in the chunk over the whole chunk at
+ * once (prim_lambert_run), kept where it is the entry's object; then the
+ * chunk's planes in one loop, an empty pixel coming out as background. */
 static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t *row, uint32_t j,
                             int32_t a, int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
                             uint8_t *key, uint8_t *mark)
 {
     uint64_t covered = 0;
-    size_t row0 = (size_t)j * v->width;
-    for (int32_t x = a; x < b; x++) {
-        uint64_t z = row[x];
-        if (z == BT_Z_EMPTY) {
-            shade_background(o, row0, x, x + 1);
-            continue;
+    const size_t row0 = (size_t)j * v->width;
+    uint8_t *const rgb = o->rgb;
+    float *const lin = o->lin, *const depth = o->depth, *const alpha = o->alpha;
+    enum { CH = 64 };
+    float kp[CH], cc[3][CH], dep[CH];
+    uint8_t set[CH];
+    for (int32_t c0 = a; c0 < b; c0 += CH) {
+        const int n = b - c0 < CH ? b - c0 : CH;
+        const uint64_t *rz = row + c0;
+        uint32_t prims = 0; /* a bit per sphere or plane seen here */
+        for (int q = 0; q < n; q++) {
+            uint64_t z = rz[q];
+            set[q] = z != BT_Z_EMPTY;
+            cc[0][q] = cc[1][q] = cc[2][q] = 0.0f;
+            dep[q] = set[q] ? bt_z_depth(z) : INFINITY;
         }
-        covered++;
-        float c[3];
-        bt_entry_shade(v, T, z, (uint32_t)x, j, c);
-        if (key) {
+        for (int q = 0; q < n; q++) {
+            uint64_t z = rz[q];
+            if (!set[q])
+                continue;
+            covered++;
             uint32_t obj = bt_z_obj(z);
-            key[x - a] = (uint8_t)(obj + 1);
-            if (obj < BT_MAX_TORI)
-                mark[x - a] = torus_mark(m, &T[obj], z);
+            if (key)
+                key[c0 + q - a] = (uint8_t)(obj + 1);
+            if (obj >= BT_MAX_TORI) {
+                prims |= 1u << (obj - BT_MAX_TORI);
+                continue;
+            }
+            float c[3];
+            bt_entry_shade(v, T, z, (uint32_t)(c0 + q), j, c);
+            if (key)
+                mark[c0 + q - a] = torus_mark(m, &T[obj], z);
+            for (int ch = 0; ch < 3; ch++)
+                cc[ch][q] = c[ch];
         }
-        size_t px = row0 + (size_t)x;
-        for (int ch = 0; ch < 3; ch++) {
-            o->rgb[3 * px + ch] = (uint8_t)(c[ch] + 0.5f);
-            if (o->lin)
-                o->lin[3 * px + ch] = c[ch] * (1.0f / 255.0f);
+        for (uint32_t k = 0; prims >> k; k++) {
+            if (!(prims >> k & 1u))
+                continue;
+            const uint32_t obj = BT_MAX_TORI + k;
+            prim_lambert_run(v, obj, rz, (uint32_t)c0, j, n, kp);
+            const uint8_t *col = bt_prim_color(v, obj);
+            const float c0f = (float)col[0], c1f = (float)col[1], c2f = (float)col[2];
+            for (int q = 0; q < n; q++) {
+                int mine = set[q] && bt_z_obj(rz[q]) == obj;
+                cc[0][q] = mine ? c0f * kp[q] : cc[0][q];
+                cc[1][q] = mine ? c1f * kp[q] : cc[1][q];
+                cc[2][q] = mine ? c2f * kp[q] : cc[2][q];
+            }
         }
-        if (o->depth)
-            o->depth[px] = bt_z_depth(z);
-        if (o->alpha)
-            o->alpha[px] = 1.0f;
+        /* what shade_background writes where set[q] is 0 */
+        /* interleaved first, so the rounding runs over one flat array */
+        float flat[3 * CH];
+        for (int q = 0; q < n; q++) {
+            flat[3 * q] = cc[0][q];
+            flat[3 * q + 1] = cc[1][q];
+            flat[3 * q + 2] = cc[2][q];
+        }
+        uint8_t *out = rgb + 3 * (row0 + (size_t)c0);
+        for (int q = 0; q < 3 * n; q++)
+            out[q] = (uint8_t)(flat[q] + 0.5f);
+        if (lin)
+            for (int q = 0; q < 3 * n; q++)
+                lin[3 * (row0 + (size_t)c0) + q] = flat[q] * (1.0f / 255.0f);
+        if (depth)
+            memcpy(depth + row0 + c0, dep, (size_t)n * sizeof(float));
+        if (alpha)
+            for (int q = 0; q < n; q++)
+                alpha[row0 + (size_t)c0 + q] = set[q] ? 1.0f : 0.0f;
     }
     return covered;
 }
 
-/* One torus: the live span [a, b) of row j in chunks: gather the table
- * values (scalar), then the arithmetic over plain arrays (the compiler
- * vectorises it), then the bytes.  Empty pixels ride along and come out
- * black. */
+/* One torus: the live span [a, b) of row j in chunks.  A chunk's pixels
+ * that hold a sample are listed first; the table values of those are
+ * gathered (scalar), the arithmetic runs over the packed arrays (the
+ * compiler vectorises it) and is scattered back, then the bytes of the
+ * whole chunk are written, the empty pixels black.  (Shading every pixel of
+ * the chunk, empty ones riding along, spent half the work on background:
+ * the torus covers about a quarter of its screen box.) */
 static uint64_t shade_single(const bt_tshade *T, const uint64_t *row, size_t row0, int32_t a,
                              int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
                              uint8_t *key, uint8_t *mark)
@@ -265,61 +347,73 @@ static uint64_t shade_single(const bt_tshade *T, const uint64_t *row, size_t row
     enum { CH = 64 };
     for (int32_t c0 = a; c0 < b; c0 += CH) {
         int n = b - c0 < CH ? b - c0 : CH;
-        /* a chunk with no sample (the hole, the corners) is background:
-         * EMPTY is all ones, so their AND is all ones only then */
-        uint64_t all = BT_Z_EMPTY;
-        for (int q = 0; q < n; q++)
-            all &= row[c0 + q];
-        if (all == BT_Z_EMPTY) {
+        const uint64_t *rz = row + c0;
+        int32_t idx[CH];
+        int nh = 0;
+        for (int q = 0; q < n; q++) {
+            idx[nh] = q;
+            nh += rz[q] != BT_Z_EMPTY;
+        }
+        if (nh == 0) { /* the hole, the corners */
             shade_background(o, row0, c0, c0 + n);
             continue;
         }
+        covered += (uint64_t)nh;
         float tct[CH], tst[CH], tcp[CH], tsp[CH], d2[CH], kk[CH], aw[CH];
-        int32_t hit[CH];
-        for (int q = 0; q < n; q++) {
-            uint64_t z = row[c0 + q];
-            int h = z != BT_Z_EMPTY;
+        for (int i = 0; i < nh; i++) {
+            uint64_t z = rz[idx[i]];
             uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
             uint32_t dbits = (uint32_t)(z >> 32);
-            hit[q] = h;
-            covered += (uint64_t)h;
-            tct[q] = bt_cos_tab[tq];
-            tst[q] = bt_sin_tab[tq];
-            tcp[q] = bt_cos_tab[pq];
-            tsp[q] = bt_sin_tab[pq];
-            memcpy(&d2[q], &dbits, sizeof dbits);
+            tct[i] = bt_cos_tab[tq];
+            tst[i] = bt_sin_tab[tq];
+            tcp[i] = bt_cos_tab[pq];
+            tsp[i] = bt_sin_tab[pq];
+            memcpy(&d2[i], &dbits, sizeof dbits);
         }
+        for (int i = 0; i < nh; i++)
+            kk[i] = bt_torus_lambert(T, tct[i], tst[i], tcp[i], tsp[i], &aw[i]);
+        float kf[CH], dep[CH];
+        uint8_t hit[CH];
         for (int q = 0; q < n; q++) {
-            float k = bt_torus_lambert(T, tct[q], tst[q], tcp[q], tsp[q], &aw[q]);
-            kk[q] = hit[q] ? k : 0.0f;
+            kf[q] = 0.0f;
+            dep[q] = inf;
+            hit[q] = 0;
+        }
+        for (int i = 0; i < nh; i++) {
+            kf[idx[i]] = kk[i];
+            hit[idx[i]] = 1;
         }
         if (key) {
-            uint8_t *kq = key + (c0 - a), *mq = mark + (c0 - a);
-            for (int q = 0; q < n; q++) {
+            uint8_t mk[CH], *mq = mark + (c0 - a);
+            for (int i = 0; i < nh; i++) {
                 /* a plain max, not fmaxf: a libm call would stop the loop vectorising */
-                float kt = fabsf(tcp[q]) / fabsf(T->R + T->r * tcp[q]);
+                float kt = fabsf(tcp[i]) / fabsf(T->R + T->r * tcp[i]);
                 float k = kt > inv_r ? kt : inv_r;
-                uint8_t mk = bt_edge_mark(m, k, aw[q] * aw[q] / d2[q], d2[q]);
-                kq[q] = (uint8_t)hit[q];
-                mq[q] = hit[q] ? mk : 0;
+                mk[i] = bt_edge_mark(m, k, aw[i] * aw[i] / d2[i], d2[i]);
             }
+            memcpy(key + (c0 - a), hit, (size_t)n);
+            memset(mq, 0, (size_t)n);
+            for (int i = 0; i < nh; i++)
+                mq[idx[i]] = mk[i];
         }
-        for (int q = 0; q < n; q++)
-            d2[q] = hit[q] ? sqrtf(d2[q]) : inf;
+        for (int i = 0; i < nh; i++)
+            d2[i] = sqrtf(d2[i]);
+        for (int i = 0; i < nh; i++)
+            dep[idx[i]] = d2[i];
         uint8_t *out = o->rgb + 3 * (row0 + (size_t)c0);
         for (int q = 0; q < n; q++) {
-            out[3 * q] = (uint8_t)(cr * kk[q] + 0.5f);
-            out[3 * q + 1] = (uint8_t)(cg * kk[q] + 0.5f);
-            out[3 * q + 2] = (uint8_t)(cb * kk[q] + 0.5f);
+            out[3 * q] = (uint8_t)(cr * kf[q] + 0.5f);
+            out[3 * q + 1] = (uint8_t)(cg * kf[q] + 0.5f);
+            out[3 * q + 2] = (uint8_t)(cb * kf[q] + 0.5f);
         }
         if (o->depth)
-            memcpy(o->depth + row0 + c0, d2, (size_t)n * sizeof(float));
+            memcpy(o->depth + row0 + c0, dep, (size_t)n * sizeof(float));
         if (o->lin) {
             float *lo = o->lin + 3 * (row0 + (size_t)c0);
             for (int q = 0; q < n; q++) {
-                lo[3 * q] = cr * kk[q] * (1.0f / 255.0f);
-                lo[3 * q + 1] = cg * kk[q] * (1.0f / 255.0f);
-                lo[3 * q + 2] = cb * kk[q] * (1.0f / 255.0f);
+                lo[3 * q] = cr * kf[q] * (1.0f / 255.0f);
+                lo[3 * q + 1] = cg * kf[q] * (1.0f / 255.0f);
+                lo[3 * q + 2] = cb * kf[q] * (1.0f / 255.0f);
             }
         }
         if (o->alpha)
