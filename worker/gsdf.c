@@ -66,30 +66,104 @@ double bt_plane_ray(const bt_plane *pl, bt_vec3 eye, bt_vec3 d)
 }
 
 
-/* Pixels [u0, u1) x [v0, v1) of the sphere-and-plane section. */
+/* Pixels [u0, u1) x [v0, v1) of the sphere-and-plane section, in runs of
+ * PRUN pixels of a row: the rays of a run, then each object over the whole
+ * run, then the buffer.  The arithmetic is bt_view_ray's, bt_sphere_ray's
+ * and bt_plane_ray's, operation for operation (the same depths to the bit),
+ * with what does not depend on the pixel taken out of the loops and the
+ * branches written as selects, so the compiler vectorises the loops over
+ * the run (measured: 22 ns a pixel for a sphere and a plane, one at a time
+ * through the functions). */
+#define PRUN 64
+
+/* The pixels whose centre rays may meet sphere sp: bt_torus_screen_rect of
+ * a view whose "torus" box is the sphere's bounding cube (R 0, r the
+ * radius, the world axes for b1 b2 b3). */
+static bt_rect sphere_screen_rect(const bt_view *v, const bt_sphere *sp)
+{
+    bt_view vs = *v;
+    vs.c = sp->center;
+    vs.b1 = v3(1, 0, 0);
+    vs.b2 = v3(0, 1, 0);
+    vs.b3 = v3(0, 0, 1);
+    vs.R = 0.0;
+    vs.r = sp->radius;
+    return bt_torus_screen_rect(&vs);
+}
+
 static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st)
 {
     const bt_scene *s = &v->s;
+    const uint32_t nprim = s->nspheres + s->nplanes;
     bt_rect bb = bt_rect_empty();
     uint64_t hits = 0;
+    double dx[PRUN], dy[PRUN], dz[PRUN];
+    uint64_t best[PRUN];
+    bt_rect srect[BT_MAX_PRIMS]; /* a sphere's rays miss outside its rect */
+    for (uint32_t k = 0; k < s->nspheres; k++)
+        srect[k] = sphere_screen_rect(v, &s->spheres[k]);
     for (uint32_t j = t->v0; j < t->v1; j++) {
         uint64_t *row = zb->px + (size_t)j * v->width;
-        for (uint32_t i = t->u0; i < t->u1; i++) {
-            bt_vec3 d = bt_view_ray(v, i, j);
-            uint64_t best = BT_Z_EMPTY;
-            for (uint32_t k = 0; k < s->nspheres + s->nplanes; k++) {
-                double th = k < s->nspheres ? bt_sphere_ray(&s->spheres[k], v->eye, d)
-                                            : bt_plane_ray(&s->planes[k - s->nspheres], v->eye, d);
-                if (th > 0.0 && th < BT_MAX_HIT_DEPTH) {
-                    uint64_t z = bt_z_pack((float)th, bt_obj_bits(BT_MAX_TORI + k));
-                    best = z < best ? z : best;
+        for (uint32_t i0 = t->u0; i0 < t->u1; i0 += PRUN) {
+            const int n = t->u1 - i0 < PRUN ? (int)(t->u1 - i0) : PRUN;
+            for (int q = 0; q < n; q++) {
+                bt_vec3 d = bt_view_ray(v, i0 + (uint32_t)q, j);
+                dx[q] = d.x;
+                dy[q] = d.y;
+                dz[q] = d.z;
+                best[q] = BT_Z_EMPTY;
+            }
+            for (uint32_t k = 0; k < nprim; k++) {
+                const uint32_t bits = bt_obj_bits(BT_MAX_TORI + k);
+                if (k < s->nspheres) {
+                    const bt_rect sr = srect[k];
+                    if ((int32_t)j < sr.y0 || (int32_t)j >= sr.y1 || (int32_t)i0 >= sr.x1 ||
+                        (int32_t)i0 + n <= sr.x0)
+                        continue;
+                    const bt_sphere *sp = &s->spheres[k];
+                    const bt_vec3 oc = v3_sub(v->eye, sp->center);
+                    const double c = v3_dot(oc, oc) - sp->radius * sp->radius;
+                    for (int q = 0; q < n; q++) {
+                        double b = dx[q] * oc.x + dy[q] * oc.y + dz[q] * oc.z;
+                        double disc = b * b - c;
+                        double sq = sqrt(disc >= 0.0 ? disc : 0.0);
+                        double qq = b > 0.0 ? -b - sq : -b + sq;
+                        double t1 = qq, t2 = c / qq; /* a select, not a branch */
+                        t2 = qq != 0.0 ? t2 : 0.0;
+                        double lo = t1 < t2 ? t1 : t2, hi = t1 < t2 ? t2 : t1;
+                        double th = lo > 0.0 ? lo : hi > 0.0 ? hi : -1.0;
+                        th = disc >= 0.0 ? th : -1.0;
+                        uint64_t z = bt_z_pack((float)th, bits);
+                        z = (th > 0.0) & (th < BT_MAX_HIT_DEPTH) ? z : BT_Z_EMPTY;
+                        best[q] = z < best[q] ? z : best[q];
+                    }
+                } else {
+                    const bt_plane *pl = &s->planes[k - s->nspheres];
+                    const bt_vec3 nn = pl->normal;
+                    const double num = v3_dot(nn, v3_sub(pl->point, v->eye));
+                    for (int q = 0; q < n; q++) {
+                        double den = nn.x * dx[q] + nn.y * dy[q] + nn.z * dz[q];
+                        double th = num / den;
+                        th = (den != 0.0) & (th > 0.0) ? th : -1.0;
+                        uint64_t z = bt_z_pack((float)th, bits);
+                        z = (th > 0.0) & (th < BT_MAX_HIT_DEPTH) ? z : BT_Z_EMPTY;
+                        best[q] = z < best[q] ? z : best[q];
+                    }
                 }
             }
-            if (best == BT_Z_EMPTY)
-                continue;
-            bt_z_put(&row[i], best);
-            hits++;
-            bt_rect_add(&bb, (int32_t)i, (int32_t)j);
+            int first = -1, last = -1;
+            for (int q = 0; q < n; q++) {
+                if (best[q] == BT_Z_EMPTY)
+                    continue;
+                bt_z_put(&row[i0 + (uint32_t)q], best[q]);
+                hits++;
+                first = first < 0 ? q : first;
+                last = q;
+            }
+            if (first >= 0) {
+                bt_rect_add(&bb, (int32_t)(i0 + (uint32_t)first), (int32_t)j);
+                bt_rect_add(&bb, (int32_t)(i0 + (uint32_t)last), (int32_t)j);
+            }
         }
     }
     st->samples += (uint64_t)(t->u1 - t->u0) * (t->v1 - t->v0);
