@@ -225,6 +225,37 @@ static void choose_rates(double A, double B, double C, double D, int *mt, int *m
     *mt = *mp = BT_MAX_RATE + 1;
 }
 
+/* The lanes of dice(): eight floats where the integer compares and
+ * selects of eight 32-bit lanes are one AVX2 instruction, else four (one
+ * SSE register; gcc turns a compare of a vector wider than the machine's
+ * into one scalar compare per lane, which made an ARCH= build's sampling 8x
+ * slower).  The lanes are independent samples, so the width changes no
+ * result. */
+#if defined(__AVX2__)
+#define DV 8
+#else
+#define DV 4
+#endif
+typedef float vdf __attribute__((vector_size(DV * sizeof(float))));
+typedef int32_t vdi __attribute__((vector_size(DV * sizeof(int32_t))));
+enum { DBLK = (BT_MAX_RATE + 1 + DV - 1) / DV };
+static inline vdf fspl(float a)
+{
+    vdf r;
+    for (int l = 0; l < DV; l++)
+        r[l] = a;
+    return r;
+}
+static inline vdi ispl(int32_t a)
+{
+    vdi r;
+    for (int l = 0; l < DV; l++)
+        r[l] = a;
+    return r;
+}
+static inline vdi imin(vdi a, vdi b) { vdi m = a < b; return (a & m) | (b & ~m); }
+static inline vdi imax(vdi a, vdi b) { vdi m = a > b; return (a & m) | (b & ~m); }
+
 /* Evaluates the (mt+1) x (mp+1) corners of the cell and z-tests them.  Each
  * theta row runs in two passes: cull, project and clip eight samples at a
  * time, then scatter the survivors into the buffer without branches. */
@@ -240,26 +271,26 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
                  double dp, cs DP, int mp, double tau)
 {
     const bt_view *v = k->v;
-    const v8f F = vsplat((float)v->focal), cx = vsplat((float)v->cx), cy = vsplat((float)v->cy);
-    const v8f W = vsplat((float)v->width), H = vsplat((float)v->height), zero = vsplat(0.0f);
-    const v8f sense = vsplat((float)k->sense), ftau = vsplat((float)tau);
-    const v8i width = isplat((int32_t)v->width);
+    const vdf F = fspl((float)v->focal), cx = fspl((float)v->cx), cy = fspl((float)v->cy);
+    const vdf W = fspl((float)v->width), H = fspl((float)v->height), zero = fspl(0.0f);
+    const vdf sense = fspl((float)k->sense), ftau = fspl((float)tau);
+    const vdi width = ispl((int32_t)v->width);
     uint64_t *px = k->zb->px;
     uint64_t written = 0;
-    v8i xmin = isplat(INT32_MAX), xmax = isplat(INT32_MIN);
-    v8i ymin = isplat(INT32_MAX), ymax = isplat(INT32_MIN);
+    vdi xmin = ispl(INT32_MAX), xmax = ispl(INT32_MIN);
+    vdi ymin = ispl(INT32_MAX), ymax = ispl(INT32_MIN);
 
     /* Per phi: P_j = q + B3 r sin phi, rho_j = R + r cos phi and the facing
      * term; a rotation recurrence replaces sin/cos per sample.  Padding
      * lanes sit behind the eye, so they are never valid. */
-    v8f Px[NBLK], Py[NBLK], Pz[NBLK], rho[NBLK], cphi[NBLK], G[NBLK];
-    union { v8i v[NBLK]; uint32_t u[NBLK * VW]; } slot, dsq, low, pbits;
-    const int n = mp + 1, nb = (n + VW - 1) / VW;
+    vdf Px[DBLK], Py[DBLK], Pz[DBLK], rho[DBLK], cphi[DBLK], G[DBLK];
+    union { vdi v[DBLK]; uint32_t u[DBLK * DV]; } slot, dsq, low, pbits;
+    const int n = mp + 1, nb = (n + DV - 1) / DV;
     {
         float *fx = (float *)Px, *fy = (float *)Py, *fz = (float *)Pz;
         float *fr = (float *)rho, *fc = (float *)cphi, *fg = (float *)G;
         double c = P0.c, sn = P0.s, cd = DP.c, sd = DP.s;
-        for (int j = 0; j < nb * VW; j++) {
+        for (int j = 0; j < nb * DV; j++) {
             if (j >= n) {
                 fx[j] = fy[j] = fr[j] = fc[j] = fg[j] = 0.0f;
                 fz[j] = -1.0f;
@@ -282,32 +313,32 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
 
     double ct = T0.c, st = T0.s, cdt = DT.c, sdt = DT.s;
     for (int i = 0; i <= mt; i++) {
-        const v8f Ux = vsplat((float)(k->B1.x * ct + k->B2.x * st));
-        const v8f Uy = vsplat((float)(k->B1.y * ct + k->B2.y * st));
-        const v8f Uz = vsplat((float)(k->B1.z * ct + k->B2.z * st));
-        const v8f K = vsplat((float)(k->qb1 * ct + k->qb2 * st + v->R)); /* q.u + R */
-        const v8i tbits = isplat((int32_t)(bt_param_theta(t0 + i * dt) | v->zobj));
+        const vdf Ux = fspl((float)(k->B1.x * ct + k->B2.x * st));
+        const vdf Uy = fspl((float)(k->B1.y * ct + k->B2.y * st));
+        const vdf Uz = fspl((float)(k->B1.z * ct + k->B2.z * st));
+        const vdf K = fspl((float)(k->qb1 * ct + k->qb2 * st + v->R)); /* q.u + R */
+        const vdi tbits = ispl((int32_t)(bt_param_theta(t0 + i * dt) | v->zobj));
         for (int b = 0; b < nb; b++) {
-            v8f f = sense * (cphi[b] * K + G[b]);
-            v8f ax = Px[b] + Ux * rho[b];
-            v8f ay = Py[b] + Uy * rho[b];
-            v8f az = Pz[b] + Uz * rho[b];
-            v8f inv = F / az;
-            v8f sx = cx + ax * inv;
-            v8f sy = cy - ay * inv;
-            v8i ok = (f < ftau) & (az > zero) & (sx >= zero) & (sx < W) & (sy >= zero) & (sy < H);
+            vdf f = sense * (cphi[b] * K + G[b]);
+            vdf ax = Px[b] + Ux * rho[b];
+            vdf ay = Py[b] + Uy * rho[b];
+            vdf az = Pz[b] + Uz * rho[b];
+            vdf inv = F / az;
+            vdf sx = cx + ax * inv;
+            vdf sy = cy - ay * inv;
+            vdi ok = (f < ftau) & (az > zero) & (sx >= zero) & (sx < W) & (sy >= zero) & (sy < H);
             /* out-of-range floats never reach the int conversion */
-            v8i ix = __builtin_convertvector((v8f)((v8i)sx & ok), v8i);
-            v8i iy = __builtin_convertvector((v8f)((v8i)sy & ok), v8i);
+            vdi ix = __builtin_convertvector((vdf)((vdi)sx & ok), vdi);
+            vdi iy = __builtin_convertvector((vdf)((vdi)sy & ok), vdi);
             slot.v[b] = (iy * width + ix) & ok;
-            v8f d2 = ax * ax + ay * ay + az * az;
-            dsq.v[b] = (v8i)d2 | ~ok;
+            vdf d2 = ax * ax + ay * ay + az * az;
+            dsq.v[b] = (vdi)d2 | ~ok;
             low.v[b] = tbits | pbits.v[b] | ~ok;
             /* the box of every in-image sample holds every pixel written */
-            xmin = vmin(xmin, ix | (~ok & isplat(INT32_MAX)));
-            ymin = vmin(ymin, iy | (~ok & isplat(INT32_MAX)));
-            xmax = vmax(xmax, (ix & ok) | (~ok & isplat(INT32_MIN)));
-            ymax = vmax(ymax, (iy & ok) | (~ok & isplat(INT32_MIN)));
+            xmin = imin(xmin, ix | (~ok & ispl(INT32_MAX)));
+            ymin = imin(ymin, iy | (~ok & ispl(INT32_MAX)));
+            xmax = imax(xmax, (ix & ok) | (~ok & ispl(INT32_MIN)));
+            ymax = imax(ymax, (iy & ok) | (~ok & ispl(INT32_MIN)));
         }
         /* invalid lanes carry z = all ones at pixel 0: they never win */
         for (int j0 = 0; j0 < 2; j0++)
@@ -328,7 +359,7 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
     k->st->cells++;
     if (written) {
         bt_rect bb = {INT32_MAX, INT32_MAX, INT32_MIN, INT32_MIN};
-        for (int l = 0; l < VW; l++) {
+        for (int l = 0; l < DV; l++) {
             bb.x0 = xmin[l] < bb.x0 ? xmin[l] : bb.x0;
             bb.y0 = ymin[l] < bb.y0 ? ymin[l] : bb.y0;
             bb.x1 = xmax[l] + 1 > bb.x1 ? xmax[l] + 1 : bb.x1;
@@ -339,8 +370,8 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
 }
 
 /* Interval bounds on the screen derivatives over the SPLIT_T x SPLIT_P
- * sub-boxes of a cell (half-widths sht, shp), one sub-box per lane of two
- * blocks of four doubles (the spare lanes repeat sub-box 0).  In a sub-box
+ * sub-boxes of a cell (half-widths sht, shp), one sub-box per lane of
+ * blocks of DW doubles (spare lanes repeat sub-box 0).  In a sub-box
  * with centre p (camera coordinates, relative to the eye) and derivative
  * d = dx/ds there, each coordinate of the points and of the derivative
  * stays within a radius of its value at the centre (below), so with
@@ -352,16 +383,27 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
  * TA, PA: the cell's corner; ot, op: cos and sin of the offsets inside it
  * (cell()).
  *
- * Four lanes, not eight: a vector of four doubles is one AVX2 register (two
- * SSE2 ones), so the forty-odd live values of the bound stay in registers
- * on every x86-64; eight-lane vectors spilled most of them to the stack
- * without AVX-512 (measured, Zen 3: this function took 24% of a 1080p
- * frame).  Each lane computes exactly what it did before, and the maximum
- * runs over the lanes in the same order, so the rates are unchanged. */
+ * Blocks of one register (four doubles with AVX, two with SSE2), not eight
+ * lanes: without AVX-512 an eight-lane vector spilled most of the bound's
+ * forty-odd live values to the stack (measured, Zen 3: this function took
+ * 24% of a 1080p frame), and a compare wider than the machine's becomes a
+ * scalar compare per lane.  Each lane computes exactly what it did before,
+ * and the maximum runs over the sub-boxes in the eight-lane order, so the
+ * rates are unchanged. */
+#if defined(__AVX__)
 #define DW 4
+#else
+#define DW 2 /* SSE2: one register, for the reason dice() has four lanes there */
+#endif
 typedef double v4d __attribute__((vector_size(DW * sizeof(double))));
 typedef int64_t v4l __attribute__((vector_size(DW * sizeof(int64_t))));
-static inline v4d dsplat(double a) { return (v4d){a, a, a, a}; }
+static inline v4d dsplat(double a)
+{
+    v4d r;
+    for (int l = 0; l < DW; l++)
+        r[l] = a;
+    return r;
+}
 static inline v4d dvsel(v4l m, v4d a, v4d b) { return (v4d)(((v4l)a & m) | ((v4l)b & ~m)); }
 static inline v4d dvmin(v4d a, v4d b) { return dvsel(a < b, a, b); }
 static inline v4d dvmax(v4d a, v4d b) { return dvsel(a > b, a, b); }
@@ -436,9 +478,10 @@ static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], con
      * order decides the result) */
     for (int q = 0; q < 4; q++) {
         double m = 0.0;
-        for (int blk = 0; blk < NSUB_BLK; blk++)
-            for (int l = 0; l < DW; l++)
-                m = dmax(m, G[q][blk][l]);
+        for (int l = 0; l < 8; l++) {
+            int sb = l < NSUB ? l : 0;
+            m = dmax(m, G[q][sb / DW][sb % DW]);
+        }
         g[q] = m;
     }
 }
