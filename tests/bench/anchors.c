@@ -27,7 +27,9 @@
 #define MAX_ROUNDS 101
 #define LAB_RUNS 5 /* frames per prototype process per round (it reports their median) */
 
-/* Median of n frames of s through rd; fills *st from the last.  -1 on error. */
+/* Median of n frames of s through rd, after one untimed frame (the other
+ * party's turn has just pushed this one's buffers out of the caches; the
+ * main table times warm frames too); fills *st from the last.  -1 on error. */
 static int frames(bt_renderer *rd, const bt_scene *s, int n, double *ms, bt_stats *st,
                   char *why, size_t whylen)
 {
@@ -35,6 +37,10 @@ static int frames(bt_renderer *rd, const bt_scene *s, int n, double *ms, bt_stat
     char err[BT_ERR_LEN];
     if (n > (int)(sizeof t / sizeof t[0]))
         n = (int)(sizeof t / sizeof t[0]);
+    if (!bt_renderer_frame(rd, s, NULL, err)) {
+        snprintf(why, whylen, "%s", err);
+        return -1;
+    }
     for (int i = 0; i < n; i++) {
         double t0 = bt_now_ms();
         const bt_frame *f = bt_renderer_frame(rd, s, NULL, err);
