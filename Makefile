@@ -37,6 +37,11 @@ LDFLAGS += $(SAN)
 # (its default "very cheap" model refuses loops of unknown trip count), and
 # keep sqrt free of errno so it can.
 WORKER_FLAGS = -fno-math-errno -fvect-cost-model=dynamic
+# The per-pixel loops of the spheres and planes (gsdf.c) and of their
+# shading (render.c) pick with selects where a comparison may meet a NaN;
+# gcc if-converts those (and so vectorises the loops) only when FP
+# comparisons are not taken to trap.  Results are IEEE all the same.
+$(BUILD)/worker/gsdf.o $(BUILD)/worker/render.o: WORKER_FLAGS += -fno-trapping-math
 LDLIBS  += -lm
 
 OIIO_LIBS   := $(shell pkg-config --libs OpenImageIO 2>/dev/null || echo -lOpenImageIO -lOpenImageIO_Util)
@@ -166,8 +171,12 @@ soak: all $(BIN)/tests/test_soak
 bench: all bench-server $(BIN)/aabench
 	$(BIN)/btbench
 	$(BIN)/aabench
-	$(BIN)/btbench --target 0,-3,0 --sizes 640x480,1920x1080 \
+	$(BIN)/btbench --no-anchors --target 0,-3,0 --sizes 640x480,1920x1080 \
 	    --methods backtrace,paper,hybrid,constgrid,iterative
+
+# btbench builds the lab prototype (if present) with the project's own flags.
+$(BUILD)/tests/bench/anchors.o: CFLAGS += -DBT_BUILD_FLAGS='"$(OPT) $(ARCH)"'
+
 
 # What anti-aliasing costs and buys, beside POV-Ray's (tests/bench/aa/).
 AABENCH_SRC := $(wildcard tests/bench/aa/*.c)

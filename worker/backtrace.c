@@ -43,6 +43,9 @@
 #include <float.h>
 #include <stdio.h>
 #include <stdlib.h>
+#if defined(__x86_64__) || defined(__i386__)
+#include <x86intrin.h>
+#endif
 
 /* The vector helpers below are static and inlined, so GCC's note that their
  * ABI differs without -mavx / -mavx512f (an ARCH= build) says nothing here. */
@@ -84,6 +87,7 @@ typedef struct bt_ctx {
     uint64_t budget;    /* samples (and cells, at BT_CELL_COST) this tile may spend */
     uint64_t spent;
     int over;           /* spent passed budget: every further cell returns at once */
+    uint64_t dice_ticks; /* time stamp counts inside dice(), for stats.bound_ms */
     /* Level-0 cells all have the same size, so the cos/sin they need come
      * from tables: offsets inside a cell, and the dicing steps dT/m, dP/m
      * (filled on first use). */
@@ -96,6 +100,16 @@ static inline bt_vec3 to_cam(const bt_view *v, bt_vec3 w)
 {
     return v3(v3_dot(w, v->right), v3_dot(w, v->up), v3_dot(w, v->fwd));
 }
+
+/* A cheap clock for splitting the sampling time between the per-cell work
+ * and dice(): the time stamp counter where there is one (a few ns a read;
+ * two reads per diced cell cost about 1% of the stage), else the monotonic
+ * clock.  Only ratios of it are used. */
+#if defined(__x86_64__) || defined(__i386__)
+static inline uint64_t ticks(void) { return __rdtsc(); }
+#else
+static inline uint64_t ticks(void) { return (uint64_t)(bt_now_ms() * 1e6); }
+#endif
 
 static int iclamp(int a, int lo, int hi) { return a < lo ? lo : a > hi ? hi : a; }
 
@@ -144,14 +158,23 @@ static inline v8f rate_cost(v8f t, v8f A, v8f B, v8f C, v8f D, v8f T)
     return fsel((rb > vsplat(0.0f)) & (rd > vsplat(0.0f)), cost, vsplat(INFINITY));
 }
 
-/* Index of the smallest lane (the first of equals). */
+/* Index of the smallest lane (the first of equals; the costs are never
+ * NaN): the minimum by halving, then the first lane equal to it.  A scalar
+ * scan kept the vector in memory and took a tenth of cell(). */
 static inline int argmin8(v8f c)
 {
-    int best = 0;
-    for (int l = 1; l < VW; l++)
-        if (c[l] < c[best])
-            best = l;
-    return best;
+    v8f m = c;
+    m = fsel(m < __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3), m,
+             __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
+    m = fsel(m < __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5), m,
+             __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
+    m = fsel(m < __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6), m,
+             __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
+    v8i eq = c == m;
+    unsigned bits = 0;
+    for (int l = 0; l < VW; l++)
+        bits |= (unsigned)(eq[l] & 1) << l;
+    return __builtin_ctz(bits);
 }
 
 /* Smallest (m_t + 1)(m_p + 1) with A/m_t + B/m_p <= T and C/m_t + D/m_p <= T.
@@ -202,6 +225,37 @@ static void choose_rates(double A, double B, double C, double D, int *mt, int *m
     *mt = *mp = BT_MAX_RATE + 1;
 }
 
+/* The lanes of dice(): eight floats where the integer compares and
+ * selects of eight 32-bit lanes are one AVX2 instruction, else four (one
+ * SSE register; gcc turns a compare of a vector wider than the machine's
+ * into one scalar compare per lane, which made an ARCH= build's sampling 8x
+ * slower).  The lanes are independent samples, so the width changes no
+ * result. */
+#if defined(__AVX2__)
+#define DV 8
+#else
+#define DV 4
+#endif
+typedef float vdf __attribute__((vector_size(DV * sizeof(float))));
+typedef int32_t vdi __attribute__((vector_size(DV * sizeof(int32_t))));
+enum { DBLK = (BT_MAX_RATE + 1 + DV - 1) / DV };
+static inline vdf fspl(float a)
+{
+    vdf r;
+    for (int l = 0; l < DV; l++)
+        r[l] = a;
+    return r;
+}
+static inline vdi ispl(int32_t a)
+{
+    vdi r;
+    for (int l = 0; l < DV; l++)
+        r[l] = a;
+    return r;
+}
+static inline vdi imin(vdi a, vdi b) { vdi m = a < b; return (a & m) | (b & ~m); }
+static inline vdi imax(vdi a, vdi b) { vdi m = a > b; return (a & m) | (b & ~m); }
+
 /* Evaluates the (mt+1) x (mp+1) corners of the cell and z-tests them.  Each
  * theta row runs in two passes: cull, project and clip eight samples at a
  * time, then scatter the survivors into the buffer without branches. */
@@ -217,26 +271,26 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
                  double dp, cs DP, int mp, double tau)
 {
     const bt_view *v = k->v;
-    const v8f F = vsplat((float)v->focal), cx = vsplat((float)v->cx), cy = vsplat((float)v->cy);
-    const v8f W = vsplat((float)v->width), H = vsplat((float)v->height), zero = vsplat(0.0f);
-    const v8f sense = vsplat((float)k->sense), ftau = vsplat((float)tau);
-    const v8i width = isplat((int32_t)v->width);
+    const vdf F = fspl((float)v->focal), cx = fspl((float)v->cx), cy = fspl((float)v->cy);
+    const vdf W = fspl((float)v->width), H = fspl((float)v->height), zero = fspl(0.0f);
+    const vdf sense = fspl((float)k->sense), ftau = fspl((float)tau);
+    const vdi width = ispl((int32_t)v->width);
     uint64_t *px = k->zb->px;
     uint64_t written = 0;
-    v8i xmin = isplat(INT32_MAX), xmax = isplat(INT32_MIN);
-    v8i ymin = isplat(INT32_MAX), ymax = isplat(INT32_MIN);
+    vdi xmin = ispl(INT32_MAX), xmax = ispl(INT32_MIN);
+    vdi ymin = ispl(INT32_MAX), ymax = ispl(INT32_MIN);
 
     /* Per phi: P_j = q + B3 r sin phi, rho_j = R + r cos phi and the facing
      * term; a rotation recurrence replaces sin/cos per sample.  Padding
      * lanes sit behind the eye, so they are never valid. */
-    v8f Px[NBLK], Py[NBLK], Pz[NBLK], rho[NBLK], cphi[NBLK], G[NBLK];
-    union { v8i v[NBLK]; uint32_t u[NBLK * VW]; } slot, dsq, low, pbits;
-    const int n = mp + 1, nb = (n + VW - 1) / VW;
+    vdf Px[DBLK], Py[DBLK], Pz[DBLK], rho[DBLK], cphi[DBLK], G[DBLK];
+    union { vdi v[DBLK]; uint32_t u[DBLK * DV]; } slot, dsq, low, pbits;
+    const int n = mp + 1, nb = (n + DV - 1) / DV;
     {
         float *fx = (float *)Px, *fy = (float *)Py, *fz = (float *)Pz;
         float *fr = (float *)rho, *fc = (float *)cphi, *fg = (float *)G;
         double c = P0.c, sn = P0.s, cd = DP.c, sd = DP.s;
-        for (int j = 0; j < nb * VW; j++) {
+        for (int j = 0; j < nb * DV; j++) {
             if (j >= n) {
                 fx[j] = fy[j] = fr[j] = fc[j] = fg[j] = 0.0f;
                 fz[j] = -1.0f;
@@ -259,32 +313,32 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
 
     double ct = T0.c, st = T0.s, cdt = DT.c, sdt = DT.s;
     for (int i = 0; i <= mt; i++) {
-        const v8f Ux = vsplat((float)(k->B1.x * ct + k->B2.x * st));
-        const v8f Uy = vsplat((float)(k->B1.y * ct + k->B2.y * st));
-        const v8f Uz = vsplat((float)(k->B1.z * ct + k->B2.z * st));
-        const v8f K = vsplat((float)(k->qb1 * ct + k->qb2 * st + v->R)); /* q.u + R */
-        const v8i tbits = isplat((int32_t)(bt_param_theta(t0 + i * dt) | v->zobj));
+        const vdf Ux = fspl((float)(k->B1.x * ct + k->B2.x * st));
+        const vdf Uy = fspl((float)(k->B1.y * ct + k->B2.y * st));
+        const vdf Uz = fspl((float)(k->B1.z * ct + k->B2.z * st));
+        const vdf K = fspl((float)(k->qb1 * ct + k->qb2 * st + v->R)); /* q.u + R */
+        const vdi tbits = ispl((int32_t)(bt_param_theta(t0 + i * dt) | v->zobj));
         for (int b = 0; b < nb; b++) {
-            v8f f = sense * (cphi[b] * K + G[b]);
-            v8f ax = Px[b] + Ux * rho[b];
-            v8f ay = Py[b] + Uy * rho[b];
-            v8f az = Pz[b] + Uz * rho[b];
-            v8f inv = F / az;
-            v8f sx = cx + ax * inv;
-            v8f sy = cy - ay * inv;
-            v8i ok = (f < ftau) & (az > zero) & (sx >= zero) & (sx < W) & (sy >= zero) & (sy < H);
+            vdf f = sense * (cphi[b] * K + G[b]);
+            vdf ax = Px[b] + Ux * rho[b];
+            vdf ay = Py[b] + Uy * rho[b];
+            vdf az = Pz[b] + Uz * rho[b];
+            vdf inv = F / az;
+            vdf sx = cx + ax * inv;
+            vdf sy = cy - ay * inv;
+            vdi ok = (f < ftau) & (az > zero) & (sx >= zero) & (sx < W) & (sy >= zero) & (sy < H);
             /* out-of-range floats never reach the int conversion */
-            v8i ix = __builtin_convertvector((v8f)((v8i)sx & ok), v8i);
-            v8i iy = __builtin_convertvector((v8f)((v8i)sy & ok), v8i);
+            vdi ix = __builtin_convertvector((vdf)((vdi)sx & ok), vdi);
+            vdi iy = __builtin_convertvector((vdf)((vdi)sy & ok), vdi);
             slot.v[b] = (iy * width + ix) & ok;
-            v8f d2 = ax * ax + ay * ay + az * az;
-            dsq.v[b] = (v8i)d2 | ~ok;
+            vdf d2 = ax * ax + ay * ay + az * az;
+            dsq.v[b] = (vdi)d2 | ~ok;
             low.v[b] = tbits | pbits.v[b] | ~ok;
             /* the box of every in-image sample holds every pixel written */
-            xmin = vmin(xmin, ix | (~ok & isplat(INT32_MAX)));
-            ymin = vmin(ymin, iy | (~ok & isplat(INT32_MAX)));
-            xmax = vmax(xmax, (ix & ok) | (~ok & isplat(INT32_MIN)));
-            ymax = vmax(ymax, (iy & ok) | (~ok & isplat(INT32_MIN)));
+            xmin = imin(xmin, ix | (~ok & ispl(INT32_MAX)));
+            ymin = imin(ymin, iy | (~ok & ispl(INT32_MAX)));
+            xmax = imax(xmax, (ix & ok) | (~ok & ispl(INT32_MIN)));
+            ymax = imax(ymax, (iy & ok) | (~ok & ispl(INT32_MIN)));
         }
         /* invalid lanes carry z = all ones at pixel 0: they never win */
         for (int j0 = 0; j0 < 2; j0++)
@@ -305,7 +359,7 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
     k->st->cells++;
     if (written) {
         bt_rect bb = {INT32_MAX, INT32_MAX, INT32_MIN, INT32_MIN};
-        for (int l = 0; l < VW; l++) {
+        for (int l = 0; l < DV; l++) {
             bb.x0 = xmin[l] < bb.x0 ? xmin[l] : bb.x0;
             bb.y0 = ymin[l] < bb.y0 ? ymin[l] : bb.y0;
             bb.x1 = xmax[l] + 1 > bb.x1 ? xmax[l] + 1 : bb.x1;
@@ -316,92 +370,119 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
 }
 
 /* Interval bounds on the screen derivatives over the SPLIT_T x SPLIT_P
- * sub-boxes of a cell (half-widths sht, shp), one sub-box per lane (the spare
- * lanes repeat lane 0).  In a sub-box with centre p (camera coordinates,
- * relative to the eye) and derivative d = dx/ds there, each coordinate of
- * the points and of the derivative stays within a radius of its value at
- * the centre (below), so with (a, b, z) = x - e
+ * sub-boxes of a cell (half-widths sht, shp), one sub-box per lane of
+ * blocks of DW doubles (spare lanes repeat sub-box 0).  In a sub-box
+ * with centre p (camera coordinates, relative to the eye) and derivative
+ * d = dx/ds there, each coordinate of the points and of the derivative
+ * stays within a radius of its value at the centre (below), so with
+ * (a, b, z) = x - e
  *     |d(screen x)/ds| = F |da z - a dz| / z^2
  * is at most F/zs^2 times the interval bound of the numerator, zs being no
  * more than any z in the sub-box (nor than zmin, the whole cell's bound).
  * g gets the largest over the sub-boxes: theta x, theta y, phi x, phi y.
  * TA, PA: the cell's corner; ot, op: cos and sin of the offsets inside it
- * (cell()). */
-typedef double v8d __attribute__((vector_size(VW * sizeof(double))));
-typedef int64_t v8l __attribute__((vector_size(VW * sizeof(int64_t))));
-static inline v8d dsplat(double a) { return (v8d){a, a, a, a, a, a, a, a}; }
-static inline v8d dvsel(v8l m, v8d a, v8d b) { return (v8d)(((v8l)a & m) | ((v8l)b & ~m)); }
-static inline v8d dvmin(v8d a, v8d b) { return dvsel(a < b, a, b); }
-static inline v8d dvmax(v8d a, v8d b) { return dvsel(a > b, a, b); }
-static inline v8d dvabs(v8d a) { return dvmax(a, -a); }
-/* max |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on (iv_mul, iv_sub) */
-static inline v8d dv_absdiff(v8d xm, v8d xr, v8d ym, v8d yr, v8d um, v8d ur, v8d wm, v8d wr)
+ * (cell()).
+ *
+ * Blocks of one register (four doubles with AVX, two with SSE2), not eight
+ * lanes: without AVX-512 an eight-lane vector spilled most of the bound's
+ * forty-odd live values to the stack (measured, Zen 3: this function took
+ * 24% of a 1080p frame), and a compare wider than the machine's becomes a
+ * scalar compare per lane.  Each lane computes exactly what it did before,
+ * and the maximum runs over the sub-boxes in the eight-lane order, so the
+ * rates are unchanged. */
+#if defined(__AVX__)
+#define DW 4
+#else
+#define DW 2 /* SSE2: one register, for the reason dice() has four lanes there */
+#endif
+typedef double v4d __attribute__((vector_size(DW * sizeof(double))));
+typedef int64_t v4l __attribute__((vector_size(DW * sizeof(int64_t))));
+static inline v4d dsplat(double a)
 {
-    v8d xl = xm - xr, xh = xm + xr, yl = ym - yr, yh = ym + yr;
-    v8d ul = um - ur, uh = um + ur, wl = wm - wr, wh = wm + wr;
-    v8d p1 = xl * yl, p2 = xl * yh, p3 = xh * yl, p4 = xh * yh;
-    v8d q1 = ul * wl, q2 = ul * wh, q3 = uh * wl, q4 = uh * wh;
-    v8d plo = dvmin(dvmin(p1, p2), dvmin(p3, p4)), phi = dvmax(dvmax(p1, p2), dvmax(p3, p4));
-    v8d qlo = dvmin(dvmin(q1, q2), dvmin(q3, q4)), qhi = dvmax(dvmax(q1, q2), dvmax(q3, q4));
+    v4d r;
+    for (int l = 0; l < DW; l++)
+        r[l] = a;
+    return r;
+}
+static inline v4d dvsel(v4l m, v4d a, v4d b) { return (v4d)(((v4l)a & m) | ((v4l)b & ~m)); }
+static inline v4d dvmin(v4d a, v4d b) { return dvsel(a < b, a, b); }
+static inline v4d dvmax(v4d a, v4d b) { return dvsel(a > b, a, b); }
+static inline v4d dvabs(v4d a) { return dvmax(a, -a); }
+/* max |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on (iv_mul, iv_sub) */
+static inline v4d dv_absdiff(v4d xm, v4d xr, v4d ym, v4d yr, v4d um, v4d ur, v4d wm, v4d wr)
+{
+    v4d xl = xm - xr, xh = xm + xr, yl = ym - yr, yh = ym + yr;
+    v4d ul = um - ur, uh = um + ur, wl = wm - wr, wh = wm + wr;
+    v4d p1 = xl * yl, p2 = xl * yh, p3 = xh * yl, p4 = xh * yh;
+    v4d q1 = ul * wl, q2 = ul * wh, q3 = uh * wl, q4 = uh * wh;
+    v4d plo = dvmin(dvmin(p1, p2), dvmin(p3, p4)), phi = dvmax(dvmax(p1, p2), dvmax(p3, p4));
+    v4d qlo = dvmin(dvmin(q1, q2), dvmin(q3, q4)), qhi = dvmax(dvmax(q1, q2), dvmax(q3, q4));
     return dvmax(dvabs(plo - qhi), dvabs(phi - qlo));
 }
-_Static_assert(SPLIT_T * SPLIT_P <= VW, "one sub-box per lane");
+#define NSUB (SPLIT_T * SPLIT_P)
+#define NSUB_BLK ((NSUB + DW - 1) / DW)
 static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], const double (*op)[2],
                        double sht, double shp, double zmin, double g[4])
 {
     const bt_view *v = k->v;
-    v8d tc, ts, pc, psn;
-    for (int l = 0; l < VW; l++) {
-        int c = l < SPLIT_T * SPLIT_P ? l : 0, a = c / SPLIT_P, b = c % SPLIT_P;
-        cs TB = cs_add(TA, (cs){ot[2 * a + 1][0], ot[2 * a + 1][1]});
-        cs PB = cs_add(PA, (cs){op[2 * b + 1][0], op[2 * b + 1][1]});
-        tc[l] = TB.c;
-        ts[l] = TB.s;
-        pc[l] = PB.c;
-        psn[l] = PB.s;
-    }
-    /* u, du/dtheta, the sub-box centre relative to the eye, the derivatives */
-    v8d Ux = k->B1.x * tc + k->B2.x * ts, Uy = k->B1.y * tc + k->B2.y * ts,
-        Uz = k->B1.z * tc + k->B2.z * ts;
-    v8d Tx = k->B2.x * tc - k->B1.x * ts, Ty = k->B2.y * tc - k->B1.y * ts,
-        Tz = k->B2.z * tc - k->B1.z * ts;
-    v8d rho = v->R + v->r * pc, h = v->r * psn, hc = v->r * pc;
-    v8d px = k->q.x + Ux * rho + k->B3.x * h, py = k->q.y + Uy * rho + k->B3.y * h,
-        pz = k->q.z + Uz * rho + k->B3.z * h;
-    v8d dtx = Tx * rho, dty = Ty * rho, dtz = Tz * rho;
-    v8d dpx = k->B3.x * hc - Ux * h, dpy = k->B3.y * hc - Uy * h, dpz = k->B3.z * hc - Uz * h;
-    /* How far each coordinate of x, x_theta and x_phi strays from its value
-     * at the centre: Taylor, the first order from the centre's derivatives
-     * and the rest at most (1/2) M (sht + shp)^2, M bounding the second
-     * derivatives (R + r for x and x_theta, r for x_phi); or the cruder
-     * norm bounds srad, srad and svar, whichever is smaller. */
     const double srad = k->rho_theta * sht + v->r * shp, svar = v->r * (sht + shp);
-    const v8d Sr = dsplat(srad), Sv = dsplat(svar);
-    double e = 0.5 * (sht + shp) * (sht + shp), eR = (v->R + v->r) * e, er = v->r * e;
-    v8d rx = dvmin(Sr, dvabs(dtx) * sht + dvabs(dpx) * shp + eR),
-        ry = dvmin(Sr, dvabs(dty) * sht + dvabs(dpy) * shp + eR),
-        rz = dvmin(Sr, dvabs(dtz) * sht + dvabs(dpz) * shp + eR);
-    /* d/dtheta of x_theta = -rho u, d/dphi of it = -r sin phi u' */
-    v8d vtx = dvmin(Sr, dvabs(rho * Ux) * sht + dvabs(h * Tx) * shp + eR),
-        vty = dvmin(Sr, dvabs(rho * Uy) * sht + dvabs(h * Ty) * shp + eR),
-        vtz = dvmin(Sr, dvabs(rho * Uz) * sht + dvabs(h * Tz) * shp + eR);
-    /* d/dphi of x_phi = -(r cos phi u + r sin phi b3), d/dtheta of it = -r sin phi u' */
-    v8d vpx = dvmin(Sv, dvabs(hc * Ux + h * k->B3.x) * shp + dvabs(h * Tx) * sht + er),
-        vpy = dvmin(Sv, dvabs(hc * Uy + h * k->B3.y) * shp + dvabs(h * Ty) * sht + er),
-        vpz = dvmin(Sv, dvabs(hc * Uz + h * k->B3.z) * shp + dvabs(h * Tz) * sht + er);
-    v8d zs = dvmax(pz - rz, dsplat(zmin));
-    v8d sc = v->focal / (zs * zs);
-    /* d(a/z) = (da z - a dz) / z^2, the same for b */
-    v8d gtx = dv_absdiff(dtx, vtx, pz, rz, px, rx, dtz, vtz) * sc;
-    v8d gty = dv_absdiff(dty, vty, pz, rz, py, ry, dtz, vtz) * sc;
-    v8d gpx = dv_absdiff(dpx, vpx, pz, rz, px, rx, dpz, vpz) * sc;
-    v8d gpy = dv_absdiff(dpy, vpy, pz, rz, py, ry, dpz, vpz) * sc;
-    g[0] = g[1] = g[2] = g[3] = 0.0;
-    for (int l = 0; l < VW; l++) {
-        g[0] = dmax(g[0], gtx[l]);
-        g[1] = dmax(g[1], gty[l]);
-        g[2] = dmax(g[2], gpx[l]);
-        g[3] = dmax(g[3], gpy[l]);
+    const v4d Sr = dsplat(srad), Sv = dsplat(svar);
+    const double e = 0.5 * (sht + shp) * (sht + shp), eR = (v->R + v->r) * e, er = v->r * e;
+    v4d G[4][NSUB_BLK];
+    for (int blk = 0; blk < NSUB_BLK; blk++) {
+        v4d tc, ts, pc, psn;
+        for (int l = 0; l < DW; l++) {
+            int sb = blk * DW + l, c = sb < NSUB ? sb : 0, a = c / SPLIT_P, b = c % SPLIT_P;
+            cs TB = cs_add(TA, (cs){ot[2 * a + 1][0], ot[2 * a + 1][1]});
+            cs PB = cs_add(PA, (cs){op[2 * b + 1][0], op[2 * b + 1][1]});
+            tc[l] = TB.c;
+            ts[l] = TB.s;
+            pc[l] = PB.c;
+            psn[l] = PB.s;
+        }
+        /* u, du/dtheta, the sub-box centre relative to the eye, the derivatives */
+        v4d Ux = k->B1.x * tc + k->B2.x * ts, Uy = k->B1.y * tc + k->B2.y * ts,
+            Uz = k->B1.z * tc + k->B2.z * ts;
+        v4d Tx = k->B2.x * tc - k->B1.x * ts, Ty = k->B2.y * tc - k->B1.y * ts,
+            Tz = k->B2.z * tc - k->B1.z * ts;
+        v4d rho = v->R + v->r * pc, h = v->r * psn, hc = v->r * pc;
+        v4d px = k->q.x + Ux * rho + k->B3.x * h, py = k->q.y + Uy * rho + k->B3.y * h,
+            pz = k->q.z + Uz * rho + k->B3.z * h;
+        v4d dtx = Tx * rho, dty = Ty * rho, dtz = Tz * rho;
+        v4d dpx = k->B3.x * hc - Ux * h, dpy = k->B3.y * hc - Uy * h, dpz = k->B3.z * hc - Uz * h;
+        /* How far each coordinate of x, x_theta and x_phi strays from its
+         * value at the centre: Taylor, the first order from the centre's
+         * derivatives and the rest at most (1/2) M (sht + shp)^2, M bounding
+         * the second derivatives (R + r for x and x_theta, r for x_phi); or
+         * the cruder norm bounds srad, srad and svar, whichever is smaller. */
+        v4d rx = dvmin(Sr, dvabs(dtx) * sht + dvabs(dpx) * shp + eR),
+            ry = dvmin(Sr, dvabs(dty) * sht + dvabs(dpy) * shp + eR),
+            rz = dvmin(Sr, dvabs(dtz) * sht + dvabs(dpz) * shp + eR);
+        /* d/dtheta of x_theta = -rho u, d/dphi of it = -r sin phi u' */
+        v4d vtx = dvmin(Sr, dvabs(rho * Ux) * sht + dvabs(h * Tx) * shp + eR),
+            vty = dvmin(Sr, dvabs(rho * Uy) * sht + dvabs(h * Ty) * shp + eR),
+            vtz = dvmin(Sr, dvabs(rho * Uz) * sht + dvabs(h * Tz) * shp + eR);
+        /* d/dphi of x_phi = -(r cos phi u + r sin phi b3), d/dtheta of it = -r sin phi u' */
+        v4d vpx = dvmin(Sv, dvabs(hc * Ux + h * k->B3.x) * shp + dvabs(h * Tx) * sht + er),
+            vpy = dvmin(Sv, dvabs(hc * Uy + h * k->B3.y) * shp + dvabs(h * Ty) * sht + er),
+            vpz = dvmin(Sv, dvabs(hc * Uz + h * k->B3.z) * shp + dvabs(h * Tz) * sht + er);
+        v4d zs = dvmax(pz - rz, dsplat(zmin));
+        v4d sc = v->focal / (zs * zs);
+        /* d(a/z) = (da z - a dz) / z^2, the same for b */
+        G[0][blk] = dv_absdiff(dtx, vtx, pz, rz, px, rx, dtz, vtz) * sc;
+        G[1][blk] = dv_absdiff(dty, vty, pz, rz, py, ry, dtz, vtz) * sc;
+        G[2][blk] = dv_absdiff(dpx, vpx, pz, rz, px, rx, dpz, vpz) * sc;
+        G[3][blk] = dv_absdiff(dpy, vpy, pz, rz, py, ry, dpz, vpz) * sc;
+    }
+    /* the lanes in order, as the eight-lane code took them (with a NaN the
+     * order decides the result) */
+    for (int q = 0; q < 4; q++) {
+        double m = 0.0;
+        for (int l = 0; l < 8; l++) {
+            int sb = l < NSUB ? l : 0;
+            m = dmax(m, G[q][sb / DW][sb % DW]);
+        }
+        g[q] = m;
     }
 }
 
@@ -512,7 +593,9 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
     k->spent += n;
     cs DT = step_cs(k->stepT, k->haveT, level, 2.0 * ht, mt);
     cs DP = step_cs(k->stepP, k->haveP, level, 2.0 * hp, mp);
+    uint64_t t0 = ticks();
     dice(k, ta, TA, dt, DT, mt, pa, PA, dp, DP, mp, tau);
+    k->dice_ticks += ticks() - t0;
 }
 
 int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err)
@@ -573,12 +656,17 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
         k.offP[j][0] = cos(j * (0.5 * dP) / SPLIT_P);
         k.offP[j][1] = sin(j * (0.5 * dP) / SPLIT_P);
     }
+    const double ms0 = bt_now_ms();
+    const uint64_t t0 = ticks();
     for (uint32_t iu = t->u0; iu < t->u1; iu++)
         for (uint32_t jv = t->v0; jv < t->v1; jv++) {
             cs TA = {tb[iu - t->u0][0], tb[iu - t->u0][1]};
             cs PA = {pb[jv - t->v0][0], pb[jv - t->v0][1]};
             cell(&k, iu * dT, 0.5 * dT, TA, jv * dP, 0.5 * dP, PA, 0);
         }
+    const uint64_t all = ticks() - t0;
+    if (all > 0 && k.dice_ticks <= all)
+        st->bound_ms += (bt_now_ms() - ms0) * (double)(all - k.dice_ticks) / (double)all;
     if (k.over) {
         /* the eye's distance to the surface: to the tube's centre circle, less r */
         double dc = hypot(qperp - v->R, k.qb3);
