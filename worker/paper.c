@@ -476,6 +476,144 @@ static void subdivide(ctx *c, queue *q, const square *s, double tau_child)
             c->tr->cap_drops++;
 }
 
+/* The per-pixel table of the order-dependent policies (center, first);
+ * none for depth.  -1 when out of memory. */
+static int tables_init(ctx *c, size_t npx)
+{
+    if (c->policy != BT_POLICY_CENTER && c->policy != BT_POLICY_FIRST)
+        return 0;
+    c->tab = malloc(npx * sizeof *c->tab);
+    if (c->policy == BT_POLICY_CENTER)
+        c->tabd = malloc(npx * sizeof *c->tabd);
+    if (!c->tab || (c->policy == BT_POLICY_CENTER && !c->tabd)) {
+        free(c->tab);
+        free(c->tabd);
+        c->tab = NULL;
+        c->tabd = NULL;
+        return -1;
+    }
+    for (size_t k = 0; k < npx; k++)
+        c->tab[k] = BT_Z_EMPTY;
+    return 0;
+}
+
+/* The starting grid: each square goes in with its corners evaluated; its
+ * representative (the (theta0, phi0) corner) is entered in the table.
+ * The other three corners are the representatives of the neighbouring
+ * squares, entered by whichever tile holds those. */
+static void seed_grid(ctx *c, queue *q, const bt_tile *t)
+{
+    double tau0 = 0.5 * (c->qlen * c->a_theta + (c->qlen + c->R) * c->a_phi);
+    for (uint32_t jj = t->v0; jj < t->v1; jj++)
+        for (uint32_t ii = t->u0; ii < t->u1; ii++) {
+            point p[4];
+            double th0 = angle(c, c->a_theta, ii, 0), th1 = angle(c, c->a_theta, ii + 1, 0);
+            double ph0 = angle(c, c->a_phi, jj, 0), ph1 = angle(c, c->a_phi, jj + 1, 0);
+            eval_point(c, th0, ph0, &p[0]);
+            eval_point(c, th1, ph0, &p[1]);
+            eval_point(c, th0, ph1, &p[2]);
+            eval_point(c, th1, ph1, &p[3]);
+            enter(c, &p[0], tau0);
+            square s = {ii, jj, 0, {keep(&p[0]), keep(&p[1]), keep(&p[2]), keep(&p[3])}};
+            if (queue_push(q, &s) != 0 && c->tr)
+                c->tr->cap_drops++;
+        }
+}
+
+/* One square off the queue: culled (back-facing, outside the view),
+ * accepted (its corners are adjacent on screen), left at the deepest
+ * level, or subdivided. */
+static void visit(ctx *c, queue *q, const square *s, uint32_t max_level, double gslack)
+{
+    bt_paper_trace *tr = c->tr;
+    double dth = c->a_theta * c->inv_pow2[s->level], dph = c->a_phi * c->inv_pow2[s->level];
+    /* how much f can change from a point of the square to its nearest corner */
+    double tau = 0.5 * (c->qlen * dth + (c->qlen + c->R) * dph);
+    /* how far (in space) a point of the square can be from its nearest corner */
+    double rho = 0.5 * ((c->R + c->r) * dth + c->r * dph);
+    if (tr && s->level > tr->deepest)
+        tr->deepest = s->level;
+    int back = 1;
+    for (int k = 0; k < 4 && back; k++)
+        back = (double)s->k[k].g >= tau + gslack;
+    if (back) {
+        if (tr)
+            tr->culled_back++;
+    } else if (outside_view(c, s, rho)) {
+        if (tr)
+            tr->culled_off++;
+    } else if (s->level >= BT_PAPER_MIN_LEVEL && adjacent(c, s)) {
+        if (tr)
+            tr->accepted++;
+    } else if (s->level >= max_level) {
+        if (tr)
+            tr->max_level++;
+    } else {
+        subdivide(c, q, s, 0.5 * tau);
+    }
+}
+
+/* The recursion, square by square until the queue is empty, the budget is
+ * spent (returns 1), or (the hybrid's run) the stop level or drop is
+ * reached.  *pops counts the squares taken. */
+static int run_queue(ctx *c, queue *q, const bt_paper_opts *opt, uint32_t max_level,
+                     uint64_t budget, double gslack, uint64_t *pops)
+{
+    double stop_drop = opt && opt->pending ? opt->stop_drop : 0.0;
+    uint32_t stop_level = opt && opt->pending ? opt->stop_level : 0;
+    size_t peak = q->len;
+    trace_step(c, 0, q->len);
+    while (q->len > 0 && !q->oom) {
+        if (*pops >= budget)
+            return 1;
+        if (stop_level && q->head->a[q->hpos].level >= stop_level)
+            break;
+        square s;
+        queue_pop(q, &s);
+        (*pops)++;
+        visit(c, q, &s, max_level, gslack);
+        trace_step(c, *pops, q->len);
+        if (q->len > peak)
+            peak = q->len;
+        else if (stop_drop > 0.0 && (double)q->len <= stop_drop * (double)peak && q->len < peak)
+            break;
+    }
+    return 0;
+}
+
+/* center/first are order-dependent (paper 3.1): the run keeps its own
+ * table and then fills only the pixels zb does not hold yet, so an earlier
+ * tile's sample stays as "first" would have it. */
+static void tables_flush(ctx *c, const bt_view *v, bt_zbuf *zb)
+{
+    if (!c->tab)
+        return;
+    if (!bt_rect_is_empty(c->bbox))
+        for (int32_t y = c->bbox.y0; y < c->bbox.y1; y++)
+            for (int32_t x = c->bbox.x0; x < c->bbox.x1; x++) {
+                size_t k = (size_t)y * v->width + (size_t)x;
+                if (c->tab[k] != BT_Z_EMPTY && zb->px[k] == BT_Z_EMPTY)
+                    zb->px[k] = c->tab[k];
+            }
+    free(c->tab);
+    free(c->tabd);
+}
+
+/* The trace's last word: the end state. */
+static void trace_end(bt_paper_trace *tr, uint64_t pops, uint64_t table)
+{
+    if (!tr)
+        return;
+    tr->pops = pops;
+    tr->final_table = table;
+    if (tr->n == 0 || tr->pt[tr->n - 1].pop != pops) {
+        if (tr->n == BT_PAPER_TRACE_POINTS)
+            tr->n--; /* the last word goes to the end state */
+        bt_paper_trace_point p = {pops, 0, table};
+        tr->pt[tr->n++] = p;
+    }
+}
+
 int bt_paper_render_ex(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st,
                        const bt_paper_opts *opt, bt_paper_trace *tr, char err[BT_ERR_LEN])
 {
@@ -504,126 +642,27 @@ int bt_paper_render_ex(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats
         memset(tr, 0, sizeof *tr);
         tr->stride = 1;
     }
-    size_t npx = (size_t)v->width * v->height;
-    if (c.policy == BT_POLICY_CENTER || c.policy == BT_POLICY_FIRST) {
-        c.tab = malloc(npx * sizeof *c.tab);
-        if (c.policy == BT_POLICY_CENTER)
-            c.tabd = malloc(npx * sizeof *c.tabd);
-        if (!c.tab || (c.policy == BT_POLICY_CENTER && !c.tabd)) {
-            free(c.tab);
-            free(c.tabd);
-            return fail(err, "out of memory for the per-pixel table", t, nu, nv);
-        }
-        for (size_t k = 0; k < npx; k++)
-            c.tab[k] = BT_Z_EMPTY;
-    }
+    if (tables_init(&c, (size_t)v->width * v->height) != 0)
+        return fail(err, "out of memory for the per-pixel table", t, nu, nv);
     queue q;
     queue_init(&q, hard_cap);
+    seed_grid(&c, &q, t);
 
-    /* The starting grid: each square goes in with its corners evaluated; its
-     * representative (the (theta0, phi0) corner) is entered in the table.
-     * The other three corners are the representatives of the neighbouring
-     * squares, entered by whichever tile holds those. */
-    double tau0 = 0.5 * (c.qlen * c.a_theta + (c.qlen + c.R) * c.a_phi);
-    for (uint32_t jj = t->v0; jj < t->v1; jj++)
-        for (uint32_t ii = t->u0; ii < t->u1; ii++) {
-            point p[4];
-            double th0 = angle(&c, c.a_theta, ii, 0), th1 = angle(&c, c.a_theta, ii + 1, 0);
-            double ph0 = angle(&c, c.a_phi, jj, 0), ph1 = angle(&c, c.a_phi, jj + 1, 0);
-            eval_point(&c, th0, ph0, &p[0]);
-            eval_point(&c, th1, ph0, &p[1]);
-            eval_point(&c, th0, ph1, &p[2]);
-            eval_point(&c, th1, ph1, &p[3]);
-            enter(&c, &p[0], tau0);
-            square s = {ii, jj, 0, {keep(&p[0]), keep(&p[1]), keep(&p[2]), keep(&p[3])}};
-            if (queue_push(&q, &s) != 0 && tr)
-                tr->cap_drops++;
-        }
-
-    uint64_t pops = 0;
-    trace_step(&c, 0, q.len);
-    double stop_drop = opt && opt->pending ? opt->stop_drop : 0.0;
-    uint32_t stop_level = opt && opt->pending ? opt->stop_level : 0;
-    int stopping = stop_drop > 0.0 || stop_level > 0;
-    size_t peak = q.len;
+    int stopping = opt && opt->pending && (opt->stop_drop > 0.0 || opt->stop_level > 0);
     /* g is stored as float: widen the back-face test by its rounding */
     double gslack = 1e-6 * (c.qlen + c.R + c.r);
     /* the work budget (budget.h); the hybrid's run stops at its level long before */
     uint64_t budget = stopping ? UINT64_MAX : bt_work_budget(v);
-    int over = 0;
-    while (q.len > 0 && !q.oom) {
-        if (pops >= budget) {
-            over = 1;
-            break;
-        }
-        if (stop_level && q.head->a[q.hpos].level >= stop_level)
-            break;
-        square s;
-        queue_pop(&q, &s);
-        pops++;
-        double dth = c.a_theta * c.inv_pow2[s.level], dph = c.a_phi * c.inv_pow2[s.level];
-        /* how much f can change from a point of the square to its nearest corner */
-        double tau = 0.5 * (c.qlen * dth + (c.qlen + c.R) * dph);
-        /* how far (in space) a point of the square can be from its nearest corner */
-        double rho = 0.5 * ((c.R + c.r) * dth + c.r * dph);
-        if (tr && s.level > tr->deepest)
-            tr->deepest = s.level;
-
-        int back = 1;
-        for (int k = 0; k < 4 && back; k++)
-            back = (double)s.k[k].g >= tau + gslack;
-        if (back) {
-            if (tr)
-                tr->culled_back++;
-        } else if (outside_view(&c, &s, rho)) {
-            if (tr)
-                tr->culled_off++;
-        } else if (s.level >= BT_PAPER_MIN_LEVEL && adjacent(&c, &s)) {
-            if (tr)
-                tr->accepted++;
-        } else if (s.level >= max_level) {
-            if (tr)
-                tr->max_level++;
-        } else {
-            subdivide(&c, &q, &s, 0.5 * tau);
-        }
-        trace_step(&c, pops, q.len);
-        if (q.len > peak)
-            peak = q.len;
-        else if (stop_drop > 0.0 && (double)q.len <= stop_drop * (double)peak && q.len < peak)
-            break;
-    }
+    uint64_t pops = 0;
+    int over = run_queue(&c, &q, opt, max_level, budget, gslack, &pops);
     if (stopping)
         mark_pending(&c, &q, opt->pending, gslack);
     int oom = q.oom;
     queue_free(&q);
-
-    if (c.tab) {
-        /* center/first are order-dependent (paper 3.1): the run keeps its own
-         * table and then fills only the pixels zb does not hold yet, so an
-         * earlier tile's sample stays as "first" would have it. */
-        if (!bt_rect_is_empty(c.bbox))
-            for (int32_t y = c.bbox.y0; y < c.bbox.y1; y++)
-                for (int32_t x = c.bbox.x0; x < c.bbox.x1; x++) {
-                    size_t k = (size_t)y * v->width + (size_t)x;
-                    if (c.tab[k] != BT_Z_EMPTY && zb->px[k] == BT_Z_EMPTY)
-                        zb->px[k] = c.tab[k];
-                }
-        free(c.tab);
-        free(c.tabd);
-    }
+    tables_flush(&c, v, zb);
     st->cells += pops;
     st->bbox = bt_rect_union(st->bbox, c.bbox);
-    if (tr) {
-        tr->pops = pops;
-        tr->final_table = c.table;
-        if (tr->n == 0 || tr->pt[tr->n - 1].pop != pops) {
-            if (tr->n == BT_PAPER_TRACE_POINTS)
-                tr->n--; /* the last word goes to the end state */
-            bt_paper_trace_point p = {pops, 0, c.table};
-            tr->pt[tr->n++] = p;
-        }
-    }
+    trace_end(tr, pops, c.table);
     if (oom)
         return fail(err, "out of memory for the queue", t, nu, nv);
     if (over) {
