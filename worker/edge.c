@@ -86,8 +86,10 @@ static float torus_lambert_at(const edge_ctx *c, uint32_t k, bt_vec3 p)
 /* The ray through screen point (sx, sy), intersected with the tori in
  * `tori` (a bit per torus) and every sphere and plane: 0 for a miss, else
  * the nearest hit's object + 1, with its distance and its colour (0..255,
- * unrounded). */
-static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, float *depth, float rgb[3])
+ * unrounded).  near[k]: where torus k was met nearby (0: unknown), where
+ * its search starts (hit.h); updated with this ray's hit. */
+static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, double near[BT_MAX_TORI],
+                float *depth, float rgb[3])
 {
     const bt_view *v = c->v;
     const bt_scene *s = &v->s;
@@ -101,7 +103,10 @@ static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, float *d
         const bt_local_cam *lc = &c->lc[k];
         bt_vec3 d = v3_norm(v3_add(v3_scale(lc->fwd, v->focal), v3_lin(lc->right, px, lc->up, -py)));
         double t;
-        if (bt_torus_ray(lc->eye, d, c->R[k], c->r[k], &t) != 0 || !(t < best))
+        if (bt_torus_ray_near(lc->eye, d, c->R[k], c->r[k], near[k], &t) != 0)
+            continue;
+        near[k] = t;
+        if (!(t < best))
             continue;
         best = t;
         who = (int)k;
@@ -144,10 +149,14 @@ static int resolve(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori, uint6
     float sum[3] = {0, 0, 0}, dmin = INFINITY, dmax = 0.0f;
     uint32_t hits = 0, rays = 0;
     int first = -1, same = 1;
+    /* each torus's last hit in the pixel, from its entry first */
+    double near[BT_MAX_TORI] = {0};
+    if (e != BT_Z_EMPTY && bt_z_obj(e) < BT_MAX_TORI)
+        near[bt_z_obj(e)] = bt_z_depth(e);
 #define RAY(sx, sy)                                                                                \
     do {                                                                                           \
         float rgb_[3], d_;                                                                         \
-        int who_ = cast(c, (sx), (sy), tori, &d_, rgb_);                                           \
+        int who_ = cast(c, (sx), (sy), tori, near, &d_, rgb_);                                     \
         rays++;                                                                                    \
         if (first < 0)                                                                             \
             first = who_;                                                                          \

@@ -9,6 +9,10 @@
  * axis z; d unit) meets the torus surface of radii R, r; 0 and *t, or -1
  * for a miss (analytic.c states the method). */
 int bt_torus_ray(bt_vec3 o, bt_vec3 d, double R, double r, double *t);
+/* The same, given near (> 0), a distance where the hit probably is (a
+ * neighbouring ray's): where the search starts, when the quartic's shape
+ * proves that no hit comes before it; the hit found is the same. */
+int bt_torus_ray_near(bt_vec3 o, bt_vec3 d, double R, double r, double near, double *t);
 
 /* The pixels whose centre rays may meet the torus of view v (its torus
  * fields, view.h bt_view_torus), with a pixel of margin: the image of its
