@@ -267,6 +267,37 @@ static inline cs cs_of(double a) { cs r = {cos(a), sin(a)}; return r; }
 /* the angle of a plus the angle of b */
 static inline cs cs_add(cs a, cs b) { cs r = {a.c * b.c - a.s * b.s, a.s * b.c + a.c * b.s}; return r; }
 
+/* dice's per-phi rows, m of them (n real, the rest padding behind the eye,
+ * never valid): P_j = q + B3 r sin phi, rho_j = R + r cos phi, cos phi, the
+ * facing term and phi's bits, by a rotation recurrence instead of sin/cos
+ * per sample. */
+static inline void phi_rows(const bt_ctx *k, double p0, cs P0, double dp, cs DP, int n, int m,
+                            float *fx, float *fy, float *fz, float *fr, float *fc, float *fg,
+                            uint32_t *pb)
+{
+    const bt_view *v = k->v;
+    double c = P0.c, sn = P0.s, cd = DP.c, sd = DP.s;
+    for (int j = 0; j < m; j++) {
+        if (j >= n) {
+            fx[j] = fy[j] = fr[j] = fc[j] = fg[j] = 0.0f;
+            fz[j] = -1.0f;
+            pb[j] = 0;
+            continue;
+        }
+        double h = v->r * sn;
+        fx[j] = (float)(k->q.x + k->B3.x * h);
+        fy[j] = (float)(k->q.y + k->B3.y * h);
+        fz[j] = (float)(k->q.z + k->B3.z * h);
+        fr[j] = (float)(v->R + v->r * c);
+        fc[j] = (float)c;
+        fg[j] = (float)(sn * k->qb3 + v->r);
+        pb[j] = bt_param_phi(p0 + j * dp);
+        double cn = c * cd - sn * sd;
+        sn = sn * cd + c * sd;
+        c = cn;
+    }
+}
+
 static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p0, cs P0,
                  double dp, cs DP, int mp, double tau)
 {
@@ -280,36 +311,12 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
     vdi xmin = ispl(INT32_MAX), xmax = ispl(INT32_MIN);
     vdi ymin = ispl(INT32_MAX), ymax = ispl(INT32_MIN);
 
-    /* Per phi: P_j = q + B3 r sin phi, rho_j = R + r cos phi and the facing
-     * term; a rotation recurrence replaces sin/cos per sample.  Padding
-     * lanes sit behind the eye, so they are never valid. */
+    /* per phi (phi_rows) */
     vdf Px[DBLK], Py[DBLK], Pz[DBLK], rho[DBLK], cphi[DBLK], G[DBLK];
     union { vdi v[DBLK]; uint32_t u[DBLK * DV]; } slot, dsq, low, pbits;
     const int n = mp + 1, nb = (n + DV - 1) / DV;
-    {
-        float *fx = (float *)Px, *fy = (float *)Py, *fz = (float *)Pz;
-        float *fr = (float *)rho, *fc = (float *)cphi, *fg = (float *)G;
-        double c = P0.c, sn = P0.s, cd = DP.c, sd = DP.s;
-        for (int j = 0; j < nb * DV; j++) {
-            if (j >= n) {
-                fx[j] = fy[j] = fr[j] = fc[j] = fg[j] = 0.0f;
-                fz[j] = -1.0f;
-                pbits.u[j] = 0;
-                continue;
-            }
-            double h = v->r * sn;
-            fx[j] = (float)(k->q.x + k->B3.x * h);
-            fy[j] = (float)(k->q.y + k->B3.y * h);
-            fz[j] = (float)(k->q.z + k->B3.z * h);
-            fr[j] = (float)(v->R + v->r * c);
-            fc[j] = (float)c;
-            fg[j] = (float)(sn * k->qb3 + v->r);
-            pbits.u[j] = bt_param_phi(p0 + j * dp);
-            double cn = c * cd - sn * sd;
-            sn = sn * cd + c * sd;
-            c = cn;
-        }
-    }
+    phi_rows(k, p0, P0, dp, DP, n, nb * DV, (float *)Px, (float *)Py, (float *)Pz, (float *)rho,
+             (float *)cphi, (float *)G, pbits.u);
 
     double ct = T0.c, st = T0.s, cdt = DT.c, sdt = DT.s;
     for (int i = 0; i <= mt; i++) {

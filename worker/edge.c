@@ -339,106 +339,120 @@ void bt_edge_marks_free(bt_edge_marks *m)
     m->owned = 0;
 }
 
-int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
-                     const bt_zlook *outside, const bt_edge_marks *m, const bt_shade_out *o)
+/* The per-frame part of the context: each torus's camera, light, radii and
+ * screen box. */
+static void ctx_init(edge_ctx *c, const bt_view *v, const bt_zbuf *zb, bt_rect region,
+                     bt_rect live, const bt_zlook *outside, const bt_shade_out *o)
 {
-    if (!bt_edge_wanted(&v->s) || bt_rect_is_empty(region))
-        return 0;
-    edge_ctx c;
-    memset(&c, 0, sizeof c);
-    c.v = v;
-    c.zb = zb;
-    c.region = region;
-    c.live = live;
-    c.outside = outside;
-    c.o = o;
-    c.n = bt_scene_aa(&v->s);
-    c.all = c.n > 1;
-    c.ntori = bt_scene_ntori(&v->s);
-    c.nprims = v->s.nspheres + v->s.nplanes;
-    for (uint32_t k = 0; k < c.ntori; k++) {
+    memset(c, 0, sizeof *c);
+    c->v = v;
+    c->zb = zb;
+    c->region = region;
+    c->live = live;
+    c->outside = outside;
+    c->o = o;
+    c->n = bt_scene_aa(&v->s);
+    c->all = c->n > 1;
+    c->ntori = bt_scene_ntori(&v->s);
+    c->nprims = v->s.nspheres + v->s.nplanes;
+    for (uint32_t k = 0; k < c->ntori; k++) {
         bt_view vk;
         bt_view_torus(v, k, &vk);
-        bt_view_local_cam(&vk, &c.lc[k]);
+        bt_view_local_cam(&vk, &c->lc[k]);
         bt_vec3 l = v3_sub(v->s.light, vk.c);
-        c.light[k] = v3(v3_dot(l, vk.b1), v3_dot(l, vk.b2), v3_dot(l, vk.b3));
-        c.R[k] = vk.R;
-        c.r[k] = vk.r;
-        c.sbox[k] = bt_torus_screen_rect(&vk);
+        c->light[k] = v3(v3_dot(l, vk.b1), v3_dot(l, vk.b2), v3_dot(l, vk.b3));
+        c->R[k] = vk.R;
+        c->r[k] = vk.r;
+        c->sbox[k] = bt_torus_screen_rect(&vk);
     }
-    int64_t delta = 0;
-    const bt_rect box = m->key ? m->box : (bt_rect){0, 0, 0, 0};
+}
 
-    if (!bt_rect_is_empty(box)) {
-        /* the apron: keys of the pixels around box that lie outside region
-         * (inside region they are background) */
-        const int32_t S = m->stride, bw = box.x1 - box.x0;
-        for (int32_t y = box.y0 - 1; y <= box.y1; y++)
-            for (int32_t x = box.x0 - 1; x <= box.x1; x++) {
-                if (y >= box.y0 && y < box.y1 && x == box.x0) {
-                    x = box.x1 - 1; /* on to the right column */
-                    continue;
-                }
-                if (!in_rect(region, x, y))
-                    m->key[(size_t)(y - box.y0 + 1) * (size_t)S + (size_t)(x - box.x0 + 1)] =
-                        key_of(entry_at(&c, x, y));
+/* The apron: keys of the pixels around box that lie outside region (inside
+ * region they are background). */
+static void fill_apron(const edge_ctx *c, const bt_edge_marks *m, bt_rect box)
+{
+    const int32_t S = m->stride;
+    for (int32_t y = box.y0 - 1; y <= box.y1; y++)
+        for (int32_t x = box.x0 - 1; x <= box.x1; x++) {
+            if (y >= box.y0 && y < box.y1 && x == box.x0) {
+                x = box.x1 - 1; /* on to the right column */
+                continue;
             }
-        /* candidates: two keys in the 3 x 3, or a mark; a row at a time,
-         * first as bytes (the compiler vectorises these loops), then
-         * scanned a word at a time */
-        uint8_t *vlo = malloc(3 * (size_t)S + 8);
-        if (!vlo)
-            return 0; /* the frame keeps its entries' shading */
-        uint8_t *vhi = vlo + S, *cand = vhi + S;
-        for (int32_t y = box.y0; y < box.y1; y++) {
-            const uint8_t *k0 = m->key + (size_t)(y - box.y0) * (size_t)S, *k1 = k0 + S,
-                          *k2 = k1 + S;
-            for (int32_t q = 0; q < S; q++) {
-                uint8_t a = k0[q], b = k1[q], d = k2[q];
-                uint8_t l = a < b ? a : b, h = a > b ? a : b;
-                vlo[q] = l < d ? l : d;
-                vhi[q] = h > d ? h : d;
-            }
-            const uint8_t *mk = m->mark + (size_t)(y - box.y0) * (size_t)bw;
-            for (int32_t q = 0; q < bw; q++) {
-                uint8_t l = vlo[q] < vlo[q + 1] ? vlo[q] : vlo[q + 1];
-                uint8_t h = vhi[q] > vhi[q + 1] ? vhi[q] : vhi[q + 1];
-                l = vlo[q + 2] < l ? vlo[q + 2] : l;
-                h = vhi[q + 2] > h ? vhi[q + 2] : h;
-                cand[q] = (uint8_t)((l != h) | (mk[q] != 0));
-            }
-            memset(cand + bw, 0, 8);
-            for (int32_t q = 0; q < bw; q += 8) {
-                uint64_t w8;
-                memcpy(&w8, cand + q, 8);
-                if (w8 == 0)
-                    continue;
-                for (int32_t t = q; t < q + 8 && t < bw; t++) {
-                    if (!cand[t])
-                        continue;
-                    int32_t x = box.x0 + t;
-                    uint64_t z9[9];
-                    if (x > live.x0 && x + 1 < live.x1 && y > live.y0 && y + 1 < live.y1) {
-                        /* all nine inside live (so inside region): read them */
-                        const uint64_t *r = zb->px + (size_t)(y - 1) * v->width + (size_t)x;
-                        for (int u = 0; u < 3; u++, r += v->width) {
-                            z9[3 * u] = r[-1];
-                            z9[3 * u + 1] = r[0];
-                            z9[3 * u + 2] = r[1];
-                        }
-                    } else {
-                        for (int u = 0; u < 9; u++)
-                            z9[u] = entry_at(&c, x + u % 3 - 1, y + u / 3 - 1);
-                    }
-                    delta += check(&c, x, y, z9, mk[t]);
-                }
-            }
+            if (!in_rect(c->region, x, y))
+                m->key[(size_t)(y - box.y0 + 1) * (size_t)S + (size_t)(x - box.x0 + 1)] =
+                    key_of(entry_at(c, x, y));
         }
-        free(vlo);
-    }
+}
 
-    /* The region's border outside the box: empty itself, but a neighbour
-     * outside region may hold an entry. */
+/* Candidate t of row y (x = box.x0 + t): its 3 x 3 entries, then check. */
+static int check_at(const edge_ctx *c, int32_t x, int32_t y, uint8_t mark)
+{
+    const bt_view *v = c->v;
+    const bt_rect live = c->live;
+    uint64_t z9[9];
+    if (x > live.x0 && x + 1 < live.x1 && y > live.y0 && y + 1 < live.y1) {
+        /* all nine inside live (so inside region): read them */
+        const uint64_t *r = c->zb->px + (size_t)(y - 1) * v->width + (size_t)x;
+        for (int u = 0; u < 3; u++, r += v->width) {
+            z9[3 * u] = r[-1];
+            z9[3 * u + 1] = r[0];
+            z9[3 * u + 2] = r[1];
+        }
+    } else {
+        for (int u = 0; u < 9; u++)
+            z9[u] = entry_at(c, x + u % 3 - 1, y + u / 3 - 1);
+    }
+    return check(c, x, y, z9, mark);
+}
+
+/* The pixels of box: candidates where the 3 x 3 holds two keys or the
+ * shading marked them, a row at a time, first as bytes (the compiler
+ * vectorises these loops), then scanned a word at a time. */
+static int64_t pass_box(const edge_ctx *c, const bt_edge_marks *m, bt_rect box)
+{
+    const int32_t S = m->stride, bw = box.x1 - box.x0;
+    uint8_t *vlo = malloc(3 * (size_t)S + 8);
+    if (!vlo)
+        return 0; /* the frame keeps its entries' shading */
+    uint8_t *vhi = vlo + S, *cand = vhi + S;
+    int64_t delta = 0;
+    for (int32_t y = box.y0; y < box.y1; y++) {
+        const uint8_t *k0 = m->key + (size_t)(y - box.y0) * (size_t)S, *k1 = k0 + S, *k2 = k1 + S;
+        for (int32_t q = 0; q < S; q++) {
+            uint8_t a = k0[q], b = k1[q], d = k2[q];
+            uint8_t l = a < b ? a : b, h = a > b ? a : b;
+            vlo[q] = l < d ? l : d;
+            vhi[q] = h > d ? h : d;
+        }
+        const uint8_t *mk = m->mark + (size_t)(y - box.y0) * (size_t)bw;
+        for (int32_t q = 0; q < bw; q++) {
+            uint8_t l = vlo[q] < vlo[q + 1] ? vlo[q] : vlo[q + 1];
+            uint8_t h = vhi[q] > vhi[q + 1] ? vhi[q] : vhi[q + 1];
+            l = vlo[q + 2] < l ? vlo[q + 2] : l;
+            h = vhi[q + 2] > h ? vhi[q + 2] : h;
+            cand[q] = (uint8_t)((l != h) | (mk[q] != 0));
+        }
+        memset(cand + bw, 0, 8);
+        for (int32_t q = 0; q < bw; q += 8) {
+            uint64_t w8;
+            memcpy(&w8, cand + q, 8);
+            if (w8 == 0)
+                continue;
+            for (int32_t t = q; t < q + 8 && t < bw; t++)
+                if (cand[t])
+                    delta += check_at(c, box.x0 + t, y, mk[t]);
+        }
+    }
+    free(vlo);
+    return delta;
+}
+
+/* The region's border outside the box: empty itself, but a neighbour
+ * outside region may hold an entry. */
+static int64_t pass_border(const edge_ctx *c, bt_rect box)
+{
+    const bt_rect region = c->region;
+    int64_t delta = 0;
     for (int32_t y = region.y0; y < region.y1; y++) {
         int edge_row = y == region.y0 || y == region.y1 - 1;
         for (int32_t x = region.x0; x < region.x1; x++) {
@@ -451,12 +465,28 @@ int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rec
             uint64_t z9[9], all = BT_Z_EMPTY;
             for (int q = 0; q < 9; q++) {
                 int32_t xx = x + q % 3 - 1, yy = y + q / 3 - 1;
-                z9[q] = in_rect(region, xx, yy) ? BT_Z_EMPTY : entry_at(&c, xx, yy);
+                z9[q] = in_rect(region, xx, yy) ? BT_Z_EMPTY : entry_at(c, xx, yy);
                 all &= z9[q];
             }
             if (all != BT_Z_EMPTY)
-                delta += check(&c, x, y, z9, 0);
+                delta += check(c, x, y, z9, 0);
         }
     }
     return delta;
+}
+
+int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rect live,
+                     const bt_zlook *outside, const bt_edge_marks *m, const bt_shade_out *o)
+{
+    if (!bt_edge_wanted(&v->s) || bt_rect_is_empty(region))
+        return 0;
+    edge_ctx c;
+    ctx_init(&c, v, zb, region, live, outside, o);
+    int64_t delta = 0;
+    const bt_rect box = m->key ? m->box : (bt_rect){0, 0, 0, 0};
+    if (!bt_rect_is_empty(box)) {
+        fill_apron(&c, m, box);
+        delta += pass_box(&c, m, box);
+    }
+    return delta + pass_border(&c, box);
 }
