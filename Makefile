@@ -43,6 +43,8 @@ OIIO_LIBS   := $(shell pkg-config --libs OpenImageIO 2>/dev/null || echo -lOpenI
 MODBUS_CFLAGS := $(shell pkg-config --cflags libmodbus 2>/dev/null || echo -I/usr/include/modbus)
 MODBUS_LIBS := $(shell pkg-config --libs libmodbus 2>/dev/null || echo -lmodbus)
 CRIT_LIBS   := $(shell pkg-config --libs criterion 2>/dev/null || echo -lcriterion)
+# the HTTP door: libmicrohttpd, TurboJPEG, libpng (server/http.h, server/img.h)
+HTTP_LIBS   := $(shell pkg-config --libs libmicrohttpd libturbojpeg libpng 2>/dev/null || echo -lmicrohttpd -lturbojpeg -lpng16)
 
 WORKER_SRC  := $(wildcard worker/*.c)
 PROTO_SRC   := $(wildcard proto/*.c)
@@ -106,9 +108,12 @@ $(BIN)/btclient-noimage: $(call obj,$(CLIENT_SRC) client/noimage/image_none.c) $
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
-$(BIN)/btserver: $(call obj,$(SERVER_SRC)) $(LIBPROTO) $(LIBWORKER)
+# The HTTP door parses scene overrides with btclient's own flag parser
+# (client/cli.c, server/httpscene.h): those client objects, without OpenImageIO.
+SERVER_CLI_OBJ := $(call obj,client/cli.c client/net.c client/noimage/image_none.c)
+$(BIN)/btserver: $(call obj,$(SERVER_SRC)) $(SERVER_CLI_OBJ) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
-	$(CC) $(LDFLAGS) $^ -o $@ $(MODBUS_LIBS) $(LDLIBS)
+	$(CC) $(LDFLAGS) $^ -o $@ $(MODBUS_LIBS) $(HTTP_LIBS) $(LDLIBS)
 
 $(BIN)/btbench: $(call obj,$(BENCH_SRC)) $(TESTLIB) $(LIBWORKER)
 	@mkdir -p $(dir $@)
@@ -116,7 +121,7 @@ $(BIN)/btbench: $(call obj,$(BENCH_SRC)) $(TESTLIB) $(LIBWORKER)
 
 # Test binaries link every library (and tests/lib helpers); server objects
 # other than main are available to unit tests through libbtserver.a.
-SERVER_LIB_OBJ := $(filter-out $(BUILD)/server/main.o,$(call obj,$(SERVER_SRC)))
+SERVER_LIB_OBJ := $(filter-out $(BUILD)/server/main.o,$(call obj,$(SERVER_SRC))) $(SERVER_CLI_OBJ)
 LIBSERVER := $(BUILD)/libbtserver.a
 $(LIBSERVER): $(SERVER_LIB_OBJ)
 	@mkdir -p $(dir $@)
@@ -124,7 +129,7 @@ $(LIBSERVER): $(SERVER_LIB_OBJ)
 
 $(BIN)/tests/%: $(BUILD)/tests/unit/%.o $(TESTLIB) $(if $(SERVER_LIB_OBJ),$(LIBSERVER)) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
-	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(MODBUS_LIBS) $(LDLIBS)
+	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(MODBUS_LIBS) $(HTTP_LIBS) $(LDLIBS)
 
 $(BIN)/tests/%: $(BUILD)/tests/integration/%.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)

@@ -533,6 +533,7 @@ int bt_cli_parse(int argc, char **argv, bt_cli *c, char err[BT_ERR_LEN])
 /* ---- printing scenes ------------------------------------------------------ */
 
 #define fmt_num bt_cli_fmt_num
+#define fmt_vec bt_cli_fmt_vec
 
 void bt_cli_fmt_num(char *buf, size_t cap, double d)
 {
@@ -548,7 +549,7 @@ void bt_cli_fmt_num(char *buf, size_t cap, double d)
     }
 }
 
-static void fmt_vec(char *buf, size_t cap, bt_vec3 v)
+void bt_cli_fmt_vec(char *buf, size_t cap, bt_vec3 v)
 {
     char x[32], y[32], z[32];
     fmt_num(x, sizeof x, v.x);

@@ -111,6 +111,8 @@ void bt_cli_print_scene(FILE *f, const bt_scene *s);
 /* d as the shortest decimal that reads back as exactly d (integers without
  * a fraction): what bt_cli_print_scene writes, valid JSON for finite d. */
 void bt_cli_fmt_num(char *buf, size_t cap, double d);
+/* v as "x,y,z", each number as bt_cli_fmt_num writes it. */
+void bt_cli_fmt_vec(char *buf, size_t cap, bt_vec3 v);
 
 /* Writes s as one JSON object (keys: docs/btclient.1, --json). */
 void bt_cli_print_scene_json(FILE *f, const bt_scene *s);

@@ -96,6 +96,8 @@ static int write_port_file(const bt_server *s, char err[BT_ERR_LEN])
     fprintf(f, "proto=%d\n", s->port);
     if (s->mb)
         fprintf(f, "modbus=%d\n", bt_mb_port(s->mb));
+    if (s->http)
+        fprintf(f, "http=%d\n", bt_http_port(s->http));
     if (fclose(f) != 0 || rename(tmp, s->o.port_file) != 0) {
         snprintf(err, BT_ERR_LEN, "write %.200s: %s", s->o.port_file, strerror(errno));
         unlink(tmp);
@@ -244,6 +246,7 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
     s->busy = 1;
     s->fr_client = NULL;
     s->fr_modbus = 0;
+    s->fr_http = 0;
     s->fr_cancelled = 0;
     s->fr_timed_out = 0;
     s->fr_deadline = s->o.frame_timeout_ms > 0 ? t0 + s->o.frame_timeout_ms : 0;
@@ -259,6 +262,27 @@ static uint16_t begin_frame(bt_server *s, const bt_scene *scene, double t_req, u
     s->fr_t_disp = bt_now_ms(); /* if no worker is up yet, from now */
     start_round(s);
     return 0;
+}
+
+/* http hook: a frame the HTTP door wants (http.h), taken when the queue is
+ * empty or had the last turn.  1 if one was taken (started or refused). */
+static int start_http_frame(bt_server *s)
+{
+    bt_scene scene;
+    uint32_t gen;
+    char err[BT_ERR_LEN];
+    if (!s->http || s->stopping || (s->http_prev && s->qhead) ||
+        !bt_http_take_render(s->http, bt_now_ms(), &scene, &gen))
+        return 0;
+    s->http_prev = 1;
+    uint16_t code = begin_frame(s, &scene, bt_now_ms(), gen, err);
+    if (code == 0) {
+        s->fr_http = 1;
+    } else {
+        bt_metrics_error(&s->met, code);
+        bt_http_render_done(s->http, NULL, code, err);
+    }
+    return 1;
 }
 
 /* Starts the next frame while the pool is free: the Modbus render coil's
@@ -283,14 +307,18 @@ static void start_frame(bt_server *s)
             }
             continue;
         }
+        if (start_http_frame(s))
+            continue;
         if (!s->qhead)
             break;
         s->mb_prev = 0;
+        s->http_prev = 0;
         bt_client *c = queue_pop(s);
         uint16_t code = begin_frame(s, &c->scene, c->t_req, c->generation, err);
         if (code != 0) {
             c->state = BT_CS_READY;
             bt_client_error(s, c, c->rid, code, "%s", err);
+            bt_metrics_error(&s->met, code);
             s->more = 1;
             continue;
         }
@@ -528,6 +556,7 @@ static void finish_frame(bt_server *s)
         memcpy(st->last_stage_ms, s->stage_ms, sizeof st->last_stage_ms);
         s->c.frames++;
         s->last_error = 0;
+        bt_metrics_frame(&s->met, s->stage_ms);
         bt_debug("frame %u done: dispatch %.2f render %.2f (workers busy %.2f) merge %.2f "
                  "shade %.2f ms",
                  f->id, s->stage_ms[0], s->stage_ms[1], f->st.sample_ms, merge_ms, shade_ms);
@@ -547,6 +576,13 @@ static void finish_frame(bt_server *s)
     if (s->fr_modbus) { /* the render coil clears (unless it was set again meanwhile) */
         s->fr_modbus = 0;
         bt_mb_render_done(s->mb, ok);
+    }
+    if (!ok && !s->fr_cancelled)
+        bt_metrics_error(&s->met, s->last_error);
+    if (s->fr_http) { /* http hook: encoded before the next frame starts */
+        s->fr_http = 0;
+        if (s->http)
+            bt_http_render_done(s->http, ok ? &s->state.last : NULL, s->last_error, err);
     }
 
     start_frame(s); /* the workers start on the next one while we encode this */
@@ -897,6 +933,8 @@ static void begin_stop(bt_server *s)
     }
     if (s->mb)
         bt_mb_stop_listening(s->mb);
+    bt_http_free(s->http); /* http hook: the door closes at once */
+    s->http = NULL;
     bt_client *c;
     while ((c = queue_pop(s))) {
         c->state = BT_CS_READY;
@@ -983,7 +1021,7 @@ static int open_modbus(bt_server *s, char err[BT_ERR_LEN])
 
 /* ---- the loop -------------------------------------------------------- */
 
-enum { K_SIG, K_LISTEN, K_WORKER, K_CLIENT, K_MODBUS };
+enum { K_SIG, K_LISTEN, K_WORKER, K_CLIENT, K_MODBUS, K_HTTP };
 
 static int loop(bt_server *s)
 {
@@ -994,7 +1032,7 @@ static int loop(bt_server *s)
 
     for (;;) {
         size_t need = 2 + (size_t)s->pool.n + (size_t)s->nclients +
-                      (s->mb ? bt_mb_poll_max(s->mb) : 0);
+                      (s->mb ? bt_mb_poll_max(s->mb) : 0) + 1 /* http */;
         if (need > cap) {
             cap = need * 2;
             pfd = realloc(pfd, cap * sizeof *pfd);
@@ -1046,6 +1084,10 @@ static int loop(bt_server *s)
                 kind[n + k] = K_MODBUS;
             n += mb_n;
         }
+        size_t web_at = n, web_n = s->http ? bt_http_poll_fill(s->http, pfd + n, now, &deadline) : 0;
+        for (size_t k = 0; k < web_n; k++)
+            kind[n + k] = K_HTTP;
+        n += web_n;
         int alive = bt_pool_alive(&s->pool);
         int respawn = bt_pool_respawn(&s->pool, now);
         if (respawn >= 0)
@@ -1111,6 +1153,12 @@ static int loop(bt_server *s)
                 for (size_t k = 0; k < mb_n; k++)
                     pfd[mb_at + k].revents = 0;
             bt_mb_poll_done(s->mb, pfd + mb_at, mb_n, bt_now_ms());
+        }
+        if (s->http) { /* http hook: MHD_run when its epoll fd or its timeout says */
+            if (pr <= 0)
+                for (size_t k = 0; k < web_n; k++)
+                    pfd[web_at + k].revents = 0;
+            bt_http_poll_done(s->http, pfd + web_at, web_n);
         }
 
         /* requests, timers, writes */
@@ -1248,6 +1296,10 @@ int bt_server_run(const bt_srv_opts *o)
         bt_error("%s", err);
         goto out;
     }
+    if (o->http && bt_server_open_http(s, err) != 0) {
+        bt_error("%s", err);
+        goto out;
+    }
     /* both ports are bound: root is no longer needed, and no worker exists yet */
     if (geteuid() == 0 && o->user) {
         if (bt_priv_drop(o->user, err) != 0) {
@@ -1273,9 +1325,10 @@ int bt_server_run(const bt_srv_opts *o)
         bt_error("%s", err);
         goto out;
     }
-    bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d "
+    bt_info("listening proto=%s modbus=%s http=%s workers=%d max-pixels=%llu max-clients=%d "
             "frame-timeout=%d idle-timeout=%d request-timeout=%d max-output-bytes=%llu token=%s",
-            s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off", o->workers,
+            s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off",
+            s->http ? bt_http_addr(s->http) : "off", o->workers,
             (unsigned long long)o->max_pixels, o->max_clients, o->frame_timeout_ms,
             o->idle_timeout_ms, o->request_timeout_ms, (unsigned long long)s->max_output,
             o->token_len ? "required" : "none");
@@ -1287,6 +1340,8 @@ out:
         bt_client_free(s, s->clients);
     bt_mb_free(s->mb);
     s->mb = NULL;
+    bt_http_free(s->http);
+    s->http = NULL;
     if (s->busy)
         bt_fr_free(&s->fr);
     if (s->pool.n)

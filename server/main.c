@@ -55,7 +55,27 @@ static void usage(FILE *f)
             "  --modbus-allow CIDR[,CIDR]  only these peers may connect (default: anyone)\n"
             "  --modbus-read-only          every write gets exception 01\n"
             "  --modbus-max-clients N      simultaneous Modbus connections (default %d)\n"
-            "  --modbus-idle-timeout MS    close a silent connection after MS (default %d; 0 never)\n"
+            "  --modbus-idle-timeout MS    close a silent connection after MS (default %d; 0 never)\n",
+            BT_DEFAULT_PORT, sysconf(_SC_NPROCESSORS_ONLN), BT_POOL_MAX_WORKERS,
+            (unsigned long long)BT_WIRE_MAX_PIXELS, (unsigned long long)BT_WIRE_MAX_PIXELS,
+            BT_SRV_DEFAULT_MAX_CLIENTS, BT_SRV_DEFAULT_FRAME_TIMEOUT_MS,
+            BT_SRV_DEFAULT_IDLE_TIMEOUT_MS, BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS, BT_MAX_TOKEN,
+            BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS, BT_MB_DEFAULT_IDLE_MS);
+    fprintf(f,
+            "\n"
+            "HTTP (server/HTTP.md): live view (/stream.mjpg), snapshots (/frame.png,\n"
+            "/frame.jpg), the scene as JSON (/scene), /metrics (Prometheus), /healthz.\n"
+            "  --http-bind ADDR            address to listen on (default 127.0.0.1)\n"
+            "  --http-port P               TCP port (default %d; 0 picks a free one); the port\n"
+            "                              file gains \"http=PORT\"\n"
+            "  --no-http                   no HTTP listener\n"
+            "  --http-max-clients N        simultaneous HTTP connections (default %d)\n"
+            "  --http-max-fps N            stream frames a second at most (default %d)\n"
+            "  --http-read-only            PUT /scene gets 405 (with --token-file it needs\n"
+            "                              Authorization: Bearer TOKEN)\n",
+            BT_HTTP_DEFAULT_PORT, BT_HTTP_DEFAULT_MAX_CLIENTS, BT_HTTP_DEFAULT_MAX_FPS);
+    fprintf(f,
+            "\n"
             "  --version          print the version and the protocol version, exit 0\n"
             "  --help             this text\n"
             "\n"
@@ -64,11 +84,7 @@ static void usage(FILE *f)
             "\n"
             "BT_FAULT=ACTION:tile=N[,frame=F][,width=W] (tests only; server/SERVER.md): a\n"
             "worker crashes (crash, abort, exit) or hangs (hang) on that tile.\n",
-            BT_DEFAULT_PORT, sysconf(_SC_NPROCESSORS_ONLN), BT_POOL_MAX_WORKERS,
-            (unsigned long long)BT_WIRE_MAX_PIXELS, (unsigned long long)BT_WIRE_MAX_PIXELS,
-            BT_SRV_DEFAULT_MAX_CLIENTS, BT_SRV_DEFAULT_FRAME_TIMEOUT_MS,
-            BT_SRV_DEFAULT_IDLE_TIMEOUT_MS, BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS, BT_MAX_TOKEN, BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS,
-            BT_MB_DEFAULT_IDLE_MS, BT_SRV_SHUTDOWN_MS / 1000);
+            BT_SRV_SHUTDOWN_MS / 1000);
 }
 
 /* Every client is a descriptor: lift the soft limit of open files to the
@@ -86,7 +102,8 @@ static void raise_nofile(const bt_srv_opts *o)
             rl.rlim_cur = soft;
     }
     /* the rest: listeners, self-pipe, worker channels, Modbus clients, log */
-    rlim_t need = (rlim_t)o->max_clients + 64 + (o->modbus ? (rlim_t)o->mb.max_clients : 0);
+    rlim_t need = (rlim_t)o->max_clients + 64 + (o->modbus ? (rlim_t)o->mb.max_clients : 0) +
+                  (o->http ? (rlim_t)o->web.max_clients : 0);
     if (rl.rlim_cur != RLIM_INFINITY && rl.rlim_cur < need)
         bt_warn("open-file limit %llu is below what --max-clients %d needs (about %llu): "
                 "clients past it wait until others leave",
@@ -157,12 +174,15 @@ int main(int argc, char **argv)
     o.request_timeout_ms = BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS;
     o.modbus = 1;
     bt_mb_opts_default(&o.mb);
+    o.http = 1;
+    bt_http_opts_default(&o.web);
 
     enum {
         O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
         O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION,
         O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER, O_CPU_AFFINITY,
-        O_REQUEST_TIMEOUT, O_MAX_OUTPUT
+        O_REQUEST_TIMEOUT, O_MAX_OUTPUT,
+        O_HTTP_BIND, O_HTTP_PORT, O_NO_HTTP, O_HTTP_MAX_CLIENTS, O_HTTP_MAX_FPS, O_HTTP_RO
     };
     static const struct option opts[] = {
         {"bind", required_argument, NULL, O_BIND},
@@ -188,6 +208,12 @@ int main(int argc, char **argv)
         {"modbus-read-only", no_argument, NULL, O_MB_RO},
         {"modbus-max-clients", required_argument, NULL, O_MB_MAX_CLIENTS},
         {"modbus-idle-timeout", required_argument, NULL, O_MB_IDLE},
+        {"http-bind", required_argument, NULL, O_HTTP_BIND},
+        {"http-port", required_argument, NULL, O_HTTP_PORT},
+        {"no-http", no_argument, NULL, O_NO_HTTP},
+        {"http-max-clients", required_argument, NULL, O_HTTP_MAX_CLIENTS},
+        {"http-max-fps", required_argument, NULL, O_HTTP_MAX_FPS},
+        {"http-read-only", no_argument, NULL, O_HTTP_RO},
         {NULL, 0, NULL, 0},
     };
     int ch;
@@ -326,6 +352,31 @@ int main(int argc, char **argv)
             if (parse_u64("--modbus-idle-timeout", optarg, 0, 86400000, &v) != 0)
                 return 2;
             o.mb.idle_ms = (int)v;
+            break;
+        case O_HTTP_BIND:
+            o.web.bind = optarg;
+            break;
+        case O_HTTP_PORT:
+            if (parse_u64("--http-port", optarg, 0, 65535, &v) != 0)
+                return 2;
+            o.web.port = (int)v;
+            o.web.port_set = 1;
+            break;
+        case O_NO_HTTP:
+            o.http = 0;
+            break;
+        case O_HTTP_MAX_CLIENTS:
+            if (parse_u64("--http-max-clients", optarg, 1, 10000, &v) != 0)
+                return 2;
+            o.web.max_clients = (int)v;
+            break;
+        case O_HTTP_MAX_FPS:
+            if (parse_u64("--http-max-fps", optarg, 1, 1000, &v) != 0)
+                return 2;
+            o.web.max_fps = (int)v;
+            break;
+        case O_HTTP_RO:
+            o.web.read_only = 1;
             break;
         case 'h':
         case O_HELP:

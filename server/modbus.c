@@ -722,11 +722,13 @@ int bt_mb_serve(bt_mb *m, const uint8_t *adu, size_t len, bt_buf *out, char err[
     }
     char why[BT_ERR_LEN] = "";
     m->c.requests++;
+    m->c.by_function[adu[7]]++;
     drain_pair(m);
     int ex = check_and_apply(m, adu + BT_MB_MBAP_SIZE, len - BT_MB_MBAP_SIZE, why);
     int rc;
     if (ex) {
         m->c.exceptions++;
+        m->c.by_exception[ex & 15]++;
         bt_debug("modbus: tid %u fc %u: exception %d: %s", be16(adu), adu[7], ex, why);
         if (adu[7] >= 0x80) {
             /* 0x80..0xFF are exception codes, never requests; libmodbus would

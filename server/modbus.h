@@ -227,6 +227,8 @@ int bt_mb_render_pending(const bt_mb *m);
 /* Counters for STATS. */
 typedef struct bt_mb_counters {
     uint64_t requests, exceptions, writes, renders, clients_total, rejected, bad_frames, idle_closed;
+    uint64_t by_function[256];  /* requests by function code (/metrics) */
+    uint64_t by_exception[16];  /* exceptions sent by code */
 } bt_mb_counters;
 const bt_mb_counters *bt_mb_counts(const bt_mb *m);
 

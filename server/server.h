@@ -26,7 +26,9 @@
 #include <stdint.h>
 #include "proto/proto.h"
 #include "server/frame.h"
+#include "server/http.h"
 #include "server/log.h"
+#include "server/metrics.h"
 #include "server/modbus.h"
 #include "server/pool.h"
 #include "server/state.h"
@@ -92,6 +94,8 @@ typedef struct bt_srv_opts {
     int modbus;                /* the Modbus door (modbus.h); 0 with --no-modbus */
     int modbus_port_set;       /* --modbus-port given: failing to bind it is fatal */
     bt_mb_opts mb;             /* --modbus-bind, --modbus-port, --modbus-allow, ... */
+    int http;                  /* the HTTP door (http.h); 0 with --no-http */
+    bt_http_opts web;          /* --http-bind, --http-port, --http-max-clients, ... */
 } bt_srv_opts;
 
 /* Connection states. */
@@ -226,6 +230,11 @@ typedef struct bt_server {
     double stop_deadline;
     size_t max_frame_bytes;          /* the largest FRAME message for --max-pixels */
     bt_mb *mb;                       /* the Modbus door; NULL when off */
+    /* the HTTP door (http.h): NULL when off; its frames alternate with the
+       queue like the Modbus coil's */
+    bt_http *http;
+    int fr_http, http_prev;
+    bt_metrics met;                  /* what /metrics shows beyond the counters */
 } bt_server;
 
 /* The largest FRAME message for max_pixels: header, fixed fields,
@@ -298,5 +307,12 @@ int bt_server_reply_frame(bt_server *s, bt_client *c, uint32_t rid, uint32_t wan
  * set is painted again.  Clients sending from the other set keep sending
  * from it. */
 void bt_server_detach_frames(bt_server *s, const bt_planes *set);
+
+/* ---- httpdoor.c: the HTTP door wired to the server -------------------- */
+
+/* Opens the door (s->http) with its /metrics and /healthz over s.  The
+ * default port taken is not fatal (a second server here): the server runs
+ * without the door, as with Modbus.  0, or -1 with err. */
+int bt_server_open_http(bt_server *s, char err[BT_ERR_LEN]);
 
 #endif
