@@ -131,6 +131,8 @@ $(BIN)/tests/%: $(BUILD)/tests/unit/%.o $(TESTLIB) $(if $(SERVER_LIB_OBJ),$(LIBS
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(MODBUS_LIBS) $(HTTP_LIBS) $(LDLIBS)
 
+# test_http decodes the door's PNGs
+$(BIN)/tests/test_http: LDLIBS += -lpng16
 $(BIN)/tests/%: $(BUILD)/tests/integration/%.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(LDLIBS)

@@ -4,11 +4,14 @@
 # Fuzzing (make fuzz): clang pulls clang-14, and libclang-rt-14-dev holds
 # libclang_rt.fuzzer-x86_64.a, which -fsanitize=fuzzer links (libfuzzer-14-dev,
 # the standalone libFuzzer.a, is not needed).  python3-serial-asyncio: pymodbus
-# 3.0 imports it, and it is only a Recommends.
+# 3.0 imports it, and it is only a Recommends.  The HTTP door: libmicrohttpd,
+# TurboJPEG and libpng; its tests: promtool (prometheus) checks /metrics,
+# chromium-headless-shell loads the page.
 set -eu
 PKGS="build-essential pkg-config libopenimageio-dev openimageio-tools libmodbus-dev
 libcriterion-dev povray mbpoll python3 python3-pymodbus python3-serial-asyncio haproxy gnuplot-nox
-clang libclang-rt-14-dev valgrind procps"
+clang libclang-rt-14-dev valgrind procps
+libmicrohttpd-dev libturbojpeg0-dev libpng-dev prometheus chromium-headless-shell"
 missing=""
 for p in $PKGS; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

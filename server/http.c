@@ -64,8 +64,9 @@ struct bt_http {
     int lfd, port;
     char addr[80];
     double mhd_due;               /* MHD's own deadline (ms, bt_now_ms), -1 none */
-    int resumed;                  /* a connection was resumed: MHD_run in this turn (a
-                                     resume does not wake the epoll descriptor here) */
+    int resumed;                  /* MHD_run again in the next turn, whatever poll says: a
+                                     connection was resumed (that does not wake the epoll
+                                     descriptor here), or one closed */
     hreq *qhead, *qtail;
     int nq;
     int inflight;                 /* 0 none, 1 a snapshot, 2 a stream frame */
@@ -205,6 +206,18 @@ static unsigned may_write(const bt_http *h, struct MHD_Connection *conn, char *m
     return 0;
 }
 
+/* 1 if a and b have the same fields (their JSON, numbers written to
+ * round-trip, compared): a PUT that changes nothing keeps the generation. */
+static int same_scene(const bt_scene *a, const bt_scene *b)
+{
+    size_t na, nb;
+    char *ja = bt_hs_scene_json(a, &na), *jb = bt_hs_scene_json(b, &nb);
+    int same = ja && jb && na == nb && memcmp(ja, jb, na) == 0;
+    free(ja);
+    free(jb);
+    return same;
+}
+
 /* PUT /scene: called with each piece of the body, then once with none. */
 static enum MHD_Result put_scene(bt_http *h, hreq *r, const char *data, size_t *size)
 {
@@ -225,7 +238,7 @@ static enum MHD_Result put_scene(bt_http *h, hreq *r, const char *data, size_t *
     if (bt_hs_json(r->body ? r->body : "", r->body_len, &st->scene, &st->lim, &next, err) != 0)
         return reply_text(h, r->conn, MHD_HTTP_BAD_REQUEST, "%s", err);
     uint32_t gen = st->generation;
-    if (memcmp(&next, &st->scene, sizeof next) != 0 && !(gen = bt_state_set_scene(st, &next, err)))
+    if (!same_scene(&next, &st->scene) && !(gen = bt_state_set_scene(st, &next, err)))
         return reply_text(h, r->conn, MHD_HTTP_BAD_REQUEST, "%s", err);
     char *body = NULL;
     int n = asprintf(&body, "{\"generation\": %u}\n", gen);
@@ -545,6 +558,10 @@ static void on_connection(void *cls, struct MHD_Connection *conn, void **socket_
     (void)conn, (void)socket_ctx;
     bt_http *h = cls;
     h->c.connections += toe == MHD_CONNECTION_NOTIFY_STARTED ? 1 : -1;
+    /* a slot freed: at the connection limit libmicrohttpd took its listener
+     * out of its epoll set, and puts it back only in its next run */
+    if (toe == MHD_CONNECTION_NOTIFY_CLOSED)
+        h->resumed = 1;
 }
 
 static void on_log(void *cls, const char *fmt, va_list ap)
