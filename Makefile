@@ -245,7 +245,7 @@ FUZZ_OPT     ?= -O1
 FUZZ_FLAGS   ?=
 FUZZ_SAN     := -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
 FUZZ_CFLAGS  := -std=gnu11 $(FUZZ_OPT) -g $(ARCH) $(WARN) -MMD -MP -I. $(FUZZ_SAN) -fsanitize=fuzzer-no-link
-FUZZ_TARGETS := proto scene modbus
+FUZZ_TARGETS := proto scene modbus http
 FUZZ_BINS    := $(patsubst %,$(FUZZ_BUILD)/bin/fuzz_%,$(FUZZ_TARGETS))
 FUZZ_LIB_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,$(WORKER_SRC) $(PROTO_SRC))
 FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen state log)
@@ -255,6 +255,9 @@ FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen state log)
 FUZZ_MAXLEN_proto  := 8300
 FUZZ_MAXLEN_scene  := 1200
 FUZZ_MAXLEN_modbus := 4700
+FUZZ_MAXLEN_http   := 4096
+# the HTTP door's query and JSON parsing, through btclient's flag parser
+FUZZ_HTTP_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,server/httpscene.c client/cli.c client/net.c client/noimage/image_none.c)
 
 # The renderers' comparisons are of computed floats, useless to libFuzzer's
 # comparison tracing and most of an exec's time: edge coverage only there.
@@ -264,6 +267,10 @@ $(FUZZ_BUILD)/%.o: %.c
 	$(FUZZ_CC) $(FUZZ_CFLAGS) $(if $(filter server/%,$<),$(MODBUS_CFLAGS)) $(if $(filter worker/%,$<),-fno-math-errno) $(if $(filter-out worker/scene.c,$(filter worker/%,$<)),$(FUZZ_NO_CMP)) -c $< -o $@
 
 $(FUZZ_BUILD)/bin/fuzz_proto $(FUZZ_BUILD)/bin/fuzz_scene: $(FUZZ_BUILD)/bin/fuzz_%: $(FUZZ_BUILD)/tests/fuzz/fuzz_%.o $(FUZZ_LIB_OBJ)
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) -fsanitize=fuzzer,address,undefined $^ -o $@ -lm
+
+$(FUZZ_BUILD)/bin/fuzz_http: $(FUZZ_BUILD)/tests/fuzz/fuzz_http.o $(FUZZ_HTTP_OBJ) $(FUZZ_LIB_OBJ)
 	@mkdir -p $(dir $@)
 	$(FUZZ_CC) -fsanitize=fuzzer,address,undefined $^ -o $@ -lm
 
@@ -280,7 +287,7 @@ fuzz: $(FUZZ_BINS)
 	@sh tests/fuzz/seeds.sh $(FUZZ_BUILD)/seeds
 	@fail=0; for t in $(FUZZ_TARGETS); do \
 	    mkdir -p $(FUZZ_BUILD)/corpus/$$t $(FUZZ_BUILD)/crashes/$$t; \
-	    case $$t in proto) ml=$(FUZZ_MAXLEN_proto);; scene) ml=$(FUZZ_MAXLEN_scene);; *) ml=$(FUZZ_MAXLEN_modbus);; esac; \
+	    case $$t in proto) ml=$(FUZZ_MAXLEN_proto);; scene) ml=$(FUZZ_MAXLEN_scene);; http) ml=$(FUZZ_MAXLEN_http);; *) ml=$(FUZZ_MAXLEN_modbus);; esac; \
 	    echo "== fuzz_$$t: $(FUZZ_SECONDS) s"; \
 	    UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	    $(FUZZ_BUILD)/bin/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) -max_len=$$ml -timeout=10 \

@@ -52,6 +52,16 @@ static flags *flags_new(void)
     return f;
 }
 
+/* A message goes back to the client and into its log line: what it quotes
+ * of the request (a key, a value) is cut to printable ASCII. */
+static int tidy(char *err)
+{
+    for (char *p = err; *p; p++)
+        if ((unsigned char)*p < 0x20 || (unsigned char)*p > 0x7e)
+            *p = '?';
+    return -1;
+}
+
 static int fail(char err[BT_ERR_LEN], const char *fmt, ...)
 {
     va_list ap;
@@ -124,7 +134,7 @@ int bt_hs_query(const char *const *keys, const char *const *vals, size_t n, cons
     if (rc == 0)
         rc = apply(f, 0, cur, lim, out, err);
     free(f);
-    return rc;
+    return rc ? tidy(err) : 0;
 }
 
 /* ---- JSON ------------------------------------------------------------------ */
@@ -491,7 +501,7 @@ int bt_hs_json(const char *json, size_t len, const bt_scene *cur, const bt_limit
         rc = apply(f, lists ? BT_SF_OBJECTS : 0, cur, lim, out, err);
     }
     free(f);
-    return rc;
+    return rc ? tidy(err) : 0;
 }
 
 char *bt_hs_scene_json(const bt_scene *s, size_t *len)

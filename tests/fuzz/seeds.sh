@@ -7,13 +7,15 @@
 #   OUTDIR/scene   the scenes inside the RENDER, SET_SCENE and SCENE vectors
 #                  (184 bytes, PROTOCOL.md 6.4), plus a few edge scenes;
 #   OUTDIR/modbus  hand-made Modbus TCP ADUs (every function the door serves,
-#                  exceptions, bad MBAP headers, pipelined and truncated).
+#                  exceptions, bad MBAP headers, pipelined and truncated);
+#   OUTDIR/http    queries of /frame.png (first byte even) and PUT /scene
+#                  bodies (odd), good and bad, the GET /scene JSON among them.
 # Only sh and perl (perl-base is in every Debian), so CI needs nothing more.
 set -eu
 out=${1:?usage: seeds.sh OUTDIR}
 doc=${PROTOCOL_MD:-proto/PROTOCOL.md}
 [ -r "$doc" ] || { echo "seeds.sh: $doc not found (run from the repository root)" >&2; exit 1; }
-mkdir -p "$out/proto" "$out/scene" "$out/modbus"
+mkdir -p "$out/proto" "$out/scene" "$out/modbus" "$out/http"
 
 # One file per "#### Vector `NAME` (N bytes)" block; the byte count is checked.
 perl -e '
@@ -111,4 +113,12 @@ hex 0010 0000 00fe 01 10 0000 007b f6 >"$m/length_254_truncated"
 hex 0011 0000 0006 01 03 0030 0002 >"$m/fc03_past_map"
 cat "$m/fc03_all_holding" "$m/fc06_width_320" "$m/fc16_fov_50" "$m/fc05_render_now" \
     "$m/fc04_all_input" >"$m/pipelined"
-echo "seeds: $(ls "$out/proto" | wc -l) proto, $(ls "$out/scene" | wc -l) scene, $(ls "$out/modbus" | wc -l) modbus in $out"
+h="$out/http"
+printf 'qsize=320x240&fov=30&eye=1,-7,5' >"$h/query_view"
+printf 'qtorus=3,0.5&torus=1,0.2&center=1,0,0&color=9,9,9&sphere=0,0,2,0.5&color=1,2,3' >"$h/query_objects"
+printf 'qplane=0,0,-1,0,0,1&method=paper&policy=center&aa=2' >"$h/query_plane"
+printf 'qfov=abc&size=0x1&zoom&scene=/etc/passwd' >"$h/query_bad"
+printf '%s' '1{"width": 32, "height": 24, "eye": [0, -8, 6], "target": [0, 0, 0], "up": [0, 0, 1], "fov": 50, "light": [0, 0, 10], "method": "backtrace", "policy": "depth", "aa": 1, "tori": [{"R": 3, "r": 0.5, "center": [0, 0, 0], "axis": [0, 0, 1], "color": [246, 217, 150]}], "spheres": [{"center": [0, 0, 2], "radius": 0.5, "color": [1, 2, 3]}], "planes": [{"point": [0, 0, -1], "normal": [0, 0, 1], "color": [4, 5, 6]}]}' >"$h/json_scene"
+printf '%s' '1{"fov": 33.5, "tori": [{"R": 2.5}, {"R": 1, "r": 0.25, "center": [1, 0, 0.5]}]}' >"$h/json_tori"
+printf '%s' '1{"fov": 1e999, "eye": [1, 2], "method": "x\\y", "tori": []}' >"$h/json_bad"
+echo "seeds: $(ls "$out/proto" | wc -l) proto, $(ls "$out/scene" | wc -l) scene, $(ls "$out/modbus" | wc -l) modbus, $(ls "$out/http" | wc -l) http in $out"
