@@ -146,6 +146,10 @@ static enum MHD_Result reply_text(bt_http *h, struct MHD_Connection *conn, unsig
 
 /* ---- the page ------------------------------------------------------------- */
 
+/* The image starts as a snapshot and turns into the stream once the page
+ * has loaded: a stream never ends, so a page holding it never fires its
+ * load event (a headless browser's screenshot waits for that). */
+
 static const char index_html[] =
     "<!doctype html>\n<html><head><meta charset=\"utf-8\">\n"
     "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
@@ -154,7 +158,7 @@ static const char index_html[] =
     "img{display:block;max-width:100%;height:auto;background:#000}\n"
     "table{border-collapse:collapse;margin:4px}td{padding:1px 6px;vertical-align:top}\n"
     "td:first-child{color:#999}\n</style></head><body>\n"
-    "<img id=\"live\" src=\"/stream.mjpg\" alt=\"live frame\">\n"
+    "<img id=\"live\" src=\"/frame.jpg\" alt=\"live frame\">\n"
     "<table id=\"counters\"></table><table id=\"scene\"></table>\n<script>\n"
     "function rows(id, o){var t=document.getElementById(id),h='';\n"
     " for(var k in o){var v=o[k];if(typeof v==='object')v=JSON.stringify(v);\n"
@@ -167,7 +171,10 @@ static const char index_html[] =
     "  t.split('\\n').forEach(function(l){var m=l.match(/^btserver_(frames_total|"
     "scene_generation|workers_alive|http_stream_parts_total) (\\S+)/);if(m)o[m[1]]=m[2];});\n"
     "  rows('counters',o);}).catch(function(){});}\n"
-    "tick();setInterval(tick,2000);\n</script></body></html>\n";
+    "tick();setInterval(tick,2000);\n"
+    "window.addEventListener('load',function(){\n"
+    " document.getElementById('live').src='/stream.mjpg';});\n"
+    "</script></body></html>\n";
 
 /* ---- routes that need no frame -------------------------------------------- */
 

@@ -148,7 +148,8 @@ static void png_get(png_structp png, png_bytep out, png_size_t n)
     r->off += n;
 }
 
-/* 8-bit RGB pixels of a PNG into *rgb (malloc'd).  0, or -1. */
+/* 8-bit RGB pixels of a PNG (RGBA: the alpha dropped) into *rgb
+ * (malloc'd).  0, or -1. */
 static int png_rgb(const uint8_t *data, size_t n, uint32_t *w, uint32_t *h, uint8_t **rgb)
 {
     rd r = {data, n, 0};
@@ -164,8 +165,12 @@ static int png_rgb(const uint8_t *data, size_t n, uint32_t *w, uint32_t *h, uint
     png_read_info(png, info);
     *w = png_get_image_width(png, info);
     *h = png_get_image_height(png, info);
-    if (png_get_color_type(png, info) != PNG_COLOR_TYPE_RGB || png_get_bit_depth(png, info) != 8)
+    int ct = png_get_color_type(png, info);
+    if ((ct != PNG_COLOR_TYPE_RGB && ct != PNG_COLOR_TYPE_RGBA) || png_get_bit_depth(png, info) != 8)
         png_error(png, "not 8-bit RGB");
+    if (ct == PNG_COLOR_TYPE_RGBA) /* a browser's screenshot */
+        png_set_strip_alpha(png);
+    png_read_update_info(png, info);
     px = malloc((size_t)*w * *h * 3);
     for (uint32_t y = 0; y < *h; y++)
         png_read_row(png, px + (size_t)y * *w * 3, NULL);
@@ -696,4 +701,72 @@ Test(hostile, big_headers_floods_and_slowloris_do_not_stall_the_doors, .fini = s
     cr_assert_eq(get("/healthz", &fresh), 0);
     cr_expect_eq(fresh.status, 200);
     resp_free(&fresh);
+}
+
+/* ---- a real browser ---------------------------------------------------------------- */
+
+Test(browser, chromium_shows_the_frame_on_the_page, .fini = stop, .timeout = 120)
+{
+    if (access("/usr/bin/chromium-headless-shell", X_OK) != 0)
+        cr_skip_test("chromium-headless-shell not installed");
+    start(NULL);
+    resp r;
+    cr_assert_eq(put_scene("{\"width\": 640, \"height\": 360}", NULL, &r), 0);
+    cr_assert_eq(r.status, 200);
+    resp_free(&r);
+    char shot[128], ppm[128], cmd[1024], out[8192];
+    snprintf(shot, sizeof shot, "%s/shot.png", srv.dir);
+    snprintf(ppm, sizeof ppm, "%s/ref.ppm", srv.dir);
+    /* the page's image is a snapshot until the page has loaded, then the
+     * stream; the screenshot is taken once it has loaded */
+    snprintf(cmd, sizeof cmd,
+             "HOME=%s timeout 60 /usr/bin/chromium-headless-shell --no-sandbox --disable-gpu "
+             "--hide-scrollbars --window-size=640,480 --screenshot=%s http://127.0.0.1:%d/ 2>&1",
+             srv.dir, shot, http_port);
+    int rc = sh(cmd, out, sizeof out);
+    cr_assert_eq(rc, 0, "chromium: %s", out);
+    snprintf(cmd, sizeof cmd, "%s/btclient --size 640x360 -q -o %s 2>&1", bin_dir(), ppm);
+    cr_assert_eq(sh(cmd, out, sizeof out), 0, "%s", out);
+
+    FILE *f = fopen(shot, "rb");
+    cr_assert_not_null(f, "no screenshot");
+    static uint8_t data[8 << 20];
+    size_t n = fread(data, 1, sizeof data, f);
+    fclose(f);
+    uint32_t w, h, rw, rh;
+    uint8_t *px, *ref;
+    cr_assert_eq(png_rgb(data, n, &w, &h, &px), 0, "the screenshot is not a PNG");
+    cr_assert_eq(ppm_rgb(ppm, &rw, &rh, &ref), 0);
+    cr_assert(w >= 640 && h >= 360, "screenshot %ux%u", w, h);
+    /* the image sits at the page's top left, unscaled: where the in-process
+     * frame has the torus (a channel over 16) the screenshot must too, and
+     * its colour within the JPEG's error (quality 90, 4:2:0) */
+    size_t torus = 0, agree = 0, lit = 0;
+    double err = 0;
+    for (uint32_t y = 0; y < 360; y++)
+        for (uint32_t x = 0; x < 640; x++) {
+            const uint8_t *a = ref + ((size_t)y * 640 + x) * 3, *b = px + ((size_t)y * w + x) * 3;
+            int ta = a[0] > 16 || a[1] > 16 || a[2] > 16, tb = b[0] > 16 || b[1] > 16 || b[2] > 16;
+            agree += ta == tb;
+            if (ta) {
+                torus++;
+                lit += tb;
+                for (int c = 0; c < 3; c++)
+                    err += abs((int)a[c] - (int)b[c]);
+            }
+        }
+    double agree_pct = 100.0 * (double)agree / (640.0 * 360.0);
+    double mean = torus ? err / (3.0 * (double)torus) : 999;
+    fprintf(stderr, "browser: torus pixels %zu, shown %zu; mask agreement %.2f%%; mean |diff| %.2f "
+                    "on the torus\n", torus, lit, agree_pct, mean);
+    cr_expect_gt(torus, 10000, "the in-process frame shows no torus");
+    cr_expect_geq(agree_pct, 99.0, "torus and background agree on %.2f%% of pixels", agree_pct);
+    cr_expect_leq(mean, 6.0, "mean difference %.2f on the torus", mean);
+    free(px);
+    free(ref);
+    /* and the page opened the stream */
+    cr_assert_eq(get("/metrics", &r), 0);
+    cr_expect_geq(metric(r.body, "btserver_http_stream_parts_total"), 1, "the page never asked "
+                  "for the stream");
+    resp_free(&r);
 }
