@@ -8,6 +8,8 @@
 #include <criterion/criterion.h>
 #include <errno.h>
 #include <png.h>
+#include <pthread.h>
+#include <stdatomic.h>
 #include <poll.h>
 #include <signal.h>
 #include <stdio.h>
@@ -18,7 +20,10 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/srvcheck.h"
 #include "tests/lib/srvutil.h"
+#include "tests/lib/srvwire.h"
+#include "worker/render.h"
 
 #define IO_MS 10000
 
@@ -769,4 +774,129 @@ Test(browser, chromium_shows_the_frame_on_the_page, .fini = stop, .timeout = 120
     cr_expect_geq(metric(r.body, "btserver_http_stream_parts_total"), 1, "the page never asked "
                   "for the stream");
     resp_free(&r);
+}
+
+/* ---- many viewers beside a binary client ----------------------------------------------- */
+
+#define N_VIEWERS 50
+#define N_STUCK 10          /* of them, never read */
+#define N_TIMED 15
+
+static atomic_int viewers_run;
+static int viewer_fd[N_VIEWERS];
+static atomic_long viewer_bytes;
+
+/* Drains the reading viewers and changes the scene's fov 5 times a second. */
+static void *viewers_main(void *arg)
+{
+    (void)arg;
+    double next_put = bt_ms();
+    int k = 0;
+    while (atomic_load(&viewers_run)) {
+        struct pollfd p[N_VIEWERS];
+        int n = 0;
+        for (int i = N_STUCK; i < N_VIEWERS; i++)
+            p[n++] = (struct pollfd){viewer_fd[i], POLLIN, 0};
+        if (poll(p, (nfds_t)n, 20) > 0)
+            for (int i = 0; i < n; i++)
+                if (p[i].revents & POLLIN) {
+                    char buf[65536];
+                    ssize_t got = recv(p[i].fd, buf, sizeof buf, MSG_DONTWAIT);
+                    if (got > 0)
+                        atomic_fetch_add(&viewer_bytes, got);
+                }
+        if (bt_ms() >= next_put) {
+            char js[64];
+            resp r;
+            snprintf(js, sizeof js, "{\"fov\": %d}", 40 + (k++ % 10));
+            if (put_scene(js, NULL, &r) == 0)
+                resp_free(&r);
+            next_put += 200;
+        }
+    }
+    return NULL;
+}
+
+static void timed_binary(int fd, uint32_t *rid, const bt_scene *s, const bt_frame *ref, double *med)
+{
+    double t[N_TIMED];
+    for (int i = 0; i < N_TIMED; i++) {
+        bt_wire_frame f;
+        double t0 = bt_ms();
+        cr_assert_eq(w_render(fd, ++*rid, s, 0, &f, NULL, IO_MS), 0, "frame %d", i);
+        t[i] = bt_ms() - t0;
+        char why[256];
+        int same = w_frame_equal(&f, ref, why, sizeof why);
+        bt_wire_frame_free(&f);
+        cr_assert(same, "frame %d differs from the in-process render: %s", i, why);
+        usleep(40000);
+    }
+    for (int i = 1; i < N_TIMED; i++) /* insertion sort: 15 values */
+        for (int j = i; j > 0 && t[j] < t[j - 1]; j--) {
+            double x = t[j];
+            t[j] = t[j - 1];
+            t[j - 1] = x;
+        }
+    *med = t[N_TIMED / 2];
+}
+
+Test(load, fifty_viewers_beside_a_binary_client, .fini = stop, .timeout = 180)
+{
+    const char *args[] = {"--http-max-fps", "10", "--http-max-clients", "64", NULL};
+    start(args);
+    resp r;
+    cr_assert_eq(put_scene("{\"width\": 320, \"height\": 240}", NULL, &r), 0);
+    resp_free(&r);
+    bt_scene s;
+    bt_scene_default(&s);
+    s.cam.width = 640;
+    s.cam.height = 480;
+    bt_limits lim;
+    bt_limits_default(&lim);
+    bt_frame ref;
+    char err[BT_ERR_LEN];
+    cr_assert_eq(bt_render_frame(&s, &lim, &ref, err), 0, "%s", err);
+    int fd = bt_tcp_connect(srv.port, IO_MS);
+    cr_assert_geq(fd, 0);
+    uint32_t rid = 0;
+    double idle, loaded;
+    timed_binary(fd, &rid, &s, &ref, &idle); /* warm */
+    timed_binary(fd, &rid, &s, &ref, &idle);
+
+    for (int i = 0; i < N_VIEWERS; i++) {
+        viewer_fd[i] = open_stream(i < N_STUCK ? 4096 : 0);
+        cr_assert_geq(viewer_fd[i], 0, "viewer %d", i);
+    }
+    usleep(300000);
+    long rss0 = bt_rss_kb(srv.pid);
+    atomic_store(&viewers_run, 1);
+    pthread_t th;
+    pthread_create(&th, NULL, viewers_main, NULL);
+    usleep(500000);
+    timed_binary(fd, &rid, &s, &ref, &loaded);
+    long rss1 = bt_rss_kb(srv.pid);
+    timed_binary(fd, &rid, &s, &ref, &loaded);
+    long rss2 = bt_rss_kb(srv.pid);
+    atomic_store(&viewers_run, 0);
+    pthread_join(th, NULL);
+    cr_assert_eq(get("/metrics", &r), 0);
+    double parts = metric(r.body, "btserver_http_stream_parts_total");
+    double skipped = metric(r.body, "btserver_http_stream_skipped_total");
+    double viewers = metric(r.body, "btserver_http_stream_viewers");
+    resp_free(&r);
+    fprintf(stderr,
+            "http load: 640x480 binary frames, median of %d: idle %.2f ms, with %d stream viewers "
+            "(%d not reading, the scene changed 5/s) %.2f ms (%.2fx); %g parts, %g skipped, "
+            "%ld KB read by viewers; RSS %ld -> %ld -> %ld KiB\n",
+            N_TIMED, idle, N_VIEWERS, N_STUCK, loaded, loaded / idle, parts, skipped,
+            atomic_load(&viewer_bytes) / 1024, rss0, rss1, rss2);
+    cr_expect_eq(viewers, N_VIEWERS);
+    cr_expect_geq(parts, 5, "the stream did not follow the scene");
+    cr_expect_leq(loaded, 1.5 * idle + 2.0, "binary frames %.2f ms against %.2f idle", loaded, idle);
+    /* each viewer holds one shared part at most: RSS flat while the scene moves */
+    cr_expect(!bt_srv_rss_meaningful(&srv) || rss2 - rss0 < 8192, "RSS grew %ld KiB", rss2 - rss0);
+    for (int i = 0; i < N_VIEWERS; i++)
+        close(viewer_fd[i]);
+    close(fd);
+    bt_frame_free(&ref);
 }
