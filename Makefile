@@ -6,7 +6,7 @@
 #   make sanitize   the tests again under ASan + UBSan (objects in build/san)
 #   make check      the full check, what CI runs: test, sanitize, fuzz-short
 #   make soak       the full soak: 10,000 frames (make test runs 2,000)
-#   make bench      the renderer benchmark (one core) and the server benchmark
+#   make bench      the renderer benchmark (one core), the server's and the HTTP door's
 #   make figures    the paper's figures 4.1-4.3 and hole maps: figures/*.png + CSVs
 #   make docker-test  build the Docker image, run it on loopback, check it (not in test)
 #   make install    btserver, btclient and their man pages (PREFIX, DESTDIR)
@@ -162,7 +162,7 @@ soak: all $(BIN)/tests/test_soak
 
 # The second run aims the camera at the near tube's centre, the case where
 # constgrid and iterative apply (worker/sampling.h).
-bench: all bench-server $(BIN)/aabench
+bench: all bench-server bench-http $(BIN)/aabench
 	$(BIN)/btbench
 	$(BIN)/aabench
 	$(BIN)/btbench --target 0,-3,0 --sizes 640x480,1920x1080 \
@@ -200,6 +200,16 @@ docker-test: $(BIN)/btclient
 .PHONY: bench-server
 bench-server: all $(BIN)/srvbench
 	BT_BIN=$(abspath $(BIN)) $(BIN)/srvbench
+
+# The HTTP door's stream: parts/s, JPEG encode, Modbus write to part (tests/bench/http/).
+HTTPBENCH_SRC := $(wildcard tests/bench/http/*.c)
+$(BIN)/httpbench: $(call obj,$(HTTPBENCH_SRC)) $(BUILD)/server/img.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) $^ -o $@ $(HTTP_LIBS) -lpthread $(LDLIBS)
+
+.PHONY: bench-http
+bench-http: all $(BIN)/httpbench
+	BT_BIN=$(abspath $(BIN)) $(BIN)/httpbench
 
 demo: deps all
 	$(BIN)/btclient -o torus.png

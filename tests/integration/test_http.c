@@ -20,6 +20,7 @@
 #include <sys/wait.h>
 #include <unistd.h>
 
+#include "tests/lib/median.h"
 #include "tests/lib/srvcheck.h"
 #include "tests/lib/srvutil.h"
 #include "tests/lib/srvwire.h"
@@ -831,13 +832,7 @@ static void timed_binary(int fd, uint32_t *rid, const bt_scene *s, const bt_fram
         cr_assert(same, "frame %d differs from the in-process render: %s", i, why);
         usleep(40000);
     }
-    for (int i = 1; i < N_TIMED; i++) /* insertion sort: 15 values */
-        for (int j = i; j > 0 && t[j] < t[j - 1]; j--) {
-            double x = t[j];
-            t[j] = t[j - 1];
-            t[j - 1] = x;
-        }
-    *med = t[N_TIMED / 2];
+    *med = bt_median(t, N_TIMED);
 }
 
 Test(load, fifty_viewers_beside_a_binary_client, .fini = stop, .timeout = 180)
