@@ -7,7 +7,8 @@
 #   make docker-test       builds it and checks it (scripts/docker-test.sh)
 #
 # The runtime stage is debian:bookworm-slim plus the two binaries and the
-# Debian packages of the shared libraries they link (libmodbus): a few MB.
+# Debian packages of the shared libraries they link (libmodbus, libmicrohttpd,
+# libturbojpeg, libpng): a few MB.
 # The btclient here is bin/btclient-noimage, the client built without
 # OpenImageIO (which alone would add some 900 MB): it pings, reads stats and
 # gets or sets the scene, and writes no image.  Render images with a btclient
@@ -28,6 +29,7 @@ ARG ARCH=
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends \
         build-essential pkg-config libmodbus-dev \
+        libmicrohttpd-dev libturbojpeg0-dev libpng-dev \
  && rm -rf /var/lib/apt/lists/*
 WORKDIR /src
 # Only what the two programs are made of: no build/ or bin/ left over from
@@ -70,8 +72,10 @@ COPY --from=build /staging/usr/local/bin/btserver /staging/usr/local/bin/btclien
 
 # Numeric, so an orchestrator can check runAsNonRoot without /etc/passwd.
 USER 10001:10001
-# 7878: the binary protocol (proto/PROTOCOL.md); 1502: Modbus TCP (proto/MODBUS.md).
-EXPOSE 7878/tcp 1502/tcp
+# 7878: the binary protocol (proto/PROTOCOL.md); 1502: Modbus TCP (proto/MODBUS.md);
+# 7880: HTTP (server/HTTP.md: live view, /metrics, and /healthz, which an
+# orchestrator's HTTP probe can ask; the check below needs no HTTP client).
+EXPOSE 7878/tcp 1502/tcp 7880/tcp
 # btserver finishes the frame in flight on SIGTERM (10 s at most): give it
 # that long before the SIGKILL (docker stop -t 15, compose stop_grace_period).
 STOPSIGNAL SIGTERM
@@ -84,4 +88,5 @@ ENTRYPOINT ["btserver", "--port-file", "/tmp/btserver.port"]
 # 0.0.0.0 inside the container only: from outside, only the published ports
 # reach it.  Modbus has no authentication, and containers on the same network
 # reach it too: docker/compose.yaml turns it off (--no-modbus) on the replicas.
-CMD ["--bind", "0.0.0.0", "--port", "7878", "--modbus-bind", "0.0.0.0", "--modbus-port", "1502"]
+CMD ["--bind", "0.0.0.0", "--port", "7878", "--modbus-bind", "0.0.0.0", "--modbus-port", "1502", \
+     "--http-bind", "0.0.0.0", "--http-port", "7880"]

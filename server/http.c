@@ -624,10 +624,8 @@ int bt_http_listen(bt_http *h, char err[BT_ERR_LEN])
     return 0;
 }
 
-void bt_http_free(bt_http *h)
+void bt_http_stop(bt_http *h)
 {
-    if (!h)
-        return;
     if (h->d) {
         /* a suspended connection left at stop is a libmicrohttpd panic */
         for (viewer *v = h->viewers; v; v = v->next)
@@ -641,9 +639,18 @@ void bt_http_free(bt_http *h)
             MHD_resume_connection(h->inflight_req->conn);
         h->inflight_req = NULL;
         MHD_stop_daemon(h->d); /* closes the listener too */
+        h->d = NULL;
     } else if (h->lfd >= 0) {
         close(h->lfd);
     }
+    h->lfd = -1;
+}
+
+void bt_http_free(bt_http *h)
+{
+    if (!h)
+        return;
+    bt_http_stop(h);
     unref(h->latest);
     free(h);
 }
@@ -671,11 +678,11 @@ size_t bt_http_poll_fill(bt_http *h, struct pollfd *pfd, double now, double *dea
     return 1;
 }
 
-void bt_http_poll_done(bt_http *h, const struct pollfd *pfd, size_t n)
+void bt_http_poll_done(bt_http *h, const struct pollfd *pfd, size_t n, double now)
 {
     if (!h->d || !n)
         return;
-    if ((pfd[0].revents & POLLIN) || h->resumed || (h->mhd_due >= 0 && bt_now_ms() >= h->mhd_due)) {
+    if ((pfd[0].revents & POLLIN) || h->resumed || (h->mhd_due >= 0 && now >= h->mhd_due)) {
         h->resumed = 0;
         MHD_run(h->d);
     }

@@ -61,8 +61,12 @@ typedef struct bt_http_host {
 typedef struct bt_http bt_http;
 
 bt_http *bt_http_new(const bt_http_opts *o, const bt_http_host *host, char err[BT_ERR_LEN]);
-/* Resumes every suspended request (answered 503 or ended), stops the
- * daemon, frees h (NULL is fine). */
+/* Stops the door (on SIGTERM): every suspended request resumed, the
+ * daemon stopped, which closes the listener and every connection (a
+ * snapshot waiting for its frame gets no reply).  h stays: its calls do
+ * nothing from then on. */
+void bt_http_stop(bt_http *h);
+/* bt_http_stop, then frees h (NULL is fine). */
 void bt_http_free(bt_http *h);
 /* Binds, listens and starts the daemon.  -1 with err and errno
  * (EADDRINUSE: the port is taken). */
@@ -73,7 +77,7 @@ const char *bt_http_addr(const bt_http *h);   /* "127.0.0.1:7880" */
 /* The poll loop's side: at most one entry (the epoll descriptor); lowers
  * *deadline to libmicrohttpd's timeout and to the next stream frame's time. */
 size_t bt_http_poll_fill(bt_http *h, struct pollfd *pfd, double now, double *deadline);
-void bt_http_poll_done(bt_http *h, const struct pollfd *pfd, size_t n);
+void bt_http_poll_done(bt_http *h, const struct pollfd *pfd, size_t n, double now);
 
 /* 1 with *scene and *generation (0: a scene with overrides) filled when the
  * door wants a frame now; 0 otherwise.  One frame of the door at a time. */

@@ -933,8 +933,8 @@ static void begin_stop(bt_server *s)
     }
     if (s->mb)
         bt_mb_stop_listening(s->mb);
-    bt_http_free(s->http); /* http hook: the door closes at once */
-    s->http = NULL;
+    if (s->http) /* http hook: the door closes at once */
+        bt_http_stop(s->http);
     bt_client *c;
     while ((c = queue_pop(s))) {
         c->state = BT_CS_READY;
@@ -1158,7 +1158,7 @@ static int loop(bt_server *s)
             if (pr <= 0)
                 for (size_t k = 0; k < web_n; k++)
                     pfd[web_at + k].revents = 0;
-            bt_http_poll_done(s->http, pfd + web_at, web_n);
+            bt_http_poll_done(s->http, pfd + web_at, web_n, bt_now_ms());
         }
 
         /* requests, timers, writes */
