@@ -840,7 +840,9 @@ Test(load, fifty_viewers_beside_a_binary_client, .fini = stop, .timeout = 180)
     const char *args[] = {"--http-max-fps", "10", "--http-max-clients", "64", NULL};
     start(args);
     resp r;
-    cr_assert_eq(put_scene("{\"width\": 320, \"height\": 240}", NULL, &r), 0);
+    /* the stream's frames small, so what is measured is the fan-out to the
+     * viewers, not the stream's renders taking turns in the pool */
+    cr_assert_eq(put_scene("{\"width\": 160, \"height\": 120}", NULL, &r), 0);
     resp_free(&r);
     bt_scene s;
     bt_scene_default(&s);
