@@ -696,7 +696,7 @@ Test(hostile, big_headers_floods_and_slowloris_do_not_stall_the_doors, .fini = s
      * the listen backlog) until the slots are free */
     int extra = bt_tcp_connect(http_port, IO_MS);
     cr_assert_geq(extra, 0);
-    bt_send_all(extra, "GET /healthz HTTP/1.0\r\n\r\n", 28);
+    bt_send_all(extra, "GET /healthz HTTP/1.0\r\n\r\n", 26);
     char got[512];
     cr_expect_eq(drain_for(extra, 300, got, sizeof got), 0, "a 17th connection was served: %s", got);
     for (int i = 0; i < 16; i++)
