@@ -889,7 +889,11 @@ Test(load, fifty_viewers_beside_a_binary_client, .fini = stop, .timeout = 180)
             atomic_load(&viewer_bytes) / 1024, rss0, rss1, rss2);
     cr_expect_eq(viewers, N_VIEWERS);
     cr_expect_geq(parts, 5, "the stream did not follow the scene");
-    cr_expect_leq(loaded, 1.5 * idle + 2.0, "binary frames %.2f ms against %.2f idle", loaded, idle);
+    /* 1.5x (the issue's bound); under ASan or valgrind every byte the loop
+     * moves costs several times more, so only a stall is caught there */
+    double factor = bt_srv_rss_meaningful(&srv) ? 1.5 : 3.0;
+    cr_expect_leq(loaded, factor * idle + 2.0, "binary frames %.2f ms against %.2f idle (%.1fx allowed)",
+                  loaded, idle, factor);
     /* each viewer holds one shared part at most: RSS flat while the scene moves */
     cr_expect(!bt_srv_rss_meaningful(&srv) || rss2 - rss0 < 8192, "RSS grew %ld KiB", rss2 - rss0);
     for (int i = 0; i < N_VIEWERS; i++)
