@@ -60,6 +60,10 @@ obj = $(patsubst %.c,$(BUILD)/%.o,$(filter %.c,$(1))) $(patsubst %.cc,$(BUILD)/%
 
 LIBWORKER := $(BUILD)/libbtworker.a
 LIBPROTO  := $(BUILD)/libbtproto.a
+# The network client (client/net.h) as a library: btclient, the tests and
+# the server benchmark link it.
+CLIENT_LIB_SRC := client/net.c
+LIBCLIENT := $(BUILD)/libbtclient.a
 TESTLIB   := $(call obj,$(TESTLIB_SRC))
 
 UNIT_BINS  := $(patsubst tests/unit/%.c,$(BIN)/tests/%,$(UNIT_SRC))
@@ -97,21 +101,25 @@ $(LIBPROTO): $(call obj,$(PROTO_SRC))
 	@mkdir -p $(dir $@)
 	rm -f $@ && ar rcs $@ $^
 
+$(LIBCLIENT): $(call obj,$(CLIENT_LIB_SRC))
+	@mkdir -p $(dir $@)
+	rm -f $@ && ar rcs $@ $^
+
 # The client has one C++ file (the OpenImageIO shim), so the C++ driver links it.
-$(BIN)/btclient: $(call obj,$(CLIENT_SRC) $(CLIENT_CXX)) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/btclient: $(call obj,$(filter-out $(CLIENT_LIB_SRC),$(CLIENT_SRC)) $(CLIENT_CXX)) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CXX) $(LDFLAGS) $^ -o $@ $(OIIO_LIBS) $(LDLIBS)
 
 # The same client without OpenImageIO (client/noimage/): it writes no image,
 # and needs only libc, so the Docker image carries it for its health check.
-$(BIN)/btclient-noimage: $(call obj,$(CLIENT_SRC) client/noimage/image_none.c) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/btclient-noimage: $(call obj,$(filter-out $(CLIENT_LIB_SRC),$(CLIENT_SRC)) client/noimage/image_none.c) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
 # The HTTP door parses scene overrides with btclient's own flag parser
 # (client/cli.c, server/httpscene.h): those client objects, without OpenImageIO.
-SERVER_CLI_OBJ := $(call obj,client/cli.c client/net.c client/noimage/image_none.c)
-$(BIN)/btserver: $(call obj,$(SERVER_SRC)) $(SERVER_CLI_OBJ) $(LIBPROTO) $(LIBWORKER)
+SERVER_CLI_OBJ := $(call obj,client/cli.c client/noimage/image_none.c)
+$(BIN)/btserver: $(call obj,$(SERVER_SRC)) $(SERVER_CLI_OBJ) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(MODBUS_LIBS) $(HTTP_LIBS) $(LDLIBS)
 
@@ -127,13 +135,13 @@ $(LIBSERVER): $(SERVER_LIB_OBJ)
 	@mkdir -p $(dir $@)
 	rm -f $@ && ar rcs $@ $^
 
-$(BIN)/tests/%: $(BUILD)/tests/unit/%.o $(TESTLIB) $(if $(SERVER_LIB_OBJ),$(LIBSERVER)) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/tests/%: $(BUILD)/tests/unit/%.o $(TESTLIB) $(if $(SERVER_LIB_OBJ),$(LIBSERVER)) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(MODBUS_LIBS) $(HTTP_LIBS) $(LDLIBS)
 
 # test_http decodes the door's PNGs
 $(BIN)/tests/test_http: LDLIBS += -lpng16
-$(BIN)/tests/%: $(BUILD)/tests/integration/%.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/tests/%: $(BUILD)/tests/integration/%.o $(TESTLIB) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(LDLIBS)
 
@@ -176,7 +184,7 @@ $(BIN)/aabench: $(call obj,$(AABENCH_SRC)) $(TESTLIB) $(LIBWORKER)
 
 # The server benchmark: real btservers on loopback (tests/bench/server/).
 SRVBENCH_SRC := $(wildcard tests/bench/server/*.c)
-$(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(BUILD)/client/net.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
+$(BIN)/srvbench: $(call obj,$(SRVBENCH_SRC)) $(TESTLIB) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
@@ -258,7 +266,7 @@ FUZZ_CFLAGS  := -std=gnu11 $(FUZZ_OPT) -g $(ARCH) $(WARN) -MMD -MP -I. $(FUZZ_SA
 FUZZ_TARGETS := proto scene modbus http
 FUZZ_BINS    := $(patsubst %,$(FUZZ_BUILD)/bin/fuzz_%,$(FUZZ_TARGETS))
 FUZZ_LIB_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,$(WORKER_SRC) $(PROTO_SRC))
-FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen state log)
+FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen sock state log)
 # largest input per target: a whole request and more / a scene, a tile and an
 # object list of a dozen records (past 188 bytes a scene has several objects) /
 # pipelined ADUs

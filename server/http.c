@@ -16,6 +16,7 @@
 #include "server/img.h"
 #include "server/listen.h"
 #include "server/log.h"
+#include "worker/err.h"
 
 #define BOUNDARY "btframe"
 #define STREAM_BLOCK 32768
@@ -244,9 +245,9 @@ static enum MHD_Result put_scene(bt_http *h, hreq *r, const char *data, size_t *
     bt_state *st = h->host.st;
     if (bt_hs_json(r->body ? r->body : "", r->body_len, &st->scene, &st->lim, &next, err) != 0)
         return reply_text(h, r->conn, MHD_HTTP_BAD_REQUEST, "%s", err);
-    uint32_t gen = st->generation;
-    if (!same_scene(&next, &st->scene) && !(gen = bt_state_set_scene(st, &next, err)))
+    if (!same_scene(&next, &st->scene) && bt_state_set_scene(st, &next, err) != 0)
         return reply_text(h, r->conn, MHD_HTTP_BAD_REQUEST, "%s", err);
+    uint32_t gen = st->generation;
     char *body = NULL;
     int n = asprintf(&body, "{\"generation\": %u}\n", gen);
     if (n < 0)
@@ -588,7 +589,7 @@ bt_http *bt_http_new(const bt_http_opts *o, const bt_http_host *host, char err[B
 {
     bt_http *h = calloc(1, sizeof *h);
     if (!h) {
-        snprintf(err, BT_ERR_LEN, "http: out of memory");
+        bt_fail(err, "http: out of memory");
         return NULL;
     }
     h->o = *o;
@@ -615,7 +616,7 @@ int bt_http_listen(bt_http *h, char err[BT_ERR_LEN])
         MHD_OPTION_END);
     if (!h->d) {
         int e = errno;
-        snprintf(err, BT_ERR_LEN, "http: libmicrohttpd would not start on %s", h->addr);
+        bt_fail(err, "http: libmicrohttpd would not start on %s", h->addr);
         close(h->lfd);
         h->lfd = -1;
         errno = e ? e : EINVAL;

@@ -8,6 +8,7 @@
 #include <string.h>
 
 #include "client/cli.h"
+#include "worker/err.h"
 
 /* ---- a flag list ------------------------------------------------------- */
 
@@ -62,14 +63,6 @@ static int tidy(char *err)
     return -1;
 }
 
-static int fail(char err[BT_ERR_LEN], const char *fmt, ...)
-{
-    va_list ap;
-    va_start(ap, fmt);
-    vsnprintf(err, BT_ERR_LEN, fmt, ap);
-    va_end(ap);
-    return -1;
-}
 
 /* Parses the flags as btclient would, applies the fields they set (and
  * the whole object list when force_objects) to cur, validates. */
@@ -77,11 +70,11 @@ static int apply(flags *f, unsigned force_objects, const bt_scene *cur, const bt
                  bt_scene *out, char err[BT_ERR_LEN])
 {
     if (f->full)
-        return fail(err, "too many fields");
+        return bt_fail(err, "too many fields");
     f->argv[f->argc] = NULL;
     bt_cli *cli = malloc(sizeof *cli); /* a scene and more: not for the stack of a fuzzer */
     if (!cli)
-        return fail(err, "out of memory");
+        return bt_fail(err, "out of memory");
     int rc = bt_cli_parse(f->argc, f->argv, cli, err);
     if (rc == 0) {
         *out = *cur;
@@ -90,9 +83,9 @@ static int apply(flags *f, unsigned force_objects, const bt_scene *cur, const bt
         if (bt_scene_validate(out, lim, msg) != 0) {
             const char *flag = bt_cli_flag_for(msg);
             if (flag)
-                snprintf(err, BT_ERR_LEN, "%.200s (%s)", msg, flag);
+                bt_fail(err, "%.200s (%s)", msg, flag);
             else
-                snprintf(err, BT_ERR_LEN, "%s", msg);
+                bt_fail(err, "%s", msg);
             rc = -1;
         }
     }
@@ -110,19 +103,19 @@ int bt_hs_query(const char *const *keys, const char *const *vals, size_t n, cons
                 const bt_limits *lim, bt_scene *out, char err[BT_ERR_LEN])
 {
     if (n > BT_HS_MAX_KEYS)
-        return fail(err, "more than %d query parameters", BT_HS_MAX_KEYS);
+        return bt_fail(err, "more than %d query parameters", BT_HS_MAX_KEYS);
     flags *f = flags_new();
     if (!f)
-        return fail(err, "out of memory");
+        return bt_fail(err, "out of memory");
     int rc = 0;
     for (size_t i = 0; i < n && rc == 0; i++) {
         size_t k = 0, nk = sizeof query_keys / sizeof query_keys[0];
         while (k < nk && strcmp(keys[i], query_keys[k]) != 0)
             k++;
         if (k == nk && strcmp(keys[i], "scene") == 0)
-            rc = fail(err, "scene: not taken over HTTP (the server reads no file a client names)");
+            rc = bt_fail(err, "scene: not taken over HTTP (the server reads no file a client names)");
         else if (k == nk)
-            rc = fail(err, "unknown parameter '%.60s' (size, eye, target, up, fov, torus, center, "
+            rc = bt_fail(err, "unknown parameter '%.60s' (size, eye, target, up, fov, torus, center, "
                            "axis, sphere, plane, light, color, method, policy, aa)",
                       keys[i]);
         else {
@@ -149,10 +142,10 @@ typedef struct jp {
 
 static int jfail(jp *j, const char *fmt, ...)
 {
-    if (!j->bad) {
+    if (!j->bad) { /* the first error is the one that says why */
         va_list ap;
         va_start(ap, fmt);
-        vsnprintf(j->err, BT_ERR_LEN, fmt, ap);
+        bt_failv(j->err, fmt, ap);
         va_end(ap);
     }
     j->bad = 1;
@@ -483,10 +476,10 @@ int bt_hs_json(const char *json, size_t len, const bt_scene *cur, const bt_limit
                bt_scene *out, char err[BT_ERR_LEN])
 {
     if (len > BT_HS_MAX_JSON)
-        return fail(err, "JSON: more than %u bytes", BT_HS_MAX_JSON);
+        return bt_fail(err, "JSON: more than %u bytes", BT_HS_MAX_JSON);
     flags *f = flags_new();
     if (!f)
-        return fail(err, "out of memory");
+        return bt_fail(err, "out of memory");
     jp j = {json, json + len, err, 0};
     unsigned lists = 0;
     int rc = jtop(&j, f, cur, &lists);

@@ -7,12 +7,14 @@
 #include <string.h>
 #include <turbojpeg.h>
 
+#include "worker/err.h"
+
 uint8_t *bt_img_jpeg(const uint8_t *rgb, uint32_t w, uint32_t h, int quality, size_t *len,
                      char err[BT_ERR_LEN])
 {
     tjhandle tj = tjInitCompress();
     if (!tj) {
-        snprintf(err, BT_ERR_LEN, "jpeg: %s", tjGetErrorStr());
+        bt_fail(err, "jpeg: %s", tjGetErrorStr());
         return NULL;
     }
     unsigned char *out = NULL;
@@ -21,7 +23,7 @@ uint8_t *bt_img_jpeg(const uint8_t *rgb, uint32_t w, uint32_t h, int quality, si
     int rc = tjCompress2(tj, rgb, (int)w, 0, (int)h, TJPF_RGB, &out, &n, TJSAMP_420, quality,
                          TJFLAG_FASTDCT);
     if (rc != 0) {
-        snprintf(err, BT_ERR_LEN, "jpeg: %s", tjGetErrorStr2(tj));
+        bt_fail(err, "jpeg: %s", tjGetErrorStr2(tj));
         tjFree(out);
         tjDestroy(tj);
         return NULL;
@@ -32,7 +34,7 @@ uint8_t *bt_img_jpeg(const uint8_t *rgb, uint32_t w, uint32_t h, int quality, si
     if (copy)
         memcpy(copy, out, n);
     else
-        snprintf(err, BT_ERR_LEN, "jpeg: out of memory");
+        bt_fail(err, "jpeg: out of memory");
     tjFree(out);
     *len = n;
     return copy;
@@ -74,13 +76,13 @@ uint8_t *bt_img_png(const uint8_t *rgb, uint32_t w, uint32_t h, size_t *len, cha
     png_infop info = png ? png_create_info_struct(png) : NULL;
     if (!png || !info) {
         png_destroy_write_struct(&png, NULL);
-        snprintf(err, BT_ERR_LEN, "png: out of memory");
+        bt_fail(err, "png: out of memory");
         return NULL;
     }
     if (setjmp(png_jmpbuf(png))) {
         png_destroy_write_struct(&png, &info);
         free(m.p);
-        snprintf(err, BT_ERR_LEN, "png: encoding failed");
+        bt_fail(err, "png: encoding failed");
         return NULL;
     }
     png_set_write_fn(png, &m, png_put, png_flush_none);
@@ -95,7 +97,7 @@ uint8_t *bt_img_png(const uint8_t *rgb, uint32_t w, uint32_t h, size_t *len, cha
     png_destroy_write_struct(&png, &info);
     if (m.oom) {
         free(m.p);
-        snprintf(err, BT_ERR_LEN, "png: out of memory");
+        bt_fail(err, "png: out of memory");
         return NULL;
     }
     *len = m.len;
