@@ -6,7 +6,7 @@
 #   make sanitize   the tests again under ASan + UBSan (objects in build/san)
 #   make check      the full check, what CI runs: test, sanitize, fuzz-short
 #   make soak       the full soak: 10,000 frames (make test runs 2,000)
-#   make bench      the renderer benchmark (one core) and the server benchmark
+#   make bench      the renderer benchmark (one core), the server's and the HTTP door's
 #   make figures    the paper's figures 4.1-4.3 and hole maps: figures/*.png + CSVs
 #   make docker-test  build the Docker image, run it on loopback, check it (not in test)
 #   make install    btserver, btclient and their man pages (PREFIX, DESTDIR)
@@ -48,6 +48,8 @@ OIIO_LIBS   := $(shell pkg-config --libs OpenImageIO 2>/dev/null || echo -lOpenI
 MODBUS_CFLAGS := $(shell pkg-config --cflags libmodbus 2>/dev/null || echo -I/usr/include/modbus)
 MODBUS_LIBS := $(shell pkg-config --libs libmodbus 2>/dev/null || echo -lmodbus)
 CRIT_LIBS   := $(shell pkg-config --libs criterion 2>/dev/null || echo -lcriterion)
+# the HTTP door: libmicrohttpd, TurboJPEG, libpng (server/http.h, server/img.h)
+HTTP_LIBS   := $(shell pkg-config --libs libmicrohttpd libturbojpeg libpng 2>/dev/null || echo -lmicrohttpd -lturbojpeg -lpng16)
 
 WORKER_SRC  := $(wildcard worker/*.c)
 PROTO_SRC   := $(wildcard proto/*.c)
@@ -119,9 +121,12 @@ $(BIN)/btclient-noimage: $(call obj,$(filter-out $(CLIENT_LIB_SRC),$(CLIENT_SRC)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(LDLIBS)
 
-$(BIN)/btserver: $(call obj,$(SERVER_SRC)) $(LIBPROTO) $(LIBWORKER)
+# The HTTP door parses scene overrides with btclient's own flag parser
+# (client/cli.c, server/httpscene.h): those client objects, without OpenImageIO.
+SERVER_CLI_OBJ := $(call obj,client/cli.c client/noimage/image_none.c)
+$(BIN)/btserver: $(call obj,$(SERVER_SRC)) $(SERVER_CLI_OBJ) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
-	$(CC) $(LDFLAGS) $^ -o $@ $(MODBUS_LIBS) $(LDLIBS)
+	$(CC) $(LDFLAGS) $^ -o $@ $(MODBUS_LIBS) $(HTTP_LIBS) $(LDLIBS)
 
 $(BIN)/btbench: $(call obj,$(BENCH_SRC)) $(TESTLIB) $(LIBWORKER)
 	@mkdir -p $(dir $@)
@@ -129,7 +134,7 @@ $(BIN)/btbench: $(call obj,$(BENCH_SRC)) $(TESTLIB) $(LIBWORKER)
 
 # Test binaries link every library (and tests/lib helpers); server objects
 # other than main are available to unit tests through libbtserver.a.
-SERVER_LIB_OBJ := $(filter-out $(BUILD)/server/main.o,$(call obj,$(SERVER_SRC)))
+SERVER_LIB_OBJ := $(filter-out $(BUILD)/server/main.o,$(call obj,$(SERVER_SRC))) $(SERVER_CLI_OBJ)
 LIBSERVER := $(BUILD)/libbtserver.a
 $(LIBSERVER): $(SERVER_LIB_OBJ)
 	@mkdir -p $(dir $@)
@@ -137,8 +142,10 @@ $(LIBSERVER): $(SERVER_LIB_OBJ)
 
 $(BIN)/tests/%: $(BUILD)/tests/unit/%.o $(TESTLIB) $(if $(SERVER_LIB_OBJ),$(LIBSERVER)) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
-	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(MODBUS_LIBS) $(LDLIBS)
+	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(MODBUS_LIBS) $(HTTP_LIBS) $(LDLIBS)
 
+# test_http decodes the door's PNGs
+$(BIN)/tests/test_http: LDLIBS += -lpng16
 $(BIN)/tests/%: $(BUILD)/tests/integration/%.o $(TESTLIB) $(LIBCLIENT) $(LIBPROTO) $(LIBWORKER)
 	@mkdir -p $(dir $@)
 	$(CC) $(LDFLAGS) $^ -o $@ $(CRIT_LIBS) $(LDLIBS)
@@ -168,7 +175,7 @@ soak: all $(BIN)/tests/test_soak
 
 # The second run aims the camera at the near tube's centre, the case where
 # constgrid and iterative apply (worker/sampling.h).
-bench: all bench-server $(BIN)/aabench
+bench: all bench-server bench-http $(BIN)/aabench
 	$(BIN)/btbench
 	$(BIN)/aabench
 	$(BIN)/btbench --no-anchors --target 0,-3,0 --sizes 640x480,1920x1080 \
@@ -210,6 +217,16 @@ docker-test: $(BIN)/btclient
 .PHONY: bench-server
 bench-server: all $(BIN)/srvbench
 	BT_BIN=$(abspath $(BIN)) $(BIN)/srvbench
+
+# The HTTP door's stream: parts/s, JPEG encode, Modbus write to part (tests/bench/http/).
+HTTPBENCH_SRC := $(wildcard tests/bench/http/*.c)
+$(BIN)/httpbench: $(call obj,$(HTTPBENCH_SRC)) $(BUILD)/server/img.o $(TESTLIB) $(LIBPROTO) $(LIBWORKER)
+	@mkdir -p $(dir $@)
+	$(CC) $(LDFLAGS) $^ -o $@ $(HTTP_LIBS) -lpthread $(LDLIBS)
+
+.PHONY: bench-http
+bench-http: all $(BIN)/httpbench
+	BT_BIN=$(abspath $(BIN)) $(BIN)/httpbench
 
 demo: deps all
 	$(BIN)/btclient -o torus.png
@@ -255,7 +272,7 @@ FUZZ_OPT     ?= -O1
 FUZZ_FLAGS   ?=
 FUZZ_SAN     := -fsanitize=address,undefined -fno-sanitize-recover=undefined -fno-omit-frame-pointer
 FUZZ_CFLAGS  := -std=gnu11 $(FUZZ_OPT) -g $(ARCH) $(WARN) -MMD -MP -I. $(FUZZ_SAN) -fsanitize=fuzzer-no-link
-FUZZ_TARGETS := proto scene modbus
+FUZZ_TARGETS := proto scene modbus http
 FUZZ_BINS    := $(patsubst %,$(FUZZ_BUILD)/bin/fuzz_%,$(FUZZ_TARGETS))
 FUZZ_LIB_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,$(WORKER_SRC) $(PROTO_SRC))
 FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen sock state log)
@@ -265,6 +282,9 @@ FUZZ_MB_OBJ  := $(patsubst %,$(FUZZ_BUILD)/server/%.o,modbus listen sock state l
 FUZZ_MAXLEN_proto  := 8300
 FUZZ_MAXLEN_scene  := 1200
 FUZZ_MAXLEN_modbus := 4700
+FUZZ_MAXLEN_http   := 4096
+# the HTTP door's query and JSON parsing, through btclient's flag parser
+FUZZ_HTTP_OBJ := $(patsubst %.c,$(FUZZ_BUILD)/%.o,server/httpscene.c client/cli.c client/net.c client/noimage/image_none.c)
 
 # The renderers' comparisons are of computed floats, useless to libFuzzer's
 # comparison tracing and most of an exec's time: edge coverage only there.
@@ -274,6 +294,10 @@ $(FUZZ_BUILD)/%.o: %.c
 	$(FUZZ_CC) $(FUZZ_CFLAGS) $(if $(filter server/%,$<),$(MODBUS_CFLAGS)) $(if $(filter worker/%,$<),-fno-math-errno) $(if $(filter-out worker/scene.c,$(filter worker/%,$<)),$(FUZZ_NO_CMP)) -c $< -o $@
 
 $(FUZZ_BUILD)/bin/fuzz_proto $(FUZZ_BUILD)/bin/fuzz_scene: $(FUZZ_BUILD)/bin/fuzz_%: $(FUZZ_BUILD)/tests/fuzz/fuzz_%.o $(FUZZ_LIB_OBJ)
+	@mkdir -p $(dir $@)
+	$(FUZZ_CC) -fsanitize=fuzzer,address,undefined $^ -o $@ -lm
+
+$(FUZZ_BUILD)/bin/fuzz_http: $(FUZZ_BUILD)/tests/fuzz/fuzz_http.o $(FUZZ_HTTP_OBJ) $(FUZZ_LIB_OBJ)
 	@mkdir -p $(dir $@)
 	$(FUZZ_CC) -fsanitize=fuzzer,address,undefined $^ -o $@ -lm
 
@@ -290,7 +314,7 @@ fuzz: $(FUZZ_BINS)
 	@sh tests/fuzz/seeds.sh $(FUZZ_BUILD)/seeds
 	@fail=0; for t in $(FUZZ_TARGETS); do \
 	    mkdir -p $(FUZZ_BUILD)/corpus/$$t $(FUZZ_BUILD)/crashes/$$t; \
-	    case $$t in proto) ml=$(FUZZ_MAXLEN_proto);; scene) ml=$(FUZZ_MAXLEN_scene);; *) ml=$(FUZZ_MAXLEN_modbus);; esac; \
+	    case $$t in proto) ml=$(FUZZ_MAXLEN_proto);; scene) ml=$(FUZZ_MAXLEN_scene);; http) ml=$(FUZZ_MAXLEN_http);; *) ml=$(FUZZ_MAXLEN_modbus);; esac; \
 	    echo "== fuzz_$$t: $(FUZZ_SECONDS) s"; \
 	    UBSAN_OPTIONS=print_stacktrace=1:halt_on_error=1 \
 	    $(FUZZ_BUILD)/bin/fuzz_$$t -max_total_time=$(FUZZ_SECONDS) -max_len=$$ml -timeout=10 \

@@ -97,6 +97,8 @@ static int write_port_file(const bt_server *s, char err[BT_ERR_LEN])
     fprintf(f, "proto=%d\n", s->port);
     if (s->mb)
         fprintf(f, "modbus=%d\n", bt_mb_port(s->mb));
+    if (s->http)
+        fprintf(f, "http=%d\n", bt_http_port(s->http));
     if (fclose(f) != 0 || rename(tmp, s->o.port_file) != 0) {
         bt_fail(err, "write %.200s: %s", s->o.port_file, strerror(errno));
         unlink(tmp);
@@ -250,6 +252,29 @@ static uint16_t begin_frame(bt_server *s, bt_client *c, const bt_scene *scene, d
     return 0;
 }
 
+/* http hook: a frame the HTTP door wants (http.h), taken when the queue is
+ * empty or had the last turn.  1 if one was taken (started or refused).
+ * The flight counts it as a door's (no client, bt_flight.modbus set);
+ * s->fr_http tells it from the render coil's. */
+static int start_http_frame(bt_server *s)
+{
+    bt_scene scene;
+    uint32_t gen;
+    char err[BT_ERR_LEN];
+    if (!s->http || s->stopping || (s->http_prev && s->qhead) ||
+        !bt_http_take_render(s->http, bt_now_ms(), &scene, &gen))
+        return 0;
+    s->http_prev = 1;
+    uint16_t code = begin_frame(s, NULL, &scene, bt_now_ms(), gen, err);
+    if (code == 0) {
+        s->fr_http = 1;
+    } else {
+        bt_metrics_error(&s->met, code);
+        bt_http_render_done(s->http, NULL, code, err);
+    }
+    return 1;
+}
+
 /* Starts the next frame while the pool is free: the Modbus render coil's
  * (it alternates with the queue, so it is one more round-robin turn), else
  * the queue's head. */
@@ -272,14 +297,18 @@ static void start_frame(bt_server *s)
             }
             continue;
         }
+        if (start_http_frame(s))
+            continue;
         if (!s->qhead)
             break;
         s->mb_prev = 0;
+        s->http_prev = 0;
         bt_client *c = queue_pop(s);
         uint16_t code = begin_frame(s, c, &c->scene, c->t_req, c->generation, err);
         if (code != 0) {
             c->state = BT_CS_READY;
             bt_client_error(s, c, c->rid, code, "%s", err);
+            bt_metrics_error(&s->met, code);
             s->more = 1;
             continue;
         }
@@ -579,6 +608,7 @@ static void finish_frame(bt_server *s)
         fl->t_done = bt_now_ms();
     if (ok) {
         publish_frame(s);
+        bt_metrics_frame(&s->met, s->stage_ms);
     } else {
         if (fl->out) /* half painted: nothing known of it */
             bt_planes_unknown(fl->out);
@@ -590,10 +620,15 @@ static void finish_frame(bt_server *s)
     /* the buffers keep this frame's samples until the next frame's jobs
      * queue their CLEAR (bt_pool_send_frame) */
     bt_client *c = bt_fl_release(fl);
-    int modbus = fl->modbus;
+    int web = s->fr_http, modbus = fl->modbus && !web;
     bt_fl_end(fl);
     if (modbus) /* the render coil clears (unless it was set again meanwhile) */
         bt_mb_render_done(s->mb, ok);
+    if (!ok && why != BT_FL_CANCELLED)
+        bt_metrics_error(&s->met, s->last_error);
+    s->fr_http = 0;
+    if (web && s->http) /* http hook: encoded before the next frame starts */
+        bt_http_render_done(s->http, ok ? &s->state.last : NULL, s->last_error, err);
 
     start_frame(s); /* the workers start on the next one while we encode this */
 
@@ -1403,6 +1438,8 @@ static int server_open(bt_server *s, char err[BT_ERR_LEN])
         return -1;
     if (o->modbus && open_modbus(s, err) != 0)
         return -1;
+    if (o->http && bt_server_open_http(s, err) != 0)
+        return -1;
     if (drop_root(o, err) != 0)
         return -1;
     if (bt_pool_init(&s->pool, o->workers, &s->lim, o->cpu_affinity, err) != 0)
@@ -1412,9 +1449,10 @@ static int server_open(bt_server *s, char err[BT_ERR_LEN])
     s->ncpu = (int)sysconf(_SC_NPROCESSORS_ONLN);
     if (o->port_file && write_port_file(s, err) != 0)
         return -1;
-    bt_info("listening proto=%s modbus=%s workers=%d max-pixels=%llu max-clients=%d "
+    bt_info("listening proto=%s modbus=%s http=%s workers=%d max-pixels=%llu max-clients=%d "
             "frame-timeout=%d idle-timeout=%d request-timeout=%d max-output-bytes=%llu token=%s",
-            s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off", o->workers,
+            s->listen_addr, s->mb ? bt_mb_addr(s->mb) : "off",
+            s->http ? bt_http_addr(s->http) : "off", o->workers,
             (unsigned long long)o->max_pixels, o->max_clients, o->frame_timeout_ms,
             o->idle_timeout_ms, o->request_timeout_ms, (unsigned long long)s->max_output,
             o->token_len ? "required" : "none");
@@ -1429,6 +1467,8 @@ static void server_close(bt_server *s, int rc)
         bt_client_free(s, s->clients);
     bt_mb_free(s->mb);
     s->mb = NULL;
+    bt_http_free(s->http);
+    s->http = NULL;
     s->ndoors = 0;
     if (bt_fl_cancel(&s->fl, "the server stopped"))
         bt_pool_cancel(&s->pool);

@@ -19,8 +19,8 @@ static void usage(FILE *f)
             "\n"
             "  --bind ADDR        address to listen on (default 127.0.0.1)\n"
             "  --port P           TCP port (default %d; 0 picks a free one)\n"
-            "  --port-file FILE   once listening, write \"proto=PORT\" and \"modbus=PORT\" lines\n"
-            "                     there (temp + rename)\n"
+            "  --port-file FILE   once listening, write \"proto=PORT\", \"modbus=PORT\" and\n"
+            "                     \"http=PORT\" lines there (temp + rename)\n"
             "  --workers N        worker processes (default: online cores, here %ld; 1..%d)\n"
             "  --cpu-affinity M   auto: pin worker i to the i-th CPU the server may use, when\n"
             "                     there are two or more (default); none: leave it to the\n"
@@ -55,7 +55,27 @@ static void usage(FILE *f)
             "  --modbus-allow CIDR[,CIDR]  only these peers may connect (default: anyone)\n"
             "  --modbus-read-only          every write gets exception 01\n"
             "  --modbus-max-clients N      simultaneous Modbus connections (default %d)\n"
-            "  --modbus-idle-timeout MS    close a silent connection after MS (default %d; 0 never)\n"
+            "  --modbus-idle-timeout MS    close a silent connection after MS (default %d; 0 never)\n",
+            BT_DEFAULT_PORT, sysconf(_SC_NPROCESSORS_ONLN), BT_POOL_MAX_WORKERS,
+            (unsigned long long)BT_WIRE_MAX_PIXELS, (unsigned long long)BT_WIRE_MAX_PIXELS,
+            BT_SRV_DEFAULT_MAX_CLIENTS, BT_SRV_DEFAULT_FRAME_TIMEOUT_MS,
+            BT_SRV_DEFAULT_IDLE_TIMEOUT_MS, BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS, BT_MAX_TOKEN,
+            BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS, BT_MB_DEFAULT_IDLE_MS);
+    fprintf(f,
+            "\n"
+            "HTTP (server/HTTP.md): live view (/stream.mjpg), snapshots (/frame.png,\n"
+            "/frame.jpg), the scene as JSON (/scene), /metrics (Prometheus), /healthz.\n"
+            "  --http-bind ADDR            address to listen on (default 127.0.0.1)\n"
+            "  --http-port P               TCP port (default %d; 0 picks a free one); the port\n"
+            "                              file gains \"http=PORT\"\n"
+            "  --no-http                   no HTTP listener\n"
+            "  --http-max-clients N        simultaneous HTTP connections (default %d)\n"
+            "  --http-max-fps N            stream frames a second at most (default %d)\n"
+            "  --http-read-only            PUT /scene gets 405 (with --token-file it needs\n"
+            "                              Authorization: Bearer TOKEN)\n",
+            BT_HTTP_DEFAULT_PORT, BT_HTTP_DEFAULT_MAX_CLIENTS, BT_HTTP_DEFAULT_MAX_FPS);
+    fprintf(f,
+            "\n"
             "  --version          print the version and the protocol version, exit 0\n"
             "  --help             this text\n"
             "\n"
@@ -64,11 +84,7 @@ static void usage(FILE *f)
             "\n"
             "BT_FAULT=ACTION:tile=N[,frame=F][,width=W] (tests only; server/SERVER.md): a\n"
             "worker crashes (crash, abort, exit) or hangs (hang) on that tile.\n",
-            BT_DEFAULT_PORT, sysconf(_SC_NPROCESSORS_ONLN), BT_POOL_MAX_WORKERS,
-            (unsigned long long)BT_WIRE_MAX_PIXELS, (unsigned long long)BT_WIRE_MAX_PIXELS,
-            BT_SRV_DEFAULT_MAX_CLIENTS, BT_SRV_DEFAULT_FRAME_TIMEOUT_MS,
-            BT_SRV_DEFAULT_IDLE_TIMEOUT_MS, BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS, BT_MAX_TOKEN, BT_MB_DEFAULT_PORT, BT_MB_DEFAULT_MAX_CLIENTS,
-            BT_MB_DEFAULT_IDLE_MS, BT_SRV_SHUTDOWN_MS / 1000);
+            BT_SRV_SHUTDOWN_MS / 1000);
 }
 
 /* Every client is a descriptor: lift the soft limit of open files to the
@@ -86,7 +102,8 @@ static void raise_nofile(const bt_srv_opts *o)
             rl.rlim_cur = soft;
     }
     /* the rest: listeners, self-pipe, worker channels, Modbus clients, log */
-    rlim_t need = (rlim_t)o->max_clients + 64 + (o->modbus ? (rlim_t)o->mb.max_clients : 0);
+    rlim_t need = (rlim_t)o->max_clients + 64 + (o->modbus ? (rlim_t)o->mb.max_clients : 0) +
+                  (o->http ? (rlim_t)o->web.max_clients : 0);
     if (rl.rlim_cur != RLIM_INFINITY && rl.rlim_cur < need)
         bt_warn("open-file limit %llu is below what --max-clients %d needs (about %llu): "
                 "clients past it wait until others leave",
@@ -145,7 +162,8 @@ enum {
     O_BIND = 1, O_PORT, O_PORT_FILE, O_WORKERS, O_MAX_PIXELS, O_MAX_CLIENTS, O_LOG, O_HELP,
     O_MB_BIND, O_MB_PORT, O_NO_MB, O_MB_ALLOW, O_MB_RO, O_MB_MAX_CLIENTS, O_MB_IDLE, O_VERSION,
     O_FRAME_TIMEOUT, O_IDLE_TIMEOUT, O_TOKEN_FILE, O_USER, O_CPU_AFFINITY,
-    O_REQUEST_TIMEOUT, O_MAX_OUTPUT
+    O_REQUEST_TIMEOUT, O_MAX_OUTPUT,
+    O_HTTP_BIND, O_HTTP_PORT, O_NO_HTTP, O_HTTP_MAX_CLIENTS, O_HTTP_MAX_FPS, O_HTTP_RO
 };
 
 static const struct option opts[] = {
@@ -172,6 +190,12 @@ static const struct option opts[] = {
     {"modbus-read-only", no_argument, NULL, O_MB_RO},
     {"modbus-max-clients", required_argument, NULL, O_MB_MAX_CLIENTS},
     {"modbus-idle-timeout", required_argument, NULL, O_MB_IDLE},
+    {"http-bind", required_argument, NULL, O_HTTP_BIND},
+    {"http-port", required_argument, NULL, O_HTTP_PORT},
+    {"no-http", no_argument, NULL, O_NO_HTTP},
+    {"http-max-clients", required_argument, NULL, O_HTTP_MAX_CLIENTS},
+    {"http-max-fps", required_argument, NULL, O_HTTP_MAX_FPS},
+    {"http-read-only", no_argument, NULL, O_HTTP_RO},
     {NULL, 0, NULL, 0},
 };
 
@@ -204,6 +228,8 @@ static void opts_default(bt_srv_opts *o)
     o->request_timeout_ms = BT_SRV_DEFAULT_REQUEST_TIMEOUT_MS;
     o->modbus = 1;
     bt_mb_opts_default(&o->mb);
+    o->http = 1;
+    bt_http_opts_default(&o->web);
 }
 
 /* --token-file, --user and --log-level: each read and checked now. */
@@ -279,6 +305,29 @@ static int modbus_option(bt_srv_opts *o, int ch, const char *arg)
     }
 }
 
+/* The --http-* flags and --no-http (server/HTTP.md). */
+static int http_option(bt_srv_opts *o, int ch, const char *arg)
+{
+    switch (ch) {
+    case O_HTTP_BIND:
+        o->web.bind = arg;
+        return OPT_OK;
+    case O_HTTP_PORT:
+        o->web.port_set = 1;
+        return int_opt("--http-port", arg, 0, 65535, &o->web.port);
+    case O_NO_HTTP:
+        o->http = 0;
+        return OPT_OK;
+    case O_HTTP_MAX_CLIENTS:
+        return int_opt("--http-max-clients", arg, 1, 10000, &o->web.max_clients);
+    case O_HTTP_MAX_FPS:
+        return int_opt("--http-max-fps", arg, 1, 1000, &o->web.max_fps);
+    default: /* O_HTTP_RO */
+        o->web.read_only = 1;
+        return OPT_OK;
+    }
+}
+
 /* One flag (getopt_long's ch, its value arg): OPT_OK, or the exit code. */
 static int apply_option(bt_srv_opts *o, int ch, const char *arg)
 {
@@ -328,6 +377,13 @@ static int apply_option(bt_srv_opts *o, int ch, const char *arg)
     case O_MB_MAX_CLIENTS:
     case O_MB_IDLE:
         return modbus_option(o, ch, arg);
+    case O_HTTP_BIND:
+    case O_HTTP_PORT:
+    case O_NO_HTTP:
+    case O_HTTP_MAX_CLIENTS:
+    case O_HTTP_MAX_FPS:
+    case O_HTTP_RO:
+        return http_option(o, ch, arg);
     default:
         return 2;
     }

@@ -225,6 +225,8 @@ void bt_mb_render_done(bt_mb *m, int ok);
 /* Counters for STATS. */
 typedef struct bt_mb_counters {
     uint64_t requests, exceptions, writes, renders, clients_total, rejected, bad_frames, idle_closed;
+    uint64_t by_function[256];  /* requests by function code (/metrics) */
+    uint64_t by_exception[16];  /* exceptions sent by code */
 } bt_mb_counters;
 const bt_mb_counters *bt_mb_counts(const bt_mb *m);
 

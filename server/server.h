@@ -28,7 +28,9 @@
 #include "server/door.h"
 #include "server/flight.h"
 #include "server/frame.h"
+#include "server/http.h"
 #include "server/log.h"
+#include "server/metrics.h"
 #include "server/modbus.h"
 #include "server/pool.h"
 #include "server/state.h"
@@ -94,6 +96,8 @@ typedef struct bt_srv_opts {
     int modbus;                /* the Modbus door (modbus.h); 0 with --no-modbus */
     int modbus_port_set;       /* --modbus-port given: failing to bind it is fatal */
     bt_mb_opts mb;             /* --modbus-bind, --modbus-port, --modbus-allow, ... */
+    int http;                  /* the HTTP door (http.h); 0 with --no-http */
+    bt_http_opts web;          /* --http-bind, --http-port, --http-max-clients, ... */
 } bt_srv_opts;
 
 /* Connection states. */
@@ -205,6 +209,11 @@ typedef struct bt_server {
     bt_mb *mb;                       /* the Modbus door; NULL when off */
     bt_door doors[BT_SRV_MAX_DOORS]; /* the other doors the loop runs (door.h) */
     int ndoors;
+    /* the HTTP door (http.h), one of the doors: NULL when off; its frames
+       alternate with the queue like the Modbus coil's */
+    bt_http *http;
+    int fr_http, http_prev;
+    bt_metrics met;                  /* what /metrics shows beyond the counters */
 } bt_server;
 
 /* The largest FRAME message for max_pixels: header, fixed fields,
@@ -283,5 +292,12 @@ void bt_server_enqueue(bt_server *s, bt_client *c);
 void bt_server_dequeue(bt_server *s, bt_client *c);
 /* Text of STATS into kv (cap entries); returns the count. */
 uint32_t bt_server_stats(const bt_server *s, bt_stat_kv *kv, uint32_t cap);
+
+/* ---- httpdoor.c: the HTTP door wired to the server -------------------- */
+
+/* Opens the door (s->http) with its /metrics and /healthz over s.  The
+ * default port taken is not fatal (a second server here): the server runs
+ * without the door, as with Modbus.  0, or -1 with err. */
+int bt_server_open_http(bt_server *s, char err[BT_ERR_LEN]);
 
 #endif
