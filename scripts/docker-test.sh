@@ -14,7 +14,9 @@
 #   4. a container on the host's network, bound to 127.0.0.1 and a free port,
 #      and then: PING answered; a frame rendered by the container is byte for
 #      byte the in-process render of a btclient built here with ARCH= (the
-#      image's flags); btserver runs as uid 10001, not root; the health check,
+#      image's flags); the HTTP door answers /healthz, its /frame.png has the
+#      same pixels and /metrics counts the frames; btserver runs as uid 10001,
+#      not root; the health check,
 #      which reads the port btserver reports, says "healthy"; and the image
 #      adds at most BT_DOCKER_MAX_MB (40) MB over debian:bookworm-slim.
 #
@@ -100,10 +102,12 @@ DOCKER_BUILDKIT=0 docker build --network host -f "$ctx/docker/Dockerfile" -t "$i
 say "built in $((SECONDS - t0)) s"
 
 # ---- 4. the container
-port=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+port=$(free_port)
+hport=$(free_port)
 container=bt-docker-test-$$
 docker run -d --name "$container" --network host "$image" \
-    --bind 127.0.0.1 --port "$port" --no-modbus >/dev/null
+    --bind 127.0.0.1 --port "$port" --no-modbus --http-bind 127.0.0.1 --http-port "$hport" >/dev/null
 fail=0
 check() { # name, then the command; prints one line
     local name=$1
@@ -136,6 +140,23 @@ check "frame 640x360 (the default scene) byte-identical to the ARCH= in-process 
     frame_same default --size 640x360
 check "frame of docs/chain.scene byte-identical to the ARCH= in-process render" \
     frame_same chain --scene docs/chain.scene --size 400x250
+
+# the HTTP door (server/HTTP.md): /healthz while the workers are up, and a
+# snapshot whose pixels are the ARCH= in-process render's
+http_get() { python3 -c 'import sys, urllib.request
+r = urllib.request.urlopen(sys.argv[1], timeout=20)
+sys.stdout.buffer.write(r.read())' "$1"; }
+check "HTTP /healthz: $(http_get "http://127.0.0.1:$hport/healthz" 2>&1 | head -c 60)" \
+    http_get "http://127.0.0.1:$hport/healthz"
+http_frame_same() {
+    "$noarch/bin/btclient" --size 160x100 -o "$work/http-local.png" &&
+        http_get "http://127.0.0.1:$hport/frame.png?size=160x100" >"$work/http-docker.png" &&
+        idiff -fail 0 -warn 0 "$work/http-local.png" "$work/http-docker.png" >/dev/null
+}
+check "HTTP /frame.png?size=160x100 pixel for pixel the ARCH= in-process render" http_frame_same
+check "HTTP /metrics counts the frames" \
+    sh -c "python3 -c 'import sys, urllib.request; print(urllib.request.urlopen(sys.argv[1], timeout=20).read().decode())' \
+        http://127.0.0.1:$hport/metrics | grep -q '^btserver_frames_total [1-9]'"
 
 uid=$(docker exec "$container" id -u)
 pid=$(docker inspect -f '{{.State.Pid}}' "$container")
