@@ -147,13 +147,25 @@ static int set_policy(bt_cli *c, const char *flag, const char *v, char *err)
     return 0;
 }
 
-static int set_aa(bt_cli *c, const char *flag, const char *v, char *err)
+/* A whole number in 1..max, what it counts named in the message. */
+static int take_count(const char *flag, const char *v, unsigned max, const char *what,
+                      unsigned *out, char *err)
 {
     unsigned long u;
     const char *e;
-    if (bt_take_uint(v, BT_MAX_AA, &u, &e) != 0 || *e || u == 0)
-        return bt_fail(err, "%s: expected an anti-aliasing level in 1..%u, got '%s'", flag, BT_MAX_AA,
-                    v);
+    if (bt_take_uint(v, max, &u, &e) != 0 || *e || u == 0) {
+        bt_fail(err, "%s: expected %s in 1..%u, got '%s'", flag, what, max, v);
+        return -1;
+    }
+    *out = (unsigned)u;
+    return 0;
+}
+
+static int set_aa(bt_cli *c, const char *flag, const char *v, char *err)
+{
+    unsigned u;
+    if (take_count(flag, v, BT_MAX_AA, "an anti-aliasing level", &u, err) != 0)
+        return -1;
     c->scene.aa = (uint32_t)u;
     return 0;
 }
@@ -162,13 +174,7 @@ static int set_aa(bt_cli *c, const char *flag, const char *v, char *err)
 
 static int set_orbit(bt_cli *c, const char *flag, const char *v, char *err)
 {
-    unsigned long u;
-    const char *e;
-    if (bt_take_uint(v, BT_CLI_MAX_ORBIT, &u, &e) != 0 || *e || u == 0)
-        return bt_fail(err, "%s: expected a frame count in 1..%u, got '%s'", flag, BT_CLI_MAX_ORBIT,
-                    v);
-    c->orbit = (unsigned)u;
-    return 0;
+    return take_count(flag, v, BT_CLI_MAX_ORBIT, "a frame count", &c->orbit, err);
 }
 
 /* What goes with --orbit, checked after parsing; a .gif is only an orbit. */
@@ -201,12 +207,7 @@ static int set_out(bt_cli *c, const char *flag, const char *v, char *err)
 
 static int set_repeat(bt_cli *c, const char *flag, const char *v, char *err)
 {
-    unsigned long u;
-    const char *e;
-    if (bt_take_uint(v, BT_CLI_MAX_REPEAT, &u, &e) != 0 || *e || u == 0)
-        return bt_fail(err, "%s: expected a count in 1..%u, got '%s'", flag, BT_CLI_MAX_REPEAT, v);
-    c->repeat = (unsigned)u;
-    return 0;
+    return take_count(flag, v, BT_CLI_MAX_REPEAT, "a count", &c->repeat, err);
 }
 
 static int set_timeout(bt_cli *c, const char *flag, const char *v, char *err)
