@@ -83,156 +83,211 @@ static float torus_lambert_at(const edge_ctx *c, uint32_t k, bt_vec3 p)
     return (float)(kk < 1.0 ? kk : 1.0);
 }
 
-/* The ray through screen point (sx, sy), intersected with the tori in
- * `tori` (a bit per torus) and every sphere and plane: 0 for a miss, else
- * the nearest hit's object + 1, with its distance and its colour (0..255,
- * unrounded).  near[k]: where torus k was met nearby (0: unknown), where
- * its search starts (hit.h); updated with this ray's hit. */
-static int cast(const edge_ctx *c, double sx, double sy, uint32_t tori, double near[BT_MAX_TORI],
-                float *depth, float rgb[3])
+/* The most rays a pixel casts at once: the n x n grid at aa 8. */
+#define BATCH 64
+
+/* What a bunch of rays saw: per ray, 0 for a miss or the nearest hit's
+ * object + 1, its distance and its colour (0..255, unrounded). */
+typedef struct seen {
+    int who[BATCH];
+    float depth[BATCH], rgb[BATCH][3];
+} seen;
+
+/* The rays through screen points (sx[i], sy[i]), i < nr, intersected with
+ * the tori in `tori` (a bit per torus) a torus at a time, all of its rays
+ * together (bt_torus_rays), and with every sphere and plane.  near[k]:
+ * where torus k was met nearby (0: unknown), where its search starts
+ * (hit.h); updated with these rays' hits. */
+static void cast(const edge_ctx *c, int nr, const double *sx, const double *sy, uint32_t tori,
+                 double near[BT_MAX_TORI], seen *out)
 {
     const bt_view *v = c->v;
     const bt_scene *s = &v->s;
-    double px = sx - v->cx, py = sy - v->cy;
-    double best = INFINITY;
-    int who = -1; /* torus index, or BT_MAX_TORI + prim */
-    bt_vec3 bestp = v3(0, 0, 0);
+    double px[BATCH], py[BATCH], best[BATCH];
+    int who[BATCH]; /* torus index, or BT_MAX_TORI + prim; -1 */
+    bt_vec3 bestp[BATCH];
+    for (int i = 0; i < nr; i++) {
+        px[i] = sx[i] - v->cx;
+        py[i] = sy[i] - v->cy;
+        best[i] = INFINITY;
+        who[i] = -1;
+    }
     for (uint32_t k = 0; k < c->ntori; k++) {
         if (!(tori >> k & 1u))
             continue;
         const bt_local_cam *lc = &c->lc[k];
-        bt_vec3 d = v3_norm(v3_add(v3_scale(lc->fwd, v->focal), v3_lin(lc->right, px, lc->up, -py)));
-        double t;
-        if (bt_torus_ray_near(lc->eye, d, c->R[k], c->r[k], near[k], &t) != 0)
-            continue;
-        near[k] = t;
-        if (!(t < best))
-            continue;
-        best = t;
-        who = (int)k;
-        bestp = v3_lin(lc->eye, 1.0, d, t);
-    }
-    bt_vec3 dir = v3(0, 0, 0); /* only the spheres and planes need the world ray */
-    if (c->nprims)
-        dir = v3_norm(v3_add(v3_scale(v->fwd, v->focal), v3_lin(v->right, px, v->up, -py)));
-    for (uint32_t k = 0; k < c->nprims; k++) {
-        double t = k < s->nspheres ? bt_sphere_ray(&s->spheres[k], v->eye, dir)
-                                   : bt_plane_ray(&s->planes[k - s->nspheres], v->eye, dir);
-        if (t > 0.0 && t < best) {
-            best = t;
-            who = (int)(BT_MAX_TORI + k);
+        double dx[BATCH], dy[BATCH], dz[BATCH], t[BATCH];
+        for (int i = 0; i < nr; i++) {
+            bt_vec3 d = v3_norm(
+                v3_add(v3_scale(lc->fwd, v->focal), v3_lin(lc->right, px[i], lc->up, -py[i])));
+            dx[i] = d.x;
+            dy[i] = d.y;
+            dz[i] = d.z;
+        }
+        bt_torus_rays(lc->eye, dx, dy, dz, nr, c->R[k], c->r[k], near[k], t);
+        for (int i = 0; i < nr; i++) {
+            if (!(t[i] > 0.0))
+                continue;
+            near[k] = t[i];
+            if (!(t[i] < best[i]))
+                continue;
+            best[i] = t[i];
+            who[i] = (int)k;
+            bestp[i] = v3_lin(lc->eye, 1.0, v3(dx[i], dy[i], dz[i]), t[i]);
         }
     }
-    if (who < 0 || !(best < BT_MAX_HIT_DEPTH))
-        return 0;
-    float kk;
-    const uint8_t *col;
-    if (who < BT_MAX_TORI) {
-        kk = torus_lambert_at(c, (uint32_t)who, bestp);
-        col = s->tori[who].color;
-    } else {
-        kk = bt_prim_lambert(v, (uint32_t)who, v3_add(v->eye, v3_scale(dir, best)));
-        col = bt_prim_color(v, (uint32_t)who);
+    for (int i = 0; i < nr; i++) {
+        bt_vec3 dir = v3(0, 0, 0); /* only the spheres and planes need the world ray */
+        if (c->nprims)
+            dir = v3_norm(v3_add(v3_scale(v->fwd, v->focal), v3_lin(v->right, px[i], v->up, -py[i])));
+        for (uint32_t k = 0; k < c->nprims; k++) {
+            double t = k < s->nspheres ? bt_sphere_ray(&s->spheres[k], v->eye, dir)
+                                       : bt_plane_ray(&s->planes[k - s->nspheres], v->eye, dir);
+            if (t > 0.0 && t < best[i]) {
+                best[i] = t;
+                who[i] = (int)(BT_MAX_TORI + k);
+            }
+        }
+        out->who[i] = 0;
+        if (who[i] < 0 || !(best[i] < BT_MAX_HIT_DEPTH))
+            continue;
+        float kk;
+        const uint8_t *col;
+        if (who[i] < BT_MAX_TORI) {
+            kk = torus_lambert_at(c, (uint32_t)who[i], bestp[i]);
+            col = s->tori[who[i]].color;
+        } else {
+            kk = bt_prim_lambert(v, (uint32_t)who[i], v3_add(v->eye, v3_scale(dir, best[i])));
+            col = bt_prim_color(v, (uint32_t)who[i]);
+        }
+        for (int ch = 0; ch < 3; ch++)
+            out->rgb[i][ch] = (float)col[ch] * kk;
+        out->depth[i] = (float)best[i];
+        out->who[i] = who[i] + 1;
     }
-    for (int ch = 0; ch < 3; ch++)
-        rgb[ch] = (float)col[ch] * kk;
-    *depth = (float)best;
-    return who + 1;
 }
 
-/* Renders pixel (x, y) from its n x n rays into the output planes.  Returns
- * 1 when something was hit. */
-static int resolve(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori, uint64_t e,
-                   int smooth)
+/* The running box average of a pixel's rays. */
+typedef struct pix_acc {
+    float sum[3], dmin, dmax;
+    uint32_t hits, rays;
+    int first, same; /* the first ray's object + 1 (0 a miss); all rays saw it */
+} pix_acc;
+
+static void acc_add(pix_acc *a, int nr, const seen *sn)
+{
+    for (int i = 0; i < nr; i++) {
+        int who = sn->who[i];
+        a->rays++;
+        if (a->first < 0)
+            a->first = who;
+        a->same &= who == a->first;
+        if (!who)
+            continue;
+        for (int ch = 0; ch < 3; ch++)
+            a->sum[ch] += sn->rgb[i][ch];
+        a->dmin = sn->depth[i] < a->dmin ? sn->depth[i] : a->dmin;
+        a->dmax = sn->depth[i] > a->dmax ? sn->depth[i] : a->dmax;
+        a->hits++;
+    }
+}
+
+/* The rays of pixel (x, y) into *a, and their box average into the
+ * output planes (edge.h says which rays). */
+static void pixel_rays(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori, uint64_t e,
+                       int smooth, pix_acc *a)
 {
     const uint32_t n = c->n;
-    float sum[3] = {0, 0, 0}, dmin = INFINITY, dmax = 0.0f;
-    uint32_t hits = 0, rays = 0;
-    int first = -1, same = 1;
+    double sx[BATCH], sy[BATCH];
+    seen sn;
+    int nr = 0;
     /* each torus's last hit in the pixel, from its entry first */
     double near[BT_MAX_TORI] = {0};
     if (e != BT_Z_EMPTY && bt_z_obj(e) < BT_MAX_TORI)
         near[bt_z_obj(e)] = bt_z_depth(e);
-#define RAY(sx, sy)                                                                                \
-    do {                                                                                           \
-        float rgb_[3], d_;                                                                         \
-        int who_ = cast(c, (sx), (sy), tori, near, &d_, rgb_);                                     \
-        rays++;                                                                                    \
-        if (first < 0)                                                                             \
-            first = who_;                                                                          \
-        same &= who_ == first;                                                                     \
-        if (who_) {                                                                                \
-            for (int ch_ = 0; ch_ < 3; ch_++)                                                      \
-                sum[ch_] += rgb_[ch_];                                                             \
-            dmin = d_ < dmin ? d_ : dmin;                                                          \
-            dmax = d_ > dmax ? d_ : dmax;                                                          \
-            hits++;                                                                                \
-        }                                                                                          \
-    } while (0)
     if (smooth && n > 1) {
         /* No edge, only a shade that turns fast: the box average of a
          * smooth picture from the 2 x 2 Gauss points, exact for cubics. */
         const double g = 0.5 / sqrt(3.0);
-        for (int q = 0; q < 4; q++)
-            RAY(x + 0.5 + (q & 1 ? g : -g), y + 0.5 + (q & 2 ? g : -g));
-    } else {
-        /* The four corner sub-squares first (n >= 4).  When they see one
-         * object at about one depth, and it is the pixel's own, no edge
-         * crosses the pixel's inside: their average stands for it. */
-        const int probe = n >= 4;
-        for (int pass = probe ? 0 : 1; pass < 2; pass++) {
-            for (uint32_t a = 0; a < n; a++)
-                for (uint32_t b = 0; b < n; b++) {
-                    int corner = (a == 0 || a == n - 1) && (b == 0 || b == n - 1);
-                    if (probe && corner != (pass == 0))
-                        continue;
-                    /* the centres of an n x n grid of sub-squares (edge.h) */
-                    RAY(x + (a + 0.5) / n, y + (b + 0.5) / n);
-                }
-            if (pass == 0) {
-                int own = e == BT_Z_EMPTY ? first == 0 : first == (int)bt_z_obj(e) + 1;
-                if (same && own && (first == 0 || dmax - dmin <= (float)BT_EDGE_JUMP * dmin)) {
-                    /* no edge inside: the box average of a smooth picture
-                     * from the corners and the centre, weighted to be exact
-                     * for quadratics (each corner sits a = (n - 1) / 2n off
-                     * the centre in x and y; a box has second moment 1/12) */
-                    if (first != 0) {
-                        double a = (n - 1) / (2.0 * n), wq = 1.0 / (48.0 * a * a);
-                        float cs[3] = {sum[0], sum[1], sum[2]};
-                        sum[0] = sum[1] = sum[2] = 0.0f;
-                        hits = 0;
-                        RAY(x + 0.5, y + 0.5);
-                        if (hits == 1) {
-                            for (int ch = 0; ch < 3; ch++)
-                                sum[ch] = (float)(wq * cs[ch] + (1.0 - 4.0 * wq) * sum[ch]);
-                            hits = rays = 1; /* the weights sum to one */
-                        } else {
-                            for (int ch = 0; ch < 3; ch++)
-                                sum[ch] += cs[ch];
-                            hits = 4;
-                        }
-                    }
-                    break;
-                }
+        for (int q = 0; q < 4; q++, nr++) {
+            sx[nr] = x + 0.5 + (q & 1 ? g : -g);
+            sy[nr] = y + 0.5 + (q & 2 ? g : -g);
+        }
+        cast(c, nr, sx, sy, tori, near, &sn);
+        acc_add(a, nr, &sn);
+        return;
+    }
+    /* The four corner sub-squares first (n >= 4).  When they see one
+     * object at about one depth, and it is the pixel's own, no edge
+     * crosses the pixel's inside: their average stands for it. */
+    const int probe = n >= 4;
+    for (int pass = probe ? 0 : 1; pass < 2; pass++) {
+        nr = 0;
+        for (uint32_t u = 0; u < n; u++)
+            for (uint32_t w = 0; w < n; w++) {
+                int corner = (u == 0 || u == n - 1) && (w == 0 || w == n - 1);
+                if (probe && corner != (pass == 0))
+                    continue;
+                /* the centres of an n x n grid of sub-squares (edge.h) */
+                sx[nr] = x + (u + 0.5) / n;
+                sy[nr++] = y + (w + 0.5) / n;
+            }
+        cast(c, nr, sx, sy, tori, near, &sn);
+        acc_add(a, nr, &sn);
+        if (pass == 1)
+            break;
+        int own = e == BT_Z_EMPTY ? a->first == 0 : a->first == (int)bt_z_obj(e) + 1;
+        if (!(a->same && own && (a->first == 0 || a->dmax - a->dmin <= (float)BT_EDGE_JUMP * a->dmin)))
+            continue;
+        /* no edge inside: the box average of a smooth picture from the
+         * corners and the centre, weighted to be exact for quadratics (each
+         * corner sits u = (n - 1) / 2n off the centre in x and y; a box has
+         * second moment 1/12) */
+        if (a->first != 0) {
+            double u = (n - 1) / (2.0 * n), wq = 1.0 / (48.0 * u * u);
+            float cs[3] = {a->sum[0], a->sum[1], a->sum[2]};
+            a->sum[0] = a->sum[1] = a->sum[2] = 0.0f;
+            a->hits = 0;
+            sx[0] = x + 0.5;
+            sy[0] = y + 0.5;
+            cast(c, 1, sx, sy, tori, near, &sn);
+            acc_add(a, 1, &sn);
+            if (a->hits == 1) {
+                for (int ch = 0; ch < 3; ch++)
+                    a->sum[ch] = (float)(wq * cs[ch] + (1.0 - 4.0 * wq) * a->sum[ch]);
+                a->hits = a->rays = 1; /* the weights sum to one */
+            } else {
+                for (int ch = 0; ch < 3; ch++)
+                    a->sum[ch] += cs[ch];
+                a->hits = 4;
             }
         }
+        break;
     }
-#undef RAY
+}
+
+/* Renders pixel (x, y) from its rays into the output planes.  Returns 1
+ * when something was hit. */
+static int resolve(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori, uint64_t e,
+                   int smooth)
+{
+    pix_acc a = {{0, 0, 0}, INFINITY, 0.0f, 0, 0, -1, 1};
+    pixel_rays(c, x, y, tori, e, smooth, &a);
     const bt_view *v = c->v;
-    const float inv = 1.0f / (float)rays;
+    const float inv = 1.0f / (float)a.rays;
     size_t px = (size_t)y * v->width + (size_t)x;
     const bt_shade_out *o = c->o;
     for (int ch = 0; ch < 3; ch++) {
-        float m = sum[ch] * inv;
+        float m = a.sum[ch] * inv;
         o->rgb[3 * px + ch] = (uint8_t)(m + 0.5f);
         if (o->lin)
             o->lin[3 * px + ch] = m * (1.0f / 255.0f);
     }
     if (o->depth)
-        o->depth[px] = dmin;
+        o->depth[px] = a.dmin;
     if (o->alpha)
-        o->alpha[px] = (float)hits * inv;
-    return hits > 0;
+        o->alpha[px] = (float)a.hits * inv;
+    return a.hits > 0;
 }
 
 /* Pixel (x, y), a candidate (its neighbourhood holds two objects, or the
