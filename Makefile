@@ -38,10 +38,11 @@ LDFLAGS += $(SAN)
 # keep sqrt free of errno so it can.
 WORKER_FLAGS = -fno-math-errno -fvect-cost-model=dynamic
 # The per-pixel loops of the spheres and planes (gsdf.c) and of their
-# shading (render.c) pick with selects where a comparison may meet a NaN;
-# gcc if-converts those (and so vectorises the loops) only when FP
-# comparisons are not taken to trap.  Results are IEEE all the same.
-$(BUILD)/worker/gsdf.o $(BUILD)/worker/render.o: WORKER_FLAGS += -fno-trapping-math
+# shading (render.c), and the shading of the exact pass's rays (edge.c),
+# pick with selects where a comparison may meet a NaN; gcc if-converts
+# those (and so vectorises the loops) only when FP comparisons are not
+# taken to trap.  Results are IEEE all the same.
+$(BUILD)/worker/gsdf.o $(BUILD)/worker/render.o $(BUILD)/worker/edge.o: WORKER_FLAGS += -fno-trapping-math
 LDLIBS  += -lm
 
 OIIO_LIBS   := $(shell pkg-config --libs OpenImageIO 2>/dev/null || echo -lOpenImageIO -lOpenImageIO_Util)

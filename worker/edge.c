@@ -62,50 +62,59 @@ static inline uint8_t key_of(uint64_t z)
 
 /* Lambert at the local point p of torus k (its frame: centre at the
  * origin, axis z), the side facing the eye: the same rule as shade.h,
- * from the exact point instead of the quantised parameters. */
-static float torus_lambert_at(const edge_ctx *c, uint32_t k, bt_vec3 p)
+ * from the exact point instead of the quantised parameters.  Without
+ * branches, so that the loop over a cast's rays vectorises. */
+static inline float torus_lambert_at(const edge_ctx *c, uint32_t k, double px, double py,
+                                     double pz)
 {
-    double R = c->R[k], r = c->r[k], rho = sqrt(p.x * p.x + p.y * p.y);
+    const double R = c->R[k], r = c->r[k];
+    const bt_vec3 li = c->light[k], e = c->lc[k].eye;
+    double rho = sqrt(px * px + py * py);
     /* the tube circle's centre: on p's side of the axis, or on the far side
      * for the lemon of a spindle torus (view.h, bt_local_point_bits) */
-    double side = (r > R && v3_dot(p, p) < r * r - R * R) ? -1.0 : 1.0;
-    bt_vec3 n = rho > 0.0 ? v3(p.x - side * R * p.x / rho, p.y - side * R * p.y / rho, p.z)
-                          : v3(0.0, 0.0, p.z);
-    double nl = v3_len(n);
-    if (!(nl > 0.0))
-        return 0.0f;
-    n = v3_scale(n, 1.0 / nl);
-    bt_vec3 L = v3_sub(c->light[k], p);
-    double kk = v3_dot(n, L) / v3_len(L);
-    if (v3_dot(n, v3_sub(p, c->lc[k].eye)) > 0.0)
-        kk = -kk;
-    kk = kk > 0.0 ? kk : 0.0; /* NaN too */
+    double side = ((r > R) & (px * px + py * py + pz * pz < r * r - R * R)) ? -1.0 : 1.0;
+    double nx = rho > 0.0 ? px - side * R * px / rho : 0.0;
+    double ny = rho > 0.0 ? py - side * R * py / rho : 0.0;
+    double nl = sqrt(nx * nx + ny * ny + pz * pz), inl = 1.0 / nl;
+    nx *= inl;
+    ny *= inl;
+    double nz = pz * inl;
+    double Lx = li.x - px, Ly = li.y - py, Lz = li.z - pz;
+    double kk = (nx * Lx + ny * Ly + nz * Lz) / sqrt(Lx * Lx + Ly * Ly + Lz * Lz);
+    kk = nx * (px - e.x) + ny * (py - e.y) + nz * (pz - e.z) > 0.0 ? -kk : kk;
+    kk = (nl > 0.0) & (kk > 0.0) ? kk : 0.0; /* NaN too */
     return (float)(kk < 1.0 ? kk : 1.0);
 }
 
-/* The most rays a pixel casts at once: the n x n grid at aa 8. */
-#define BATCH 64
+/* Pixels whose rays are cast together: a vector of rays is filled from
+ * several pixels (at aa 1 a pixel has one ray; the corner probe of aa 4
+ * is four, half a vector of AVX-512), and at most that many rays each. */
+#define QUEUE 8
+#define PIX_RAYS 64 /* the n x n grid at aa 8 */
+#define CAP (QUEUE * PIX_RAYS)
 
-/* What a bunch of rays saw: per ray, 0 for a miss or the nearest hit's
- * object + 1, its distance and its colour (0..255, unrounded). */
+/* What the rays of one cast saw: per ray, 0 for a miss or the nearest
+ * hit's object + 1, its distance and its colour (0..255, unrounded). */
 typedef struct seen {
-    int who[BATCH];
-    float depth[BATCH], rgb[BATCH][3];
+    int who[CAP];
+    float depth[CAP], rgb[CAP][3];
 } seen;
 
 /* The rays through screen points (sx[i], sy[i]), i < nr, intersected with
  * the tori in `tori` (a bit per torus) a torus at a time, all of its rays
- * together (bt_torus_rays), and with every sphere and plane.  near[k]:
- * where torus k was met nearby (0: unknown), where its search starts
- * (hit.h); updated with these rays' hits. */
+ * together (bt_torus_rays), and with every sphere and plane.  nearp[i][k]:
+ * where torus k was met near ray i (0: unknown), where its search starts
+ * (hit.h); the rays of a pixel share one such array, and it is updated
+ * with their hits, the last one winning. */
 static void cast(const edge_ctx *c, int nr, const double *sx, const double *sy, uint32_t tori,
-                 double near[BT_MAX_TORI], seen *out)
+                 double *const *nearp, seen *out)
 {
     const bt_view *v = c->v;
     const bt_scene *s = &v->s;
-    double px[BATCH], py[BATCH], best[BATCH];
-    int who[BATCH]; /* torus index, or BT_MAX_TORI + prim; -1 */
-    bt_vec3 bestp[BATCH];
+    static _Thread_local double px[CAP], py[CAP], best[CAP], dx[CAP], dy[CAP], dz[CAP], t[CAP],
+        nk[CAP];
+    static _Thread_local int who[CAP]; /* torus index, or BT_MAX_TORI + prim; -1 */
+    static _Thread_local float kt[CAP], kl[CAP]; /* the Lambert factor of the nearest torus hit */
     for (int i = 0; i < nr; i++) {
         px[i] = sx[i] - v->cx;
         py[i] = sy[i] - v->cy;
@@ -116,24 +125,34 @@ static void cast(const edge_ctx *c, int nr, const double *sx, const double *sy, 
         if (!(tori >> k & 1u))
             continue;
         const bt_local_cam *lc = &c->lc[k];
-        double dx[BATCH], dy[BATCH], dz[BATCH], t[BATCH];
+        const bt_vec3 fw = v3_scale(lc->fwd, v->focal), rt = lc->right, up = lc->up, e = lc->eye;
+        /* the same direction as v3_norm(fw + rt px - up py) */
         for (int i = 0; i < nr; i++) {
-            bt_vec3 d = v3_norm(
-                v3_add(v3_scale(lc->fwd, v->focal), v3_lin(lc->right, px[i], lc->up, -py[i])));
-            dx[i] = d.x;
-            dy[i] = d.y;
-            dz[i] = d.z;
+            double ax = fw.x + (rt.x * px[i] + up.x * -py[i]);
+            double ay = fw.y + (rt.y * px[i] + up.y * -py[i]);
+            double az = fw.z + (rt.z * px[i] + up.z * -py[i]);
+            double inv = 1.0 / sqrt(ax * ax + ay * ay + az * az);
+            dx[i] = ax * inv;
+            dy[i] = ay * inv;
+            dz[i] = az * inv;
         }
-        bt_torus_rays(lc->eye, dx, dy, dz, nr, c->R[k], c->r[k], near[k], t);
+        for (int i = 0; i < nr; i++)
+            nk[i] = nearp[i][k];
+        bt_torus_rays(e, dx, dy, dz, nk, nr, c->R[k], c->r[k], t);
+        for (int i = 0; i < nr; i++)
+            if (t[i] > 0.0)
+                nearp[i][k] = t[i];
+        /* the shade of every ray's point, in vectors, kept where this torus is nearest */
         for (int i = 0; i < nr; i++) {
-            if (!(t[i] > 0.0))
-                continue;
-            near[k] = t[i];
-            if (!(t[i] < best[i]))
+            double ti = t[i] > 0.0 ? t[i] : 0.0;
+            kl[i] = torus_lambert_at(c, k, e.x + dx[i] * ti, e.y + dy[i] * ti, e.z + dz[i] * ti);
+        }
+        for (int i = 0; i < nr; i++) {
+            if (!(t[i] > 0.0 && t[i] < best[i]))
                 continue;
             best[i] = t[i];
             who[i] = (int)k;
-            bestp[i] = v3_lin(lc->eye, 1.0, v3(dx[i], dy[i], dz[i]), t[i]);
+            kt[i] = kl[i];
         }
     }
     for (int i = 0; i < nr; i++) {
@@ -141,10 +160,10 @@ static void cast(const edge_ctx *c, int nr, const double *sx, const double *sy, 
         if (c->nprims)
             dir = v3_norm(v3_add(v3_scale(v->fwd, v->focal), v3_lin(v->right, px[i], v->up, -py[i])));
         for (uint32_t k = 0; k < c->nprims; k++) {
-            double t = k < s->nspheres ? bt_sphere_ray(&s->spheres[k], v->eye, dir)
-                                       : bt_plane_ray(&s->planes[k - s->nspheres], v->eye, dir);
-            if (t > 0.0 && t < best[i]) {
-                best[i] = t;
+            double th = k < s->nspheres ? bt_sphere_ray(&s->spheres[k], v->eye, dir)
+                                        : bt_plane_ray(&s->planes[k - s->nspheres], v->eye, dir);
+            if (th > 0.0 && th < best[i]) {
+                best[i] = th;
                 who[i] = (int)(BT_MAX_TORI + k);
             }
         }
@@ -154,7 +173,7 @@ static void cast(const edge_ctx *c, int nr, const double *sx, const double *sy, 
         float kk;
         const uint8_t *col;
         if (who[i] < BT_MAX_TORI) {
-            kk = torus_lambert_at(c, (uint32_t)who[i], bestp[i]);
+            kk = kt[i];
             col = s->tori[who[i]].color;
         } else {
             kk = bt_prim_lambert(v, (uint32_t)who[i], v3_add(v->eye, v3_scale(dir, best[i])));
@@ -174,9 +193,9 @@ typedef struct pix_acc {
     int first, same; /* the first ray's object + 1 (0 a miss); all rays saw it */
 } pix_acc;
 
-static void acc_add(pix_acc *a, int nr, const seen *sn)
+static void acc_add(pix_acc *a, const seen *sn, int i0, int nr)
 {
-    for (int i = 0; i < nr; i++) {
+    for (int i = i0; i < i0 + nr; i++) {
         int who = sn->who[i];
         a->rays++;
         if (a->first < 0)
@@ -192,109 +211,189 @@ static void acc_add(pix_acc *a, int nr, const seen *sn)
     }
 }
 
-/* The rays of pixel (x, y) into *a, and their box average into the
- * output planes (edge.h says which rays). */
-static void pixel_rays(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori, uint64_t e,
-                       int smooth, pix_acc *a)
+/* A pixel on its way through its rays (edge.h says which):
+ *   RAYS_FIRST  the Gauss points, the corner probe (n >= 4) or the grid;
+ *   RAYS_REST   after a probe that saw an edge: the rest of the grid;
+ *   RAYS_CENTRE after a probe that saw none: the centre ray;
+ *   RAYS_DONE. */
+enum { RAYS_FIRST, RAYS_REST, RAYS_CENTRE, RAYS_DONE };
+typedef struct pend {
+    int32_t x, y;
+    uint64_t e;
+    int smooth, was, stage;
+    int i0, nr; /* its rays in the cast under way */
+    pix_acc a;
+    float cs[3]; /* the probe's sum, for RAYS_CENTRE */
+    double near[BT_MAX_TORI]; /* each torus's last hit in the pixel, from its entry first */
+} pend;
+
+/* Pixels waiting for their rays (QUEUE of them), with the rays of the
+ * cast under way. */
+typedef struct rayq {
+    pend px[QUEUE];
+    int n;
+    uint32_t tori; /* every torus any of them may see */
+    int nr;
+    double sx[CAP], sy[CAP];
+    double *nearp[CAP];
+    seen out;
+} rayq;
+
+static void add_ray(rayq *rq, pend *p, double sx, double sy)
+{
+    rq->sx[rq->nr] = sx;
+    rq->sy[rq->nr] = sy;
+    rq->nearp[rq->nr++] = p->near;
+    p->nr++;
+}
+
+/* Queues the rays of p's stage. */
+static void stage_rays(const edge_ctx *c, rayq *rq, pend *p)
 {
     const uint32_t n = c->n;
-    double sx[BATCH], sy[BATCH];
-    seen sn;
-    int nr = 0;
-    /* each torus's last hit in the pixel, from its entry first */
-    double near[BT_MAX_TORI] = {0};
-    if (e != BT_Z_EMPTY && bt_z_obj(e) < BT_MAX_TORI)
-        near[bt_z_obj(e)] = bt_z_depth(e);
-    if (smooth && n > 1) {
+    const int32_t x = p->x, y = p->y;
+    p->i0 = rq->nr;
+    p->nr = 0;
+    if (p->stage == RAYS_CENTRE) {
+        add_ray(rq, p, x + 0.5, y + 0.5);
+    } else if (p->stage == RAYS_FIRST && p->smooth && n > 1) {
         /* No edge, only a shade that turns fast: the box average of a
          * smooth picture from the 2 x 2 Gauss points, exact for cubics. */
         const double g = 0.5 / sqrt(3.0);
-        for (int q = 0; q < 4; q++, nr++) {
-            sx[nr] = x + 0.5 + (q & 1 ? g : -g);
-            sy[nr] = y + 0.5 + (q & 2 ? g : -g);
-        }
-        cast(c, nr, sx, sy, tori, near, &sn);
-        acc_add(a, nr, &sn);
-        return;
-    }
-    /* The four corner sub-squares first (n >= 4).  When they see one
-     * object at about one depth, and it is the pixel's own, no edge
-     * crosses the pixel's inside: their average stands for it. */
-    const int probe = n >= 4;
-    for (int pass = probe ? 0 : 1; pass < 2; pass++) {
-        nr = 0;
+        for (int k = 0; k < 4; k++)
+            add_ray(rq, p, x + 0.5 + (k & 1 ? g : -g), y + 0.5 + (k & 2 ? g : -g));
+    } else {
+        /* the centres of an n x n grid of sub-squares (edge.h); with n >= 4
+         * the four corner ones first, the probe */
+        const int probe = n >= 4, want = p->stage == RAYS_FIRST;
         for (uint32_t u = 0; u < n; u++)
             for (uint32_t w = 0; w < n; w++) {
                 int corner = (u == 0 || u == n - 1) && (w == 0 || w == n - 1);
-                if (probe && corner != (pass == 0))
-                    continue;
-                /* the centres of an n x n grid of sub-squares (edge.h) */
-                sx[nr] = x + (u + 0.5) / n;
-                sy[nr++] = y + (w + 0.5) / n;
+                if (!probe || corner == want)
+                    add_ray(rq, p, x + (u + 0.5) / n, y + (w + 0.5) / n);
             }
-        cast(c, nr, sx, sy, tori, near, &sn);
-        acc_add(a, nr, &sn);
-        if (pass == 1)
-            break;
-        int own = e == BT_Z_EMPTY ? a->first == 0 : a->first == (int)bt_z_obj(e) + 1;
-        if (!(a->same && own && (a->first == 0 || a->dmax - a->dmin <= (float)BT_EDGE_JUMP * a->dmin)))
-            continue;
-        /* no edge inside: the box average of a smooth picture from the
-         * corners and the centre, weighted to be exact for quadratics (each
-         * corner sits u = (n - 1) / 2n off the centre in x and y; a box has
-         * second moment 1/12) */
-        if (a->first != 0) {
-            double u = (n - 1) / (2.0 * n), wq = 1.0 / (48.0 * u * u);
-            float cs[3] = {a->sum[0], a->sum[1], a->sum[2]};
-            a->sum[0] = a->sum[1] = a->sum[2] = 0.0f;
-            a->hits = 0;
-            sx[0] = x + 0.5;
-            sy[0] = y + 0.5;
-            cast(c, 1, sx, sy, tori, near, &sn);
-            acc_add(a, 1, &sn);
-            if (a->hits == 1) {
-                for (int ch = 0; ch < 3; ch++)
-                    a->sum[ch] = (float)(wq * cs[ch] + (1.0 - 4.0 * wq) * a->sum[ch]);
-                a->hits = a->rays = 1; /* the weights sum to one */
-            } else {
-                for (int ch = 0; ch < 3; ch++)
-                    a->sum[ch] += cs[ch];
-                a->hits = 4;
-            }
-        }
-        break;
     }
 }
 
-/* Renders pixel (x, y) from its rays into the output planes.  Returns 1
- * when something was hit. */
-static int resolve(const edge_ctx *c, int32_t x, int32_t y, uint32_t tori, uint64_t e,
-                   int smooth)
+/* p's rays have been cast: adds them, and sets its next stage. */
+static void stage_done(const edge_ctx *c, const rayq *rq, pend *p)
 {
-    pix_acc a = {{0, 0, 0}, INFINITY, 0.0f, 0, 0, -1, 1};
-    pixel_rays(c, x, y, tori, e, smooth, &a);
+    pix_acc *a = &p->a;
+    const uint32_t n = c->n;
+    if (p->stage == RAYS_CENTRE) {
+        /* the box average of a smooth picture from the corners and the
+         * centre, weighted to be exact for quadratics (each corner sits
+         * u = (n - 1) / 2n off the centre in x and y; a box has second
+         * moment 1/12) */
+        a->hits = 0;
+        acc_add(a, &rq->out, p->i0, p->nr);
+        double u = (n - 1) / (2.0 * n), wq = 1.0 / (48.0 * u * u);
+        if (a->hits == 1) {
+            for (int ch = 0; ch < 3; ch++)
+                a->sum[ch] = (float)(wq * p->cs[ch] + (1.0 - 4.0 * wq) * a->sum[ch]);
+            a->hits = a->rays = 1; /* the weights sum to one */
+        } else {
+            for (int ch = 0; ch < 3; ch++)
+                a->sum[ch] += p->cs[ch];
+            a->hits = 4;
+        }
+        p->stage = RAYS_DONE;
+        return;
+    }
+    acc_add(a, &rq->out, p->i0, p->nr);
+    if (p->stage != RAYS_FIRST || (p->smooth && n > 1) || n < 4) {
+        p->stage = RAYS_DONE;
+        return;
+    }
+    /* The probe: when the corners see one object at about one depth, and
+     * it is the pixel's own, no edge crosses the pixel's inside. */
+    const uint64_t e = p->e;
+    int own = e == BT_Z_EMPTY ? a->first == 0 : a->first == (int)bt_z_obj(e) + 1;
+    if (!(a->same && own && (a->first == 0 || a->dmax - a->dmin <= (float)BT_EDGE_JUMP * a->dmin))) {
+        p->stage = RAYS_REST;
+        return;
+    }
+    if (a->first == 0) { /* background all over */
+        p->stage = RAYS_DONE;
+        return;
+    }
+    memcpy(p->cs, a->sum, sizeof p->cs);
+    a->sum[0] = a->sum[1] = a->sum[2] = 0.0f;
+    p->stage = RAYS_CENTRE;
+}
+
+/* p's box average into the output planes.  Returns the change in
+ * coverage. */
+static int write_pixel(const edge_ctx *c, const pend *p)
+{
+    const pix_acc *a = &p->a;
     const bt_view *v = c->v;
-    const float inv = 1.0f / (float)a.rays;
-    size_t px = (size_t)y * v->width + (size_t)x;
+    const float inv = 1.0f / (float)a->rays;
+    size_t px = (size_t)p->y * v->width + (size_t)p->x;
     const bt_shade_out *o = c->o;
     for (int ch = 0; ch < 3; ch++) {
-        float m = a.sum[ch] * inv;
+        float m = a->sum[ch] * inv;
         o->rgb[3 * px + ch] = (uint8_t)(m + 0.5f);
         if (o->lin)
             o->lin[3 * px + ch] = m * (1.0f / 255.0f);
     }
     if (o->depth)
-        o->depth[px] = a.dmin;
+        o->depth[px] = a->dmin;
     if (o->alpha)
-        o->alpha[px] = (float)a.hits * inv;
-    return a.hits > 0;
+        o->alpha[px] = (float)a->hits * inv;
+    return (a->hits > 0) - p->was;
+}
+
+/* Renders the queued pixels: each stage's rays of all of them in one
+ * cast, until every pixel is done.  Returns the change in coverage. */
+static int64_t flush(const edge_ctx *c, rayq *rq)
+{
+    for (;;) {
+        rq->nr = 0;
+        for (int k = 0; k < rq->n; k++)
+            if (rq->px[k].stage != RAYS_DONE)
+                stage_rays(c, rq, &rq->px[k]);
+        if (rq->nr == 0)
+            break;
+        cast(c, rq->nr, rq->sx, rq->sy, rq->tori, rq->nearp, &rq->out);
+        for (int k = 0; k < rq->n; k++)
+            if (rq->px[k].stage != RAYS_DONE && rq->px[k].nr > 0)
+                stage_done(c, rq, &rq->px[k]);
+    }
+    int64_t delta = 0;
+    for (int k = 0; k < rq->n; k++)
+        delta += write_pixel(c, &rq->px[k]);
+    rq->n = 0;
+    rq->tori = 0;
+    return delta;
+}
+
+/* Queues pixel (x, y) for its rays; renders the queue when it is full.
+ * Returns the change in coverage of the pixels rendered. */
+static int64_t resolve(const edge_ctx *c, rayq *rq, int32_t x, int32_t y, uint32_t tori,
+                       uint64_t e, int smooth)
+{
+    pend *p = &rq->px[rq->n++];
+    memset(p, 0, sizeof *p);
+    p->x = x;
+    p->y = y;
+    p->e = e;
+    p->smooth = smooth;
+    p->was = e != BT_Z_EMPTY;
+    p->stage = RAYS_FIRST;
+    p->a = (pix_acc){{0, 0, 0}, INFINITY, 0.0f, 0, 0, -1, 1};
+    if (e != BT_Z_EMPTY && bt_z_obj(e) < BT_MAX_TORI)
+        p->near[bt_z_obj(e)] = bt_z_depth(e);
+    rq->tori |= tori;
+    return rq->n == QUEUE ? flush(c, rq) : 0;
 }
 
 /* Pixel (x, y), a candidate (its neighbourhood holds two objects, or the
  * shading marked it), given its 3 x 3 neighbourhood's entries (row-major;
  * the centre is its own) and its marks: applies edge.h's rules and
  * resolves it.  Returns the change in coverage. */
-static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], uint8_t mark)
+static int64_t check(const edge_ctx *c, rayq *rq, int32_t x, int32_t y, const uint64_t z9[9],
+                     uint8_t mark)
 {
     const uint64_t e = z9[4];
     if (!c->all && (e == BT_Z_EMPTY || bt_z_obj(e) >= BT_MAX_TORI))
@@ -335,8 +434,7 @@ static int check(const edge_ctx *c, int32_t x, int32_t y, const uint64_t z9[9], 
     for (uint32_t k = 0; k < c->ntori; k++)
         if (in_rect(c->sbox[k], x, y))
             tori |= 1u << k;
-    int was = e != BT_Z_EMPTY;
-    return resolve(c, x, y, tori, e, smooth) - was;
+    return resolve(c, rq, x, y, tori, e, smooth);
 }
 
 /* The marks' memory for boxes up to BT_EDGE_SCRATCH bytes (a 1080p frame's
@@ -440,7 +538,7 @@ static void fill_apron(const edge_ctx *c, const bt_edge_marks *m, bt_rect box)
 }
 
 /* Candidate t of row y (x = box.x0 + t): its 3 x 3 entries, then check. */
-static int check_at(const edge_ctx *c, int32_t x, int32_t y, uint8_t mark)
+static int64_t check_at(const edge_ctx *c, rayq *rq, int32_t x, int32_t y, uint8_t mark)
 {
     const bt_view *v = c->v;
     const bt_rect live = c->live;
@@ -457,13 +555,13 @@ static int check_at(const edge_ctx *c, int32_t x, int32_t y, uint8_t mark)
         for (int u = 0; u < 9; u++)
             z9[u] = entry_at(c, x + u % 3 - 1, y + u / 3 - 1);
     }
-    return check(c, x, y, z9, mark);
+    return check(c, rq, x, y, z9, mark);
 }
 
 /* The pixels of box: candidates where the 3 x 3 holds two keys or the
  * shading marked them, a row at a time, first as bytes (the compiler
  * vectorises these loops), then scanned a word at a time. */
-static int64_t pass_box(const edge_ctx *c, const bt_edge_marks *m, bt_rect box)
+static int64_t pass_box(const edge_ctx *c, rayq *rq, const bt_edge_marks *m, bt_rect box)
 {
     const int32_t S = m->stride, bw = box.x1 - box.x0;
     uint8_t *vlo = malloc(3 * (size_t)S + 8);
@@ -495,7 +593,7 @@ static int64_t pass_box(const edge_ctx *c, const bt_edge_marks *m, bt_rect box)
                 continue;
             for (int32_t t = q; t < q + 8 && t < bw; t++)
                 if (cand[t])
-                    delta += check_at(c, box.x0 + t, y, mk[t]);
+                    delta += check_at(c, rq, box.x0 + t, y, mk[t]);
         }
     }
     free(vlo);
@@ -504,7 +602,7 @@ static int64_t pass_box(const edge_ctx *c, const bt_edge_marks *m, bt_rect box)
 
 /* The region's border outside the box: empty itself, but a neighbour
  * outside region may hold an entry. */
-static int64_t pass_border(const edge_ctx *c, bt_rect box)
+static int64_t pass_border(const edge_ctx *c, rayq *rq, bt_rect box)
 {
     const bt_rect region = c->region;
     int64_t delta = 0;
@@ -524,7 +622,7 @@ static int64_t pass_border(const edge_ctx *c, bt_rect box)
                 all &= z9[q];
             }
             if (all != BT_Z_EMPTY)
-                delta += check(c, x, y, z9, 0);
+                delta += check(c, rq, x, y, z9, 0);
         }
     }
     return delta;
@@ -537,11 +635,19 @@ int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rec
         return 0;
     edge_ctx c;
     ctx_init(&c, v, zb, region, live, outside, o);
+    rayq *rq = malloc(sizeof *rq);
+    if (!rq)
+        return 0; /* the frame keeps its entries' shading */
+    rq->n = 0;
+    rq->tori = 0;
     int64_t delta = 0;
     const bt_rect box = m->key ? m->box : (bt_rect){0, 0, 0, 0};
     if (!bt_rect_is_empty(box)) {
         fill_apron(&c, m, box);
-        delta += pass_box(&c, m, box);
+        delta += pass_box(&c, rq, m, box);
     }
-    return delta + pass_border(&c, box);
+    delta += pass_border(&c, rq, box);
+    delta += flush(&c, rq);
+    free(rq);
+    return delta;
 }

@@ -14,11 +14,12 @@ int bt_torus_ray(bt_vec3 o, bt_vec3 d, double R, double r, double *t);
  * proves that no hit comes before it; the hit found is the same. */
 int bt_torus_ray_near(bt_vec3 o, bt_vec3 d, double R, double r, double near, double *t);
 /* n rays o + t d[i] from one origin (d[i] = (dx[i], dy[i], dz[i]), unit),
- * near as above for all of them: t[i] is where ray i first meets the
- * torus, or -1 for a miss.  The hits are bt_torus_ray_near's up to the
- * last bits of the root; a vector of rays at a time (rays.c). */
-void bt_torus_rays(bt_vec3 o, const double *dx, const double *dy, const double *dz, int n,
-                   double R, double r, double near, double *t);
+ * near[i] as above for ray i: t[i] is where ray i first meets the torus,
+ * or -1 for a miss.  The hits are bt_torus_ray_near's up to the last bits
+ * of the root, and each ray's answer is its own whatever rays share its
+ * vector; a vector of rays at a time (rays.c). */
+void bt_torus_rays(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                   const double *near, int n, double R, double r, double *t);
 
 /* The pixels whose centre rays may meet the torus of view v (its torus
  * fields, view.h bt_view_torus), with a pixel of margin: the image of its

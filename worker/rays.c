@@ -46,6 +46,9 @@
 #define W 2 /* SSE2: the vectors only run with two or more lanes a register */
 #endif
 #define BT_RAYS_ITER 24
+#ifndef BT_RAYS_TOL
+#define BT_RAYS_TOL 1e-8
+#endif
 
 typedef double vd __attribute__((vector_size(W * sizeof(double))));
 typedef int64_t vm __attribute__((vector_size(W * sizeof(int64_t))));
@@ -99,62 +102,6 @@ static inline vd q_noise(const vq *q, vd s)
     vd a = vabs(s);
     return 16.0 * DBL_EPSILON *
            ((((a + vabs(q->c3)) * a + vabs(q->c2)) * a + vabs(q->c1)) * a + vabs(q->c0));
-}
-
-/* In the lanes of `act`: the root of g in [lo, hi], g = q (deriv 0) or
- * -q' (deriv 1), with g(lo) > 0 >= g(hi): Newton from s, bisecting
- * whenever a step would leave the bracket, until a step is under tol or g
- * is within rounding of zero (where the digits left cannot place the root
- * any better, and Newton's steps would only wander).  A lane still moving
- * after BT_RAYS_ITER steps joins *fail. */
-static vd root_in(const vq *q, int deriv, vd lo, vd hi, vd s, vd tol, vm act, vm *fail)
-{
-    vm done = ~act;
-    vd res = s;
-    for (int it = 0; it < BT_RAYS_ITER && any(~done); it++) {
-        vd g = deriv ? -q_d1(q, s) : q_val(q, s);
-        vd dg = deriv ? -q_d2(q, s) : q_d1(q, s);
-        vm pos = g > 0.0;
-        lo = sel(pos, s, lo);
-        hi = sel(pos, hi, s);
-        vd sn = s - g / dg;
-        /* outside the bracket, or not finite (dg == 0): bisect */
-        sn = sel((sn > lo) & (sn < hi), sn, 0.5 * (lo + hi));
-        vm zero = vabs(g) <= (deriv ? q_d1_noise(q, s) : q_noise(q, s));
-        vm conv = (vabs(sn - s) <= tol) | zero;
-        res = sel(~done & conv, sel(zero, s, sn), res);
-        done |= conv;
-        s = sel(done, s, sn);
-    }
-    *fail |= ~done;
-    return res;
-}
-
-/* A convex piece [a, b] of q with q(a) > 0 and q(b) > 0, in the lanes of
- * `act`: the lanes where q dips to zero or below get either a touching
- * root (*s, in *found) or a bracket [a, *hi] with a start (*start, in
- * *bracket). */
-static void convex_dip(const vq *q, vd a, vd b, vd h, vd tol, vm act, vm *found, vm *bracket,
-                       vd *s, vd *hi, vd *start, vm *fail)
-{
-    act &= (q_d1(q, a) < 0.0) & (q_d1(q, b) > 0.0) & (b > a);
-    if (!any(act))
-        return;
-    vm f = {0};
-    vd m = root_in(q, 1, a, b, sel((h > a) & (h < b), h, 0.5 * (a + b)), tol, act, &f);
-    *fail |= f & act;
-    act &= ~f;
-    vd gm = q_val(q, m);
-    vm dip = act & (gm <= q_noise(q, m));
-    vm below = dip & (gm < 0.0);
-    *found |= dip & ~below;
-    *s = sel(dip & ~below, m, *s);
-    /* q ~ gm + q''(m) (x - m)^2 / 2 near m: start where that parabola is 0 */
-    vd st = m - vsqrt(vmax(-2.0 * gm / q_d2(q, m), splat(0.0)));
-    st = sel((st > a) & (st < m), st, a);
-    *bracket |= below;
-    *hi = sel(below, m, *hi);
-    *start = sel(below, st, *start);
 }
 
 /* A vector of rays in the frame of the search: each ray's quartic q over
@@ -217,115 +164,245 @@ static vm ray_setup(bt_vec3 o, double R, double r, vray *y, vm *fail)
     return miss;
 }
 
-/* The search of the header for the lanes of `act`: sets *s in the lanes
- * it finds a root (returned), adds to *fail those it cannot settle. */
-static vm search(const vq *q, vd k1, vd k2, vd L, vd h, vd tol, vm act, vd *s, vm *fail)
+/* Groups of W rays searched side by side: each Newton step is a chain of
+ * dependent operations, and the processor overlaps the chains of
+ * different groups (a vector type wider than the machine's would not do
+ * it: it comes out as scalar code, measured 3x slower at aa 4). */
+#define NG 8
+
+/* One vector of rays in the search. */
+typedef struct grp {
+    vray y;
+    vm act;             /* lanes still searching */
+    vm fail;            /* lanes for bt_torus_ray_near */
+    vm found;           /* lanes with their root in s */
+    vd h, s, g1, g2, gL; /* the hint; the root; q at k1, k2, L */
+    vm brk;             /* lanes with the root bracketed in [blo, bhi], from bst */
+    vd blo, bhi, bst;
+} grp;
+
+/* For every group g < ng, in the lanes of want[g]: the root of f = q
+ * (deriv 0) or -q' (deriv 1) in [lo, hi] where f(lo) > 0 >= f(hi), into
+ * res[g]: Newton from start, bisecting whenever a step would leave the
+ * bracket, until a step is under tol or f is within rounding of zero
+ * (where the digits left cannot place the root any better, and Newton's
+ * steps would only wander).  A lane still moving after BT_RAYS_ITER steps
+ * joins its group's fail. */
+static void roots_in(grp *G, int ng, int deriv, const vm *want, vd *lo, vd *hi, const vd *start,
+                     vd tol, vd *res)
 {
-    const vd zero = splat(0.0);
-    vd g1 = q_val(q, k1), g2 = q_val(q, k2), gL = q_val(q, L);
-    vm found = {0}, brk = {0};
-    vd blo = zero, bhi = zero, bst = zero;
-    /* piece 1 dips only where q(k1) > 0 */
-    vd dhi = zero, dst = zero;
-    vm dfound = {0}, dbrk = {0};
-    convex_dip(q, zero, k1, h, tol, act & (g1 > 0.0), &dfound, &dbrk, s, &dhi, &dst, fail);
-    found |= dfound & act;
-    brk |= dbrk & act;
-    blo = sel(dbrk, zero, blo);
-    bhi = sel(dbrk, dhi, bhi);
-    bst = sel(dbrk, dst, bst);
-    act &= ~*fail & ~found & ~brk;
-    /* the first sign change: piece 1 convex (from a), 2 concave (from b), 3 convex */
-    vm p1 = act & (g1 <= 0.0), p2 = act & ~p1 & (g2 <= 0.0), p3 = act & ~p1 & ~p2 & (gL <= 0.0);
+    vm done[NG];
+    vd s[NG];
+    for (int g = 0; g < ng; g++) {
+        done[g] = ~want[g];
+        s[g] = res[g] = start[g];
+    }
+    for (int it = 0; it < BT_RAYS_ITER; it++) {
+        int live = 0;
+        for (int g = 0; g < ng; g++) {
+            if (!any(~done[g]))
+                continue;
+            live = 1;
+            const vq *q = &G[g].y.q;
+            vd x = s[g];
+            vd f = deriv ? -q_d1(q, x) : q_val(q, x);
+            vd df = deriv ? -q_d2(q, x) : q_d1(q, x);
+            vm pos = f > 0.0;
+            lo[g] = sel(pos, x, lo[g]);
+            hi[g] = sel(pos, hi[g], x);
+            vd xn = x - f / df;
+            /* outside the bracket, or not finite (df == 0): bisect */
+            xn = sel((xn > lo[g]) & (xn < hi[g]), xn, 0.5 * (lo[g] + hi[g]));
+            vm zero = vabs(f) <= (deriv ? q_d1_noise(q, x) : q_noise(q, x));
+            vm conv = (vabs(xn - x) <= tol) | zero;
+            res[g] = sel(~done[g] & conv, sel(zero, x, xn), res[g]);
+            done[g] |= conv;
+            s[g] = sel(done[g], x, xn);
+        }
+        if (!live)
+            break;
+    }
+    for (int g = 0; g < ng; g++)
+        G[g].fail |= ~done[g];
+}
+
+/* A dip search on the convex piece [a, b] of p's q, where q(a) > 0 and
+ * q(b) > 0, for the lanes of act: the lanes where the minimum lies inside
+ * (q' < 0 at a, > 0 at b) and q may reach zero, as a root of -q' to find
+ * (*want, *lo, *hi, *st). */
+static void dip_setup(const grp *p, vd a, vd b, vm act, vm *want, vd *lo, vd *hi, vd *st)
+{
+    const vq *q = &p->y.q;
+    vd da = q_d1(q, a), db = q_d1(q, b);
+    act &= (da < 0.0) & (db > 0.0) & (b > a);
+    /* q lies above its tangents at a and b; where they cross, x, is the
+     * least of the two, so q stays above their value there: over the noise
+     * (which grows with s), no dip.  The search for the minimum starts at x. */
+    vd ga = q_val(q, a), gb = q_val(q, b);
+    vd x = (gb - ga + da * a - db * b) / (da - db);
+    act &= ~(ga + da * (x - a) > q_noise(q, b));
+    *want = act;
+    *lo = a;
+    *hi = b;
+    *st = sel((x > a) & (x < b), x, 0.5 * (a + b));
+}
+
+/* The dip search's minimum m found (lanes of want that did not fail): a
+ * touching root at m where q(m) is within rounding of zero, a bracket
+ * [a, m] where it is below. */
+static void dip_done(grp *p, vm want, vd a, vd m)
+{
+    const vq *q = &p->y.q;
+    vm ok = want & ~p->fail;
+    vd gm = q_val(q, m);
+    vm dip = ok & (gm <= q_noise(q, m));
+    vm below = dip & (gm < 0.0);
+    p->found |= dip & ~below;
+    p->s = sel(dip & ~below, m, p->s);
+    /* q ~ gm + q''(m) (x - m)^2 / 2 near m: start where that parabola is 0 */
+    vd st = m - vsqrt(vmax(-2.0 * gm / q_d2(q, m), splat(0.0)));
+    st = sel((st > a) & (st < m), st, a);
+    p->brk |= below;
+    p->blo = sel(below, a, p->blo);
+    p->bhi = sel(below, m, p->bhi);
+    p->bst = sel(below, st, p->bst);
+}
+
+/* After piece 1's dip: the first sign change, piece 1 convex (searched
+ * from a), 2 concave (from b), 3 convex (from a), or the hint inside. */
+static void sign_change(grp *p)
+{
+    const vd zero = splat(0.0), k1 = p->y.k1, k2 = p->y.k2, L = p->y.L, h = p->h;
+    vm act = p->act & ~p->fail & ~p->found & ~p->brk;
+    vm p1 = act & (p->g1 <= 0.0), p2 = act & ~p1 & (p->g2 <= 0.0),
+       p3 = act & ~p1 & ~p2 & (p->gL <= 0.0);
     vd pa = sel(p1, zero, sel(p2, k1, k2)), pb = sel(p1, k1, sel(p2, k2, L));
     vd from = sel(p2, pb, pa);
     vm pin = p1 | p2 | p3;
-    blo = sel(pin, pa, blo);
-    bhi = sel(pin, pb, bhi);
-    bst = sel(pin, sel((h > pa) & (h < pb), h, from), bst);
-    brk |= pin;
-    act &= ~pin;
-    /* piece 3 dips, where nothing came before */
-    dfound = dbrk = (vm){0};
-    convex_dip(q, k2, L, h, tol, act, &dfound, &dbrk, s, &dhi, &dst, fail);
-    found |= dfound & act;
-    brk |= dbrk & act;
-    blo = sel(dbrk & act, k2, blo);
-    bhi = sel(dbrk & act, dhi, bhi);
-    bst = sel(dbrk & act, dst, bst);
-    brk &= ~*fail;
-    found &= ~*fail;
-    if (any(brk)) {
-        vm f = {0};
-        vd root = root_in(q, 0, blo, bhi, bst, tol, brk, &f);
-        *fail |= f & brk;
-        brk &= ~f;
-        *s = sel(brk, root, *s);
-        found |= brk;
-    }
-    return found;
+    p->blo = sel(pin, pa, p->blo);
+    p->bhi = sel(pin, pb, p->bhi);
+    p->bst = sel(pin, sel((h > pa) & (h < pb), h, from), p->bst);
+    p->brk |= pin;
+    p->act = act & ~pin;
 }
 
-/* One vector of rays: t < 0 is a miss; lanes the search cannot take are in
- * the returned mask. */
-static vm rays_w(bt_vec3 o, vd dx, vd dy, vd dz, double R, double r, double near, vd *t)
+/* The search of the header over groups G[0..ng), each step for all groups
+ * at once. */
+static void search(grp *G, int ng, vd tol, vd tmin)
 {
-    vray y = {.dx = dx, .dy = dy, .dz = dz};
-    vm fail;
-    vm act = ~ray_setup(o, R, r, &y, &fail) & ~fail;
+    vm want[NG];
+    vd lo[NG], hi[NG], st[NG], m[NG];
+    const vd zero = splat(0.0);
+    for (int g = 0; g < ng; g++) {
+        grp *p = &G[g];
+        p->g1 = q_val(&p->y.q, p->y.k1);
+        p->g2 = q_val(&p->y.q, p->y.k2);
+        p->gL = q_val(&p->y.q, p->y.L);
+        /* piece 1 dips only where q(k1) > 0 */
+        dip_setup(p, zero, p->y.k1, p->act & (p->g1 > 0.0), &want[g], &lo[g], &hi[g], &st[g]);
+    }
+    roots_in(G, ng, 1, want, lo, hi, st, tmin, m);
+    for (int g = 0; g < ng; g++) {
+        grp *p = &G[g];
+        dip_done(p, want[g], zero, m[g]);
+        sign_change(p);
+        /* piece 3 dips, where nothing came before */
+        dip_setup(p, p->y.k2, p->y.L, p->act, &want[g], &lo[g], &hi[g], &st[g]);
+    }
+    roots_in(G, ng, 1, want, lo, hi, st, tmin, m);
+    for (int g = 0; g < ng; g++) {
+        grp *p = &G[g];
+        dip_done(p, want[g], p->y.k2, m[g]);
+        p->brk &= ~p->fail;
+        p->found &= ~p->fail;
+        want[g] = p->brk;
+        lo[g] = p->blo;
+        hi[g] = p->bhi;
+        st[g] = p->bst;
+    }
+    roots_in(G, ng, 0, want, lo, hi, st, tol, m);
+    for (int g = 0; g < ng; g++) {
+        grp *p = &G[g];
+        vm ok = want[g] & ~p->fail;
+        p->s = sel(ok, m[g], p->s);
+        p->found = (p->found | ok) & ~p->fail;
+    }
+}
+
+/* p's root polished on the factored form, keeping only steps that stay
+ * close: t < 0 is a miss. */
+static vd polish(const grp *p, double R, double r)
+{
+    const vray *y = &p->y;
     const double scale = R + r, R2 = R * R, r2 = r * r;
-    const vd tol = splat(1e-13 * scale);
-    vd h = near > 0.0 ? near - y.ts : splat(-1.0);
-    vd s = splat(0.0);
-    vm found = {0};
-    if (any(act))
-        found = search(&y.q, y.k1, y.k2, y.L, h, tol, act, &s, &fail);
-    found &= ~fail;
-    /* polish on the factored form, keeping only steps that stay close */
-    vm ok = found;
+    vm ok = p->found;
+    vd s = p->s;
     for (int k = 0; k < 2; k++) {
-        vd px = y.ox + dx * s, py = y.oy + dy * s, pz = y.oz + dz * s;
+        vd px = y->ox + y->dx * s, py = y->oy + y->dy * s, pz = y->oz + y->dz * s;
         vd w = px * px + py * py + pz * pz + (R2 - r2);
         vd f = w * w - 4.0 * R2 * (px * px + py * py);
-        vd df = 4.0 * w * (px * dx + py * dy + pz * dz) - 8.0 * R2 * (px * dx + py * dy);
+        vd df = 4.0 * w * (px * y->dx + py * y->dy + pz * y->dz) - 8.0 * R2 * (px * y->dx + py * y->dy);
         vd sn = s - f / df;
         ok &= (df != 0.0) & (vabs(sn - s) <= 1e-6 * scale);
         s = sel(ok, sn, s);
     }
-    vd th = y.ts + s;
+    vd th = y->ts + s;
     /* the eye on the surface is not a hit in front of it */
-    *t = sel(found & (th > 0.0), th, splat(-1.0));
-    return fail;
+    return sel(p->found & (th > 0.0), th, splat(-1.0));
 }
 
-void bt_torus_rays(bt_vec3 o, const double *dx, const double *dy, const double *dz, int n,
-                   double R, double r, double near, double *t)
+void bt_torus_rays(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                   const double *near, int n, double R, double r, double *t)
 {
     /* one ray, or vectors of two: the scalar search is cheaper (measured
-     * with ARCH= at aa 4, 1080p: 19.6 ms a frame scalar, 24.9 ms in
+     * with ARCH= at aa 4, 1080p: 17.8 ms a frame scalar, 20.0 ms in
      * vectors of two) */
     if (n == 1 || W < 4) {
         for (int i = 0; i < n; i++) {
             double th;
-            t[i] = bt_torus_ray_near(o, v3(dx[i], dy[i], dz[i]), R, r, near, &th) == 0 ? th : -1.0;
+            t[i] = bt_torus_ray_near(o, v3(dx[i], dy[i], dz[i]), R, r, near[i], &th) == 0 ? th
+                                                                                          : -1.0;
         }
         return;
     }
-    for (int i0 = 0; i0 < n; i0 += W) {
-        vd x, y, z, tv;
-        double th;
-        /* a short last vector repeats its first ray */
-        for (int l = 0; l < W; l++) {
-            int i = i0 + l < n ? i0 + l : i0;
-            x[l] = dx[i];
-            y[l] = dy[i];
-            z[l] = dz[i];
+    /* The root need not be sharp before the polish, whose two Newton steps
+     * square its error twice; the minimum of a dip only decides whether q
+     * reaches zero there, and q is flat at it: an error e in its place
+     * moves q(m) by q'' e^2 / 2, far under q_noise for e = 1e-10 scale. */
+    const vd tol = splat(BT_RAYS_TOL * (R + r)), tmin = splat(1e-10 * (R + r));
+    grp G[NG];
+    for (int c0 = 0; c0 < n; c0 += NG * W) {
+        const int left = n - c0, ng = left >= NG * W ? NG : (left + W - 1) / W;
+        for (int g = 0; g < ng; g++) {
+            grp *p = &G[g];
+            const int i0 = c0 + g * W;
+            vd hv;
+            /* a short last vector repeats its first ray */
+            for (int l = 0; l < W; l++) {
+                int i = i0 + l < n ? i0 + l : i0;
+                p->y.dx[l] = dx[i];
+                p->y.dy[l] = dy[i];
+                p->y.dz[l] = dz[i];
+                hv[l] = near[i];
+            }
+            p->act = ~ray_setup(o, R, r, &p->y, &p->fail) & ~p->fail;
+            p->h = sel(hv > 0.0, hv - p->y.ts, splat(-1.0));
+            p->s = p->blo = p->bhi = p->bst = splat(0.0);
+            p->found = p->brk = (vm){0};
         }
-        vm fail = rays_w(o, x, y, z, R, r, near, &tv);
-        for (int l = 0; l < W && i0 + l < n; l++) {
-            if (fail[l])
-                tv[l] = bt_torus_ray_near(o, v3(x[l], y[l], z[l]), R, r, near, &th) == 0 ? th : -1.0;
-            t[i0 + l] = tv[l];
+        search(G, ng, tol, tmin);
+        for (int g = 0; g < ng; g++) {
+            const int i0 = c0 + g * W;
+            vd tv = polish(&G[g], R, r);
+            for (int l = 0; l < W && i0 + l < n; l++) {
+                double th;
+                if (G[g].fail[l])
+                    tv[l] = bt_torus_ray_near(o, v3(dx[i0 + l], dy[i0 + l], dz[i0 + l]), R, r,
+                                              near[i0 + l], &th) == 0
+                                ? th
+                                : -1.0;
+                t[i0 + l] = tv[l];
+            }
         }
     }
 }

@@ -34,15 +34,16 @@ typedef struct stats {
 static void bunch(bt_vec3 o, bt_vec3 d0, double jit, int n, double R, double r, double near,
                   stats *st)
 {
-    double dx[64], dy[64], dz[64], t[64];
+    double dx[64], dy[64], dz[64], t[64], nr[64];
     for (int i = 0; i < n; i++) {
+        nr[i] = near;
         bt_vec3 d = v3_norm(v3(d0.x + jit * (urand() - 0.5), d0.y + jit * (urand() - 0.5),
                                d0.z + jit * (urand() - 0.5)));
         dx[i] = d.x;
         dy[i] = d.y;
         dz[i] = d.z;
     }
-    bt_torus_rays(o, dx, dy, dz, n, R, r, near, t);
+    bt_torus_rays(o, dx, dy, dz, nr, n, R, r, t);
     for (int i = 0; i < n; i++) {
         double ts;
         int hit = bt_torus_ray(o, v3(dx[i], dy[i], dz[i]), R, r, &ts) == 0;
@@ -126,15 +127,16 @@ Test(rays, sizes)
     const double R = 1.0, r = 0.4;
     const bt_vec3 o = v3(0.3, -6.0, 2.0);
     for (int n = 1; n <= 64; n++) {
-        double dx[64], dy[64], dz[64], t[64];
+        double dx[64], dy[64], dz[64], t[64], nr[64];
         for (int i = 0; i < n; i++) {
+            nr[i] = i % 3 ? 6.0 : 0.0;
             /* a fan across the torus: hits, misses, both sides of the hole */
             bt_vec3 d = v3_norm(v3_sub(v3(-1.6 + 3.2 * i / 63.0, 0.0, 0.05 * (i % 5)), o));
             dx[i] = d.x;
             dy[i] = d.y;
             dz[i] = d.z;
         }
-        bt_torus_rays(o, dx, dy, dz, n, R, r, 6.0, t);
+        bt_torus_rays(o, dx, dy, dz, nr, n, R, r, t);
         for (int i = 0; i < n; i++) {
             double ts;
             int hit = bt_torus_ray(o, v3(dx[i], dy[i], dz[i]), R, r, &ts) == 0;
