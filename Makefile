@@ -43,6 +43,11 @@ WORKER_FLAGS = -fno-math-errno -fvect-cost-model=dynamic
 # those (and so vectorises the loops) only when FP comparisons are not
 # taken to trap.  Results are IEEE all the same.
 $(BUILD)/worker/gsdf.o $(BUILD)/worker/render.o $(BUILD)/worker/edge.o: WORKER_FLAGS += -fno-trapping-math
+# The exact pass's ray search built for x86-64-v3 and v4 besides the
+# build's own ARCH: a generic build runs the widest the processor has
+# (worker/rays.c); a native build does not link them.
+$(BUILD)/worker/rays_v3.o: WORKER_FLAGS += -march=x86-64-v3
+$(BUILD)/worker/rays_v4.o: WORKER_FLAGS += -march=x86-64-v4
 LDLIBS  += -lm
 
 OIIO_LIBS   := $(shell pkg-config --libs OpenImageIO 2>/dev/null || echo -lOpenImageIO -lOpenImageIO_Util)

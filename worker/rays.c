@@ -28,11 +28,28 @@
  * settle in BT_RAYS_ITER steps) is handed to bt_torus_ray_near, so every
  * ray gets the scalar search's answer class; the root itself may differ from
  * the scalar one in its last bits.
+ *
+ * A generic build (ARCH= empty: SSE2, where vectors of two lose to the
+ * scalar search) also holds this file built for x86-64-v3 and v4
+ * (rays_v3.c, rays_v4.c, with their flags in the Makefile), and
+ * bt_torus_rays calls the widest the processor runs.
  */
 #include "hit.h"
 
 #include <float.h>
 #include <stdint.h>
+
+#ifndef BT_RAYS_FN
+#define BT_RAYS_FN bt_torus_rays
+#if !defined(__AVX__)
+#define BT_RAYS_DISPATCH 1
+#include <stdatomic.h>
+void bt_torus_rays_v3(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                      const double *near, int n, double R, double r, double *t);
+void bt_torus_rays_v4(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                      const double *near, int n, double R, double r, double *t);
+#endif
+#endif
 
 /* A vector is one register of the machine: the search is bound by the
  * latency of its Newton steps, so the widest register is best, and a
@@ -351,9 +368,42 @@ static vd polish(const grp *p, double R, double r)
     return sel(p->found & (th > 0.0), th, splat(-1.0));
 }
 
-void bt_torus_rays(bt_vec3 o, const double *dx, const double *dy, const double *dz,
-                   const double *near, int n, double R, double r, double *t)
+#ifdef BT_RAYS_DISPATCH
+/* 4: x86-64-v4, 3: v3, 2: neither, 0: not asked yet */
+static int cpu_level(void)
 {
+    static _Atomic int level;
+    int l = atomic_load_explicit(&level, memory_order_relaxed);
+    if (l == 0) {
+        __builtin_cpu_init();
+        int v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+                 __builtin_cpu_supports("bmi") && __builtin_cpu_supports("bmi2");
+        int v4 = v3 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
+                 __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512bw") &&
+                 __builtin_cpu_supports("avx512cd");
+        l = v4 ? 4 : v3 ? 3 : 2;
+        atomic_store_explicit(&level, l, memory_order_relaxed);
+    }
+    return l;
+}
+#endif
+
+void BT_RAYS_FN(bt_vec3 o, const double *dx, const double *dy, const double *dz, const double *near,
+                int n, double R, double r, double *t)
+{
+#ifdef BT_RAYS_DISPATCH
+    if (n > 1) {
+        int l = cpu_level();
+        if (l == 4) {
+            bt_torus_rays_v4(o, dx, dy, dz, near, n, R, r, t);
+            return;
+        }
+        if (l == 3) {
+            bt_torus_rays_v3(o, dx, dy, dz, near, n, R, r, t);
+            return;
+        }
+    }
+#endif
     /* one ray, or vectors of two: the scalar search is cheaper (measured
      * with ARCH= at aa 4, 1080p: 17.8 ms a frame scalar, 20.0 ms in
      * vectors of two) */

@@ -9,7 +9,10 @@
  *             equator plane (the lanes the vectors hand to the scalar
  *             search), and from inside the tube;
  *   sizes:    every bunch size from 1 to 64 (short last vectors) gives the
- *             answers of the rays cast one at a time.
+ *             answers of the rays cast one at a time;
+ *   builds:   the x86-64-v3 and v4 builds a generic binary dispatches to
+ *             (rays_v3.c, rays_v4.c), where this processor runs them, give
+ *             the scalar search's hits too.
  */
 #include <criterion/criterion.h>
 #include <math.h>
@@ -25,6 +28,14 @@ static double urand(void)
     rng ^= rng << 17;
     return (double)(rng >> 11) * 0x1.0p-53;
 }
+
+typedef void rays_fn(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                     const double *near, int n, double R, double r, double *t);
+void bt_torus_rays_v3(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                      const double *near, int n, double R, double r, double *t);
+void bt_torus_rays_v4(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                      const double *near, int n, double R, double r, double *t);
+static rays_fn *under_test = bt_torus_rays;
 
 typedef struct stats {
     long rays, hits, mismatched, far;
@@ -43,7 +54,7 @@ static void bunch(bt_vec3 o, bt_vec3 d0, double jit, int n, double R, double r, 
         dy[i] = d.y;
         dz[i] = d.z;
     }
-    bt_torus_rays(o, dx, dy, dz, nr, n, R, r, t);
+    under_test(o, dx, dy, dz, nr, n, R, r, t);
     for (int i = 0; i < n; i++) {
         double ts;
         int hit = bt_torus_ray(o, v3(dx[i], dy[i], dz[i]), R, r, &ts) == 0;
@@ -65,9 +76,8 @@ static void random_torus(double *R, double *r)
     *r = urand() < 0.25 ? *R * (1.0 + urand()) : 0.1 + 0.9 * *R * urand();
 }
 
-Test(rays, grazing)
+static void grazing(stats *st)
 {
-    stats st = {0};
     for (int b = 0; b < 6000; b++) {
         double R, r;
         random_torus(&R, &r);
@@ -80,8 +90,14 @@ Test(rays, grazing)
         double D = 3.0 + 20.0 * urand(), eps = (urand() - 0.5) * pow(10.0, -6.0 * urand());
         bt_vec3 o = v3_add(p, v3_lin(a, -D, nrm, eps * D));
         double near = urand() < 0.3 ? 0.0 : D * (1.0 + 1e-3 * (urand() - 0.5));
-        bunch(o, v3_norm(v3_sub(p, o)), pow(10.0, -2.0 - 5.0 * urand()), 16, R, r, near, &st);
+        bunch(o, v3_norm(v3_sub(p, o)), pow(10.0, -2.0 - 5.0 * urand()), 16, R, r, near, st);
     }
+}
+
+Test(rays, grazing)
+{
+    stats st = {0};
+    grazing(&st);
     cr_log_info("grazing: %ld rays, %ld hits, %ld hit/miss differ, %ld hits apart", st.rays,
                 st.hits, st.mismatched, st.far);
     cr_expect(st.hits > st.rays / 2 && st.hits < st.rays, "a mix of hits and misses");
@@ -144,5 +160,34 @@ Test(rays, sizes)
             if (hit)
                 cr_assert(fabs(ts - t[i]) < 1e-9, "n %d ray %d: %.17g against %.17g", n, i, t[i], ts);
         }
+    }
+}
+
+Test(rays, builds)
+{
+    __builtin_cpu_init();
+    int v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
+             __builtin_cpu_supports("bmi") && __builtin_cpu_supports("bmi2");
+    int v4 = v3 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
+             __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512bw") &&
+             __builtin_cpu_supports("avx512cd");
+    struct {
+        const char *name;
+        rays_fn *fn;
+        int runs;
+    } b[] = {{"x86-64-v3", bt_torus_rays_v3, v3}, {"x86-64-v4", bt_torus_rays_v4, v4}};
+    for (int k = 0; k < 2; k++) {
+        if (!b[k].runs) {
+            cr_log_info("%s: this processor does not run it", b[k].name);
+            continue;
+        }
+        stats st = {0};
+        under_test = b[k].fn;
+        grazing(&st);
+        under_test = bt_torus_rays;
+        cr_log_info("%s: %ld rays, %ld hits", b[k].name, st.rays, st.hits);
+        cr_expect(st.hits > st.rays / 2 && st.hits < st.rays);
+        cr_expect_eq(st.mismatched, 0, "%s", b[k].name);
+        cr_expect_eq(st.far, 0, "%s", b[k].name);
     }
 }
