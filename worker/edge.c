@@ -82,7 +82,7 @@ static inline float torus_lambert_at(const edge_ctx *c, uint32_t k, double px, d
     double Lx = li.x - px, Ly = li.y - py, Lz = li.z - pz;
     double kk = (nx * Lx + ny * Ly + nz * Lz) / sqrt(Lx * Lx + Ly * Ly + Lz * Lz);
     kk = nx * (px - e.x) + ny * (py - e.y) + nz * (pz - e.z) > 0.0 ? -kk : kk;
-    kk = (nl > 0.0) & (kk > 0.0) ? kk : 0.0; /* NaN too */
+    kk = ((nl > 0.0) & (kk > 0.0)) ? kk : 0.0; /* NaN too */
     return (float)(kk < 1.0 ? kk : 1.0);
 }
 

@@ -20,6 +20,14 @@ int bt_torus_ray_near(bt_vec3 o, bt_vec3 d, double R, double r, double near, dou
  * vector; a vector of rays at a time (rays.c). */
 void bt_torus_rays(bt_vec3 o, const double *dx, const double *dy, const double *dz,
                    const double *near, int n, double R, double r, double *t);
+/* The same built for x86-64-v3 and v4 (rays_v3.c, rays_v4.c), which a
+ * generic build calls where the processor runs them; and which level this
+ * processor runs: 4, 3, or 2 for neither. */
+void bt_torus_rays_v3(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                      const double *near, int n, double R, double r, double *t);
+void bt_torus_rays_v4(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                      const double *near, int n, double R, double r, double *t);
+int bt_rays_level(void);
 
 /* The pixels whose centre rays may meet the torus of view v (its torus
  * fields, view.h bt_view_torus), with a pixel of margin: the image of its

@@ -41,13 +41,10 @@
 
 #ifndef BT_RAYS_FN
 #define BT_RAYS_FN bt_torus_rays
+#define BT_RAYS_MAIN 1
+#include <stdatomic.h>
 #if !defined(__AVX__)
 #define BT_RAYS_DISPATCH 1
-#include <stdatomic.h>
-void bt_torus_rays_v3(bt_vec3 o, const double *dx, const double *dy, const double *dz,
-                      const double *near, int n, double R, double r, double *t);
-void bt_torus_rays_v4(bt_vec3 o, const double *dx, const double *dy, const double *dz,
-                      const double *near, int n, double R, double r, double *t);
 #endif
 #endif
 
@@ -368,10 +365,10 @@ static vd polish(const grp *p, double R, double r)
     return sel(p->found & (th > 0.0), th, splat(-1.0));
 }
 
-#ifdef BT_RAYS_DISPATCH
-/* 4: x86-64-v4, 3: v3, 2: neither, 0: not asked yet */
-static int cpu_level(void)
+#ifdef BT_RAYS_MAIN
+int bt_rays_level(void)
 {
+    /* 0: not asked yet */
     static _Atomic int level;
     int l = atomic_load_explicit(&level, memory_order_relaxed);
     if (l == 0) {
@@ -393,7 +390,7 @@ void BT_RAYS_FN(bt_vec3 o, const double *dx, const double *dy, const double *dz,
 {
 #ifdef BT_RAYS_DISPATCH
     if (n > 1) {
-        int l = cpu_level();
+        int l = bt_rays_level();
         if (l == 4) {
             bt_torus_rays_v4(o, dx, dy, dz, near, n, R, r, t);
             return;

@@ -31,10 +31,6 @@ static double urand(void)
 
 typedef void rays_fn(bt_vec3 o, const double *dx, const double *dy, const double *dz,
                      const double *near, int n, double R, double r, double *t);
-void bt_torus_rays_v3(bt_vec3 o, const double *dx, const double *dy, const double *dz,
-                      const double *near, int n, double R, double r, double *t);
-void bt_torus_rays_v4(bt_vec3 o, const double *dx, const double *dy, const double *dz,
-                      const double *near, int n, double R, double r, double *t);
 static rays_fn *under_test = bt_torus_rays;
 
 typedef struct stats {
@@ -165,12 +161,7 @@ Test(rays, sizes)
 
 Test(rays, builds)
 {
-    __builtin_cpu_init();
-    int v3 = __builtin_cpu_supports("avx2") && __builtin_cpu_supports("fma") &&
-             __builtin_cpu_supports("bmi") && __builtin_cpu_supports("bmi2");
-    int v4 = v3 && __builtin_cpu_supports("avx512f") && __builtin_cpu_supports("avx512vl") &&
-             __builtin_cpu_supports("avx512dq") && __builtin_cpu_supports("avx512bw") &&
-             __builtin_cpu_supports("avx512cd");
+    const int level = bt_rays_level(), v3 = level >= 3, v4 = level >= 4;
     struct {
         const char *name;
         rays_fn *fn;
