@@ -101,13 +101,17 @@ typedef struct seen {
 } seen;
 
 /* The rays through screen points (sx[i], sy[i]), i < nr, intersected with
- * the tori in `tori` (a bit per torus) a torus at a time, all of its rays
- * together (bt_torus_rays), and with every sphere and plane.  nearp[i][k]:
+ * the tori in `tori` (a bit per torus, the union of the rays' rtori[i]) a
+ * torus at a time, all of its rays together (bt_torus_rays), and with
+ * every sphere and plane.  Ray i keeps only the hits of the tori in
+ * rtori[i], its pixel's, so that what it sees does not depend on the
+ * pixels it is cast with (none other could be hit anyway: hit.h's screen
+ * boxes have a pixel of margin).  nearp[i][k]:
  * where torus k was met near ray i (0: unknown), where its search starts
  * (hit.h); the rays of a pixel share one such array, and it is updated
  * with their hits, the last one winning. */
-static void cast(const edge_ctx *c, int nr, const double *sx, const double *sy, uint32_t tori,
-                 double *const *nearp, seen *out)
+static void cast(const edge_ctx *c, int nr, const double *sx, const double *sy,
+                 const uint32_t *rtori, uint32_t tori, double *const *nearp, seen *out)
 {
     const bt_view *v = c->v;
     const bt_scene *s = &v->s;
@@ -139,6 +143,9 @@ static void cast(const edge_ctx *c, int nr, const double *sx, const double *sy, 
         for (int i = 0; i < nr; i++)
             nk[i] = nearp[i][k];
         bt_torus_rays(e, dx, dy, dz, nk, nr, c->R[k], c->r[k], t);
+        for (int i = 0; i < nr; i++)
+            if (!(rtori[i] >> k & 1u))
+                t[i] = -1.0;
         for (int i = 0; i < nr; i++)
             if (t[i] > 0.0)
                 nearp[i][k] = t[i];
@@ -220,6 +227,7 @@ enum { RAYS_FIRST, RAYS_REST, RAYS_CENTRE, RAYS_DONE };
 typedef struct pend {
     int32_t x, y;
     uint64_t e;
+    uint32_t tori; /* the tori it may see */
     int smooth, was, stage;
     int i0, nr; /* its rays in the cast under way */
     pix_acc a;
@@ -236,6 +244,7 @@ typedef struct rayq {
     int nr;
     double sx[CAP], sy[CAP];
     double *nearp[CAP];
+    uint32_t rtori[CAP];
     seen out;
 } rayq;
 
@@ -243,6 +252,7 @@ static void add_ray(rayq *rq, pend *p, double sx, double sy)
 {
     rq->sx[rq->nr] = sx;
     rq->sy[rq->nr] = sy;
+    rq->rtori[rq->nr] = p->tori;
     rq->nearp[rq->nr++] = p->near;
     p->nr++;
 }
@@ -355,7 +365,7 @@ static int64_t flush(const edge_ctx *c, rayq *rq)
                 stage_rays(c, rq, &rq->px[k]);
         if (rq->nr == 0)
             break;
-        cast(c, rq->nr, rq->sx, rq->sy, rq->tori, rq->nearp, &rq->out);
+        cast(c, rq->nr, rq->sx, rq->sy, rq->rtori, rq->tori, rq->nearp, &rq->out);
         for (int k = 0; k < rq->n; k++)
             if (rq->px[k].stage != RAYS_DONE && rq->px[k].nr > 0)
                 stage_done(c, rq, &rq->px[k]);
@@ -378,6 +388,7 @@ static int64_t resolve(const edge_ctx *c, rayq *rq, int32_t x, int32_t y, uint32
     p->x = x;
     p->y = y;
     p->e = e;
+    p->tori = tori;
     p->smooth = smooth;
     p->was = e != BT_Z_EMPTY;
     p->stage = RAYS_FIRST;

@@ -14,9 +14,11 @@
  * So those pixels are rendered from rays intersected exactly (hit.h) with
  * every torus whose screen box holds the pixel and with every sphere and
  * plane, shaded like an entry (shade.h) and averaged with equal weights: a
- * box filter.  The rays of one step below (the corners, the rest of the
- * grid, the Gauss points) are cast together, a torus at a time
- * (bt_torus_rays: a vector of rays at a time).  At N = 1 that is the one
+ * box filter.  The pixels wait in a queue of eight, and the rays of one
+ * step below (the corners, the rest of the grid, the Gauss points, the
+ * centre) of all of them are cast together, a torus at a time
+ * (bt_torus_rays, a vector of rays at a time: one ray a pixel at N = 1
+ * would leave a vector's other lanes empty).  At N = 1 that is the one
  * ray through the centre.  With N > 1:
  *   - a pixel an edge may cross (rules 1, 2) first gets the rays of the
  *     four corner sub-squares of an N x N grid (N >= 4).  When they all see

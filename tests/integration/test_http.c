@@ -610,7 +610,10 @@ Test(stream, parts_follow_the_scene_and_skip_for_slow_viewers, .fini = stop, .ti
     /* a viewer that never reads, with a small receive buffer */
     int idle = open_stream(4096);
     cr_assert_geq(idle, 0);
-    /* 30 scene changes in 1.5 s: at most --http-max-fps 10 parts a second */
+    /* 30 scene changes 50 ms apart: at most --http-max-fps 10 parts a second
+     * over the time they and the drain took (longer than 2 s under a
+     * sanitizer on a loaded machine) */
+    const double t0 = bt_ms();
     for (int i = 0; i < 30; i++) {
         char js[64];
         snprintf(js, sizeof js, "{\"fov\": %d}", 30 + i);
@@ -620,9 +623,13 @@ Test(stream, parts_follow_the_scene_and_skip_for_slow_viewers, .fini = stop, .ti
         usleep(50000);
     }
     n = drain_for(fd, 600, seen, sizeof seen);
+    const double secs = (bt_ms() - t0) / 1000.0;
     int parts = count_parts(seen, n);
     cr_expect_geq(parts, 5, "%d parts for 30 changes", parts);
-    cr_expect_leq(parts, 22, "%d parts for 30 changes in ~2 s at 10 fps", parts);
+    /* 30 parts, one a change, would be the limiter not working */
+    cr_expect_leq(parts, (int)(10.0 * secs) + 2, "%d parts for 30 changes in %.2f s at 10 fps",
+                  parts, secs);
+    cr_expect_lt(parts, 30, "%d parts for 30 changes", parts);
     cr_expect(memmem(seen, n, "X-Scene-Generation: 32", 22) != NULL, "the last scene's part never came");
     /* the other doors and a new viewer are served while idle holds its part */
     cr_expect_geq(ping_ms(), 0);
