@@ -86,12 +86,13 @@ static inline float torus_lambert_at(const edge_ctx *c, uint32_t k, double px, d
     return (float)(kk < 1.0 ? kk : 1.0);
 }
 
-/* Pixels whose rays are cast together: a vector of rays is filled from
+/* Pixels whose rays are cast together: a vector's lanes are filled from
  * several pixels (at aa 1 a pixel has one ray; the corner probe of aa 4
- * is four, half a vector of AVX-512), and at most that many rays each. */
-#define QUEUE 8
-#define PIX_RAYS 64 /* the n x n grid at aa 8 */
-#define CAP (QUEUE * PIX_RAYS)
+ * is four, half a vector of AVX-512), and several vectors side by side
+ * (rays.c).  At most QUEUE pixels wait, and fewer when their rays could
+ * overflow CAP (queue_len). */
+#define QUEUE 64
+#define CAP 512
 
 /* What the rays of one cast saw: per ray, 0 for a miss or the nearest
  * hit's object + 1, its distance and its colour (0..255, unrounded). */
@@ -235,11 +236,11 @@ typedef struct pend {
     double near[BT_MAX_TORI]; /* each torus's last hit in the pixel, from its entry first */
 } pend;
 
-/* Pixels waiting for their rays (QUEUE of them), with the rays of the
+/* Pixels waiting for their rays (up to len of them), with the rays of the
  * cast under way. */
 typedef struct rayq {
     pend px[QUEUE];
-    int n;
+    int n, len;
     uint32_t tori; /* every torus any of them may see */
     int nr;
     double sx[CAP], sy[CAP];
@@ -378,6 +379,16 @@ static int64_t flush(const edge_ctx *c, rayq *rq)
     return delta;
 }
 
+/* How many pixels may wait at aa n: the most rays one casts at once (the
+ * grid less its corners after the probe, the Gauss points, the grid),
+ * CAP over that. */
+static int queue_len(uint32_t n)
+{
+    uint32_t most = n >= 4 ? n * n - 4 : n > 1 ? (n * n > 4 ? n * n : 4) : 1;
+    uint32_t len = CAP / most;
+    return len < QUEUE ? (int)len : QUEUE;
+}
+
 /* Queues pixel (x, y) for its rays; renders the queue when it is full.
  * Returns the change in coverage of the pixels rendered. */
 static int64_t resolve(const edge_ctx *c, rayq *rq, int32_t x, int32_t y, uint32_t tori,
@@ -396,7 +407,7 @@ static int64_t resolve(const edge_ctx *c, rayq *rq, int32_t x, int32_t y, uint32
     if (e != BT_Z_EMPTY && bt_z_obj(e) < BT_MAX_TORI)
         p->near[bt_z_obj(e)] = bt_z_depth(e);
     rq->tori |= tori;
-    return rq->n == QUEUE ? flush(c, rq) : 0;
+    return rq->n == rq->len ? flush(c, rq) : 0;
 }
 
 /* Pixel (x, y), a candidate (its neighbourhood holds two objects, or the
@@ -650,6 +661,7 @@ int64_t bt_edge_pass(const bt_view *v, const bt_zbuf *zb, bt_rect region, bt_rec
     if (!rq)
         return 0; /* the frame keeps its entries' shading */
     rq->n = 0;
+    rq->len = queue_len(c.n);
     rq->tori = 0;
     int64_t delta = 0;
     const bt_rect box = m->key ? m->box : (bt_rect){0, 0, 0, 0};
