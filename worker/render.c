@@ -182,21 +182,28 @@ void bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, uint32_t i
         rgb[ch] = (float)col[ch] * k;
 }
 
-/* Background over pixels [a, b) of row j. */
+/* +inf over d[0..n): a loop the compiler turns into vector stores (a
+ * per-pixel loop that also tested which planes exist did not vectorise). */
+static void fill_inf(float *d, size_t n)
+{
+    for (size_t i = 0; i < n; i++)
+        d[i] = INFINITY;
+}
+
+/* Background over pixels [a, b) of row j: black, +inf, transparent; a
+ * float 0.0f is all zero bytes, so memset writes it. */
 static void shade_background(const bt_shade_out *o, size_t row0, int32_t a, int32_t b)
 {
     if (a >= b)
         return;
-    memset(o->rgb + 3 * (row0 + (size_t)a), 0, 3 * (size_t)(b - a));
-    for (int32_t x = a; x < b; x++) {
-        if (o->depth)
-            o->depth[row0 + (size_t)x] = INFINITY;
-        if (o->alpha)
-            o->alpha[row0 + (size_t)x] = 0.0f;
-        if (o->lin)
-            o->lin[3 * (row0 + (size_t)x)] = o->lin[3 * (row0 + (size_t)x) + 1] =
-                o->lin[3 * (row0 + (size_t)x) + 2] = 0.0f;
-    }
+    const size_t p = row0 + (size_t)a, n = (size_t)(b - a);
+    memset(o->rgb + 3 * p, 0, 3 * n);
+    if (o->depth)
+        fill_inf(o->depth + p, n);
+    if (o->alpha)
+        memset(o->alpha + p, 0, n * sizeof(float));
+    if (o->lin)
+        memset(o->lin + 3 * p, 0, 3 * n * sizeof(float));
 }
 
 /* edge.h's marks of torus entry z, from its table values. */
@@ -329,96 +336,99 @@ static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t
     return covered;
 }
 
-/* One torus: the live span [a, b) of row j in chunks.  A chunk's pixels
- * that hold a sample are listed first; the table values of those are
- * gathered (scalar), the arithmetic runs over the packed arrays (the
- * compiler vectorises it) and is scattered back, then the bytes of the
- * whole chunk are written, the empty pixels black.  (Shading every pixel of
- * the chunk, empty ones riding along, spent half the work on background:
- * the torus covers about a quarter of its screen box.) */
+/* One torus: the live span [a, b) of row j in chunks of CH pixels.  A
+ * chunk with no sample is background; in any other every pixel is shaded,
+ * the empty ones riding along in their lanes (an empty entry's bits still
+ * index the tables) and dropped by a select.  Lanes, not a packed list of
+ * the samples: building that list was a scalar loop whose stores waited
+ * on each other, and scattering the results back cost as much again
+ * (measured: a third of the shading), while a chunk that holds a sample
+ * has few empty pixels (CH is small next to the torus's runs). */
+enum { SHADE_CH = 64 };
+
+/* The shading of chunk rz[0..n): Lambert factor, depth (+inf when empty),
+ * hit, and with marks (mk not NULL) edge.h's marks, 0 when empty. */
+static void single_chunk(const bt_tshade *T, const bt_edge_marks *m, const uint64_t *rz, int n,
+                         float *kf, float *dep, uint8_t *hit, uint8_t *mk)
+{
+    const float inv_r = 1.0f / T->r;
+    float cpv[SHADE_CH], awv[SHADE_CH], d2v[SHADE_CH];
+    for (int q = 0; q < n; q++) {
+        uint64_t z = rz[q];
+        uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
+        uint32_t dbits = (uint32_t)(z >> 32);
+        float d2, aw, cp = bt_cos_tab[pq];
+        memcpy(&d2, &dbits, sizeof d2);
+        float k = bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &aw);
+        const int h = z != BT_Z_EMPTY;
+        kf[q] = h ? k : 0.0f;
+        dep[q] = h ? sqrtf(d2) : INFINITY;
+        hit[q] = (uint8_t)h;
+        cpv[q] = cp;
+        awv[q] = aw;
+        d2v[q] = d2;
+    }
+    if (!mk)
+        return;
+    for (int q = 0; q < n; q++) {
+        /* a plain max, not fmaxf: a libm call would stop the loop vectorising */
+        float kt = fabsf(cpv[q]) / fabsf(T->R + T->r * cpv[q]);
+        float k = kt > inv_r ? kt : inv_r;
+        uint8_t v = bt_edge_mark(m, k, awv[q] * awv[q] / d2v[q], d2v[q]);
+        mk[q] = hit[q] ? v : 0;
+    }
+}
+
+/* The output planes of chunk [c0, c0 + n) of the row at row0 from its
+ * Lambert factors, depths and hits. */
+static void single_write(const bt_tshade *T, const bt_shade_out *o, size_t row0, int32_t c0,
+                         int n, const float *kf, const float *dep, const uint8_t *hit)
+{
+    const float cr = T->col[0], cg = T->col[1], cb = T->col[2];
+    const size_t p = row0 + (size_t)c0;
+    uint8_t *out = o->rgb + 3 * p;
+    for (int q = 0; q < n; q++) {
+        out[3 * q] = (uint8_t)(cr * kf[q] + 0.5f);
+        out[3 * q + 1] = (uint8_t)(cg * kf[q] + 0.5f);
+        out[3 * q + 2] = (uint8_t)(cb * kf[q] + 0.5f);
+    }
+    if (o->depth)
+        memcpy(o->depth + p, dep, (size_t)n * sizeof(float));
+    if (o->lin) {
+        float *lo = o->lin + 3 * p;
+        for (int q = 0; q < n; q++) {
+            lo[3 * q] = cr * kf[q] * (1.0f / 255.0f);
+            lo[3 * q + 1] = cg * kf[q] * (1.0f / 255.0f);
+            lo[3 * q + 2] = cb * kf[q] * (1.0f / 255.0f);
+        }
+    }
+    if (o->alpha)
+        for (int q = 0; q < n; q++)
+            o->alpha[p + (size_t)q] = hit[q] ? 1.0f : 0.0f;
+}
+
 static uint64_t shade_single(const bt_tshade *T, const uint64_t *row, size_t row0, int32_t a,
                              int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
                              uint8_t *key, uint8_t *mark)
 {
-    const float inv_r = 1.0f / T->r;
-    const float inf = INFINITY;
-    const float cr = T->col[0], cg = T->col[1], cb = T->col[2];
     uint64_t covered = 0;
-    enum { CH = 64 };
-    for (int32_t c0 = a; c0 < b; c0 += CH) {
-        int n = b - c0 < CH ? b - c0 : CH;
+    for (int32_t c0 = a; c0 < b; c0 += SHADE_CH) {
+        const int n = b - c0 < SHADE_CH ? b - c0 : SHADE_CH;
         const uint64_t *rz = row + c0;
-        int32_t idx[CH];
         int nh = 0;
-        for (int q = 0; q < n; q++) {
-            idx[nh] = q;
+        for (int q = 0; q < n; q++)
             nh += rz[q] != BT_Z_EMPTY;
-        }
         if (nh == 0) { /* the hole, the corners */
             shade_background(o, row0, c0, c0 + n);
             continue;
         }
         covered += (uint64_t)nh;
-        float tct[CH], tst[CH], tcp[CH], tsp[CH], d2[CH], kk[CH], aw[CH];
-        for (int i = 0; i < nh; i++) {
-            uint64_t z = rz[idx[i]];
-            uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
-            uint32_t dbits = (uint32_t)(z >> 32);
-            tct[i] = bt_cos_tab[tq];
-            tst[i] = bt_sin_tab[tq];
-            tcp[i] = bt_cos_tab[pq];
-            tsp[i] = bt_sin_tab[pq];
-            memcpy(&d2[i], &dbits, sizeof dbits);
-        }
-        for (int i = 0; i < nh; i++)
-            kk[i] = bt_torus_lambert(T, tct[i], tst[i], tcp[i], tsp[i], &aw[i]);
-        float kf[CH], dep[CH];
-        uint8_t hit[CH];
-        for (int q = 0; q < n; q++) {
-            kf[q] = 0.0f;
-            dep[q] = inf;
-            hit[q] = 0;
-        }
-        for (int i = 0; i < nh; i++) {
-            kf[idx[i]] = kk[i];
-            hit[idx[i]] = 1;
-        }
-        if (key) {
-            uint8_t mk[CH], *mq = mark + (c0 - a);
-            for (int i = 0; i < nh; i++) {
-                /* a plain max, not fmaxf: a libm call would stop the loop vectorising */
-                float kt = fabsf(tcp[i]) / fabsf(T->R + T->r * tcp[i]);
-                float k = kt > inv_r ? kt : inv_r;
-                mk[i] = bt_edge_mark(m, k, aw[i] * aw[i] / d2[i], d2[i]);
-            }
+        float kf[SHADE_CH], dep[SHADE_CH];
+        uint8_t hit[SHADE_CH];
+        single_chunk(T, m, rz, n, kf, dep, hit, key ? mark + (c0 - a) : NULL);
+        if (key)
             memcpy(key + (c0 - a), hit, (size_t)n);
-            memset(mq, 0, (size_t)n);
-            for (int i = 0; i < nh; i++)
-                mq[idx[i]] = mk[i];
-        }
-        for (int i = 0; i < nh; i++)
-            d2[i] = sqrtf(d2[i]);
-        for (int i = 0; i < nh; i++)
-            dep[idx[i]] = d2[i];
-        uint8_t *out = o->rgb + 3 * (row0 + (size_t)c0);
-        for (int q = 0; q < n; q++) {
-            out[3 * q] = (uint8_t)(cr * kf[q] + 0.5f);
-            out[3 * q + 1] = (uint8_t)(cg * kf[q] + 0.5f);
-            out[3 * q + 2] = (uint8_t)(cb * kf[q] + 0.5f);
-        }
-        if (o->depth)
-            memcpy(o->depth + row0 + c0, dep, (size_t)n * sizeof(float));
-        if (o->lin) {
-            float *lo = o->lin + 3 * (row0 + (size_t)c0);
-            for (int q = 0; q < n; q++) {
-                lo[3 * q] = cr * kf[q] * (1.0f / 255.0f);
-                lo[3 * q + 1] = cg * kf[q] * (1.0f / 255.0f);
-                lo[3 * q + 2] = cb * kf[q] * (1.0f / 255.0f);
-            }
-        }
-        if (o->alpha)
-            for (int q = 0; q < n; q++)
-                o->alpha[row0 + (size_t)c0 + q] = hit[q] ? 1.0f : 0.0f;
+        single_write(T, o, row0, c0, n, kf, dep, hit);
     }
     return covered;
 }
