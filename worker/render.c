@@ -206,19 +206,6 @@ static void shade_background(const bt_shade_out *o, size_t row0, int32_t a, int3
         memset(o->lin + 3 * p, 0, 3 * n * sizeof(float));
 }
 
-/* edge.h's marks of torus entry z, from its table values. */
-static uint8_t torus_mark(const bt_edge_marks *m, const bt_tshade *T, uint64_t z)
-{
-    uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
-    uint32_t dbits = (uint32_t)(z >> 32);
-    float cp = bt_cos_tab[pq], away, d2;
-    memcpy(&d2, &dbits, sizeof d2);
-    bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &away);
-    float kt = fabsf(cp) / fabsf(T->R + T->r * cp), kr = 1.0f / T->r;
-    float k = kt > kr ? kt : kr;
-    return bt_edge_mark(m, k, away * away / d2, d2);
-}
-
 /* The Lambert factors of sphere or plane k (its object index obj) for the
  * entries z[0..n) of pixels (i0 .. i0 + n, j), as bt_prim_lambert computes
  * them from bt_entry_shade's point, operation for operation (the same
@@ -253,85 +240,136 @@ static void prim_lambert_run(const bt_view *v, uint32_t obj, const uint64_t *z, 
     }
 }
 
+/* shade_multi's chunk: what each pixel holds and its colour so far. */
+enum { MULTI_CH = 64 };
+typedef struct multi_chunk {
+    float cc[3][MULTI_CH]; /* colour, 0..255 before rounding; 0 until an object claims it */
+    float dep[MULTI_CH];
+    uint8_t set[MULTI_CH], key[MULTI_CH], mark[MULTI_CH];
+} multi_chunk;
+
+/* The chunk's entries rz[0..n): empty or not, depth, key (edge.h), no
+ * colour yet.  Returns a bit per object seen (bit obj). */
+static uint32_t multi_scan(const uint64_t *rz, int n, multi_chunk *c)
+{
+    uint32_t seen = 0;
+    for (int q = 0; q < n; q++) {
+        uint64_t z = rz[q];
+        uint32_t obj = bt_z_obj(z);
+        const int set = z != BT_Z_EMPTY;
+        c->set[q] = (uint8_t)set;
+        c->key[q] = set ? (uint8_t)(obj + 1) : 0;
+        c->mark[q] = 0;
+        c->cc[0][q] = c->cc[1][q] = c->cc[2][q] = 0.0f;
+        c->dep[q] = set ? bt_z_depth(z) : INFINITY;
+        seen |= set ? 1u << obj : 0u;
+    }
+    return seen;
+}
+
+/* Torus obj (its constants T) over the whole chunk, kept where it is the
+ * entry's object: the colour bt_entry_shade gives and, with marks (m not
+ * NULL), the marks shade_single gives, the same floats in lanes. */
+static void multi_torus(const bt_tshade *T, uint32_t obj, const bt_edge_marks *m,
+                        const uint64_t *rz, int n, multi_chunk *c)
+{
+    const float c0f = T->col[0], c1f = T->col[1], c2f = T->col[2], kr = 1.0f / T->r;
+    const uint8_t want = (uint8_t)(obj + 1);
+    for (int q = 0; q < n; q++) {
+        uint64_t z = rz[q];
+        uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
+        float away, cp = bt_cos_tab[pq];
+        float k = bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &away);
+        const int mine = c->key[q] == want;
+        c->cc[0][q] = mine ? c0f * k : c->cc[0][q];
+        c->cc[1][q] = mine ? c1f * k : c->cc[1][q];
+        c->cc[2][q] = mine ? c2f * k : c->cc[2][q];
+        if (!m)
+            continue;
+        uint32_t dbits = (uint32_t)(z >> 32);
+        float d2;
+        memcpy(&d2, &dbits, sizeof d2);
+        float kt = fabsf(cp) / fabsf(T->R + T->r * cp);
+        float kk = kt > kr ? kt : kr; /* a plain max: fmaxf is a call */
+        uint8_t mk = bt_edge_mark(m, kk, away * away / d2, d2);
+        c->mark[q] = mine ? mk : c->mark[q];
+    }
+}
+
+/* Sphere or plane obj over the whole chunk (prim_lambert_run), kept where
+ * it is the entry's object. */
+static void multi_prim(const bt_view *v, uint32_t obj, const uint64_t *rz, uint32_t i0,
+                       uint32_t j, int n, multi_chunk *c)
+{
+    float kp[MULTI_CH];
+    prim_lambert_run(v, obj, rz, i0, j, n, kp);
+    const uint8_t *col = bt_prim_color(v, obj);
+    const float c0f = (float)col[0], c1f = (float)col[1], c2f = (float)col[2];
+    const uint8_t want = (uint8_t)(obj + 1);
+    for (int q = 0; q < n; q++) {
+        int mine = c->key[q] == want;
+        c->cc[0][q] = mine ? c0f * kp[q] : c->cc[0][q];
+        c->cc[1][q] = mine ? c1f * kp[q] : c->cc[1][q];
+        c->cc[2][q] = mine ? c2f * kp[q] : c->cc[2][q];
+    }
+}
+
+/* The chunk's output planes at pixel p = row0 + c0 on, n pixels; an empty
+ * pixel comes out as background. */
+static void multi_write(const bt_shade_out *o, size_t p, int n, const multi_chunk *c)
+{
+    /* interleaved first, so the rounding runs over one flat array */
+    float flat[3 * MULTI_CH];
+    for (int q = 0; q < n; q++) {
+        flat[3 * q] = c->cc[0][q];
+        flat[3 * q + 1] = c->cc[1][q];
+        flat[3 * q + 2] = c->cc[2][q];
+    }
+    uint8_t *out = o->rgb + 3 * p;
+    for (int q = 0; q < 3 * n; q++)
+        out[q] = (uint8_t)(flat[q] + 0.5f);
+    if (o->lin)
+        for (int q = 0; q < 3 * n; q++)
+            o->lin[3 * p + (size_t)q] = flat[q] * (1.0f / 255.0f);
+    if (o->depth)
+        memcpy(o->depth + p, c->dep, (size_t)n * sizeof(float));
+    if (o->alpha)
+        for (int q = 0; q < n; q++)
+            o->alpha[p + (size_t)q] = c->set[q] ? 1.0f : 0.0f;
+}
+
 /* Pixels [a, b) of row j, with any object in the entries; with marks
  * (key, mark not NULL) also edge.h's key and marks of each, from key[0]
- * and mark[0] for pixel a.  In chunks: the tori's entries a pixel at a
- * time, each sphere and plane seen in the chunk over the whole chunk at
- * once (prim_lambert_run), kept where it is the entry's object; then the
- * chunk's planes in one loop, an empty pixel coming out as background. */
+ * and mark[0] for pixel a.  In chunks, each object seen in the chunk
+ * shaded over the whole chunk in lanes and kept where it is the entry's
+ * object: a chunk holds few objects, and lanes vectorise where a pixel at
+ * a time (a call per torus entry, a branch per object) did not. */
 static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t *row, uint32_t j,
                             int32_t a, int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
                             uint8_t *key, uint8_t *mark)
 {
     uint64_t covered = 0;
     const size_t row0 = (size_t)j * v->width;
-    uint8_t *const rgb = o->rgb;
-    float *const lin = o->lin, *const depth = o->depth, *const alpha = o->alpha;
-    enum { CH = 64 };
-    float kp[CH], cc[3][CH], dep[CH];
-    uint8_t set[CH];
-    for (int32_t c0 = a; c0 < b; c0 += CH) {
-        const int n = b - c0 < CH ? b - c0 : CH;
+    multi_chunk c;
+    for (int32_t c0 = a; c0 < b; c0 += MULTI_CH) {
+        const int n = b - c0 < MULTI_CH ? b - c0 : MULTI_CH;
         const uint64_t *rz = row + c0;
-        uint32_t prims = 0; /* a bit per sphere or plane seen here */
-        for (int q = 0; q < n; q++) {
-            uint64_t z = rz[q];
-            set[q] = z != BT_Z_EMPTY;
-            cc[0][q] = cc[1][q] = cc[2][q] = 0.0f;
-            dep[q] = set[q] ? bt_z_depth(z) : INFINITY;
-        }
-        for (int q = 0; q < n; q++) {
-            uint64_t z = rz[q];
-            if (!set[q])
+        uint32_t seen = multi_scan(rz, n, &c);
+        for (uint32_t obj = 0; seen >> obj; obj++) {
+            if (!(seen >> obj & 1u))
                 continue;
-            covered++;
-            uint32_t obj = bt_z_obj(z);
-            if (key)
-                key[c0 + q - a] = (uint8_t)(obj + 1);
-            if (obj >= BT_MAX_TORI) {
-                prims |= 1u << (obj - BT_MAX_TORI);
-                continue;
-            }
-            float c[3];
-            bt_entry_shade(v, T, z, (uint32_t)(c0 + q), j, c);
-            if (key)
-                mark[c0 + q - a] = torus_mark(m, &T[obj], z);
-            for (int ch = 0; ch < 3; ch++)
-                cc[ch][q] = c[ch];
+            if (obj < BT_MAX_TORI)
+                multi_torus(&T[obj], obj, key ? m : NULL, rz, n, &c);
+            else
+                multi_prim(v, obj, rz, (uint32_t)c0, j, n, &c);
         }
-        for (uint32_t k = 0; prims >> k; k++) {
-            if (!(prims >> k & 1u))
-                continue;
-            const uint32_t obj = BT_MAX_TORI + k;
-            prim_lambert_run(v, obj, rz, (uint32_t)c0, j, n, kp);
-            const uint8_t *col = bt_prim_color(v, obj);
-            const float c0f = (float)col[0], c1f = (float)col[1], c2f = (float)col[2];
-            for (int q = 0; q < n; q++) {
-                int mine = set[q] && bt_z_obj(rz[q]) == obj;
-                cc[0][q] = mine ? c0f * kp[q] : cc[0][q];
-                cc[1][q] = mine ? c1f * kp[q] : cc[1][q];
-                cc[2][q] = mine ? c2f * kp[q] : cc[2][q];
-            }
+        for (int q = 0; q < n; q++)
+            covered += c.set[q];
+        if (key) {
+            memcpy(key + (c0 - a), c.key, (size_t)n);
+            memcpy(mark + (c0 - a), c.mark, (size_t)n);
         }
-        /* what shade_background writes where set[q] is 0 */
-        /* interleaved first, so the rounding runs over one flat array */
-        float flat[3 * CH];
-        for (int q = 0; q < n; q++) {
-            flat[3 * q] = cc[0][q];
-            flat[3 * q + 1] = cc[1][q];
-            flat[3 * q + 2] = cc[2][q];
-        }
-        uint8_t *out = rgb + 3 * (row0 + (size_t)c0);
-        for (int q = 0; q < 3 * n; q++)
-            out[q] = (uint8_t)(flat[q] + 0.5f);
-        if (lin)
-            for (int q = 0; q < 3 * n; q++)
-                lin[3 * (row0 + (size_t)c0) + q] = flat[q] * (1.0f / 255.0f);
-        if (depth)
-            memcpy(depth + row0 + c0, dep, (size_t)n * sizeof(float));
-        if (alpha)
-            for (int q = 0; q < n; q++)
-                alpha[row0 + (size_t)c0 + q] = set[q] ? 1.0f : 0.0f;
+        multi_write(o, row0 + (size_t)c0, n, &c);
     }
     return covered;
 }
