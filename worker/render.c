@@ -275,24 +275,29 @@ static void multi_torus(const bt_tshade *T, uint32_t obj, const bt_edge_marks *m
 {
     const float c0f = T->col[0], c1f = T->col[1], c2f = T->col[2], kr = 1.0f / T->r;
     const uint8_t want = (uint8_t)(obj + 1);
+    float cpv[MULTI_CH], awv[MULTI_CH];
     for (int q = 0; q < n; q++) {
         uint64_t z = rz[q];
         uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
-        float away, cp = bt_cos_tab[pq];
-        float k = bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &away);
+        float cp = bt_cos_tab[pq];
+        float k = bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &awv[q]);
         const int mine = c->key[q] == want;
         c->cc[0][q] = mine ? c0f * k : c->cc[0][q];
         c->cc[1][q] = mine ? c1f * k : c->cc[1][q];
         c->cc[2][q] = mine ? c2f * k : c->cc[2][q];
-        if (!m)
-            continue;
-        uint32_t dbits = (uint32_t)(z >> 32);
+        cpv[q] = cp;
+    }
+    if (!m)
+        return;
+    /* a loop of its own: a test inside the one above stopped it vectorising */
+    for (int q = 0; q < n; q++) {
+        uint32_t dbits = (uint32_t)(rz[q] >> 32);
         float d2;
         memcpy(&d2, &dbits, sizeof d2);
-        float kt = fabsf(cp) / fabsf(T->R + T->r * cp);
+        float kt = fabsf(cpv[q]) / fabsf(T->R + T->r * cpv[q]);
         float kk = kt > kr ? kt : kr; /* a plain max: fmaxf is a call */
-        uint8_t mk = bt_edge_mark(m, kk, away * away / d2, d2);
-        c->mark[q] = mine ? mk : c->mark[q];
+        uint8_t mk = bt_edge_mark(m, kk, awv[q] * awv[q] / d2, d2);
+        c->mark[q] = c->key[q] == want ? mk : c->mark[q];
     }
 }
 
