@@ -92,6 +92,7 @@ typedef struct bt_ctx {
      * from tables: offsets inside a cell, and the dicing steps dT/m, dP/m
      * (filled on first use). */
     double offT[2 * SPLIT_T + 1][2], offP[2 * SPLIT_P + 1][2];
+    const struct sub_offs *off0; /* the same offsets in sub_bounds's lanes */
     double stepT[BT_MAX_RATE + 1][2], stepP[BT_MAX_RATE + 1][2];
     unsigned char haveT[BT_MAX_RATE + 1], haveP[BT_MAX_RATE + 1];
 } bt_ctx;
@@ -387,8 +388,8 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
  * is at most F/zs^2 times the interval bound of the numerator, zs being no
  * more than any z in the sub-box (nor than zmin, the whole cell's bound).
  * g gets the largest over the sub-boxes: theta x, theta y, phi x, phi y.
- * TA, PA: the cell's corner; ot, op: cos and sin of the offsets inside it
- * (cell()).
+ * TA, PA: the cell's corner; o: cos and sin of the sub-box centres'
+ * offsets inside it (sub_offsets).
  *
  * Blocks of one register (eight doubles with AVX-512, four with AVX, two
  * with SSE2): without AVX-512 an eight-lane vector spilled most of the
@@ -432,8 +433,29 @@ static inline v4d dv_absdiff(v4d xm, v4d xr, v4d ym, v4d yr, v4d um, v4d ur, v4d
 }
 #define NSUB (SPLIT_T * SPLIT_P)
 #define NSUB_BLK ((NSUB + DW - 1) / DW)
-static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], const double (*op)[2],
-                       double sht, double shp, double zmin, double g[4])
+/* cos and sin of the offsets of the sub-box centres inside a cell, lane by
+ * lane (spare lanes repeat sub-box 0), so that sub_bounds turns them into
+ * the centres' angles in vector arithmetic: filling its lanes one by one
+ * from scalars went through the stack and stalled on the reload (a wide
+ * load of narrower stores). */
+typedef struct sub_offs {
+    v4d tc[NSUB_BLK], ts[NSUB_BLK], pc[NSUB_BLK], ps[NSUB_BLK];
+} sub_offs;
+
+static void sub_offsets(const double (*ot)[2], const double (*op)[2], sub_offs *o)
+{
+    for (int blk = 0; blk < NSUB_BLK; blk++)
+        for (int l = 0; l < DW; l++) {
+            int sb = blk * DW + l, c = sb < NSUB ? sb : 0, a = c / SPLIT_P, b = c % SPLIT_P;
+            o->tc[blk][l] = ot[2 * a + 1][0];
+            o->ts[blk][l] = ot[2 * a + 1][1];
+            o->pc[blk][l] = op[2 * b + 1][0];
+            o->ps[blk][l] = op[2 * b + 1][1];
+        }
+}
+
+static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const sub_offs *o, double sht, double shp,
+                       double zmin, double g[4])
 {
     const bt_view *v = k->v;
     const double srad = k->rho_theta * sht + v->r * shp, svar = v->r * (sht + shp);
@@ -441,16 +463,9 @@ static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], con
     const double e = 0.5 * (sht + shp) * (sht + shp), eR = (v->R + v->r) * e, er = v->r * e;
     v4d G[4][NSUB_BLK];
     for (int blk = 0; blk < NSUB_BLK; blk++) {
-        v4d tc, ts, pc, psn;
-        for (int l = 0; l < DW; l++) {
-            int sb = blk * DW + l, c = sb < NSUB ? sb : 0, a = c / SPLIT_P, b = c % SPLIT_P;
-            cs TB = cs_add(TA, (cs){ot[2 * a + 1][0], ot[2 * a + 1][1]});
-            cs PB = cs_add(PA, (cs){op[2 * b + 1][0], op[2 * b + 1][1]});
-            tc[l] = TB.c;
-            ts[l] = TB.s;
-            pc[l] = PB.c;
-            psn[l] = PB.s;
-        }
+        /* the centres' angles: cs_add(TA, offset), cs_add(PA, offset) */
+        v4d tc = TA.c * o->tc[blk] - TA.s * o->ts[blk], ts = TA.s * o->tc[blk] + TA.c * o->ts[blk];
+        v4d pc = PA.c * o->pc[blk] - PA.s * o->ps[blk], psn = PA.s * o->pc[blk] + PA.c * o->ps[blk];
         /* u, du/dtheta, the sub-box centre relative to the eye, the derivatives */
         v4d Ux = k->B1.x * tc + k->B2.x * ts, Uy = k->B1.y * tc + k->B2.y * ts,
             Uz = k->B1.z * tc + k->B2.z * ts;
@@ -521,6 +536,8 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
     /* cos, sin of the offsets j ht / SPLIT_T, j = 0 .. 2 SPLIT_T (and in phi) */
     double lt[2 * SPLIT_T + 1][2], lp[2 * SPLIT_P + 1][2];
     const double (*ot)[2] = k->offT, (*op)[2] = k->offP;
+    sub_offs lo;
+    const sub_offs *so = k->off0;
     if (level > 0) {
         for (int j = 0; j <= 2 * SPLIT_T; j++) {
             lt[j][0] = cos(j * ht / SPLIT_T);
@@ -532,6 +549,8 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
         }
         ot = (const double (*)[2])lt;
         op = (const double (*)[2])lp;
+        sub_offsets(ot, op, &lo);
+        so = &lo;
     }
 #define OFF(tab, j) ((cs){(tab)[j][0], (tab)[j][1]})
     cs TM = cs_add(TA, OFF(ot, SPLIT_T)), PM = cs_add(PA, OFF(op, SPLIT_P));
@@ -571,7 +590,7 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
         /* the largest of the bounds over sub-boxes of half-widths (sht, shp) */
         double sht = ht / SPLIT_T, shp = hp / SPLIT_P;
         double g[4];
-        sub_bounds(k, TA, PA, ot, op, sht, shp, zmin, g);
+        sub_bounds(k, TA, PA, so, sht, shp, zmin, g);
         double gtx = g[0], gty = g[1], gpx = g[2], gpy = g[3];
         choose_rates(gtx * 2.0 * ht, gpx * 2.0 * hp, gty * 2.0 * ht, gpy * 2.0 * hp, &mt, &mp);
         if (mt > BT_MAX_RATE || mp > BT_MAX_RATE)
@@ -667,6 +686,9 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
         k.offP[j][0] = cos(j * (0.5 * dP) / SPLIT_P);
         k.offP[j][1] = sin(j * (0.5 * dP) / SPLIT_P);
     }
+    sub_offs off0;
+    sub_offsets((const double (*)[2])k.offT, (const double (*)[2])k.offP, &off0);
+    k.off0 = &off0;
     const double ms0 = bt_now_ms();
     const uint64_t t0 = ticks();
     for (uint32_t iu = t->u0; iu < t->u1; iu++)
