@@ -420,6 +420,17 @@ static inline v4d dvsel(v4l m, v4d a, v4d b) { return (v4d)(((v4l)a & m) | ((v4l
 static inline v4d dvmin(v4d a, v4d b) { return dvsel(a < b, a, b); }
 static inline v4d dvmax(v4d a, v4d b) { return dvsel(a > b, a, b); }
 static inline v4d dvabs(v4d a) { return dvmax(a, -a); }
+/* The largest lane of a (no NaN), by halving. */
+static inline double hmax(v4d a)
+{
+#if DW == 8
+    a = dvmax(a, __builtin_shufflevector(a, a, 4, 5, 6, 7, 0, 1, 2, 3));
+    a = dvmax(a, __builtin_shufflevector(a, a, 2, 3, 0, 1, 6, 7, 4, 5));
+#elif DW == 4
+    a = dvmax(a, __builtin_shufflevector(a, a, 2, 3, 0, 1));
+#endif
+    return dmax(a[0], a[1]);
+}
 /* max |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on (iv_mul, iv_sub) */
 static inline v4d dv_absdiff(v4d xm, v4d xr, v4d ym, v4d yr, v4d um, v4d ur, v4d wm, v4d wr)
 {
@@ -499,6 +510,26 @@ static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const sub_offs *o, double 
         G[1][blk] = dv_absdiff(dty, vty, pz, rz, py, ry, dtz, vtz) * sc;
         G[2][blk] = dv_absdiff(dpx, vpx, pz, rz, px, rx, dpz, vpz) * sc;
         G[3][blk] = dv_absdiff(dpy, vpy, pz, rz, py, ry, dpz, vpz) * sc;
+    }
+    /* Without a NaN the largest lane, in any order: the lanes hold just the
+     * eight-lane code's values.  (Equal values differ only in the sign of a
+     * zero, which no rate sees.)  In vector steps: the scalar loop below
+     * branched on every comparison and mispredicted. */
+    v4l nan = G[0][0] != G[0][0];
+    for (int q = 0; q < 4; q++)
+        for (int blk = 0; blk < NSUB_BLK; blk++)
+            nan |= G[q][blk] != G[q][blk];
+    int any = 0;
+    for (int l = 0; l < DW; l++)
+        any |= nan[l] != 0;
+    if (!any) {
+        for (int q = 0; q < 4; q++) {
+            v4d m = dsplat(0.0);
+            for (int blk = 0; blk < NSUB_BLK; blk++)
+                m = dvmax(m, G[q][blk]);
+            g[q] = hmax(m);
+        }
+        return;
     }
     /* the lanes in order, as the eight-lane code took them (with a NaN the
      * order decides the result) */
