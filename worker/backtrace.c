@@ -314,7 +314,10 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
 
     /* per phi (phi_rows) */
     vdf Px[DBLK], Py[DBLK], Pz[DBLK], rho[DBLK], cphi[DBLK], G[DBLK];
-    union { vdi v[DBLK]; uint32_t u[DBLK * DV]; } slot, dsq, low, pbits;
+    union { vdi v[DBLK]; uint32_t u[DBLK * DV]; } slot, pbits;
+    /* the entries, built whole in the vector pass: the scatter below then
+     * loads one word a sample instead of joining two halves */
+    union { vdi v[2 * DBLK]; uint64_t u[DBLK * DV]; } ent;
     const int n = mp + 1, nb = (n + DV - 1) / DV;
     phi_rows(k, p0, P0, dp, DP, n, nb * DV, (float *)Px, (float *)Py, (float *)Pz, (float *)rho,
              (float *)cphi, (float *)G, pbits.u);
@@ -340,8 +343,20 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
             vdi iy = __builtin_convertvector((vdf)((vdi)sy & ok), vdi);
             slot.v[b] = (iy * width + ix) & ok;
             vdf d2 = ax * ax + ay * ay + az * az;
-            dsq.v[b] = (vdi)d2 | ~ok;
-            low.v[b] = tbits | pbits.v[b] | ~ok;
+            const vdi dq = (vdi)d2 | ~ok, lw = tbits | pbits.v[b] | ~ok;
+            /* each entry's two halves side by side, in memory order */
+#if __BYTE_ORDER__ == __ORDER_BIG_ENDIAN__
+            const vdi w0 = dq, w1 = lw;
+#else
+            const vdi w0 = lw, w1 = dq;
+#endif
+#if DV == 8
+            ent.v[2 * b] = __builtin_shufflevector(w0, w1, 0, 8, 1, 9, 2, 10, 3, 11);
+            ent.v[2 * b + 1] = __builtin_shufflevector(w0, w1, 4, 12, 5, 13, 6, 14, 7, 15);
+#else
+            ent.v[2 * b] = __builtin_shufflevector(w0, w1, 0, 4, 1, 5);
+            ent.v[2 * b + 1] = __builtin_shufflevector(w0, w1, 2, 6, 3, 7);
+#endif
             /* the box of every in-image sample holds every pixel written */
             xmin = imin(xmin, ix | (~ok & ispl(INT32_MAX)));
             ymin = imin(ymin, iy | (~ok & ispl(INT32_MAX)));
@@ -351,7 +366,7 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
         /* invalid lanes carry z = all ones at pixel 0: they never win */
         for (int j0 = 0; j0 < 2; j0++)
         for (int j = j0; j < n; j += 2) {
-            uint64_t z = ((uint64_t)dsq.u[j] << 32) | low.u[j];
+            uint64_t z = ent.u[j];
             uint64_t *sp = px + slot.u[j];
             uint64_t old = *sp;
             int win = z < old;
