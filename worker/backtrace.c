@@ -432,8 +432,22 @@ static inline v4d dsplat(double a)
     return r;
 }
 static inline v4d dvsel(v4l m, v4d a, v4d b) { return (v4d)(((v4l)a & m) | ((v4l)b & ~m)); }
+/* a < b ? a : b and a > b ? a : b, lane by lane: what MINPD and MAXPD
+ * compute (the second operand on a NaN or two zeros), so on x86 one
+ * instruction each; gcc wrote the selects as a compare and two xors. */
+#if DW == 8 /* AVX-512 (above) */
+static inline v4d dvmin(v4d a, v4d b) { return (v4d)_mm512_min_pd((__m512d)a, (__m512d)b); }
+static inline v4d dvmax(v4d a, v4d b) { return (v4d)_mm512_max_pd((__m512d)a, (__m512d)b); }
+#elif DW == 4 /* AVX */
+static inline v4d dvmin(v4d a, v4d b) { return (v4d)_mm256_min_pd((__m256d)a, (__m256d)b); }
+static inline v4d dvmax(v4d a, v4d b) { return (v4d)_mm256_max_pd((__m256d)a, (__m256d)b); }
+#elif defined(__SSE2__)
+static inline v4d dvmin(v4d a, v4d b) { return (v4d)_mm_min_pd((__m128d)a, (__m128d)b); }
+static inline v4d dvmax(v4d a, v4d b) { return (v4d)_mm_max_pd((__m128d)a, (__m128d)b); }
+#else
 static inline v4d dvmin(v4d a, v4d b) { return dvsel(a < b, a, b); }
 static inline v4d dvmax(v4d a, v4d b) { return dvsel(a > b, a, b); }
+#endif
 static inline v4d dvabs(v4d a) { return dvmax(a, -a); }
 /* The largest lane of a (no NaN), by halving. */
 static inline double hmax(v4d a)
