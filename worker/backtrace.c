@@ -145,6 +145,15 @@ static inline v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
 static inline v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
 static inline v8i vmax(v8i a, v8i b) { v8i m = a > b; return (a & m) | (b & ~m); }
 static inline v8f fsel(v8i m, v8f a, v8f b) { return (v8f)(((v8i)a & m) | ((v8i)b & ~m)); }
+/* a < b ? a : b and a > b ? a : b: MINPS and MAXPS exactly (the second
+ * operand on a NaN or two zeros), one instruction where gcc made three */
+#if defined(__AVX__)
+static inline v8f fmin8(v8f a, v8f b) { return (v8f)_mm256_min_ps((__m256)a, (__m256)b); }
+static inline v8f fmax8(v8f a, v8f b) { return (v8f)_mm256_max_ps((__m256)a, (__m256)b); }
+#else
+static inline v8f fmin8(v8f a, v8f b) { return fsel(a < b, a, b); }
+static inline v8f fmax8(v8f a, v8f b) { return fsel(a > b, a, b); }
+#endif
 
 /* (t + 1)(p + 1) for eight candidate m_t = t, p the least m_p that meets
  * both constraints; +inf where none does. */
@@ -152,8 +161,7 @@ static inline v8f rate_cost(v8f t, v8f A, v8f B, v8f C, v8f D, v8f T)
 {
     v8f rb = T - A / t, rd = T - C / t;
     v8f nb = B / rb, nd = D / rd;
-    v8f need = fsel(nb > nd, nb, nd);
-    need = fsel(need < vsplat(1e9f), need, vsplat(1e9f));
+    v8f need = fmin8(fmax8(nb, nd), vsplat(1e9f));
     v8f p = __builtin_convertvector(__builtin_convertvector(need, v8i), v8f) + vsplat(1.0f);
     v8f cost = (t + vsplat(1.0f)) * (p + vsplat(1.0f));
     return fsel((rb > vsplat(0.0f)) & (rd > vsplat(0.0f)), cost, vsplat(INFINITY));
@@ -165,12 +173,9 @@ static inline v8f rate_cost(v8f t, v8f A, v8f B, v8f C, v8f D, v8f T)
 static inline int argmin8(v8f c)
 {
     v8f m = c;
-    m = fsel(m < __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3), m,
-             __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
-    m = fsel(m < __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5), m,
-             __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
-    m = fsel(m < __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6), m,
-             __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
+    m = fmin8(m, __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
+    m = fmin8(m, __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
+    m = fmin8(m, __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
     v8i eq = c == m;
     unsigned bits = 0;
     for (int l = 0; l < VW; l++)
