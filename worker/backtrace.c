@@ -92,6 +92,7 @@ typedef struct bt_ctx {
      * from tables: offsets inside a cell, and the dicing steps dT/m, dP/m
      * (filled on first use). */
     double offT[2 * SPLIT_T + 1][2], offP[2 * SPLIT_P + 1][2];
+    const struct sub_offs *off0; /* the same offsets in sub_bounds's lanes */
     double stepT[BT_MAX_RATE + 1][2], stepP[BT_MAX_RATE + 1][2];
     unsigned char haveT[BT_MAX_RATE + 1], haveP[BT_MAX_RATE + 1];
 } bt_ctx;
@@ -144,6 +145,15 @@ static inline v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
 static inline v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
 static inline v8i vmax(v8i a, v8i b) { v8i m = a > b; return (a & m) | (b & ~m); }
 static inline v8f fsel(v8i m, v8f a, v8f b) { return (v8f)(((v8i)a & m) | ((v8i)b & ~m)); }
+/* a < b ? a : b and a > b ? a : b: MINPS and MAXPS exactly (the second
+ * operand on a NaN or two zeros), one instruction where gcc made three */
+#if defined(__AVX__)
+static inline v8f fmin8(v8f a, v8f b) { return (v8f)_mm256_min_ps((__m256)a, (__m256)b); }
+static inline v8f fmax8(v8f a, v8f b) { return (v8f)_mm256_max_ps((__m256)a, (__m256)b); }
+#else
+static inline v8f fmin8(v8f a, v8f b) { return fsel(a < b, a, b); }
+static inline v8f fmax8(v8f a, v8f b) { return fsel(a > b, a, b); }
+#endif
 
 /* (t + 1)(p + 1) for eight candidate m_t = t, p the least m_p that meets
  * both constraints; +inf where none does. */
@@ -151,8 +161,7 @@ static inline v8f rate_cost(v8f t, v8f A, v8f B, v8f C, v8f D, v8f T)
 {
     v8f rb = T - A / t, rd = T - C / t;
     v8f nb = B / rb, nd = D / rd;
-    v8f need = fsel(nb > nd, nb, nd);
-    need = fsel(need < vsplat(1e9f), need, vsplat(1e9f));
+    v8f need = fmin8(fmax8(nb, nd), vsplat(1e9f));
     v8f p = __builtin_convertvector(__builtin_convertvector(need, v8i), v8f) + vsplat(1.0f);
     v8f cost = (t + vsplat(1.0f)) * (p + vsplat(1.0f));
     return fsel((rb > vsplat(0.0f)) & (rd > vsplat(0.0f)), cost, vsplat(INFINITY));
@@ -164,12 +173,9 @@ static inline v8f rate_cost(v8f t, v8f A, v8f B, v8f C, v8f D, v8f T)
 static inline int argmin8(v8f c)
 {
     v8f m = c;
-    m = fsel(m < __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3), m,
-             __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
-    m = fsel(m < __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5), m,
-             __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
-    m = fsel(m < __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6), m,
-             __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
+    m = fmin8(m, __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
+    m = fmin8(m, __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
+    m = fmin8(m, __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
     v8i eq = c == m;
     unsigned bits = 0;
     for (int l = 0; l < VW; l++)
@@ -313,7 +319,10 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
 
     /* per phi (phi_rows) */
     vdf Px[DBLK], Py[DBLK], Pz[DBLK], rho[DBLK], cphi[DBLK], G[DBLK];
-    union { vdi v[DBLK]; uint32_t u[DBLK * DV]; } slot, dsq, low, pbits;
+    union { vdi v[DBLK]; uint32_t u[DBLK * DV]; } slot, pbits;
+    /* the entries, built whole in the vector pass: the scatter below then
+     * loads one word a sample instead of joining two halves */
+    union { vdi v[2 * DBLK]; uint64_t u[DBLK * DV]; } ent;
     const int n = mp + 1, nb = (n + DV - 1) / DV;
     phi_rows(k, p0, P0, dp, DP, n, nb * DV, (float *)Px, (float *)Py, (float *)Pz, (float *)rho,
              (float *)cphi, (float *)G, pbits.u);
@@ -339,8 +348,20 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
             vdi iy = __builtin_convertvector((vdf)((vdi)sy & ok), vdi);
             slot.v[b] = (iy * width + ix) & ok;
             vdf d2 = ax * ax + ay * ay + az * az;
-            dsq.v[b] = (vdi)d2 | ~ok;
-            low.v[b] = tbits | pbits.v[b] | ~ok;
+            const vdi dq = (vdi)d2 | ~ok, lw = tbits | pbits.v[b] | ~ok;
+            /* each entry's two halves side by side, in memory order */
+#if __BYTE_ORDER__ == __ORDER_BIG_ENDIAN__
+            const vdi w0 = dq, w1 = lw;
+#else
+            const vdi w0 = lw, w1 = dq;
+#endif
+#if DV == 8
+            ent.v[2 * b] = __builtin_shufflevector(w0, w1, 0, 8, 1, 9, 2, 10, 3, 11);
+            ent.v[2 * b + 1] = __builtin_shufflevector(w0, w1, 4, 12, 5, 13, 6, 14, 7, 15);
+#else
+            ent.v[2 * b] = __builtin_shufflevector(w0, w1, 0, 4, 1, 5);
+            ent.v[2 * b + 1] = __builtin_shufflevector(w0, w1, 2, 6, 3, 7);
+#endif
             /* the box of every in-image sample holds every pixel written */
             xmin = imin(xmin, ix | (~ok & ispl(INT32_MAX)));
             ymin = imin(ymin, iy | (~ok & ispl(INT32_MAX)));
@@ -350,7 +371,7 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
         /* invalid lanes carry z = all ones at pixel 0: they never win */
         for (int j0 = 0; j0 < 2; j0++)
         for (int j = j0; j < n; j += 2) {
-            uint64_t z = ((uint64_t)dsq.u[j] << 32) | low.u[j];
+            uint64_t z = ent.u[j];
             uint64_t *sp = px + slot.u[j];
             uint64_t old = *sp;
             int win = z < old;
@@ -387,17 +408,21 @@ static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p
  * is at most F/zs^2 times the interval bound of the numerator, zs being no
  * more than any z in the sub-box (nor than zmin, the whole cell's bound).
  * g gets the largest over the sub-boxes: theta x, theta y, phi x, phi y.
- * TA, PA: the cell's corner; ot, op: cos and sin of the offsets inside it
- * (cell()).
+ * TA, PA: the cell's corner; o: cos and sin of the sub-box centres'
+ * offsets inside it (sub_offsets).
  *
- * Blocks of one register (four doubles with AVX, two with SSE2), not eight
- * lanes: without AVX-512 an eight-lane vector spilled most of the bound's
- * forty-odd live values to the stack (measured, Zen 3: this function took
- * 24% of a 1080p frame), and a compare wider than the machine's becomes a
- * scalar compare per lane.  Each lane computes exactly what it did before,
- * and the maximum runs over the sub-boxes in the eight-lane order, so the
- * rates are unchanged. */
-#if defined(__AVX__)
+ * Blocks of one register (eight doubles with AVX-512, four with AVX, two
+ * with SSE2): without AVX-512 an eight-lane vector spilled most of the
+ * bound's forty-odd live values to the stack (measured, Zen 3: this
+ * function took 24% of a 1080p frame), and a compare wider than the
+ * machine's becomes a scalar compare per lane.  With AVX-512's 32 registers
+ * one block of eight holds them, half the instructions of two blocks of
+ * four (measured, Zen 5: bound_ms 0.557 -> 0.411 at 1080p).  Each lane
+ * computes exactly what it did before, and the maximum runs over the
+ * sub-boxes in the eight-lane order, so the rates are unchanged. */
+#if defined(__AVX512F__)
+#define DW 8 /* all six sub-boxes in one register: 32 of them hold the live values */
+#elif defined(__AVX__)
 #define DW 4
 #else
 #define DW 2 /* SSE2: one register, for the reason dice() has four lanes there */
@@ -412,9 +437,34 @@ static inline v4d dsplat(double a)
     return r;
 }
 static inline v4d dvsel(v4l m, v4d a, v4d b) { return (v4d)(((v4l)a & m) | ((v4l)b & ~m)); }
+/* a < b ? a : b and a > b ? a : b, lane by lane: what MINPD and MAXPD
+ * compute (the second operand on a NaN or two zeros), so on x86 one
+ * instruction each; gcc wrote the selects as a compare and two xors. */
+#if DW == 8 /* AVX-512 (above) */
+static inline v4d dvmin(v4d a, v4d b) { return (v4d)_mm512_min_pd((__m512d)a, (__m512d)b); }
+static inline v4d dvmax(v4d a, v4d b) { return (v4d)_mm512_max_pd((__m512d)a, (__m512d)b); }
+#elif DW == 4 /* AVX */
+static inline v4d dvmin(v4d a, v4d b) { return (v4d)_mm256_min_pd((__m256d)a, (__m256d)b); }
+static inline v4d dvmax(v4d a, v4d b) { return (v4d)_mm256_max_pd((__m256d)a, (__m256d)b); }
+#elif defined(__SSE2__)
+static inline v4d dvmin(v4d a, v4d b) { return (v4d)_mm_min_pd((__m128d)a, (__m128d)b); }
+static inline v4d dvmax(v4d a, v4d b) { return (v4d)_mm_max_pd((__m128d)a, (__m128d)b); }
+#else
 static inline v4d dvmin(v4d a, v4d b) { return dvsel(a < b, a, b); }
 static inline v4d dvmax(v4d a, v4d b) { return dvsel(a > b, a, b); }
+#endif
 static inline v4d dvabs(v4d a) { return dvmax(a, -a); }
+/* The largest lane of a (no NaN), by halving. */
+static inline double hmax(v4d a)
+{
+#if DW == 8
+    a = dvmax(a, __builtin_shufflevector(a, a, 4, 5, 6, 7, 0, 1, 2, 3));
+    a = dvmax(a, __builtin_shufflevector(a, a, 2, 3, 0, 1, 6, 7, 4, 5));
+#elif DW == 4
+    a = dvmax(a, __builtin_shufflevector(a, a, 2, 3, 0, 1));
+#endif
+    return dmax(a[0], a[1]);
+}
 /* max |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on (iv_mul, iv_sub) */
 static inline v4d dv_absdiff(v4d xm, v4d xr, v4d ym, v4d yr, v4d um, v4d ur, v4d wm, v4d wr)
 {
@@ -428,8 +478,29 @@ static inline v4d dv_absdiff(v4d xm, v4d xr, v4d ym, v4d yr, v4d um, v4d ur, v4d
 }
 #define NSUB (SPLIT_T * SPLIT_P)
 #define NSUB_BLK ((NSUB + DW - 1) / DW)
-static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], const double (*op)[2],
-                       double sht, double shp, double zmin, double g[4])
+/* cos and sin of the offsets of the sub-box centres inside a cell, lane by
+ * lane (spare lanes repeat sub-box 0), so that sub_bounds turns them into
+ * the centres' angles in vector arithmetic: filling its lanes one by one
+ * from scalars went through the stack and stalled on the reload (a wide
+ * load of narrower stores). */
+typedef struct sub_offs {
+    v4d tc[NSUB_BLK], ts[NSUB_BLK], pc[NSUB_BLK], ps[NSUB_BLK];
+} sub_offs;
+
+static void sub_offsets(const double (*ot)[2], const double (*op)[2], sub_offs *o)
+{
+    for (int blk = 0; blk < NSUB_BLK; blk++)
+        for (int l = 0; l < DW; l++) {
+            int sb = blk * DW + l, c = sb < NSUB ? sb : 0, a = c / SPLIT_P, b = c % SPLIT_P;
+            o->tc[blk][l] = ot[2 * a + 1][0];
+            o->ts[blk][l] = ot[2 * a + 1][1];
+            o->pc[blk][l] = op[2 * b + 1][0];
+            o->ps[blk][l] = op[2 * b + 1][1];
+        }
+}
+
+static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const sub_offs *o, double sht, double shp,
+                       double zmin, double g[4])
 {
     const bt_view *v = k->v;
     const double srad = k->rho_theta * sht + v->r * shp, svar = v->r * (sht + shp);
@@ -437,16 +508,9 @@ static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], con
     const double e = 0.5 * (sht + shp) * (sht + shp), eR = (v->R + v->r) * e, er = v->r * e;
     v4d G[4][NSUB_BLK];
     for (int blk = 0; blk < NSUB_BLK; blk++) {
-        v4d tc, ts, pc, psn;
-        for (int l = 0; l < DW; l++) {
-            int sb = blk * DW + l, c = sb < NSUB ? sb : 0, a = c / SPLIT_P, b = c % SPLIT_P;
-            cs TB = cs_add(TA, (cs){ot[2 * a + 1][0], ot[2 * a + 1][1]});
-            cs PB = cs_add(PA, (cs){op[2 * b + 1][0], op[2 * b + 1][1]});
-            tc[l] = TB.c;
-            ts[l] = TB.s;
-            pc[l] = PB.c;
-            psn[l] = PB.s;
-        }
+        /* the centres' angles: cs_add(TA, offset), cs_add(PA, offset) */
+        v4d tc = TA.c * o->tc[blk] - TA.s * o->ts[blk], ts = TA.s * o->tc[blk] + TA.c * o->ts[blk];
+        v4d pc = PA.c * o->pc[blk] - PA.s * o->ps[blk], psn = PA.s * o->pc[blk] + PA.c * o->ps[blk];
         /* u, du/dtheta, the sub-box centre relative to the eye, the derivatives */
         v4d Ux = k->B1.x * tc + k->B2.x * ts, Uy = k->B1.y * tc + k->B2.y * ts,
             Uz = k->B1.z * tc + k->B2.z * ts;
@@ -480,6 +544,26 @@ static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const double (*ot)[2], con
         G[1][blk] = dv_absdiff(dty, vty, pz, rz, py, ry, dtz, vtz) * sc;
         G[2][blk] = dv_absdiff(dpx, vpx, pz, rz, px, rx, dpz, vpz) * sc;
         G[3][blk] = dv_absdiff(dpy, vpy, pz, rz, py, ry, dpz, vpz) * sc;
+    }
+    /* Without a NaN the largest lane, in any order: the lanes hold just the
+     * eight-lane code's values.  (Equal values differ only in the sign of a
+     * zero, which no rate sees.)  In vector steps: the scalar loop below
+     * branched on every comparison and mispredicted. */
+    v4l nan = G[0][0] != G[0][0];
+    for (int q = 0; q < 4; q++)
+        for (int blk = 0; blk < NSUB_BLK; blk++)
+            nan |= G[q][blk] != G[q][blk];
+    int any = 0;
+    for (int l = 0; l < DW; l++)
+        any |= nan[l] != 0;
+    if (!any) {
+        for (int q = 0; q < 4; q++) {
+            v4d m = dsplat(0.0);
+            for (int blk = 0; blk < NSUB_BLK; blk++)
+                m = dvmax(m, G[q][blk]);
+            g[q] = hmax(m);
+        }
+        return;
     }
     /* the lanes in order, as the eight-lane code took them (with a NaN the
      * order decides the result) */
@@ -517,6 +601,8 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
     /* cos, sin of the offsets j ht / SPLIT_T, j = 0 .. 2 SPLIT_T (and in phi) */
     double lt[2 * SPLIT_T + 1][2], lp[2 * SPLIT_P + 1][2];
     const double (*ot)[2] = k->offT, (*op)[2] = k->offP;
+    sub_offs lo;
+    const sub_offs *so = k->off0;
     if (level > 0) {
         for (int j = 0; j <= 2 * SPLIT_T; j++) {
             lt[j][0] = cos(j * ht / SPLIT_T);
@@ -528,6 +614,8 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
         }
         ot = (const double (*)[2])lt;
         op = (const double (*)[2])lp;
+        sub_offsets(ot, op, &lo);
+        so = &lo;
     }
 #define OFF(tab, j) ((cs){(tab)[j][0], (tab)[j][1]})
     cs TM = cs_add(TA, OFF(ot, SPLIT_T)), PM = cs_add(PA, OFF(op, SPLIT_P));
@@ -567,7 +655,7 @@ static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, c
         /* the largest of the bounds over sub-boxes of half-widths (sht, shp) */
         double sht = ht / SPLIT_T, shp = hp / SPLIT_P;
         double g[4];
-        sub_bounds(k, TA, PA, ot, op, sht, shp, zmin, g);
+        sub_bounds(k, TA, PA, so, sht, shp, zmin, g);
         double gtx = g[0], gty = g[1], gpx = g[2], gpy = g[3];
         choose_rates(gtx * 2.0 * ht, gpx * 2.0 * hp, gty * 2.0 * ht, gpy * 2.0 * hp, &mt, &mp);
         if (mt > BT_MAX_RATE || mp > BT_MAX_RATE)
@@ -663,6 +751,9 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
         k.offP[j][0] = cos(j * (0.5 * dP) / SPLIT_P);
         k.offP[j][1] = sin(j * (0.5 * dP) / SPLIT_P);
     }
+    sub_offs off0;
+    sub_offsets((const double (*)[2])k.offT, (const double (*)[2])k.offP, &off0);
+    k.off0 = &off0;
     const double ms0 = bt_now_ms();
     const uint64_t t0 = ticks();
     for (uint32_t iu = t->u0; iu < t->u1; iu++)

@@ -182,34 +182,28 @@ void bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, uint32_t i
         rgb[ch] = (float)col[ch] * k;
 }
 
-/* Background over pixels [a, b) of row j. */
+/* +inf over d[0..n): a loop the compiler turns into vector stores (a
+ * per-pixel loop that also tested which planes exist did not vectorise). */
+static void fill_inf(float *d, size_t n)
+{
+    for (size_t i = 0; i < n; i++)
+        d[i] = INFINITY;
+}
+
+/* Background over pixels [a, b) of row j: black, +inf, transparent; a
+ * float 0.0f is all zero bytes, so memset writes it. */
 static void shade_background(const bt_shade_out *o, size_t row0, int32_t a, int32_t b)
 {
     if (a >= b)
         return;
-    memset(o->rgb + 3 * (row0 + (size_t)a), 0, 3 * (size_t)(b - a));
-    for (int32_t x = a; x < b; x++) {
-        if (o->depth)
-            o->depth[row0 + (size_t)x] = INFINITY;
-        if (o->alpha)
-            o->alpha[row0 + (size_t)x] = 0.0f;
-        if (o->lin)
-            o->lin[3 * (row0 + (size_t)x)] = o->lin[3 * (row0 + (size_t)x) + 1] =
-                o->lin[3 * (row0 + (size_t)x) + 2] = 0.0f;
-    }
-}
-
-/* edge.h's marks of torus entry z, from its table values. */
-static uint8_t torus_mark(const bt_edge_marks *m, const bt_tshade *T, uint64_t z)
-{
-    uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
-    uint32_t dbits = (uint32_t)(z >> 32);
-    float cp = bt_cos_tab[pq], away, d2;
-    memcpy(&d2, &dbits, sizeof d2);
-    bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &away);
-    float kt = fabsf(cp) / fabsf(T->R + T->r * cp), kr = 1.0f / T->r;
-    float k = kt > kr ? kt : kr;
-    return bt_edge_mark(m, k, away * away / d2, d2);
+    const size_t p = row0 + (size_t)a, n = (size_t)(b - a);
+    memset(o->rgb + 3 * p, 0, 3 * n);
+    if (o->depth)
+        fill_inf(o->depth + p, n);
+    if (o->alpha)
+        memset(o->alpha + p, 0, n * sizeof(float));
+    if (o->lin)
+        memset(o->lin + 3 * p, 0, 3 * n * sizeof(float));
 }
 
 /* The Lambert factors of sphere or plane k (its object index obj) for the
@@ -246,179 +240,238 @@ static void prim_lambert_run(const bt_view *v, uint32_t obj, const uint64_t *z, 
     }
 }
 
+/* shade_multi's chunk: what each pixel holds and its colour so far. */
+enum { MULTI_CH = 64 };
+typedef struct multi_chunk {
+    float cc[3][MULTI_CH]; /* colour, 0..255 before rounding; 0 until an object claims it */
+    float dep[MULTI_CH];
+    uint8_t set[MULTI_CH], key[MULTI_CH], mark[MULTI_CH];
+} multi_chunk;
+
+/* The chunk's entries rz[0..n): empty or not, depth, key (edge.h), no
+ * colour yet.  Returns a bit per object seen (bit obj). */
+static uint32_t multi_scan(const uint64_t *rz, int n, multi_chunk *c)
+{
+    uint32_t seen = 0;
+    for (int q = 0; q < n; q++) {
+        uint64_t z = rz[q];
+        uint32_t obj = bt_z_obj(z);
+        const int set = z != BT_Z_EMPTY;
+        c->set[q] = (uint8_t)set;
+        c->key[q] = set ? (uint8_t)(obj + 1) : 0;
+        c->mark[q] = 0;
+        c->cc[0][q] = c->cc[1][q] = c->cc[2][q] = 0.0f;
+        c->dep[q] = set ? bt_z_depth(z) : INFINITY;
+        seen |= set ? 1u << obj : 0u;
+    }
+    return seen;
+}
+
+/* Torus obj (its constants T) over the whole chunk, kept where it is the
+ * entry's object: the colour bt_entry_shade gives and, with marks (m not
+ * NULL), the marks shade_single gives, the same floats in lanes. */
+static void multi_torus(const bt_tshade *T, uint32_t obj, const bt_edge_marks *m,
+                        const uint64_t *rz, int n, multi_chunk *c)
+{
+    const float c0f = T->col[0], c1f = T->col[1], c2f = T->col[2], kr = 1.0f / T->r;
+    const uint8_t want = (uint8_t)(obj + 1);
+    float cpv[MULTI_CH], awv[MULTI_CH];
+    for (int q = 0; q < n; q++) {
+        uint64_t z = rz[q];
+        uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
+        float cp = bt_cos_tab[pq];
+        float k = bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &awv[q]);
+        const int mine = c->key[q] == want;
+        c->cc[0][q] = mine ? c0f * k : c->cc[0][q];
+        c->cc[1][q] = mine ? c1f * k : c->cc[1][q];
+        c->cc[2][q] = mine ? c2f * k : c->cc[2][q];
+        cpv[q] = cp;
+    }
+    if (!m)
+        return;
+    /* a loop of its own: a test inside the one above stopped it vectorising */
+    for (int q = 0; q < n; q++) {
+        uint32_t dbits = (uint32_t)(rz[q] >> 32);
+        float d2;
+        memcpy(&d2, &dbits, sizeof d2);
+        float kt = fabsf(cpv[q]) / fabsf(T->R + T->r * cpv[q]);
+        float kk = kt > kr ? kt : kr; /* a plain max: fmaxf is a call */
+        uint8_t mk = bt_edge_mark(m, kk, awv[q] * awv[q] / d2, d2);
+        c->mark[q] = c->key[q] == want ? mk : c->mark[q];
+    }
+}
+
+/* Sphere or plane obj over the whole chunk (prim_lambert_run), kept where
+ * it is the entry's object. */
+static void multi_prim(const bt_view *v, uint32_t obj, const uint64_t *rz, uint32_t i0,
+                       uint32_t j, int n, multi_chunk *c)
+{
+    float kp[MULTI_CH];
+    prim_lambert_run(v, obj, rz, i0, j, n, kp);
+    const uint8_t *col = bt_prim_color(v, obj);
+    const float c0f = (float)col[0], c1f = (float)col[1], c2f = (float)col[2];
+    const uint8_t want = (uint8_t)(obj + 1);
+    for (int q = 0; q < n; q++) {
+        int mine = c->key[q] == want;
+        c->cc[0][q] = mine ? c0f * kp[q] : c->cc[0][q];
+        c->cc[1][q] = mine ? c1f * kp[q] : c->cc[1][q];
+        c->cc[2][q] = mine ? c2f * kp[q] : c->cc[2][q];
+    }
+}
+
+/* The chunk's output planes at pixel p = row0 + c0 on, n pixels; an empty
+ * pixel comes out as background. */
+static void multi_write(const bt_shade_out *o, size_t p, int n, const multi_chunk *c)
+{
+    /* interleaved first, so the rounding runs over one flat array */
+    float flat[3 * MULTI_CH];
+    for (int q = 0; q < n; q++) {
+        flat[3 * q] = c->cc[0][q];
+        flat[3 * q + 1] = c->cc[1][q];
+        flat[3 * q + 2] = c->cc[2][q];
+    }
+    uint8_t *out = o->rgb + 3 * p;
+    for (int q = 0; q < 3 * n; q++)
+        out[q] = (uint8_t)(flat[q] + 0.5f);
+    if (o->lin)
+        for (int q = 0; q < 3 * n; q++)
+            o->lin[3 * p + (size_t)q] = flat[q] * (1.0f / 255.0f);
+    if (o->depth)
+        memcpy(o->depth + p, c->dep, (size_t)n * sizeof(float));
+    if (o->alpha)
+        for (int q = 0; q < n; q++)
+            o->alpha[p + (size_t)q] = c->set[q] ? 1.0f : 0.0f;
+}
+
 /* Pixels [a, b) of row j, with any object in the entries; with marks
  * (key, mark not NULL) also edge.h's key and marks of each, from key[0]
- * and mark[0] for pixel a.  In chunks: the tori's entries a pixel at a
- * time, each sphere and plane seen in the chunk over the whole chunk at
- * once (prim_lambert_run), kept where it is the entry's object; then the
- * chunk's planes in one loop, an empty pixel coming out as background. */
+ * and mark[0] for pixel a.  In chunks, each object seen in the chunk
+ * shaded over the whole chunk in lanes and kept where it is the entry's
+ * object: a chunk holds few objects, and lanes vectorise where a pixel at
+ * a time (a call per torus entry, a branch per object) did not. */
 static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t *row, uint32_t j,
                             int32_t a, int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
                             uint8_t *key, uint8_t *mark)
 {
     uint64_t covered = 0;
     const size_t row0 = (size_t)j * v->width;
-    uint8_t *const rgb = o->rgb;
-    float *const lin = o->lin, *const depth = o->depth, *const alpha = o->alpha;
-    enum { CH = 64 };
-    float kp[CH], cc[3][CH], dep[CH];
-    uint8_t set[CH];
-    for (int32_t c0 = a; c0 < b; c0 += CH) {
-        const int n = b - c0 < CH ? b - c0 : CH;
+    multi_chunk c;
+    for (int32_t c0 = a; c0 < b; c0 += MULTI_CH) {
+        const int n = b - c0 < MULTI_CH ? b - c0 : MULTI_CH;
         const uint64_t *rz = row + c0;
-        uint32_t prims = 0; /* a bit per sphere or plane seen here */
-        for (int q = 0; q < n; q++) {
-            uint64_t z = rz[q];
-            set[q] = z != BT_Z_EMPTY;
-            cc[0][q] = cc[1][q] = cc[2][q] = 0.0f;
-            dep[q] = set[q] ? bt_z_depth(z) : INFINITY;
-        }
-        for (int q = 0; q < n; q++) {
-            uint64_t z = rz[q];
-            if (!set[q])
+        uint32_t seen = multi_scan(rz, n, &c);
+        for (uint32_t obj = 0; seen >> obj; obj++) {
+            if (!(seen >> obj & 1u))
                 continue;
-            covered++;
-            uint32_t obj = bt_z_obj(z);
-            if (key)
-                key[c0 + q - a] = (uint8_t)(obj + 1);
-            if (obj >= BT_MAX_TORI) {
-                prims |= 1u << (obj - BT_MAX_TORI);
-                continue;
-            }
-            float c[3];
-            bt_entry_shade(v, T, z, (uint32_t)(c0 + q), j, c);
-            if (key)
-                mark[c0 + q - a] = torus_mark(m, &T[obj], z);
-            for (int ch = 0; ch < 3; ch++)
-                cc[ch][q] = c[ch];
+            if (obj < BT_MAX_TORI)
+                multi_torus(&T[obj], obj, key ? m : NULL, rz, n, &c);
+            else
+                multi_prim(v, obj, rz, (uint32_t)c0, j, n, &c);
         }
-        for (uint32_t k = 0; prims >> k; k++) {
-            if (!(prims >> k & 1u))
-                continue;
-            const uint32_t obj = BT_MAX_TORI + k;
-            prim_lambert_run(v, obj, rz, (uint32_t)c0, j, n, kp);
-            const uint8_t *col = bt_prim_color(v, obj);
-            const float c0f = (float)col[0], c1f = (float)col[1], c2f = (float)col[2];
-            for (int q = 0; q < n; q++) {
-                int mine = set[q] && bt_z_obj(rz[q]) == obj;
-                cc[0][q] = mine ? c0f * kp[q] : cc[0][q];
-                cc[1][q] = mine ? c1f * kp[q] : cc[1][q];
-                cc[2][q] = mine ? c2f * kp[q] : cc[2][q];
-            }
+        for (int q = 0; q < n; q++)
+            covered += c.set[q];
+        if (key) {
+            memcpy(key + (c0 - a), c.key, (size_t)n);
+            memcpy(mark + (c0 - a), c.mark, (size_t)n);
         }
-        /* what shade_background writes where set[q] is 0 */
-        /* interleaved first, so the rounding runs over one flat array */
-        float flat[3 * CH];
-        for (int q = 0; q < n; q++) {
-            flat[3 * q] = cc[0][q];
-            flat[3 * q + 1] = cc[1][q];
-            flat[3 * q + 2] = cc[2][q];
-        }
-        uint8_t *out = rgb + 3 * (row0 + (size_t)c0);
-        for (int q = 0; q < 3 * n; q++)
-            out[q] = (uint8_t)(flat[q] + 0.5f);
-        if (lin)
-            for (int q = 0; q < 3 * n; q++)
-                lin[3 * (row0 + (size_t)c0) + q] = flat[q] * (1.0f / 255.0f);
-        if (depth)
-            memcpy(depth + row0 + c0, dep, (size_t)n * sizeof(float));
-        if (alpha)
-            for (int q = 0; q < n; q++)
-                alpha[row0 + (size_t)c0 + q] = set[q] ? 1.0f : 0.0f;
+        multi_write(o, row0 + (size_t)c0, n, &c);
     }
     return covered;
 }
 
-/* One torus: the live span [a, b) of row j in chunks.  A chunk's pixels
- * that hold a sample are listed first; the table values of those are
- * gathered (scalar), the arithmetic runs over the packed arrays (the
- * compiler vectorises it) and is scattered back, then the bytes of the
- * whole chunk are written, the empty pixels black.  (Shading every pixel of
- * the chunk, empty ones riding along, spent half the work on background:
- * the torus covers about a quarter of its screen box.) */
+/* One torus: the live span [a, b) of row j in chunks of CH pixels.  A
+ * chunk with no sample is background; in any other every pixel is shaded,
+ * the empty ones riding along in their lanes (an empty entry's bits still
+ * index the tables) and dropped by a select.  Lanes, not a packed list of
+ * the samples: building that list was a scalar loop whose stores waited
+ * on each other, and scattering the results back cost as much again
+ * (measured: a third of the shading), while a chunk that holds a sample
+ * has few empty pixels (CH is small next to the torus's runs). */
+enum { SHADE_CH = 64 };
+
+/* The shading of chunk rz[0..n): Lambert factor, depth (+inf when empty),
+ * hit, and with marks (mk not NULL) edge.h's marks, 0 when empty. */
+static void single_chunk(const bt_tshade *T, const bt_edge_marks *m, const uint64_t *rz, int n,
+                         float *kf, float *dep, uint8_t *hit, uint8_t *mk)
+{
+    const float inv_r = 1.0f / T->r;
+    float cpv[SHADE_CH], awv[SHADE_CH], d2v[SHADE_CH];
+    for (int q = 0; q < n; q++) {
+        uint64_t z = rz[q];
+        uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
+        uint32_t dbits = (uint32_t)(z >> 32);
+        float d2, aw, cp = bt_cos_tab[pq];
+        memcpy(&d2, &dbits, sizeof d2);
+        float k = bt_torus_lambert(T, bt_cos_tab[tq], bt_sin_tab[tq], cp, bt_sin_tab[pq], &aw);
+        const int h = z != BT_Z_EMPTY;
+        kf[q] = h ? k : 0.0f;
+        dep[q] = h ? sqrtf(d2) : INFINITY;
+        hit[q] = (uint8_t)h;
+        cpv[q] = cp;
+        awv[q] = aw;
+        d2v[q] = d2;
+    }
+    if (!mk)
+        return;
+    for (int q = 0; q < n; q++) {
+        /* a plain max, not fmaxf: a libm call would stop the loop vectorising */
+        float kt = fabsf(cpv[q]) / fabsf(T->R + T->r * cpv[q]);
+        float k = kt > inv_r ? kt : inv_r;
+        uint8_t v = bt_edge_mark(m, k, awv[q] * awv[q] / d2v[q], d2v[q]);
+        mk[q] = hit[q] ? v : 0;
+    }
+}
+
+/* The output planes of chunk [c0, c0 + n) of the row at row0 from its
+ * Lambert factors, depths and hits. */
+static void single_write(const bt_tshade *T, const bt_shade_out *o, size_t row0, int32_t c0,
+                         int n, const float *kf, const float *dep, const uint8_t *hit)
+{
+    const float cr = T->col[0], cg = T->col[1], cb = T->col[2];
+    const size_t p = row0 + (size_t)c0;
+    uint8_t *out = o->rgb + 3 * p;
+    for (int q = 0; q < n; q++) {
+        out[3 * q] = (uint8_t)(cr * kf[q] + 0.5f);
+        out[3 * q + 1] = (uint8_t)(cg * kf[q] + 0.5f);
+        out[3 * q + 2] = (uint8_t)(cb * kf[q] + 0.5f);
+    }
+    if (o->depth)
+        memcpy(o->depth + p, dep, (size_t)n * sizeof(float));
+    if (o->lin) {
+        float *lo = o->lin + 3 * p;
+        for (int q = 0; q < n; q++) {
+            lo[3 * q] = cr * kf[q] * (1.0f / 255.0f);
+            lo[3 * q + 1] = cg * kf[q] * (1.0f / 255.0f);
+            lo[3 * q + 2] = cb * kf[q] * (1.0f / 255.0f);
+        }
+    }
+    if (o->alpha)
+        for (int q = 0; q < n; q++)
+            o->alpha[p + (size_t)q] = hit[q] ? 1.0f : 0.0f;
+}
+
 static uint64_t shade_single(const bt_tshade *T, const uint64_t *row, size_t row0, int32_t a,
                              int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
                              uint8_t *key, uint8_t *mark)
 {
-    const float inv_r = 1.0f / T->r;
-    const float inf = INFINITY;
-    const float cr = T->col[0], cg = T->col[1], cb = T->col[2];
     uint64_t covered = 0;
-    enum { CH = 64 };
-    for (int32_t c0 = a; c0 < b; c0 += CH) {
-        int n = b - c0 < CH ? b - c0 : CH;
+    for (int32_t c0 = a; c0 < b; c0 += SHADE_CH) {
+        const int n = b - c0 < SHADE_CH ? b - c0 : SHADE_CH;
         const uint64_t *rz = row + c0;
-        int32_t idx[CH];
         int nh = 0;
-        for (int q = 0; q < n; q++) {
-            idx[nh] = q;
+        for (int q = 0; q < n; q++)
             nh += rz[q] != BT_Z_EMPTY;
-        }
         if (nh == 0) { /* the hole, the corners */
             shade_background(o, row0, c0, c0 + n);
             continue;
         }
         covered += (uint64_t)nh;
-        float tct[CH], tst[CH], tcp[CH], tsp[CH], d2[CH], kk[CH], aw[CH];
-        for (int i = 0; i < nh; i++) {
-            uint64_t z = rz[idx[i]];
-            uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
-            uint32_t dbits = (uint32_t)(z >> 32);
-            tct[i] = bt_cos_tab[tq];
-            tst[i] = bt_sin_tab[tq];
-            tcp[i] = bt_cos_tab[pq];
-            tsp[i] = bt_sin_tab[pq];
-            memcpy(&d2[i], &dbits, sizeof dbits);
-        }
-        for (int i = 0; i < nh; i++)
-            kk[i] = bt_torus_lambert(T, tct[i], tst[i], tcp[i], tsp[i], &aw[i]);
-        float kf[CH], dep[CH];
-        uint8_t hit[CH];
-        for (int q = 0; q < n; q++) {
-            kf[q] = 0.0f;
-            dep[q] = inf;
-            hit[q] = 0;
-        }
-        for (int i = 0; i < nh; i++) {
-            kf[idx[i]] = kk[i];
-            hit[idx[i]] = 1;
-        }
-        if (key) {
-            uint8_t mk[CH], *mq = mark + (c0 - a);
-            for (int i = 0; i < nh; i++) {
-                /* a plain max, not fmaxf: a libm call would stop the loop vectorising */
-                float kt = fabsf(tcp[i]) / fabsf(T->R + T->r * tcp[i]);
-                float k = kt > inv_r ? kt : inv_r;
-                mk[i] = bt_edge_mark(m, k, aw[i] * aw[i] / d2[i], d2[i]);
-            }
+        float kf[SHADE_CH], dep[SHADE_CH];
+        uint8_t hit[SHADE_CH];
+        single_chunk(T, m, rz, n, kf, dep, hit, key ? mark + (c0 - a) : NULL);
+        if (key)
             memcpy(key + (c0 - a), hit, (size_t)n);
-            memset(mq, 0, (size_t)n);
-            for (int i = 0; i < nh; i++)
-                mq[idx[i]] = mk[i];
-        }
-        for (int i = 0; i < nh; i++)
-            d2[i] = sqrtf(d2[i]);
-        for (int i = 0; i < nh; i++)
-            dep[idx[i]] = d2[i];
-        uint8_t *out = o->rgb + 3 * (row0 + (size_t)c0);
-        for (int q = 0; q < n; q++) {
-            out[3 * q] = (uint8_t)(cr * kf[q] + 0.5f);
-            out[3 * q + 1] = (uint8_t)(cg * kf[q] + 0.5f);
-            out[3 * q + 2] = (uint8_t)(cb * kf[q] + 0.5f);
-        }
-        if (o->depth)
-            memcpy(o->depth + row0 + c0, dep, (size_t)n * sizeof(float));
-        if (o->lin) {
-            float *lo = o->lin + 3 * (row0 + (size_t)c0);
-            for (int q = 0; q < n; q++) {
-                lo[3 * q] = cr * kf[q] * (1.0f / 255.0f);
-                lo[3 * q + 1] = cg * kf[q] * (1.0f / 255.0f);
-                lo[3 * q + 2] = cb * kf[q] * (1.0f / 255.0f);
-            }
-        }
-        if (o->alpha)
-            for (int q = 0; q < n; q++)
-                o->alpha[row0 + (size_t)c0 + q] = hit[q] ? 1.0f : 0.0f;
+        single_write(T, o, row0, c0, n, kf, dep, hit);
     }
     return covered;
 }
