@@ -39,6 +39,7 @@
  */
 #include "render.h"
 #include "budget.h"
+#include "clones.h"
 
 #include <float.h>
 #include <stdio.h>
@@ -187,7 +188,7 @@ static inline int argmin8(v8f c)
  * m_t is searched in float (eight spread candidates, then the eight around
  * the best); m_p for the pick is computed in double, so float rounding can
  * cost a little optimality but never the rule. */
-static void choose_rates(double A, double B, double C, double D, int *mt, int *mp)
+BT_CLONES static void choose_rates(double A, double B, double C, double D, int *mt, int *mp)
 {
     const double T = extent_T;
     double lo_d = floor(dmax(A, C) / T) + 1.0;
@@ -304,7 +305,7 @@ static inline void phi_rows(const bt_ctx *k, double p0, cs P0, double dp, cs DP,
     }
 }
 
-static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p0, cs P0,
+BT_CLONES static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt, double p0, cs P0,
                  double dp, cs DP, int mp, double tau)
 {
     const bt_view *v = k->v;
@@ -499,7 +500,7 @@ static void sub_offsets(const double (*ot)[2], const double (*op)[2], sub_offs *
         }
 }
 
-static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const sub_offs *o, double sht, double shp,
+BT_CLONES static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const sub_offs *o, double sht, double shp,
                        double zmin, double g[4])
 {
     const bt_view *v = k->v;
@@ -592,7 +593,7 @@ static inline cs step_cs(double (*tab)[2], unsigned char *have, int level, doubl
 }
 
 /* The cell [ta, ta + 2 ht] x [pa, pa + 2 hp]; TA, PA: cos and sin of ta, pa. */
-static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, cs PA, int level)
+BT_CLONES static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, double hp, cs PA, int level)
 {
     const bt_view *v = k->v;
     if (k->over)

@@ -4,6 +4,7 @@
  * each entry's object index).  The domain layout is in render.h. */
 #include "render.h"
 #include "hit.h"
+#include "clones.h"
 
 #include <stdio.h>
 #include <stdlib.h>
@@ -91,7 +92,7 @@ static bt_rect sphere_screen_rect(const bt_view *v, const bt_sphere *sp)
     return bt_torus_screen_rect(&vs);
 }
 
-static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st)
+BT_CLONES static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st)
 {
     const bt_scene *s = &v->s;
     const uint32_t nprim = s->nspheres + s->nplanes;

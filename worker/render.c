@@ -3,6 +3,7 @@
 #include "sampling.h"
 #include "shade.h"
 #include "edge.h"
+#include "clones.h"
 
 #include <errno.h>
 #include <stdio.h>
@@ -192,7 +193,7 @@ static void fill_inf(float *d, size_t n)
 
 /* Background over pixels [a, b) of row j: black, +inf, transparent; a
  * float 0.0f is all zero bytes, so memset writes it. */
-static void shade_background(const bt_shade_out *o, size_t row0, int32_t a, int32_t b)
+BT_CLONES static void shade_background(const bt_shade_out *o, size_t row0, int32_t a, int32_t b)
 {
     if (a >= b)
         return;
@@ -211,7 +212,7 @@ static void shade_background(const bt_shade_out *o, size_t row0, int32_t a, int3
  * them from bt_entry_shade's point, operation for operation (the same
  * floats), with what does not depend on the pixel out of the loop so that
  * the compiler vectorises it. */
-static void prim_lambert_run(const bt_view *v, uint32_t obj, const uint64_t *z, uint32_t i0,
+BT_CLONES static void prim_lambert_run(const bt_view *v, uint32_t obj, const uint64_t *z, uint32_t i0,
                              uint32_t j, int n, float *out)
 {
     const uint32_t k = obj - BT_MAX_TORI;
@@ -250,7 +251,7 @@ typedef struct multi_chunk {
 
 /* The chunk's entries rz[0..n): empty or not, depth, key (edge.h), no
  * colour yet.  Returns a bit per object seen (bit obj). */
-static uint32_t multi_scan(const uint64_t *rz, int n, multi_chunk *c)
+BT_CLONES static uint32_t multi_scan(const uint64_t *rz, int n, multi_chunk *c)
 {
     uint32_t seen = 0;
     for (int q = 0; q < n; q++) {
@@ -270,7 +271,7 @@ static uint32_t multi_scan(const uint64_t *rz, int n, multi_chunk *c)
 /* Torus obj (its constants T) over the whole chunk, kept where it is the
  * entry's object: the colour bt_entry_shade gives and, with marks (m not
  * NULL), the marks shade_single gives, the same floats in lanes. */
-static void multi_torus(const bt_tshade *T, uint32_t obj, const bt_edge_marks *m,
+BT_CLONES static void multi_torus(const bt_tshade *T, uint32_t obj, const bt_edge_marks *m,
                         const uint64_t *rz, int n, multi_chunk *c)
 {
     const float c0f = T->col[0], c1f = T->col[1], c2f = T->col[2], kr = 1.0f / T->r;
@@ -303,7 +304,7 @@ static void multi_torus(const bt_tshade *T, uint32_t obj, const bt_edge_marks *m
 
 /* Sphere or plane obj over the whole chunk (prim_lambert_run), kept where
  * it is the entry's object. */
-static void multi_prim(const bt_view *v, uint32_t obj, const uint64_t *rz, uint32_t i0,
+BT_CLONES static void multi_prim(const bt_view *v, uint32_t obj, const uint64_t *rz, uint32_t i0,
                        uint32_t j, int n, multi_chunk *c)
 {
     float kp[MULTI_CH];
@@ -321,7 +322,7 @@ static void multi_prim(const bt_view *v, uint32_t obj, const uint64_t *rz, uint3
 
 /* The chunk's output planes at pixel p = row0 + c0 on, n pixels; an empty
  * pixel comes out as background. */
-static void multi_write(const bt_shade_out *o, size_t p, int n, const multi_chunk *c)
+BT_CLONES static void multi_write(const bt_shade_out *o, size_t p, int n, const multi_chunk *c)
 {
     /* interleaved first, so the rounding runs over one flat array */
     float flat[3 * MULTI_CH];
@@ -349,7 +350,7 @@ static void multi_write(const bt_shade_out *o, size_t p, int n, const multi_chun
  * shaded over the whole chunk in lanes and kept where it is the entry's
  * object: a chunk holds few objects, and lanes vectorise where a pixel at
  * a time (a call per torus entry, a branch per object) did not. */
-static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t *row, uint32_t j,
+BT_CLONES static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t *row, uint32_t j,
                             int32_t a, int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
                             uint8_t *key, uint8_t *mark)
 {
@@ -391,7 +392,7 @@ enum { SHADE_CH = 64 };
 
 /* The shading of chunk rz[0..n): Lambert factor, depth (+inf when empty),
  * hit, and with marks (mk not NULL) edge.h's marks, 0 when empty. */
-static void single_chunk(const bt_tshade *T, const bt_edge_marks *m, const uint64_t *rz, int n,
+BT_CLONES static void single_chunk(const bt_tshade *T, const bt_edge_marks *m, const uint64_t *rz, int n,
                          float *kf, float *dep, uint8_t *hit, uint8_t *mk)
 {
     const float inv_r = 1.0f / T->r;
@@ -424,7 +425,7 @@ static void single_chunk(const bt_tshade *T, const bt_edge_marks *m, const uint6
 
 /* The output planes of chunk [c0, c0 + n) of the row at row0 from its
  * Lambert factors, depths and hits. */
-static void single_write(const bt_tshade *T, const bt_shade_out *o, size_t row0, int32_t c0,
+BT_CLONES static void single_write(const bt_tshade *T, const bt_shade_out *o, size_t row0, int32_t c0,
                          int n, const float *kf, const float *dep, const uint8_t *hit)
 {
     const float cr = T->col[0], cg = T->col[1], cb = T->col[2];
@@ -450,7 +451,7 @@ static void single_write(const bt_tshade *T, const bt_shade_out *o, size_t row0,
             o->alpha[p + (size_t)q] = hit[q] ? 1.0f : 0.0f;
 }
 
-static uint64_t shade_single(const bt_tshade *T, const uint64_t *row, size_t row0, int32_t a,
+BT_CLONES static uint64_t shade_single(const bt_tshade *T, const uint64_t *row, size_t row0, int32_t a,
                              int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
                              uint8_t *key, uint8_t *mark)
 {
