@@ -590,22 +590,30 @@ static int64_t pass_box(const edge_ctx *c, rayq *rq, const bt_edge_marks *m, bt_
     if (!vlo)
         return 0; /* the frame keeps its entries' shading */
     uint8_t *vhi = vlo + S, *cand = vhi + S;
+    const int lone = !c->all && c->ntori == 1 && c->nprims == 0;
     int64_t delta = 0;
     for (int32_t y = box.y0; y < box.y1; y++) {
         const uint8_t *k0 = m->key + (size_t)(y - box.y0) * (size_t)S, *k1 = k0 + S, *k2 = k1 + S;
-        for (int32_t q = 0; q < S; q++) {
+        for (int32_t q = 0; q < (lone ? 0 : S); q++) {
             uint8_t a = k0[q], b = k1[q], d = k2[q];
             uint8_t l = a < b ? a : b, h = a > b ? a : b;
             vlo[q] = l < d ? l : d;
             vhi[q] = h > d ? h : d;
         }
         const uint8_t *mk = m->mark + (size_t)(y - box.y0) * (size_t)bw;
-        for (int32_t q = 0; q < bw; q++) {
-            uint8_t l = vlo[q] < vlo[q + 1] ? vlo[q] : vlo[q + 1];
-            uint8_t h = vhi[q] > vhi[q + 1] ? vhi[q] : vhi[q + 1];
-            l = vlo[q + 2] < l ? vlo[q + 2] : l;
-            h = vhi[q + 2] > h ? vhi[q + 2] : h;
-            cand[q] = (uint8_t)((l != h) | (mk[q] != 0));
+        if (lone) {
+            /* aa 1, one torus and nothing else: check resolves only its
+             * marked samples (no other object can be beside them) */
+            for (int32_t q = 0; q < bw; q++)
+                cand[q] = (uint8_t)((k1[q + 1] == 1) & (mk[q] != 0));
+        } else {
+            for (int32_t q = 0; q < bw; q++) {
+                uint8_t l = vlo[q] < vlo[q + 1] ? vlo[q] : vlo[q + 1];
+                uint8_t h = vhi[q] > vhi[q + 1] ? vhi[q] : vhi[q + 1];
+                l = vlo[q + 2] < l ? vlo[q + 2] : l;
+                h = vhi[q + 2] > h ? vhi[q + 2] : h;
+                cand[q] = (uint8_t)((l != h) | (mk[q] != 0));
+            }
         }
         memset(cand + bw, 0, 8);
         for (int32_t q = 0; q < bw; q += 8) {
