@@ -55,10 +55,8 @@ static int torus_check(const bt_view *v, char err[BT_ERR_LEN])
     case BT_METHOD_ITERATIVE:
         if (bt_plc_find(v, &plc, why) == 0)
             return 0;
-        if (err) /* the same conditions, under this method's name */
-            snprintf(err, BT_ERR_LEN, "iterative: %s",
-                     strncmp(why, "constgrid: ", 11) == 0 ? why + 11 : why);
-        return -1;
+        /* the same conditions, under this method's name */
+        return bt_fail(err, "iterative: %s", strncmp(why, "constgrid: ", 11) == 0 ? why + 11 : why);
     default: /* hybrid stops at BT_HYBRID_LEVEL, march and analytic are per pixel, and
                 backtrace's own bound stops it after at most its budget */
         return 0;
@@ -76,13 +74,7 @@ int bt_work_check(const bt_view *v, char err[BT_ERR_LEN])
             bt_view_torus(v, k, &vk);
         char why[BT_ERR_LEN] = "";
         if (torus_check(&vk, why) != 0) {
-            if (err) {
-                if (n == 1)
-                    snprintf(err, BT_ERR_LEN, "%s", why);
-                else
-                    snprintf(err, BT_ERR_LEN, "torus %u: %s", k + 1, why);
-            }
-            return -1;
+            return n == 1 ? bt_fail(err, "%s", why) : bt_fail(err, "torus %u: %s", k + 1, why);
         }
     }
     return 0;

@@ -146,12 +146,8 @@ int bt_iterative_render(const bt_view *v, bt_zbuf *zb, bt_stats *st, bt_iter_inf
     char why[BT_ERR_LEN] = "";
     if (info)
         memset(info, 0, sizeof *info);
-    if (bt_plc_find(v, &plc, why) != 0) {
-        if (err) /* the same conditions, under this method's name */
-            snprintf(err, BT_ERR_LEN, "iterative: %s",
-                     strncmp(why, "constgrid: ", 11) == 0 ? why + 11 : why);
-        return -1;
-    }
+    if (bt_plc_find(v, &plc, why) != 0) /* the same conditions, under this method's name */
+        return bt_fail(err, "iterative: %s", strncmp(why, "constgrid: ", 11) == 0 ? why + 11 : why);
     walker w = {v, zb, st, info, bt_rect_empty(), bt_work_budget(v) - 1, 0};
     /* (the PLC itself is the first point) */
     /* the phi walk: rows below the PLC (descending), the PLC, rows above */
