@@ -142,9 +142,9 @@ typedef int32_t v8i __attribute__((vector_size(VW * sizeof(int32_t))));
 enum { NBLK = (BT_MAX_RATE + 1 + VW - 1) / VW };
 
 static inline v8f vsplat(float a) { return (v8f){a, a, a, a, a, a, a, a}; }
-static inline v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
-static inline v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
-static inline v8i vmax(v8i a, v8i b) { v8i m = a > b; return (a & m) | (b & ~m); }
+static inline __attribute__((unused)) v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
+static inline __attribute__((unused)) v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
+static inline __attribute__((unused)) v8i vmax(v8i a, v8i b) { v8i m = a > b; return (a & m) | (b & ~m); }
 static inline v8f fsel(v8i m, v8f a, v8f b) { return (v8f)(((v8i)a & m) | ((v8i)b & ~m)); }
 /* a < b ? a : b and a > b ? a : b: MINPS and MAXPS exactly (the second
  * operand on a NaN or two zeros), one instruction where gcc made three */
@@ -437,7 +437,7 @@ static inline v4d dsplat(double a)
         r[l] = a;
     return r;
 }
-static inline v4d dvsel(v4l m, v4d a, v4d b) { return (v4d)(((v4l)a & m) | ((v4l)b & ~m)); }
+static inline __attribute__((unused)) v4d dvsel(v4l m, v4d a, v4d b) { return (v4d)(((v4l)a & m) | ((v4l)b & ~m)); }
 /* a < b ? a : b and a > b ? a : b, lane by lane: what MINPD and MAXPD
  * compute (the second operand on a NaN or two zeros), so on x86 one
  * instruction each; gcc wrote the selects as a compare and two xors. */

@@ -135,7 +135,7 @@ BT_CLONES static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb
                         double th = lo > 0.0 ? lo : hi > 0.0 ? hi : -1.0;
                         th = disc >= 0.0 ? th : -1.0;
                         uint64_t z = bt_z_pack((float)th, bits);
-                        z = (th > 0.0) & (th < BT_MAX_HIT_DEPTH) ? z : BT_Z_EMPTY;
+                        z = ((th > 0.0) & (th < BT_MAX_HIT_DEPTH)) ? z : BT_Z_EMPTY;
                         best[q] = z < best[q] ? z : best[q];
                     }
                 } else {
@@ -145,9 +145,9 @@ BT_CLONES static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb
                     for (int q = 0; q < n; q++) {
                         double den = nn.x * dx[q] + nn.y * dy[q] + nn.z * dz[q];
                         double th = num / den;
-                        th = (den != 0.0) & (th > 0.0) ? th : -1.0;
+                        th = ((den != 0.0) & (th > 0.0)) ? th : -1.0;
                         uint64_t z = bt_z_pack((float)th, bits);
-                        z = (th > 0.0) & (th < BT_MAX_HIT_DEPTH) ? z : BT_Z_EMPTY;
+                        z = ((th > 0.0) & (th < BT_MAX_HIT_DEPTH)) ? z : BT_Z_EMPTY;
                         best[q] = z < best[q] ? z : best[q];
                     }
                 }

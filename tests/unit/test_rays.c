@@ -41,7 +41,7 @@ typedef struct stats {
 static void bunch(bt_vec3 o, bt_vec3 d0, double jit, int n, double R, double r, double near,
                   stats *st)
 {
-    double dx[64], dy[64], dz[64], t[64], nr[64];
+    double dx[64] = {0}, dy[64] = {0}, dz[64] = {0}, t[64], nr[64] = {0};
     for (int i = 0; i < n; i++) {
         nr[i] = near;
         bt_vec3 d = v3_norm(v3(d0.x + jit * (urand() - 0.5), d0.y + jit * (urand() - 0.5),
