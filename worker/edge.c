@@ -2,6 +2,7 @@
 #include "edge.h"
 #include "hit.h"
 
+#include <assert.h>
 #include <stdlib.h>
 #include <string.h>
 
@@ -251,6 +252,7 @@ typedef struct rayq {
 
 static void add_ray(rayq *rq, pend *p, double sx, double sy)
 {
+    assert(rq->nr < CAP); /* queue_len keeps a step's rays under CAP */
     rq->sx[rq->nr] = sx;
     rq->sy[rq->nr] = sy;
     rq->rtori[rq->nr] = p->tori;

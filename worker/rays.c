@@ -60,9 +60,7 @@
 #define W 2 /* SSE2: the vectors only run with two or more lanes a register */
 #endif
 #define BT_RAYS_ITER 24
-#ifndef BT_RAYS_TOL
 #define BT_RAYS_TOL 1e-8
-#endif
 
 typedef double vd __attribute__((vector_size(W * sizeof(double))));
 typedef int64_t vm __attribute__((vector_size(W * sizeof(int64_t))));
@@ -103,12 +101,6 @@ static inline vd q_d1(const vq *q, vd s)
 {
     return ((4.0 * s + 3.0 * q->c3) * s + 2.0 * q->c2) * s + q->c1;
 }
-/* and of q'(s) */
-static inline vd q_d1_noise(const vq *q, vd s)
-{
-    vd a = vabs(s);
-    return 16.0 * DBL_EPSILON * (((4.0 * a + 3.0 * vabs(q->c3)) * a + 2.0 * vabs(q->c2)) * a + vabs(q->c1));
-}
 static inline vd q_d2(const vq *q, vd s) { return (12.0 * s + 6.0 * q->c3) * s + 2.0 * q->c2; }
 /* what rounding alone can make of q(s) (analytic.c's q_noise) */
 static inline vd q_noise(const vq *q, vd s)
@@ -116,6 +108,12 @@ static inline vd q_noise(const vq *q, vd s)
     vd a = vabs(s);
     return 16.0 * DBL_EPSILON *
            ((((a + vabs(q->c3)) * a + vabs(q->c2)) * a + vabs(q->c1)) * a + vabs(q->c0));
+}
+/* and of q'(s) */
+static inline vd q_d1_noise(const vq *q, vd s)
+{
+    vd a = vabs(s);
+    return 16.0 * DBL_EPSILON * (((4.0 * a + 3.0 * vabs(q->c3)) * a + 2.0 * vabs(q->c2)) * a + vabs(q->c1));
 }
 
 /* A vector of rays in the frame of the search: each ray's quartic q over

@@ -37,19 +37,12 @@ typedef struct stats {
     long rays, hits, mismatched, far;
 } stats;
 
-/* n rays around direction d0 (spread jit) from o, batch against scalar. */
-static void bunch(bt_vec3 o, bt_vec3 d0, double jit, int n, double R, double r, double near,
-                  stats *st)
+/* The n rays (dx, dy, dz)[i] from o, hinted nr[i], cast together by
+ * under_test against one at a time by bt_torus_ray, into *st. */
+static void against_scalar(bt_vec3 o, const double *dx, const double *dy, const double *dz,
+                           const double *nr, int n, double R, double r, stats *st)
 {
-    double dx[64] = {0}, dy[64] = {0}, dz[64] = {0}, t[64], nr[64] = {0};
-    for (int i = 0; i < n; i++) {
-        nr[i] = near;
-        bt_vec3 d = v3_norm(v3(d0.x + jit * (urand() - 0.5), d0.y + jit * (urand() - 0.5),
-                               d0.z + jit * (urand() - 0.5)));
-        dx[i] = d.x;
-        dy[i] = d.y;
-        dz[i] = d.z;
-    }
+    double t[64];
     under_test(o, dx, dy, dz, nr, n, R, r, t);
     for (int i = 0; i < n; i++) {
         double ts;
@@ -64,6 +57,22 @@ static void bunch(bt_vec3 o, bt_vec3 d0, double jit, int n, double R, double r, 
             st->far += fabs(ts - t[i]) > 1e-9 * (R + r);
         }
     }
+}
+
+/* n rays around direction d0 (spread jit) from o, batch against scalar. */
+static void bunch(bt_vec3 o, bt_vec3 d0, double jit, int n, double R, double r, double near,
+                  stats *st)
+{
+    double dx[64] = {0}, dy[64] = {0}, dz[64] = {0}, nr[64] = {0};
+    for (int i = 0; i < n; i++) {
+        nr[i] = near;
+        bt_vec3 d = v3_norm(v3(d0.x + jit * (urand() - 0.5), d0.y + jit * (urand() - 0.5),
+                               d0.z + jit * (urand() - 0.5)));
+        dx[i] = d.x;
+        dy[i] = d.y;
+        dz[i] = d.z;
+    }
+    against_scalar(o, dx, dy, dz, nr, n, R, r, st);
 }
 
 static void random_torus(double *R, double *r)
@@ -139,7 +148,7 @@ Test(rays, sizes)
     const double R = 1.0, r = 0.4;
     const bt_vec3 o = v3(0.3, -6.0, 2.0);
     for (int n = 1; n <= 64; n++) {
-        double dx[64], dy[64], dz[64], t[64], nr[64];
+        double dx[64], dy[64], dz[64], nr[64];
         for (int i = 0; i < n; i++) {
             nr[i] = i % 3 ? 6.0 : 0.0;
             /* a fan across the torus: hits, misses, both sides of the hole */
@@ -148,14 +157,11 @@ Test(rays, sizes)
             dy[i] = d.y;
             dz[i] = d.z;
         }
-        bt_torus_rays(o, dx, dy, dz, nr, n, R, r, t);
-        for (int i = 0; i < n; i++) {
-            double ts;
-            int hit = bt_torus_ray(o, v3(dx[i], dy[i], dz[i]), R, r, &ts) == 0;
-            cr_assert_eq(hit, t[i] > 0.0, "n %d ray %d", n, i);
-            if (hit)
-                cr_assert(fabs(ts - t[i]) < 1e-9, "n %d ray %d: %.17g against %.17g", n, i, t[i], ts);
-        }
+        stats st = {0};
+        against_scalar(o, dx, dy, dz, nr, n, R, r, &st);
+        cr_assert(st.hits > 0 || n < 8, "n %d: no hit", n);
+        cr_assert_eq(st.mismatched, 0, "n %d", n);
+        cr_assert_eq(st.far, 0, "n %d", n);
     }
 }
 
