@@ -8,6 +8,7 @@
 
 #include <stdio.h>
 #include <stdlib.h>
+#include <string.h>
 
 /* One section of the domain: torus k's method domain, or (k == ntori) the
  * pixels of the spheres and planes. */
@@ -68,13 +69,17 @@ double bt_plane_ray(const bt_plane *pl, bt_vec3 eye, bt_vec3 d)
 
 
 /* Pixels [u0, u1) x [v0, v1) of the sphere-and-plane section, in runs of
- * PRUN pixels of a row: the rays of a run, then each object over the whole
- * run, then the buffer.  The arithmetic is bt_view_ray's, bt_sphere_ray's
- * and bt_plane_ray's, operation for operation (the same depths to the bit),
- * with what does not depend on the pixel taken out of the loops and the
- * branches written as selects, so the compiler vectorises the loops over
- * the run (measured: 22 ns a pixel for a sphere and a plane, one at a time
- * through the functions). */
+ * PRUN pixels of a row: each object over the whole run, then the buffer,
+ * in loops the compiler vectorises (the branches written as selects).
+ *
+ * A sphere's depth is bt_sphere_ray's, operation for operation, from
+ * bt_view_ray's direction, in double: the difference of squares at its
+ * silhouette needs it.  A plane needs neither the normalised ray nor a
+ * square root: along D = bt_view_row's vector the hit is at t = num / (n.D)
+ * and the entry holds the squared depth, t^2 |D|^2, computed in float (the
+ * buffer's own precision; measured 0.83 ns a pixel in double through the
+ * normalised ray, against 22 ns a pixel one at a time through the
+ * functions). */
 #define PRUN 64
 
 /* The pixels whose centre rays may meet sphere sp: bt_torus_screen_rect of
@@ -92,28 +97,83 @@ static bt_rect sphere_screen_rect(const bt_view *v, const bt_sphere *sp)
     return bt_torus_screen_rect(&vs);
 }
 
+/* Sphere sp's entries (object bits) for pixels i0 .. i0 + n of row j,
+ * kept in best where nearer. */
+static inline void sphere_run(const bt_view *v, const bt_sphere *sp, uint32_t bits, uint32_t i0,
+                              uint32_t j, int n, uint64_t *best)
+{
+    double dx[PRUN], dy[PRUN], dz[PRUN];
+    for (int q = 0; q < n; q++) {
+        bt_vec3 d = bt_view_ray(v, i0 + (uint32_t)q, j);
+        dx[q] = d.x;
+        dy[q] = d.y;
+        dz[q] = d.z;
+    }
+    const bt_vec3 oc = v3_sub(v->eye, sp->center);
+    const double c = v3_dot(oc, oc) - sp->radius * sp->radius;
+    for (int q = 0; q < n; q++) {
+        double b = dx[q] * oc.x + dy[q] * oc.y + dz[q] * oc.z;
+        double disc = b * b - c;
+        double sq = sqrt(disc >= 0.0 ? disc : 0.0);
+        double qq = b > 0.0 ? -b - sq : -b + sq;
+        double t1 = qq, t2 = c / qq; /* a select, not a branch */
+        t2 = qq != 0.0 ? t2 : 0.0;
+        double lo = t1 < t2 ? t1 : t2, hi = t1 < t2 ? t2 : t1;
+        double th = lo > 0.0 ? lo : hi > 0.0 ? hi : -1.0;
+        th = disc >= 0.0 ? th : -1.0;
+        uint64_t z = bt_z_pack((float)th, bits);
+        z = ((th > 0.0) & (th < BT_MAX_HIT_DEPTH)) ? z : BT_Z_EMPTY;
+        best[q] = z < best[q] ? z : best[q];
+    }
+}
+
+/* Plane pl's entries for pixels i0 .. i0 + n of row j (rays rr), kept in
+ * best where nearer or (fresh) whatever best held. */
+static inline void plane_run(const bt_view *v, const bt_plane *pl, uint32_t bits,
+                             const bt_row_rays *rr, uint32_t i0, int n, int fresh, uint64_t *best)
+{
+    uint64_t zs[PRUN];
+    const bt_vec3 nn = pl->normal;
+    const double num = v3_dot(nn, v3_sub(pl->point, v->eye));
+    /* n.D(i) = n.a + i n.right, a line along the row */
+    const double na = nn.x * rr->ax + nn.y * rr->ay + nn.z * rr->az;
+    const double nr = v3_dot(nn, v->right);
+    const float fnum = (float)num, num2 = (float)(num * num), fna = (float)na, fnr = (float)nr;
+    const float far2 = (float)(BT_MAX_HIT_DEPTH * BT_MAX_HIT_DEPTH);
+    for (int q = 0; q < n; q++) {
+        const float fi = (float)(int32_t)(i0 + (uint32_t)q);
+        float Dx = rr->ax + fi * rr->rx, Dy = rr->ay + fi * rr->ry, Dz = rr->az + fi * rr->rz;
+        float nd = fna + fi * fnr;
+        float t2 = num2 * (Dx * Dx + Dy * Dy + Dz * Dz) / (nd * nd);
+        uint32_t tb;
+        memcpy(&tb, &t2, sizeof tb);
+        uint64_t z = (uint64_t)tb << 32 | bits;
+        z = ((fnum * nd > 0.0f) & (t2 < far2)) ? z : BT_Z_EMPTY;
+        zs[q] = z;
+    }
+    if (fresh) /* the run's first object: no compare (AVX2 has no unsigned 64-bit one) */
+        memcpy(best, zs, (size_t)n * sizeof *best);
+    else
+        for (int q = 0; q < n; q++)
+            best[q] = zs[q] < best[q] ? zs[q] : best[q];
+}
+
 BT_CLONES static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st)
 {
     const bt_scene *s = &v->s;
     const uint32_t nprim = s->nspheres + s->nplanes;
     bt_rect bb = bt_rect_empty();
     uint64_t hits = 0;
-    double dx[PRUN], dy[PRUN], dz[PRUN];
     uint64_t best[PRUN];
     bt_rect srect[BT_MAX_PRIMS]; /* a sphere's rays miss outside its rect */
     for (uint32_t k = 0; k < s->nspheres; k++)
         srect[k] = sphere_screen_rect(v, &s->spheres[k]);
     for (uint32_t j = t->v0; j < t->v1; j++) {
         uint64_t *row = zb->px + (size_t)j * v->width;
+        const bt_row_rays rr = bt_view_row(v, j);
         for (uint32_t i0 = t->u0; i0 < t->u1; i0 += PRUN) {
             const int n = t->u1 - i0 < PRUN ? (int)(t->u1 - i0) : PRUN;
-            for (int q = 0; q < n; q++) {
-                bt_vec3 d = bt_view_ray(v, i0 + (uint32_t)q, j);
-                dx[q] = d.x;
-                dy[q] = d.y;
-                dz[q] = d.z;
-                best[q] = BT_Z_EMPTY;
-            }
+            int fresh = 1; /* nothing in best yet */
             for (uint32_t k = 0; k < nprim; k++) {
                 const uint32_t bits = bt_obj_bits(BT_MAX_TORI + k);
                 if (k < s->nspheres) {
@@ -121,50 +181,33 @@ BT_CLONES static void prims_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb
                     if ((int32_t)j < sr.y0 || (int32_t)j >= sr.y1 || (int32_t)i0 >= sr.x1 ||
                         (int32_t)i0 + n <= sr.x0)
                         continue;
-                    const bt_sphere *sp = &s->spheres[k];
-                    const bt_vec3 oc = v3_sub(v->eye, sp->center);
-                    const double c = v3_dot(oc, oc) - sp->radius * sp->radius;
-                    for (int q = 0; q < n; q++) {
-                        double b = dx[q] * oc.x + dy[q] * oc.y + dz[q] * oc.z;
-                        double disc = b * b - c;
-                        double sq = sqrt(disc >= 0.0 ? disc : 0.0);
-                        double qq = b > 0.0 ? -b - sq : -b + sq;
-                        double t1 = qq, t2 = c / qq; /* a select, not a branch */
-                        t2 = qq != 0.0 ? t2 : 0.0;
-                        double lo = t1 < t2 ? t1 : t2, hi = t1 < t2 ? t2 : t1;
-                        double th = lo > 0.0 ? lo : hi > 0.0 ? hi : -1.0;
-                        th = disc >= 0.0 ? th : -1.0;
-                        uint64_t z = bt_z_pack((float)th, bits);
-                        z = ((th > 0.0) & (th < BT_MAX_HIT_DEPTH)) ? z : BT_Z_EMPTY;
-                        best[q] = z < best[q] ? z : best[q];
-                    }
+                    if (fresh)
+                        for (int q = 0; q < n; q++)
+                            best[q] = BT_Z_EMPTY;
+                    sphere_run(v, &s->spheres[k], bits, i0, j, n, best);
                 } else {
-                    const bt_plane *pl = &s->planes[k - s->nspheres];
-                    const bt_vec3 nn = pl->normal;
-                    const double num = v3_dot(nn, v3_sub(pl->point, v->eye));
-                    for (int q = 0; q < n; q++) {
-                        double den = nn.x * dx[q] + nn.y * dy[q] + nn.z * dz[q];
-                        double th = num / den;
-                        th = ((den != 0.0) & (th > 0.0)) ? th : -1.0;
-                        uint64_t z = bt_z_pack((float)th, bits);
-                        z = ((th > 0.0) & (th < BT_MAX_HIT_DEPTH)) ? z : BT_Z_EMPTY;
-                        best[q] = z < best[q] ? z : best[q];
-                    }
+                    plane_run(v, &s->planes[k - s->nspheres], bits, &rr, i0, n, fresh, best);
                 }
+                fresh = 0;
             }
-            int first = -1, last = -1;
+            if (fresh)
+                continue; /* no sphere near the run, and no plane */
+            uint64_t *slot = row + i0;
+            int nh = 0;
             for (int q = 0; q < n; q++) {
-                if (best[q] == BT_Z_EMPTY)
-                    continue;
-                bt_z_put(&row[i0 + (uint32_t)q], best[q]);
-                hits++;
-                first = first < 0 ? q : first;
-                last = q;
+                slot[q] = best[q] < slot[q] ? best[q] : slot[q];
+                nh += best[q] != BT_Z_EMPTY;
             }
-            if (first >= 0) {
-                bt_rect_add(&bb, (int32_t)(i0 + (uint32_t)first), (int32_t)j);
-                bt_rect_add(&bb, (int32_t)(i0 + (uint32_t)last), (int32_t)j);
-            }
+            if (nh == 0)
+                continue;
+            hits += (uint64_t)nh;
+            int first = 0, last = n - 1;
+            while (best[first] == BT_Z_EMPTY)
+                first++;
+            while (best[last] == BT_Z_EMPTY)
+                last--;
+            bt_rect_add(&bb, (int32_t)(i0 + (uint32_t)first), (int32_t)j);
+            bt_rect_add(&bb, (int32_t)(i0 + (uint32_t)last), (int32_t)j);
         }
     }
     st->samples += (uint64_t)(t->u1 - t->u0) * (t->v1 - t->v0);

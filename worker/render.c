@@ -163,26 +163,6 @@ const uint8_t *bt_prim_color(const bt_view *v, uint32_t obj)
     return k < v->s.nspheres ? v->s.spheres[k].color : v->s.planes[k - v->s.nspheres].color;
 }
 
-void bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, uint32_t i, uint32_t j,
-                    float rgb[3])
-{
-    uint32_t obj = bt_z_obj(z);
-    const uint8_t *col;
-    float k, away;
-    if (obj < BT_MAX_TORI) {
-        uint32_t tq = bt_z_theta(z), pq = bt_z_phi(z) << BT_PHI_TAB_SHIFT;
-        k = bt_torus_lambert(&T[obj], bt_cos_tab[tq], bt_sin_tab[tq], bt_cos_tab[pq],
-                             bt_sin_tab[pq], &away);
-        col = v->s.tori[obj].color;
-    } else {
-        bt_vec3 dir = bt_view_ray(v, i, j);
-        k = bt_prim_lambert(v, obj, v3_add(v->eye, v3_scale(dir, bt_z_depth(z))));
-        col = bt_prim_color(v, obj);
-    }
-    for (int ch = 0; ch < 3; ch++)
-        rgb[ch] = (float)col[ch] * k;
-}
-
 /* +inf over d[0..n): a loop the compiler turns into vector stores (a
  * per-pixel loop that also tested which planes exist did not vectorise). */
 static void fill_inf(float *d, size_t n)
@@ -207,37 +187,97 @@ BT_CLONES static void shade_background(const bt_shade_out *o, size_t row0, int32
         memset(o->lin + 3 * p, 0, 3 * n * sizeof(float));
 }
 
-/* The Lambert factors of sphere or plane k (its object index obj) for the
- * entries z[0..n) of pixels (i0 .. i0 + n, j), as bt_prim_lambert computes
- * them from bt_entry_shade's point, operation for operation (the same
- * floats), with what does not depend on the pixel out of the loop so that
- * the compiler vectorises it. */
-BT_CLONES static void prim_lambert_run(const bt_view *v, uint32_t obj, const uint64_t *z, uint32_t i0,
-                             uint32_t j, int n, float *out)
+/* One sphere's or plane's shading constants, in float, taken out of the
+ * pixel loops once a region. */
+typedef struct pshade {
+    int sphere;
+    float gx, gy, gz;    /* the light, from the eye */
+    float ex, ey, ez, inv; /* sphere: the eye from the centre; 1 / radius */
+    double nx, ny, nz;   /* plane: unit normal */
+    double inv_num;      /* plane: 1 / n.(p - eye), the same for every p in it (0: the
+                            eye is in the plane, which then holds no entry) */
+    float lit;           /* plane: n.L, the same for every p, signed to the side that
+                            faces the eye */
+    float col[3];
+} pshade;
+
+static void pshade_init(pshade *P, const bt_view *v, uint32_t obj)
 {
     const uint32_t k = obj - BT_MAX_TORI;
-    const int sphere = k < v->s.nspheres;
-    const bt_vec3 e = v->eye, li = v->s.light;
-    bt_vec3 c = v3(0, 0, 0), pn = v3(0, 0, 0);
-    double inv = 0.0;
-    if (sphere) {
-        c = v->s.spheres[k].center;
-        inv = 1.0 / v->s.spheres[k].radius;
-    } else {
-        pn = v3_norm(v->s.planes[k - v->s.nspheres].normal);
+    const bt_vec3 G = v3_sub(v->s.light, v->eye);
+    const uint8_t *col = bt_prim_color(v, obj);
+    memset(P, 0, sizeof *P);
+    *P = (pshade){.sphere = k < v->s.nspheres, .gx = (float)G.x, .gy = (float)G.y,
+                  .gz = (float)G.z, .col = {col[0], col[1], col[2]}};
+    if (P->sphere) {
+        const bt_sphere *sp = &v->s.spheres[k];
+        const bt_vec3 E = v3_sub(v->eye, sp->center);
+        P->ex = (float)E.x;
+        P->ey = (float)E.y;
+        P->ez = (float)E.z;
+        P->inv = (float)(1.0 / sp->radius);
+        return;
     }
+    const bt_plane *pl = &v->s.planes[k - v->s.nspheres];
+    const bt_vec3 n = v3_norm(pl->normal);
+    const double hl = v3_dot(n, v3_sub(v->s.light, pl->point));
+    const double num = v3_dot(n, v3_sub(pl->point, v->eye));
+    P->nx = n.x;
+    P->ny = n.y;
+    P->nz = n.z;
+    P->inv_num = num != 0.0 ? 1.0 / num : 0.0;
+    P->lit = (float)(num > 0.0 ? -hl : hl);
+}
+
+/* The Lambert factors of sphere or plane P for the entries z[0..n) of
+ * pixels i0 .. i0 + n of the row whose rays are rr: bt_prim_lambert's, in
+ * float lanes (the buffer's depths are floats; the double form, two square
+ * roots and two divisions a pixel, was two thirds of a chain frame's
+ * shading).  Along the unnormalised D, a sphere's point is
+ * p = eye + D depth / |D|.  A plane's point is where D meets it, and both
+ * n.L and the side n.(p - eye) are the same for every pixel: only |L|
+ * varies. */
+BT_CLONES static void prim_lambert_run(const pshade *P, const bt_row_rays *rr, const uint64_t *z,
+                                       uint32_t i0, int n, float *out)
+{
+    /* locals: out may alias *rr and *P as far as the compiler knows, and
+     * reloading them each pixel stops the loops vectorising */
+    const float gx = P->gx, gy = P->gy, gz = P->gz;
+    const float ax = rr->ax, ay = rr->ay, az = rr->az, rx = rr->rx, ry = rr->ry, rz = rr->rz;
+    if (P->sphere) {
+        const float ex = P->ex, ey = P->ey, ez = P->ez, inv = P->inv;
+        for (int q = 0; q < n; q++) {
+            const float fi = (float)(int32_t)(i0 + (uint32_t)q);
+            float Dx = ax + fi * rx, Dy = ay + fi * ry, Dz = az + fi * rz;
+            uint32_t dbits = (uint32_t)(z[q] >> 32);
+            float d2;
+            memcpy(&d2, &dbits, sizeof d2);
+            float sc = sqrtf(d2 / (Dx * Dx + Dy * Dy + Dz * Dz)); /* p - eye = D sc */
+            float px = Dx * sc, py = Dy * sc, pz = Dz * sc;
+            float nx = (ex + px) * inv, ny = (ey + py) * inv, nz = (ez + pz) * inv;
+            float Lx = gx - px, Ly = gy - py, Lz = gz - pz;
+            float kk = (nx * Lx + ny * Ly + nz * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
+            float away = nx * px + ny * py + nz * pz;
+            kk = away > 0.0f ? -kk : kk;
+            kk = kk > 0.0f ? kk : 0.0f;
+            out[q] = kk < 1.0f ? kk : 1.0f;
+        }
+        return;
+    }
+    /* The hit is at t = num / n.D; with u = 1/t = n.D / num, a line along
+     * the row (n.D(i) = n.a + i n.right), L = G - t D = (u G - D) / u: one
+     * square root and one division a pixel, and no difference of squares. */
+    const float ua = (float)((P->nx * ax + P->ny * ay + P->nz * az) * P->inv_num);
+    const float ur = (float)((P->nx * rx + P->ny * ry + P->nz * rz) * P->inv_num);
+    const float lit = P->lit;
     for (int q = 0; q < n; q++) {
-        bt_vec3 dir = bt_view_ray(v, i0 + (uint32_t)q, j);
-        double d = bt_z_depth(z[q]);
-        double px = e.x + dir.x * d, py = e.y + dir.y * d, pz = e.z + dir.z * d;
-        double nx = sphere ? (px - c.x) * inv : pn.x, ny = sphere ? (py - c.y) * inv : pn.y,
-               nz = sphere ? (pz - c.z) * inv : pn.z;
-        double Lx = li.x - px, Ly = li.y - py, Lz = li.z - pz;
-        double kk = (nx * Lx + ny * Ly + nz * Lz) / sqrt(Lx * Lx + Ly * Ly + Lz * Lz);
-        double away = nx * (px - e.x) + ny * (py - e.y) + nz * (pz - e.z);
-        kk = away > 0.0 ? -kk : kk;
-        kk = kk > 0.0 ? kk : 0.0;
-        out[q] = (float)(kk < 1.0 ? kk : 1.0);
+        const float fi = (float)(int32_t)(i0 + (uint32_t)q);
+        float Dx = ax + fi * rx, Dy = ay + fi * ry, Dz = az + fi * rz;
+        float u = ua + fi * ur;
+        float Wx = u * gx - Dx, Wy = u * gy - Dy, Wz = u * gz - Dz;
+        float kk = lit * u / sqrtf(Wx * Wx + Wy * Wy + Wz * Wz);
+        kk = kk > 0.0f ? kk : 0.0f; /* also a NaN, where the entry is not this plane's */
+        out[q] = kk < 1.0f ? kk : 1.0f;
     }
 }
 
@@ -290,27 +330,28 @@ BT_CLONES static void multi_torus(const bt_tshade *T, uint32_t obj, const bt_edg
     }
     if (!m)
         return;
-    /* a loop of its own: a test inside the one above stopped it vectorising */
+    /* a loop of its own: a test inside the one above stopped it vectorising;
+     * T's fields in locals, as in single_chunk */
+    const float R = T->R, r = T->r;
     for (int q = 0; q < n; q++) {
         uint32_t dbits = (uint32_t)(rz[q] >> 32);
         float d2;
         memcpy(&d2, &dbits, sizeof d2);
-        float kt = fabsf(cpv[q]) / fabsf(T->R + T->r * cpv[q]);
+        float kt = fabsf(cpv[q]) / fabsf(R + r * cpv[q]);
         float kk = kt > kr ? kt : kr; /* a plain max: fmaxf is a call */
         uint8_t mk = bt_edge_mark(m, kk, awv[q] * awv[q] / d2, d2);
         c->mark[q] = c->key[q] == want ? mk : c->mark[q];
     }
 }
 
-/* Sphere or plane obj over the whole chunk (prim_lambert_run), kept where
- * it is the entry's object. */
-BT_CLONES static void multi_prim(const bt_view *v, uint32_t obj, const uint64_t *rz, uint32_t i0,
-                       uint32_t j, int n, multi_chunk *c)
+/* Sphere or plane P (object obj) over the whole chunk (prim_lambert_run),
+ * kept where it is the entry's object. */
+BT_CLONES static void multi_prim(const pshade *P, uint32_t obj, const bt_row_rays *rr,
+                                 const uint64_t *rz, uint32_t i0, int n, multi_chunk *c)
 {
     float kp[MULTI_CH];
-    prim_lambert_run(v, obj, rz, i0, j, n, kp);
-    const uint8_t *col = bt_prim_color(v, obj);
-    const float c0f = (float)col[0], c1f = (float)col[1], c2f = (float)col[2];
+    prim_lambert_run(P, rr, rz, i0, n, kp);
+    const float c0f = P->col[0], c1f = P->col[1], c2f = P->col[2];
     const uint8_t want = (uint8_t)(obj + 1);
     for (int q = 0; q < n; q++) {
         int mine = c->key[q] == want;
@@ -318,6 +359,58 @@ BT_CLONES static void multi_prim(const bt_view *v, uint32_t obj, const uint64_t 
         c->cc[1][q] = mine ? c1f * kp[q] : c->cc[1][q];
         c->cc[2][q] = mine ? c2f * kp[q] : c->cc[2][q];
     }
+}
+
+/* The colour planes (8-bit, and linear when asked) of pixels p .. p + n
+ * of one object of colour col, from their Lambert factors kf. */
+static inline void lambert_out(const bt_shade_out *o, size_t p, int n, const float col[3],
+                               const float *kf)
+{
+    const float cr = col[0], cg = col[1], cb = col[2];
+    uint8_t *out = o->rgb + 3 * p;
+    for (int q = 0; q < n; q++) {
+        out[3 * q] = (uint8_t)(cr * kf[q] + 0.5f);
+        out[3 * q + 1] = (uint8_t)(cg * kf[q] + 0.5f);
+        out[3 * q + 2] = (uint8_t)(cb * kf[q] + 0.5f);
+    }
+    if (o->lin) {
+        float *lo = o->lin + 3 * p;
+        for (int q = 0; q < n; q++) {
+            lo[3 * q] = cr * kf[q] * (1.0f / 255.0f);
+            lo[3 * q + 1] = cg * kf[q] * (1.0f / 255.0f);
+            lo[3 * q + 2] = cb * kf[q] * (1.0f / 255.0f);
+        }
+    }
+}
+
+/* The object of every entry of rz[0..n) when they all hold the same one,
+ * else -1 (an empty entry among them too). */
+BT_CLONES static int chunk_one_object(const uint64_t *rz, int n)
+{
+    const uint32_t obj_mask = ~0u << BT_OBJ_SHIFT, first = (uint32_t)rz[0] & obj_mask;
+    uint32_t diff = 0, empty = 0;
+    for (int q = 0; q < n; q++) {
+        diff |= ((uint32_t)rz[q] & obj_mask) ^ first;
+        empty |= rz[q] == BT_Z_EMPTY;
+    }
+    return diff || empty ? -1 : (int)bt_z_obj(rz[0]);
+}
+
+/* A chunk every entry of which is sphere or plane P: multi_prim and
+ * multi_write's floats without the chunk (a plane fills most of a scene
+ * it is in). */
+BT_CLONES static void prim_chunk(const pshade *P, const bt_row_rays *rr, const uint64_t *rz,
+                                 uint32_t i0, int n, const bt_shade_out *o, size_t p)
+{
+    float kp[MULTI_CH];
+    prim_lambert_run(P, rr, rz, i0, n, kp);
+    lambert_out(o, p, n, P->col, kp);
+    if (o->depth)
+        for (int q = 0; q < n; q++)
+            o->depth[p + (size_t)q] = bt_z_depth(rz[q]);
+    if (o->alpha)
+        for (int q = 0; q < n; q++)
+            o->alpha[p + (size_t)q] = 1.0f;
 }
 
 /* The chunk's output planes at pixel p = row0 + c0 on, n pixels; an empty
@@ -350,16 +443,28 @@ BT_CLONES static void multi_write(const bt_shade_out *o, size_t p, int n, const 
  * shaded over the whole chunk in lanes and kept where it is the entry's
  * object: a chunk holds few objects, and lanes vectorise where a pixel at
  * a time (a call per torus entry, a branch per object) did not. */
-BT_CLONES static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const uint64_t *row, uint32_t j,
-                            int32_t a, int32_t b, const bt_shade_out *o, const bt_edge_marks *m,
-                            uint8_t *key, uint8_t *mark)
+BT_CLONES static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, const pshade *P,
+                                     const uint64_t *row, uint32_t j, int32_t a, int32_t b,
+                                     const bt_shade_out *o, const bt_edge_marks *m, uint8_t *key,
+                                     uint8_t *mark)
 {
     uint64_t covered = 0;
     const size_t row0 = (size_t)j * v->width;
+    const bt_row_rays rr = bt_view_row(v, j);
     multi_chunk c;
     for (int32_t c0 = a; c0 < b; c0 += MULTI_CH) {
         const int n = b - c0 < MULTI_CH ? b - c0 : MULTI_CH;
         const uint64_t *rz = row + c0;
+        const int one = chunk_one_object(rz, n);
+        if (one >= BT_MAX_TORI) {
+            prim_chunk(&P[one - BT_MAX_TORI], &rr, rz, (uint32_t)c0, n, o, row0 + (size_t)c0);
+            covered += (uint64_t)n;
+            if (key) {
+                memset(key + (c0 - a), one + 1, (size_t)n);
+                memset(mark + (c0 - a), 0, (size_t)n);
+            }
+            continue;
+        }
         uint32_t seen = multi_scan(rz, n, &c);
         for (uint32_t obj = 0; seen >> obj; obj++) {
             if (!(seen >> obj & 1u))
@@ -367,7 +472,7 @@ BT_CLONES static uint64_t shade_multi(const bt_view *v, const bt_tshade *T, cons
             if (obj < BT_MAX_TORI)
                 multi_torus(&T[obj], obj, key ? m : NULL, rz, n, &c);
             else
-                multi_prim(v, obj, rz, (uint32_t)c0, j, n, &c);
+                multi_prim(&P[obj - BT_MAX_TORI], obj, &rr, rz, (uint32_t)c0, n, &c);
         }
         for (int q = 0; q < n; q++)
             covered += c.set[q];
@@ -414,9 +519,12 @@ BT_CLONES static void single_chunk(const bt_tshade *T, const bt_edge_marks *m, c
     }
     if (!mk)
         return;
+    /* T's fields in locals: the stores to mk (uint8_t may alias anything)
+     * made the loop reload them every pixel, and it stopped vectorising */
+    const float R = T->R, r = T->r;
     for (int q = 0; q < n; q++) {
         /* a plain max, not fmaxf: a libm call would stop the loop vectorising */
-        float kt = fabsf(cpv[q]) / fabsf(T->R + T->r * cpv[q]);
+        float kt = fabsf(cpv[q]) / fabsf(R + r * cpv[q]);
         float k = kt > inv_r ? kt : inv_r;
         uint8_t v = bt_edge_mark(m, k, awv[q] * awv[q] / d2v[q], d2v[q]);
         mk[q] = hit[q] ? v : 0;
@@ -485,6 +593,9 @@ uint64_t bt_shade_region_ex(const bt_view *v, const bt_zbuf *zb, bt_rect region,
     bt_tshade T[BT_MAX_TORI];
     for (uint32_t k = 0; k < bt_scene_ntori(&v->s); k++)
         bt_tshade_init(&T[k], v, k);
+    pshade P[BT_MAX_PRIMS];
+    for (uint32_t k = 0; k < v->s.nspheres + v->s.nplanes; k++)
+        pshade_init(&P[k], v, BT_MAX_TORI + k);
     uint64_t covered = 0;
     bt_zbuf frame = {NULL, v->width, v->height};
     region = bt_rect_clip(region, bt_zbuf_full(&frame));
@@ -512,7 +623,7 @@ uint64_t bt_shade_region_ex(const bt_view *v, const bt_zbuf *zb, bt_rect region,
             mark = m.mark + (size_t)(j - m.box.y0) * (size_t)bw + (size_t)(a - m.box.x0);
         }
         covered += single ? shade_single(&T[0], row, row0, a, b, o, &m, key, mark)
-                          : shade_multi(v, T, row, (uint32_t)j, a, b, o, &m, key, mark);
+                          : shade_multi(v, T, P, row, (uint32_t)j, a, b, o, &m, key, mark);
     }
     /* the pixels one entry cannot stand for (edge.h) */
     int64_t delta = bt_edge_pass(v, zb, region, live, outside, &m, o);

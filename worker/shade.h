@@ -6,7 +6,8 @@
  * the side of the surface that faces the eye (paper 4.3's "intensity is the
  * angle of incidence").  A torus entry's point and normal come from its
  * quantised (theta, phi) through tables (zbuf.h); a sphere's or plane's from
- * the ray and the depth.
+ * the ray and the depth: bt_prim_lambert for the exact pass's rays, the
+ * same formula in float lanes for the deferred shading's pixels (render.c).
  */
 #ifndef BT_SHADE_H
 #define BT_SHADE_H
@@ -56,11 +57,5 @@ static inline float bt_torus_lambert(const bt_tshade *T, float ct, float st, flo
  * hit at p, seen from the eye. */
 float bt_prim_lambert(const bt_view *v, uint32_t obj, bt_vec3 p);
 const uint8_t *bt_prim_color(const bt_view *v, uint32_t obj);
-
-/* The colour of a non-empty entry z in pixel (i, j) (a sphere's or plane's
- * point is rebuilt from the pixel's centre ray), as floats 0..255 before
- * rounding. */
-void bt_entry_shade(const bt_view *v, const bt_tshade *T, uint64_t z, uint32_t i, uint32_t j,
-                    float rgb[3]);
 
 #endif

@@ -44,6 +44,22 @@ static inline bt_vec3 bt_view_ray(const bt_view *v, uint32_t i, uint32_t j)
     return v3_norm(d);
 }
 
+/* The centre rays of row j, not normalised, in float, for loops along a
+ * row: pixel i's is D(i) = a + i * right, bt_view_ray's vector before
+ * normalising.  A pixel's floats depend on (i, j) alone, never on where a
+ * run or a tile starts, so tilings give the same bits. */
+typedef struct bt_row_rays {
+    float ax, ay, az, rx, ry, rz;
+} bt_row_rays;
+
+static inline bt_row_rays bt_view_row(const bt_view *v, uint32_t j)
+{
+    double py = (double)j + 0.5 - v->cy;
+    bt_vec3 a = v3_add(v3_scale(v->fwd, v->focal), v3_lin(v->right, 0.5 - v->cx, v->up, -py));
+    return (bt_row_rays){(float)a.x, (float)a.y, (float)a.z,
+                         (float)v->right.x, (float)v->right.y, (float)v->right.z};
+}
+
 /* The camera frame and the eye expressed in the torus frame (b1, b2, b3,
  * origin c): where the per-pixel methods solve for the surface. */
 typedef struct bt_local_cam {
