@@ -536,24 +536,10 @@ BT_CLONES static void single_chunk(const bt_tshade *T, const bt_edge_marks *m, c
 BT_CLONES static void single_write(const bt_tshade *T, const bt_shade_out *o, size_t row0, int32_t c0,
                          int n, const float *kf, const float *dep, const uint8_t *hit)
 {
-    const float cr = T->col[0], cg = T->col[1], cb = T->col[2];
     const size_t p = row0 + (size_t)c0;
-    uint8_t *out = o->rgb + 3 * p;
-    for (int q = 0; q < n; q++) {
-        out[3 * q] = (uint8_t)(cr * kf[q] + 0.5f);
-        out[3 * q + 1] = (uint8_t)(cg * kf[q] + 0.5f);
-        out[3 * q + 2] = (uint8_t)(cb * kf[q] + 0.5f);
-    }
+    lambert_out(o, p, n, T->col, kf);
     if (o->depth)
         memcpy(o->depth + p, dep, (size_t)n * sizeof(float));
-    if (o->lin) {
-        float *lo = o->lin + 3 * p;
-        for (int q = 0; q < n; q++) {
-            lo[3 * q] = cr * kf[q] * (1.0f / 255.0f);
-            lo[3 * q + 1] = cg * kf[q] * (1.0f / 255.0f);
-            lo[3 * q + 2] = cb * kf[q] * (1.0f / 255.0f);
-        }
-    }
     if (o->alpha)
         for (int q = 0; q < n; q++)
             o->alpha[p + (size_t)q] = hit[q] ? 1.0f : 0.0f;
