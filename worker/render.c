@@ -206,7 +206,6 @@ static void pshade_init(pshade *P, const bt_view *v, uint32_t obj)
     const uint32_t k = obj - BT_MAX_TORI;
     const bt_vec3 G = v3_sub(v->s.light, v->eye);
     const uint8_t *col = bt_prim_color(v, obj);
-    memset(P, 0, sizeof *P);
     *P = (pshade){.sphere = k < v->s.nspheres, .gx = (float)G.x, .gy = (float)G.y,
                   .gz = (float)G.z, .col = {col[0], col[1], col[2]}};
     if (P->sphere) {
