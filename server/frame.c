@@ -3,6 +3,7 @@
 #include "server/frame.h"
 #include "proto/proto.h"
 
+#include <assert.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -287,8 +288,6 @@ void bt_fr_lost(bt_fr *f, int slot, int in_round, int (*owner)(void *, uint32_t)
 
 /* ---- merge + shade --------------------------------------------------- */
 
-#define BAND_ROWS 8     /* rows merged into the scratch at a time: a band stays in L2 */
-
 static int cmp_i32(const void *a, const void *b)
 {
     int32_t x = *(const int32_t *)a, y = *(const int32_t *)b;
@@ -462,32 +461,14 @@ static int band_spans(const ms_ctx *m, int32_t ya, int32_t yb, span *sp)
     return ns;
 }
 
-/* Segment seg, covered by k of the spans (one of them `one`'s source):
- * background, a source shaded in place, or several merged into the
- * scratch a few rows at a time and shaded from there. */
-static void shade_segment(ms_ctx *m, bt_rect seg, const span *sp, int ns, int k, int one)
+/* Segment seg of a band one source alone wrote in: background (k == 0)
+ * or shaded straight from that source's buffer. */
+static void shade_segment(ms_ctx *m, bt_rect seg, int k, int one)
 {
-    if (k == 0) {
+    if (k == 0)
         m->cov += bt_shade_region_ex(m->v, &m->P, seg, bt_rect_empty(), &m->look, &m->out);
-        return;
-    }
-    if (k == 1) {
+    else
         m->cov += bt_shade_region_ex(m->v, &m->src[one].zb, seg, seg, &m->look, &m->out);
-        return;
-    }
-    for (int32_t y = seg.y0; y < seg.y1; y += BAND_ROWS) {
-        int32_t ye = y + BAND_ROWS < seg.y1 ? y + BAND_ROWS : seg.y1;
-        bt_rect piece = {seg.x0, y, seg.x1, ye};
-        double a = bt_now_ms();
-        for (int i = 0; i < ns; i++)
-            if (sp[i].x0 <= seg.x0 && seg.x1 <= sp[i].x1)
-                bt_zbuf_merge(&m->P, &m->src[sp[i].src].zb, piece);
-        double b = bt_now_ms();
-        m->cov += bt_shade_region_ex(m->v, &m->P, piece, piece, &m->look, &m->out);
-        double d = bt_now_ms();
-        bt_zbuf_clear(&m->P, piece);
-        m->tm += (b - a) + (bt_now_ms() - d);
-    }
 }
 
 /* Rows [ya, yb): what must be painted (this frame's samples and whatever
@@ -526,7 +507,73 @@ static void shade_rows_between(ms_ctx *m, int32_t ya, int32_t yb, span *sp, int3
                 k++;
                 one = sp[i].src;
             }
-        shade_segment(m, (bt_rect){xa, ya, xb, yb}, sp, ns, k, one);
+        assert(k <= 1); /* shade_pieces takes the bands two sources wrote in */
+        shade_segment(m, (bt_rect){xa, ya, xb, yb}, k, one);
+    }
+}
+
+/* The exact pass's neighbours while a piece is shaded from the scratch:
+ * rows [ya, yb) are merged there whole; any other row (the next shader's,
+ * never merged by this one) from the sources. */
+typedef struct piece_look {
+    const bt_zbuf *P;
+    int32_t ya, yb;
+    const merged_look *rest;
+} piece_look;
+
+static uint64_t piece_at(const void *ctx, int32_t x, int32_t y)
+{
+    const piece_look *l = ctx;
+    if (y >= l->ya && y < l->yb)
+        return l->P->px[(size_t)y * l->P->width + (size_t)x];
+    return merged_at(l->rest, x, y);
+}
+
+/* Merges (or, clear set, clears) the scratch over every source's
+ * rectangles within rows r. */
+static void scratch_rows(ms_ctx *m, bt_rect r, int clear)
+{
+    for (int s = 0; s < m->n; s++)
+        for (int i = 0; i < m->src[s].n; i++) {
+            bt_rect c = bt_rect_clip(m->src[s].rects[i], r);
+            if (bt_rect_is_empty(c))
+                continue;
+            if (clear)
+                bt_zbuf_clear(&m->P, c);
+            else
+                bt_zbuf_merge(&m->P, &m->src[s].zb, c);
+        }
+}
+
+/* Two sources or more in the band: pieces of PIECE_ROWS rows, each merged
+ * into the scratch with the rows just above and below it (within the band:
+ * the rows beyond are another shader's), shaded whole in one call with
+ * its neighbours read from there, then cleared.  Cutting the band into the
+ * segments between every rectangle's edges instead gave the exact pass a
+ * border to look across at every cut, through merged_at's walk over the
+ * rectangles: two workers' 32 rectangles made that a fifth of the server's
+ * time and the 1080p shade stage 2.5 ms, against 1.0 ms with one worker. */
+#define PIECE_ROWS 32
+static void shade_pieces(ms_ctx *m, const merged_look *ml, bt_rect live_all)
+{
+    const bt_rect band = m->band;
+    for (int32_t y = band.y0; y < band.y1; y += PIECE_ROWS) {
+        const int32_t ye = y + PIECE_ROWS < band.y1 ? y + PIECE_ROWS : band.y1;
+        const bt_rect rows = {band.x0, y, band.x1, ye};
+        const bt_rect live = bt_rect_clip(live_all, rows);
+        const bt_rect region = bt_rect_union(live, bt_rect_clip(m->prev, rows));
+        if (bt_rect_is_empty(region))
+            continue; /* background then and now */
+        const bt_rect merged = bt_rect_clip((bt_rect){band.x0, y - 1, band.x1, ye + 1}, band);
+        double a = bt_now_ms();
+        scratch_rows(m, merged, 0);
+        double b = bt_now_ms();
+        const piece_look pl = {&m->P, merged.y0, merged.y1, ml};
+        const bt_zlook look = {piece_at, &pl};
+        m->cov += bt_shade_region_ex(m->v, &m->P, region, live, &look, &m->out);
+        double d = bt_now_ms();
+        scratch_rows(m, merged, 1);
+        m->tm += (b - a) + (bt_now_ms() - d);
     }
 }
 
@@ -567,10 +614,20 @@ static void merge_shade(const bt_view *v, const bt_fr_src *src, int n, uint64_t 
         return;
     }
     int ncut = band_cuts(&m, cut, &live_all);
+    int nlive = 0; /* sources with a rectangle in the band */
+    for (int s = 0; s < n; s++)
+        for (int i = 0; i < src[s].n; i++)
+            if (!bt_rect_is_empty(bt_rect_clip(src[s].rects[i], band))) {
+                nlive++;
+                break;
+            }
     double t0 = bt_now_ms();
-    for (int c = 0; c + 1 < ncut; c++)
-        if (cut[c] < cut[c + 1])
-            shade_rows_between(&m, cut[c], cut[c + 1], sp, xs);
+    if (nlive >= 2)
+        shade_pieces(&m, &mlook, live_all);
+    else /* one source: its segments shaded straight from its buffer */
+        for (int c = 0; c + 1 < ncut; c++)
+            if (cut[c] < cut[c + 1])
+                shade_rows_between(&m, cut[c], cut[c + 1], sp, xs);
     free(cut);
     free(sp);
     free(xs);
