@@ -58,7 +58,6 @@
 
 static double extent_T = T_EXTENT;
 
-void bt_backtrace_set_extent(double T) { extent_T = T > 0.0 ? T : T_EXTENT; }
 #define BT_MAX_RATE 256    /* sub-cells along one side of a diced cell */
 #define BT_MAX_LEVEL 12    /* recursive splits of one base cell */
 #define BT_BUDGET_PER_PX BT_WORK_PER_PX /* samples a tile may spend per pixel of the frame ... */
@@ -184,42 +183,111 @@ static inline int argmin8(v8f c)
     return __builtin_ctz(bits);
 }
 
+/* 1/t for t = 1 .. BT_MAX_RATE + 32, at compile time (inv_t[t - 1]): the
+ * exhaustive search below multiplies by these instead of dividing. */
+#define INV1(n) (1.0f / (float)(n))
+#define INV4(n) INV1(n), INV1((n) + 1), INV1((n) + 2), INV1((n) + 3)
+#define INV16(n) INV4(n), INV4((n) + 4), INV4((n) + 8), INV4((n) + 12)
+#define INV64(n) INV16(n), INV16((n) + 16), INV16((n) + 32), INV16((n) + 48)
+static const float inv_t[5 * 64] = {INV64(1), INV64(65), INV64(129), INV64(193), INV64(257)};
+_Static_assert(BT_MAX_RATE + 32 <= 5 * 64, "inv_t too short");
+
+/* rate_cost with t's reciprocal given: one divide, not three in a chain of
+ * two.  Where rb, rd > 0, B/rb >= D/rd exactly when B rd >= D rb, so the
+ * larger quotient is taken by dividing once. */
+static inline v8f rate_cost_r(v8f t, v8f it, v8f A, v8f B, v8f C, v8f D, v8f T)
+{
+    v8f rb = T - A * it, rd = T - C * it;
+    v8i bw = B * rd >= D * rb;
+    v8f need = fmin8(fsel(bw, B, D) / fsel(bw, rb, rd), vsplat(1e9f));
+    v8f p = __builtin_convertvector(__builtin_convertvector(need, v8i), v8f) + vsplat(1.0f);
+    v8f cost = (t + vsplat(1.0f)) * (p + vsplat(1.0f));
+    return fsel((rb > vsplat(0.0f)) & (rd > vsplat(0.0f)), cost, vsplat(INFINITY));
+}
+
+/* bit l set where lane l of m is */
+static inline unsigned lanes8(v8i m)
+{
+#if defined(__AVX__)
+    return (unsigned)_mm256_movemask_ps((__m256)m);
+#else
+    unsigned bits = 0;
+    for (int l = 0; l < VW; l++)
+        bits |= (unsigned)(m[l] & 1) << l;
+    return bits;
+#endif
+}
+
+/* the smallest lane of m, in every lane */
+static inline v8f hmin8(v8f m)
+{
+    m = fmin8(m, __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
+    m = fmin8(m, __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
+    return fmin8(m, __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
+}
+
+static double extent_invT = 1.0 / T_EXTENT;
+
+void bt_backtrace_set_extent(double T)
+{
+    extent_T = T > 0.0 ? T : T_EXTENT;
+    extent_invT = 1.0 / extent_T;
+}
+
 /* Smallest (m_t + 1)(m_p + 1) with A/m_t + B/m_p <= T and C/m_t + D/m_p <= T.
- * m_t is searched in float (eight spread candidates, then the eight around
- * the best); m_p for the pick is computed in double, so float rounding can
- * cost a little optimality but never the rule. */
+ * m_t is searched in float, m_p for the pick is computed in double, so float
+ * rounding can cost a little optimality but never the rule.  The search runs
+ * from the least feasible m_t to about twice it (the optimum of one
+ * constraint alone sits at 2A/T; measured: a wider search changes no rate on
+ * the benchmark scenes): when that is at most 32 values (nearly every cell
+ * at 1080p), all of them at once, else eight spread candidates and then the
+ * eight around the best.  The whole of it is one chain of dependent steps,
+ * so it is written for latency: no divide where a product does. */
 BT_CLONES static void choose_rates(double A, double B, double C, double D, int *mt, int *mp)
 {
     const double T = extent_T;
-    double lo_d = floor(dmax(A, C) / T) + 1.0;
+    /* a product for A/T may round across an integer: that moves the search's
+     * start by one, harmless since every candidate is checked */
+    double lo_d = floor(dmax(A, C) * extent_invT) + 1.0;
     if (!(lo_d <= BT_MAX_RATE) || !(B >= 0.0) || !(D >= 0.0)) {
         /* more than the cap (or not a number at all): the caller splits */
         *mt = *mp = BT_MAX_RATE + 1;
         return;
     }
     int lo = lo_d < 1.0 ? 1 : (int)lo_d;
-    /* The optimum of one constraint alone sits at m_t = 2A/T, about twice
-     * the lower bound; searching to twice it (plus a little) covers both
-     * (measured: a wider search changes no rate on the benchmark scenes). */
     int hi = lo * 2 + 4;
     if (hi > BT_MAX_RATE)
         hi = BT_MAX_RATE;
     const v8f vA = vsplat((float)A), vB = vsplat((float)B), vC = vsplat((float)C);
     const v8f vD = vsplat((float)D), vT = vsplat((float)T);
     const v8f lane = {0, 1, 2, 3, 4, 5, 6, 7};
-    int first = lo;
-    if (hi - lo >= VW) {
+    int best_t;
+    if (hi - lo < 4 * VW) {
+        v8f c[4], m = vsplat(INFINITY);
+        for (int b = 0; b < 4; b++) {
+            v8f t = vsplat((float)(lo + b * VW)) + lane, it;
+            __builtin_memcpy(&it, &inv_t[lo + b * VW - 1], sizeof it);
+            c[b] = fsel(t <= vsplat((float)hi), rate_cost_r(t, it, vA, vB, vC, vD, vT),
+                        vsplat(INFINITY));
+            m = fmin8(m, c[b]);
+        }
+        m = hmin8(m);
+        unsigned bits = 0;
+        for (int b = 0; b < 4; b++)
+            bits |= lanes8(c[b] == m) << (b * VW);
+        best_t = lo + (bits ? __builtin_ctz(bits) : 0);
+    } else {
         float step = (float)(hi - lo) / (VW - 1);
         v8f t = __builtin_convertvector(
             __builtin_convertvector(vsplat((float)lo + 0.5f) + lane * vsplat(step), v8i), v8f);
         int l = argmin8(rate_cost(t, vA, vB, vC, vD, vT));
-        first = (int)t[l] - VW / 2 + 1;
+        int first = (int)t[l] - VW / 2 + 1;
         first = first < lo ? lo : first > hi - VW + 1 ? hi - VW + 1 : first;
+        t = vsplat((float)first) + lane;
+        v8f c = rate_cost(t, vA, vB, vC, vD, vT);
+        c = fsel(t <= vsplat((float)hi), c, vsplat(INFINITY));
+        best_t = first + argmin8(c);
     }
-    v8f t = vsplat((float)first) + lane;
-    v8f c = rate_cost(t, vA, vB, vC, vD, vT);
-    c = fsel(t <= vsplat((float)hi), c, vsplat(INFINITY));
-    int best_t = first + argmin8(c);
     for (; best_t <= BT_MAX_RATE; best_t++) {
         double rb = T - A / best_t, rd = T - C / best_t;
         if (rb > 0.0 && rd > 0.0) {
