@@ -474,7 +474,7 @@ BT_CLONES static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt
  * stays within a radius of its value at the centre (below), so with
  * (a, b, z) = x - e
  *     |d(screen x)/ds| = F |da z - a dz| / z^2
- * is at most F/zs^2 times the interval bound of the numerator, zs being no
+ * is at most F/zs^2 times a bound of the numerator (dv_absdiff), zs being no
  * more than any z in the sub-box (nor than zmin, the whole cell's bound).
  * g gets the largest over the sub-boxes: theta x, theta y, phi x, phi y.
  * TA, PA: the cell's corner; o: cos and sin of the sub-box centres'
@@ -486,9 +486,9 @@ BT_CLONES static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt
  * function took 24% of a 1080p frame), and a compare wider than the
  * machine's becomes a scalar compare per lane.  With AVX-512's 32 registers
  * one block of eight holds them, half the instructions of two blocks of
- * four (measured, Zen 5: bound_ms 0.557 -> 0.411 at 1080p).  Each lane
- * computes exactly what it did before, and the maximum runs over the
- * sub-boxes in the eight-lane order, so the rates are unchanged. */
+ * four (measured, Zen 5: bound_ms 0.557 -> 0.411 at 1080p).  The width
+ * changes no result: each lane computes the same, and the maximum runs
+ * over the sub-boxes in the eight-lane order. */
 #if defined(__AVX512F__)
 #define DW 8 /* all six sub-boxes in one register: 32 of them hold the live values */
 #elif defined(__AVX__)
@@ -522,7 +522,8 @@ static inline v4d dvmax(v4d a, v4d b) { return (v4d)_mm_max_pd((__m128d)a, (__m1
 static inline v4d dvmin(v4d a, v4d b) { return dvsel(a < b, a, b); }
 static inline v4d dvmax(v4d a, v4d b) { return dvsel(a > b, a, b); }
 #endif
-static inline v4d dvabs(v4d a) { return dvmax(a, -a); }
+/* |a|: the sign bit cleared, one instruction (MAXPD of a and -a was two) */
+static inline v4d dvabs(v4d a) { return (v4d)((v4l)a & ~(v4l)dsplat(-0.0)); }
 /* The largest lane of a (no NaN), by halving. */
 static inline double hmax(v4d a)
 {
@@ -534,16 +535,16 @@ static inline double hmax(v4d a)
 #endif
     return dmax(a[0], a[1]);
 }
-/* max |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on (iv_mul, iv_sub) */
+/* A bound on |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on,
+ * from |x y - xm ym| <= |xm| yr + |ym| xr + xr yr (and the same for u w):
+ * looser than the interval product only by the second-order xr yr terms
+ * (measured: 3.879 -> 3.880 samples per covered pixel at 1080p) in half
+ * the instructions, and the |.| of a centre value is shared by the four
+ * bounds that use it. */
 static inline v4d dv_absdiff(v4d xm, v4d xr, v4d ym, v4d yr, v4d um, v4d ur, v4d wm, v4d wr)
 {
-    v4d xl = xm - xr, xh = xm + xr, yl = ym - yr, yh = ym + yr;
-    v4d ul = um - ur, uh = um + ur, wl = wm - wr, wh = wm + wr;
-    v4d p1 = xl * yl, p2 = xl * yh, p3 = xh * yl, p4 = xh * yh;
-    v4d q1 = ul * wl, q2 = ul * wh, q3 = uh * wl, q4 = uh * wh;
-    v4d plo = dvmin(dvmin(p1, p2), dvmin(p3, p4)), phi = dvmax(dvmax(p1, p2), dvmax(p3, p4));
-    v4d qlo = dvmin(dvmin(q1, q2), dvmin(q3, q4)), qhi = dvmax(dvmax(q1, q2), dvmax(q3, q4));
-    return dvmax(dvabs(plo - qhi), dvabs(phi - qlo));
+    return dvabs(xm * ym - um * wm) + (dvabs(xm) * yr + dvabs(ym) * xr + xr * yr) +
+           (dvabs(um) * wr + dvabs(wm) * ur + ur * wr);
 }
 #define NSUB (SPLIT_T * SPLIT_P)
 #define NSUB_BLK ((NSUB + DW - 1) / DW)
