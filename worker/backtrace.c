@@ -63,9 +63,11 @@ static double extent_T = T_EXTENT;
 #define BT_BUDGET_PER_PX BT_WORK_PER_PX /* samples a tile may spend per pixel of the frame ... */
 #define BT_BUDGET_BASE BT_WORK_BASE /* ... plus this many (budget.h) */
 #define BT_CELL_COST 8     /* what visiting one cell counts for, in samples */
-#define CELL_PX 16.0       /* target base-cell size on screen, pixels */
-#define BT_MAX_BASE_T 128
-#define BT_MAX_BASE_P 64
+#define CELL_PX 28.0       /* target base-cell size on screen, pixels */
+#define BT_MIN_BASE_T 96   /* base cells around theta: at least ... */
+#define BT_MAX_BASE_T 96   /* ... and at most (no fewer than BT_MIN_BASE_T) */
+#define BT_MIN_BASE_P 32
+#define BT_MAX_BASE_P 48
 /* The derivative bounds of a cell are the maximum of interval bounds over
  * SPLIT_T x SPLIT_P sub-boxes: interval arithmetic overestimates in
  * proportion to the box, so this trades a few flops per cell for samples. */
@@ -112,22 +114,33 @@ static inline uint64_t ticks(void) { return __rdtsc(); }
 static inline uint64_t ticks(void) { return (uint64_t)(bt_now_ms() * 1e6); }
 #endif
 
+_Static_assert(BT_MIN_BASE_T <= BT_MAX_BASE_T && BT_MIN_BASE_P <= BT_MAX_BASE_P,
+              "iclamp needs lo <= hi");
 static int iclamp(int a, int lo, int hi) { return a < lo ? lo : a > hi ? hi : a; }
 
 void bt_backtrace_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
 {
     /* Cells of about CELL_PX on screen at the torus's distance, so that the
-     * per-cell bounds are tight and corner sharing overhead stays small; and
-     * at least 96 x 32, because the bounds loosen with a cell's angular size
-     * (measured: 7.1 samples per covered pixel at 640x480 with 46 x 18 cells,
-     * 5.7 with 96 x 32; unchanged at 1080p and above). */
+     * per-cell work (bounds, rates, culling) stays a small part of the
+     * sampling while the bounds, which loosen with a cell's size, stay
+     * tight; and at least 96 x 32, because they loosen with its angular
+     * size too (measured: 7.1 samples per covered pixel at 640x480 with
+     * 46 x 18 cells, 5.7 with 96 x 32).  Around theta that floor is also
+     * the cap: more cells cost more bound work than their tighter rates
+     * save.  Measured against 16 px and caps 128 x 64 (Zen 5, one core):
+     * 1080p 96 x 32 cells instead of 128 x 35, bound/sample 0.113 -> 0.087,
+     * 3.821 -> 3.880 samples per covered pixel, frame 3.69 -> 3.49 ms; 4K
+     * 96 x 40 instead of 128 x 64, frame 12.2 -> 11.3 ms, spp 3.45 -> 3.61;
+     * 640x480 96 x 32 instead of 109 x 32, frame 1.54 -> 1.52 ms, spp 4.477
+     * -> 4.472 (64 cells around theta gave 5.85 there, above the 5
+     * allowed). */
     double dist = v3_len(v3_sub(v->c, v->eye));
     double near = fmax(dist - (v->R + v->r), 1e-3 * (v->R + v->r));
     double px_per_unit = v->focal / fmax(near, 0.5 * dist);
     double nt = 2.0 * M_PI * (v->R + v->r) * px_per_unit / CELL_PX;
     double np = 2.0 * M_PI * v->r * px_per_unit / CELL_PX;
-    *nu = (uint32_t)iclamp((int)ceil(fmin(nt, 1e6)), 96, BT_MAX_BASE_T);
-    *nv = (uint32_t)iclamp((int)ceil(fmin(np, 1e6)), 32, BT_MAX_BASE_P);
+    *nu = (uint32_t)iclamp((int)ceil(fmin(nt, 1e6)), BT_MIN_BASE_T, BT_MAX_BASE_T);
+    *nv = (uint32_t)iclamp((int)ceil(fmin(np, 1e6)), BT_MIN_BASE_P, BT_MAX_BASE_P);
 }
 
 /* max of finite numbers (libm's fmax handles NaN, and is a call) */
