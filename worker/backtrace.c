@@ -151,11 +151,16 @@ static inline double dmax(double a, double b) { return a > b ? a : b; }
 #define VW 8
 typedef float v8f __attribute__((vector_size(VW * sizeof(float))));
 typedef int32_t v8i __attribute__((vector_size(VW * sizeof(int32_t))));
+typedef uint32_t v8u __attribute__((vector_size(VW * sizeof(uint32_t))));
 enum { NBLK = (BT_MAX_RATE + 1 + VW - 1) / VW };
 
 static inline v8f vsplat(float a) { return (v8f){a, a, a, a, a, a, a, a}; }
-static inline __attribute__((unused)) v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
-static inline __attribute__((unused)) v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
+static inline v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
+#if defined(__AVX2__)
+static inline v8i vmin(v8i a, v8i b) { return (v8i)_mm256_min_epi32((__m256i)a, (__m256i)b); }
+#else
+static inline v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
+#endif
 static inline __attribute__((unused)) v8i vmax(v8i a, v8i b) { v8i m = a > b; return (a & m) | (b & ~m); }
 static inline v8f fsel(v8i m, v8f a, v8f b) { return (v8f)(((v8i)a & m) | ((v8i)b & ~m)); }
 /* a < b ? a : b and a > b ? a : b: MINPS and MAXPS exactly (the second
@@ -205,38 +210,24 @@ static inline int argmin8(v8f c)
 static const float inv_t[5 * 64] = {INV64(1), INV64(65), INV64(129), INV64(193), INV64(257)};
 _Static_assert(BT_MAX_RATE + 32 <= 5 * 64, "inv_t too short");
 
-/* rate_cost with t's reciprocal given: one divide, not three in a chain of
- * two.  Where rb, rd > 0, B/rb >= D/rd exactly when B rd >= D rb, so the
- * larger quotient is taken by dividing once. */
-static inline v8f rate_cost_r(v8f t, v8f it, v8f A, v8f B, v8f C, v8f D, v8f T)
+/* The keys of eight candidates m_t = t0 + i, i = idx (consecutive, it
+ * their reciprocals): (m_t + 1)(m_p + 1) for m_p the least that meets both
+ * constraints, times 32, plus i; INT32_MAX where none does or m_t > hi.  So
+ * the least key names the cheapest candidate, the first of equals, without
+ * a search for the lane that holds the least cost.  Where rb, rd > 0,
+ * B/rb >= D/rd exactly when B rd >= D rb, so the larger quotient takes one
+ * divide.  Quotients are clamped at 2^17 (any m_p past BT_MAX_RATE is as
+ * good as another: the caller splits) so that keys fit in 31 bits. */
+static inline v8i rate_keys(int t0, v8i idx, int hi, v8f it, v8f A, v8f B, v8f C, v8f D, v8f T)
 {
     v8f rb = T - A * it, rd = T - C * it;
     v8i bw = B * rd >= D * rb;
-    v8f need = fmin8(fsel(bw, B, D) / fsel(bw, rb, rd), vsplat(1e9f));
-    v8f p = __builtin_convertvector(__builtin_convertvector(need, v8i), v8f) + vsplat(1.0f);
-    v8f cost = (t + vsplat(1.0f)) * (p + vsplat(1.0f));
-    return fsel((rb > vsplat(0.0f)) & (rd > vsplat(0.0f)), cost, vsplat(INFINITY));
-}
-
-/* bit l set where lane l of m is */
-static inline unsigned lanes8(v8i m)
-{
-#if defined(__AVX__)
-    return (unsigned)_mm256_movemask_ps((__m256)m);
-#else
-    unsigned bits = 0;
-    for (int l = 0; l < VW; l++)
-        bits |= (unsigned)(m[l] & 1) << l;
-    return bits;
-#endif
-}
-
-/* the smallest lane of m, in every lane */
-static inline v8f hmin8(v8f m)
-{
-    m = fmin8(m, __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
-    m = fmin8(m, __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
-    return fmin8(m, __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
+    v8f need = fmin8(fsel(bw, B, D) / fsel(bw, rb, rd), vsplat(131072.0f));
+    v8i t1 = isplat(t0 + 1) + idx;
+    /* unsigned: a lane that meets no constraint may wrap, harmlessly */
+    v8u cost = (v8u)t1 * ((v8u)__builtin_convertvector(need, v8i) + 2u);
+    v8i ok = (rb > vsplat(0.0f)) & (rd > vsplat(0.0f)) & (t1 <= isplat(hi + 1));
+    return (((v8i)(cost << 5) | idx) & ok) | (isplat(INT32_MAX) & ~ok);
 }
 
 static double extent_invT = 1.0 / T_EXTENT;
@@ -276,19 +267,18 @@ BT_CLONES static void choose_rates(double A, double B, double C, double D, int *
     const v8f lane = {0, 1, 2, 3, 4, 5, 6, 7};
     int best_t;
     if (hi - lo < 4 * VW) {
-        v8f c[4], m = vsplat(INFINITY);
+        const v8i lanei = {0, 1, 2, 3, 4, 5, 6, 7};
+        v8i key[4];
         for (int b = 0; b < 4; b++) {
-            v8f t = vsplat((float)(lo + b * VW)) + lane, it;
+            v8f it;
             __builtin_memcpy(&it, &inv_t[lo + b * VW - 1], sizeof it);
-            c[b] = fsel(t <= vsplat((float)hi), rate_cost_r(t, it, vA, vB, vC, vD, vT),
-                        vsplat(INFINITY));
-            m = fmin8(m, c[b]);
+            key[b] = rate_keys(lo, lanei + isplat(b * VW), hi, it, vA, vB, vC, vD, vT);
         }
-        m = hmin8(m);
-        unsigned bits = 0;
-        for (int b = 0; b < 4; b++)
-            bits |= lanes8(c[b] == m) << (b * VW);
-        best_t = lo + (bits ? __builtin_ctz(bits) : 0);
+        v8i m = vmin(vmin(key[0], key[1]), vmin(key[2], key[3]));
+        m = vmin(m, __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
+        m = vmin(m, __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
+        m = vmin(m, __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
+        best_t = lo + (m[0] == INT32_MAX ? 0 : m[0] & 31); /* none: checked below */
     } else {
         float step = (float)(hi - lo) / (VW - 1);
         v8f t = __builtin_convertvector(
