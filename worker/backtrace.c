@@ -84,7 +84,8 @@ typedef struct bt_ctx {
     double qb1, qb2, qb3; /* (c - e) . b1, b2, b3 in world coordinates */
     double L_theta, L_phi; /* Lipschitz bounds of f in theta and phi */
     double sense;       /* +1: visible where f < 0; -1 when the eye is inside */
-    double planes[4][3];/* inward normals of the frustum sides, camera coords */
+    double planes[4][3];/* inward normals of the frustum sides, camera coords ... */
+    int nplanes;        /* ... those of them that the torus is not wholly inside */
     double rho_theta;   /* sup |dx/dtheta| = R + r */
     uint64_t budget;    /* samples (and cells, at BT_CELL_COST) this tile may spend */
     uint64_t spent;
@@ -707,7 +708,7 @@ BT_CLONES static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, do
      * the eye, so a signed distance below -rad means the whole ball is out). */
     if (p.z + rad <= 0.0)
         return;
-    for (int i = 0; i < 4; i++) {
+    for (int i = 0; i < k->nplanes; i++) {
         const double *n = k->planes[i];
         if (n[0] * p.x + n[1] * p.y + n[2] * p.z < -rad)
             return;
@@ -796,10 +797,19 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
         {0, -F, v->cy},                      /* sy >= 0 (sy = cy - F b / z) */
         {0, F, (double)v->height - v->cy},   /* sy <= H */
     };
+    /* A side the whole torus lies inside (its centre R + r or more inside:
+     * every point is within R + r of it) culls no cell, since each cell's
+     * ball holds a point of the torus: so it is not tested (measured: the
+     * four tests were a twentieth of cell() with the torus in view; 1080p
+     * bound/sample 0.0833 -> 0.0828). */
     for (int i = 0; i < 4; i++) {
         double l = sqrt(pl[i][0] * pl[i][0] + pl[i][1] * pl[i][1] + pl[i][2] * pl[i][2]);
+        double n[3] = {pl[i][0] / l, pl[i][1] / l, pl[i][2] / l};
+        if (n[0] * k.q.x + n[1] * k.q.y + n[2] * k.q.z >= v->R + v->r)
+            continue;
         for (int c = 0; c < 3; c++)
-            k.planes[i][c] = pl[i][c] / l;
+            k.planes[k.nplanes][c] = n[c];
+        k.nplanes++;
     }
 
     uint32_t nu, nv;
