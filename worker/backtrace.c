@@ -210,6 +210,14 @@ static inline int argmin8(v8f c)
 #define INV64(n) INV16(n), INV16((n) + 16), INV16((n) + 32), INV16((n) + 48)
 static const float inv_t[5 * 64] = {INV64(1), INV64(65), INV64(129), INV64(193), INV64(257)};
 _Static_assert(BT_MAX_RATE + 32 <= 5 * 64, "inv_t too short");
+#undef INV1
+#define INV1(n) (1.0 / (double)(n))
+/* and in double for the pick, t = 1 .. BT_MAX_RATE (invd_t[t - 1]) */
+static const double invd_t[4 * 64] = {INV64(1), INV64(65), INV64(129), INV64(193)};
+#undef INV1
+#undef INV4
+#undef INV16
+#undef INV64
 
 /* The keys of eight candidates m_t = t0 + i, i = idx (consecutive, it
  * their reciprocals): (m_t + 1)(m_p + 1) for m_p the least that meets both
@@ -292,8 +300,11 @@ BT_CLONES static void choose_rates(double A, double B, double C, double D, int *
         c = fsel(t <= vsplat((float)hi), c, vsplat(INFINITY));
         best_t = first + argmin8(c);
     }
+    /* The pick in double, A/t as A (1/t): within an ulp or two of the
+     * quotient, so (1) may be missed by some 1e-16 of T, far inside what
+     * T < 1 leaves to the half pixel; and a divide fewer in the chain. */
     for (; best_t <= BT_MAX_RATE; best_t++) {
-        double rb = T - A / best_t, rd = T - C / best_t;
+        double rb = T - A * invd_t[best_t - 1], rd = T - C * invd_t[best_t - 1];
         if (rb > 0.0 && rd > 0.0) {
             double p = floor(dmax(B / rb, D / rd)) + 1.0;
             *mt = best_t;
