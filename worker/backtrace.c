@@ -58,15 +58,16 @@
 
 static double extent_T = T_EXTENT;
 
-void bt_backtrace_set_extent(double T) { extent_T = T > 0.0 ? T : T_EXTENT; }
 #define BT_MAX_RATE 256    /* sub-cells along one side of a diced cell */
 #define BT_MAX_LEVEL 12    /* recursive splits of one base cell */
 #define BT_BUDGET_PER_PX BT_WORK_PER_PX /* samples a tile may spend per pixel of the frame ... */
 #define BT_BUDGET_BASE BT_WORK_BASE /* ... plus this many (budget.h) */
 #define BT_CELL_COST 8     /* what visiting one cell counts for, in samples */
-#define CELL_PX 16.0       /* target base-cell size on screen, pixels */
-#define BT_MAX_BASE_T 128
-#define BT_MAX_BASE_P 64
+#define CELL_PX 28.0       /* target base-cell size on screen, pixels */
+#define BT_MIN_BASE_T 96   /* base cells around theta: at least ... */
+#define BT_MAX_BASE_T 96   /* ... and at most (no fewer than BT_MIN_BASE_T) */
+#define BT_MIN_BASE_P 32
+#define BT_MAX_BASE_P 48
 /* The derivative bounds of a cell are the maximum of interval bounds over
  * SPLIT_T x SPLIT_P sub-boxes: interval arithmetic overestimates in
  * proportion to the box, so this trades a few flops per cell for samples. */
@@ -83,7 +84,8 @@ typedef struct bt_ctx {
     double qb1, qb2, qb3; /* (c - e) . b1, b2, b3 in world coordinates */
     double L_theta, L_phi; /* Lipschitz bounds of f in theta and phi */
     double sense;       /* +1: visible where f < 0; -1 when the eye is inside */
-    double planes[4][3];/* inward normals of the frustum sides, camera coords */
+    double planes[4][3];/* inward normals of the frustum sides, camera coords ... */
+    int nplanes;        /* ... those of them that the torus is not wholly inside */
     double rho_theta;   /* sup |dx/dtheta| = R + r */
     uint64_t budget;    /* samples (and cells, at BT_CELL_COST) this tile may spend */
     uint64_t spent;
@@ -113,22 +115,33 @@ static inline uint64_t ticks(void) { return __rdtsc(); }
 static inline uint64_t ticks(void) { return (uint64_t)(bt_now_ms() * 1e6); }
 #endif
 
+_Static_assert(BT_MIN_BASE_T <= BT_MAX_BASE_T && BT_MIN_BASE_P <= BT_MAX_BASE_P,
+              "iclamp needs lo <= hi");
 static int iclamp(int a, int lo, int hi) { return a < lo ? lo : a > hi ? hi : a; }
 
 void bt_backtrace_domain(const bt_view *v, uint32_t *nu, uint32_t *nv)
 {
     /* Cells of about CELL_PX on screen at the torus's distance, so that the
-     * per-cell bounds are tight and corner sharing overhead stays small; and
-     * at least 96 x 32, because the bounds loosen with a cell's angular size
-     * (measured: 7.1 samples per covered pixel at 640x480 with 46 x 18 cells,
-     * 5.7 with 96 x 32; unchanged at 1080p and above). */
+     * per-cell work (bounds, rates, culling) stays a small part of the
+     * sampling while the bounds, which loosen with a cell's size, stay
+     * tight; and at least 96 x 32, because they loosen with its angular
+     * size too (measured: 7.1 samples per covered pixel at 640x480 with
+     * 46 x 18 cells, 5.7 with 96 x 32).  Around theta that floor is also
+     * the cap: more cells cost more bound work than their tighter rates
+     * save.  Measured against 16 px and caps 128 x 64 (Zen 5, one core):
+     * 1080p 96 x 32 cells instead of 128 x 35, bound/sample 0.113 -> 0.087,
+     * 3.821 -> 3.880 samples per covered pixel, frame 3.69 -> 3.49 ms; 4K
+     * 96 x 40 instead of 128 x 64, frame 12.2 -> 11.3 ms, spp 3.45 -> 3.61;
+     * 640x480 96 x 32 instead of 109 x 32, frame 1.54 -> 1.52 ms, spp 4.477
+     * -> 4.472 (64 cells around theta gave 5.85 there, above the 5
+     * allowed). */
     double dist = v3_len(v3_sub(v->c, v->eye));
     double near = fmax(dist - (v->R + v->r), 1e-3 * (v->R + v->r));
     double px_per_unit = v->focal / fmax(near, 0.5 * dist);
     double nt = 2.0 * M_PI * (v->R + v->r) * px_per_unit / CELL_PX;
     double np = 2.0 * M_PI * v->r * px_per_unit / CELL_PX;
-    *nu = (uint32_t)iclamp((int)ceil(fmin(nt, 1e6)), 96, BT_MAX_BASE_T);
-    *nv = (uint32_t)iclamp((int)ceil(fmin(np, 1e6)), 32, BT_MAX_BASE_P);
+    *nu = (uint32_t)iclamp((int)ceil(fmin(nt, 1e6)), BT_MIN_BASE_T, BT_MAX_BASE_T);
+    *nv = (uint32_t)iclamp((int)ceil(fmin(np, 1e6)), BT_MIN_BASE_P, BT_MAX_BASE_P);
 }
 
 /* max of finite numbers (libm's fmax handles NaN, and is a call) */
@@ -139,11 +152,16 @@ static inline double dmax(double a, double b) { return a > b ? a : b; }
 #define VW 8
 typedef float v8f __attribute__((vector_size(VW * sizeof(float))));
 typedef int32_t v8i __attribute__((vector_size(VW * sizeof(int32_t))));
+typedef uint32_t v8u __attribute__((vector_size(VW * sizeof(uint32_t))));
 enum { NBLK = (BT_MAX_RATE + 1 + VW - 1) / VW };
 
 static inline v8f vsplat(float a) { return (v8f){a, a, a, a, a, a, a, a}; }
-static inline __attribute__((unused)) v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
-static inline __attribute__((unused)) v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
+static inline v8i isplat(int32_t a) { return (v8i){a, a, a, a, a, a, a, a}; }
+#if defined(__AVX2__)
+static inline v8i vmin(v8i a, v8i b) { return (v8i)_mm256_min_epi32((__m256i)a, (__m256i)b); }
+#else
+static inline v8i vmin(v8i a, v8i b) { v8i m = a < b; return (a & m) | (b & ~m); }
+#endif
 static inline __attribute__((unused)) v8i vmax(v8i a, v8i b) { v8i m = a > b; return (a & m) | (b & ~m); }
 static inline v8f fsel(v8i m, v8f a, v8f b) { return (v8f)(((v8i)a & m) | ((v8i)b & ~m)); }
 /* a < b ? a : b and a > b ? a : b: MINPS and MAXPS exactly (the second
@@ -184,44 +202,109 @@ static inline int argmin8(v8f c)
     return __builtin_ctz(bits);
 }
 
+/* 1/t for t = 1 .. BT_MAX_RATE + 32, at compile time (inv_t[t - 1]): the
+ * exhaustive search below multiplies by these instead of dividing. */
+#define INV1(n) (1.0f / (float)(n))
+#define INV4(n) INV1(n), INV1((n) + 1), INV1((n) + 2), INV1((n) + 3)
+#define INV16(n) INV4(n), INV4((n) + 4), INV4((n) + 8), INV4((n) + 12)
+#define INV64(n) INV16(n), INV16((n) + 16), INV16((n) + 32), INV16((n) + 48)
+static const float inv_t[5 * 64] = {INV64(1), INV64(65), INV64(129), INV64(193), INV64(257)};
+_Static_assert(BT_MAX_RATE + 32 <= 5 * 64, "inv_t too short");
+#undef INV1
+#define INV1(n) (1.0 / (double)(n))
+/* and in double for the pick, t = 1 .. BT_MAX_RATE (invd_t[t - 1]) */
+static const double invd_t[4 * 64] = {INV64(1), INV64(65), INV64(129), INV64(193)};
+#undef INV1
+#undef INV4
+#undef INV16
+#undef INV64
+
+/* The keys of eight candidates m_t = t0 + i, i = idx (consecutive, it
+ * their reciprocals): (m_t + 1)(m_p + 1) for m_p the least that meets both
+ * constraints, times 32, plus i; INT32_MAX where none does or m_t > hi.  So
+ * the least key names the cheapest candidate, the first of equals, without
+ * a search for the lane that holds the least cost.  Where rb, rd > 0,
+ * B/rb >= D/rd exactly when B rd >= D rb, so the larger quotient takes one
+ * divide.  Quotients are clamped at 2^17 (any m_p past BT_MAX_RATE is as
+ * good as another: the caller splits) so that keys fit in 31 bits. */
+static inline v8i rate_keys(int t0, v8i idx, int hi, v8f it, v8f A, v8f B, v8f C, v8f D, v8f T)
+{
+    v8f rb = T - A * it, rd = T - C * it;
+    v8i bw = B * rd >= D * rb;
+    v8f need = fmin8(fsel(bw, B, D) / fsel(bw, rb, rd), vsplat(131072.0f));
+    v8i t1 = isplat(t0 + 1) + idx;
+    /* unsigned: a lane that meets no constraint may wrap, harmlessly */
+    v8u cost = (v8u)t1 * ((v8u)__builtin_convertvector(need, v8i) + 2u);
+    v8i ok = (rb > vsplat(0.0f)) & (rd > vsplat(0.0f)) & (t1 <= isplat(hi + 1));
+    return (((v8i)(cost << 5) | idx) & ok) | (isplat(INT32_MAX) & ~ok);
+}
+
+static double extent_invT = 1.0 / T_EXTENT;
+
+void bt_backtrace_set_extent(double T)
+{
+    extent_T = T > 0.0 ? T : T_EXTENT;
+    extent_invT = 1.0 / extent_T;
+}
+
 /* Smallest (m_t + 1)(m_p + 1) with A/m_t + B/m_p <= T and C/m_t + D/m_p <= T.
- * m_t is searched in float (eight spread candidates, then the eight around
- * the best); m_p for the pick is computed in double, so float rounding can
- * cost a little optimality but never the rule. */
+ * m_t is searched in float, m_p for the pick is computed in double, so float
+ * rounding can cost a little optimality but never the rule.  The search runs
+ * from the least feasible m_t to about twice it (the optimum of one
+ * constraint alone sits at 2A/T; measured: a wider search changes no rate on
+ * the benchmark scenes): when that is at most 32 values (nearly every cell
+ * at 1080p), all of them at once, else eight spread candidates and then the
+ * eight around the best.  The whole of it is one chain of dependent steps,
+ * so it is written for latency: no divide where a product does. */
 BT_CLONES static void choose_rates(double A, double B, double C, double D, int *mt, int *mp)
 {
     const double T = extent_T;
-    double lo_d = floor(dmax(A, C) / T) + 1.0;
+    /* a product for A/T may round across an integer: that moves the search's
+     * start by one, harmless since every candidate is checked */
+    double lo_d = floor(dmax(A, C) * extent_invT) + 1.0;
     if (!(lo_d <= BT_MAX_RATE) || !(B >= 0.0) || !(D >= 0.0)) {
         /* more than the cap (or not a number at all): the caller splits */
         *mt = *mp = BT_MAX_RATE + 1;
         return;
     }
     int lo = lo_d < 1.0 ? 1 : (int)lo_d;
-    /* The optimum of one constraint alone sits at m_t = 2A/T, about twice
-     * the lower bound; searching to twice it (plus a little) covers both
-     * (measured: a wider search changes no rate on the benchmark scenes). */
     int hi = lo * 2 + 4;
     if (hi > BT_MAX_RATE)
         hi = BT_MAX_RATE;
     const v8f vA = vsplat((float)A), vB = vsplat((float)B), vC = vsplat((float)C);
     const v8f vD = vsplat((float)D), vT = vsplat((float)T);
     const v8f lane = {0, 1, 2, 3, 4, 5, 6, 7};
-    int first = lo;
-    if (hi - lo >= VW) {
+    int best_t;
+    if (hi - lo < 4 * VW) {
+        const v8i lanei = {0, 1, 2, 3, 4, 5, 6, 7};
+        v8i key[4];
+        for (int b = 0; b < 4; b++) {
+            v8f it;
+            __builtin_memcpy(&it, &inv_t[lo + b * VW - 1], sizeof it);
+            key[b] = rate_keys(lo, lanei + isplat(b * VW), hi, it, vA, vB, vC, vD, vT);
+        }
+        v8i m = vmin(vmin(key[0], key[1]), vmin(key[2], key[3]));
+        m = vmin(m, __builtin_shufflevector(m, m, 4, 5, 6, 7, 0, 1, 2, 3));
+        m = vmin(m, __builtin_shufflevector(m, m, 2, 3, 0, 1, 6, 7, 4, 5));
+        m = vmin(m, __builtin_shufflevector(m, m, 1, 0, 3, 2, 5, 4, 7, 6));
+        best_t = lo + (m[0] == INT32_MAX ? 0 : m[0] & 31); /* none: checked below */
+    } else {
         float step = (float)(hi - lo) / (VW - 1);
         v8f t = __builtin_convertvector(
             __builtin_convertvector(vsplat((float)lo + 0.5f) + lane * vsplat(step), v8i), v8f);
         int l = argmin8(rate_cost(t, vA, vB, vC, vD, vT));
-        first = (int)t[l] - VW / 2 + 1;
+        int first = (int)t[l] - VW / 2 + 1;
         first = first < lo ? lo : first > hi - VW + 1 ? hi - VW + 1 : first;
+        t = vsplat((float)first) + lane;
+        v8f c = rate_cost(t, vA, vB, vC, vD, vT);
+        c = fsel(t <= vsplat((float)hi), c, vsplat(INFINITY));
+        best_t = first + argmin8(c);
     }
-    v8f t = vsplat((float)first) + lane;
-    v8f c = rate_cost(t, vA, vB, vC, vD, vT);
-    c = fsel(t <= vsplat((float)hi), c, vsplat(INFINITY));
-    int best_t = first + argmin8(c);
+    /* The pick in double, A/t as A (1/t): within an ulp or two of the
+     * quotient, so (1) may be missed by some 1e-16 of T, far inside what
+     * T < 1 leaves to the half pixel; and a divide fewer in the chain. */
     for (; best_t <= BT_MAX_RATE; best_t++) {
-        double rb = T - A / best_t, rd = T - C / best_t;
+        double rb = T - A * invd_t[best_t - 1], rd = T - C * invd_t[best_t - 1];
         if (rb > 0.0 && rd > 0.0) {
             double p = floor(dmax(B / rb, D / rd)) + 1.0;
             *mt = best_t;
@@ -406,7 +489,7 @@ BT_CLONES static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt
  * stays within a radius of its value at the centre (below), so with
  * (a, b, z) = x - e
  *     |d(screen x)/ds| = F |da z - a dz| / z^2
- * is at most F/zs^2 times the interval bound of the numerator, zs being no
+ * is at most F/zs^2 times a bound of the numerator (dv_absdiff), zs being no
  * more than any z in the sub-box (nor than zmin, the whole cell's bound).
  * g gets the largest over the sub-boxes: theta x, theta y, phi x, phi y.
  * TA, PA: the cell's corner; o: cos and sin of the sub-box centres'
@@ -418,9 +501,9 @@ BT_CLONES static void dice(bt_ctx *k, double t0, cs T0, double dt, cs DT, int mt
  * function took 24% of a 1080p frame), and a compare wider than the
  * machine's becomes a scalar compare per lane.  With AVX-512's 32 registers
  * one block of eight holds them, half the instructions of two blocks of
- * four (measured, Zen 5: bound_ms 0.557 -> 0.411 at 1080p).  Each lane
- * computes exactly what it did before, and the maximum runs over the
- * sub-boxes in the eight-lane order, so the rates are unchanged. */
+ * four (measured, Zen 5: bound_ms 0.557 -> 0.411 at 1080p).  The width
+ * changes no result: each lane computes the same, and the maximum runs
+ * over the sub-boxes in the eight-lane order. */
 #if defined(__AVX512F__)
 #define DW 8 /* all six sub-boxes in one register: 32 of them hold the live values */
 #elif defined(__AVX__)
@@ -454,7 +537,8 @@ static inline v4d dvmax(v4d a, v4d b) { return (v4d)_mm_max_pd((__m128d)a, (__m1
 static inline v4d dvmin(v4d a, v4d b) { return dvsel(a < b, a, b); }
 static inline v4d dvmax(v4d a, v4d b) { return dvsel(a > b, a, b); }
 #endif
-static inline v4d dvabs(v4d a) { return dvmax(a, -a); }
+/* |a|: the sign bit cleared, one instruction (MAXPD of a and -a was two) */
+static inline v4d dvabs(v4d a) { return (v4d)((v4l)a & ~(v4l)dsplat(-0.0)); }
 /* The largest lane of a (no NaN), by halving. */
 static inline double hmax(v4d a)
 {
@@ -466,16 +550,16 @@ static inline double hmax(v4d a)
 #endif
     return dmax(a[0], a[1]);
 }
-/* max |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on (iv_mul, iv_sub) */
+/* A bound on |x y - u w| for x in [xm +- xr], y in [ym +- yr] and so on,
+ * from |x y - xm ym| <= |xm| yr + |ym| xr + xr yr (and the same for u w):
+ * looser than the interval product only by the second-order xr yr terms
+ * (measured: 3.879 -> 3.880 samples per covered pixel at 1080p) in half
+ * the instructions, and the |.| of a centre value is shared by the four
+ * bounds that use it. */
 static inline v4d dv_absdiff(v4d xm, v4d xr, v4d ym, v4d yr, v4d um, v4d ur, v4d wm, v4d wr)
 {
-    v4d xl = xm - xr, xh = xm + xr, yl = ym - yr, yh = ym + yr;
-    v4d ul = um - ur, uh = um + ur, wl = wm - wr, wh = wm + wr;
-    v4d p1 = xl * yl, p2 = xl * yh, p3 = xh * yl, p4 = xh * yh;
-    v4d q1 = ul * wl, q2 = ul * wh, q3 = uh * wl, q4 = uh * wh;
-    v4d plo = dvmin(dvmin(p1, p2), dvmin(p3, p4)), phi = dvmax(dvmax(p1, p2), dvmax(p3, p4));
-    v4d qlo = dvmin(dvmin(q1, q2), dvmin(q3, q4)), qhi = dvmax(dvmax(q1, q2), dvmax(q3, q4));
-    return dvmax(dvabs(plo - qhi), dvabs(phi - qlo));
+    return dvabs(xm * ym - um * wm) + (dvabs(xm) * yr + dvabs(ym) * xr + xr * yr) +
+           (dvabs(um) * wr + dvabs(wm) * ur + ur * wr);
 }
 #define NSUB (SPLIT_T * SPLIT_P)
 #define NSUB_BLK ((NSUB + DW - 1) / DW)
@@ -635,7 +719,7 @@ BT_CLONES static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, do
      * the eye, so a signed distance below -rad means the whole ball is out). */
     if (p.z + rad <= 0.0)
         return;
-    for (int i = 0; i < 4; i++) {
+    for (int i = 0; i < k->nplanes; i++) {
         const double *n = k->planes[i];
         if (n[0] * p.x + n[1] * p.y + n[2] * p.z < -rad)
             return;
@@ -724,10 +808,19 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
         {0, -F, v->cy},                      /* sy >= 0 (sy = cy - F b / z) */
         {0, F, (double)v->height - v->cy},   /* sy <= H */
     };
+    /* A side the whole torus lies inside (its centre R + r or more inside:
+     * every point is within R + r of it) culls no cell, since each cell's
+     * ball holds a point of the torus: so it is not tested (measured: the
+     * four tests were a twentieth of cell() with the torus in view; 1080p
+     * bound/sample 0.0833 -> 0.0828). */
     for (int i = 0; i < 4; i++) {
         double l = sqrt(pl[i][0] * pl[i][0] + pl[i][1] * pl[i][1] + pl[i][2] * pl[i][2]);
+        double n[3] = {pl[i][0] / l, pl[i][1] / l, pl[i][2] / l};
+        if (n[0] * k.q.x + n[1] * k.q.y + n[2] * k.q.z >= v->R + v->r)
+            continue;
         for (int c = 0; c < 3; c++)
-            k.planes[i][c] = pl[i][c] / l;
+            k.planes[k.nplanes][c] = n[c];
+        k.nplanes++;
     }
 
     uint32_t nu, nv;
