@@ -133,11 +133,9 @@ void bt_tshade_init(bt_tshade *T, const bt_view *v, uint32_t k)
     const bt_torus *t = &v->s.tori[k];
     bt_vec3 b1, b2, b3;
     bt_torus_basis(t, &b1, &b2, &b3);
-    *T = (bt_tshade){(float)b1.x, (float)b1.y, (float)b1.z, (float)b2.x, (float)b2.y, (float)b2.z,
-                     (float)b3.x, (float)b3.y, (float)b3.z,
-                     (float)(v->eye.x - t->center.x), (float)(v->eye.y - t->center.y),
-                     (float)(v->eye.z - t->center.z), (float)(v->s.light.x - t->center.x),
-                     (float)(v->s.light.y - t->center.y), (float)(v->s.light.z - t->center.z),
+    const bt_vec3 e = v3_sub(v->eye, t->center), l = v3_sub(v->s.light, t->center);
+    *T = (bt_tshade){(float)v3_dot(e, b1), (float)v3_dot(e, b2), (float)v3_dot(e, b3),
+                     (float)v3_dot(l, b1), (float)v3_dot(l, b2), (float)v3_dot(l, b3),
                      (float)t->R, (float)t->r, {t->color[0], t->color[1], t->color[2]}};
 }
 

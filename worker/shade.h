@@ -22,31 +22,31 @@ extern float bt_cos_tab[BT_THETA_STEPS], bt_sin_tab[BT_THETA_STEPS];
 #define BT_PHI_TAB_SHIFT 1
 void bt_shade_tables(void);
 
-/* One torus's shading constants, in float, relative to its centre. */
+/* One torus's shading constants, in float, in its own frame: coordinates
+ * along b1, b2, b3 from its centre. */
 typedef struct bt_tshade {
-    float b1x, b1y, b1z, b2x, b2y, b2z, b3x, b3y, b3z;
-    float ex, ey, ez, lx, ly, lz, R, r;
+    float ex, ey, ez, lx, ly, lz, R, r; /* the eye, the light */
     float col[3];
 } bt_tshade;
 
 void bt_tshade_init(bt_tshade *T, const bt_view *v, uint32_t k);
 
-/* The torus point at (theta, phi) (paper 2.1: x = u (R + r cos phi) + b3 r
- * sin phi, n = u cos phi + b3 sin phi): its Lambert factor, and in *away
+/* The torus point at (theta, phi): its Lambert factor, and in *away
  * n . (x - eye), whose size over the distance is the cosine between the
- * view ray and the normal (0 on the silhouette). */
+ * view ray and the normal (0 on the silhouette).  In the torus's frame
+ * (paper 2.1) the point is x = (cos theta rho, sin theta rho, r sin phi)
+ * with rho = R + r cos phi, and the normal n = (cos theta cos phi,
+ * sin theta cos phi, sin phi): no basis vectors, so eight constants, which
+ * AVX2's sixteen registers hold beside the loop's values. */
 static inline float bt_torus_lambert(const bt_tshade *T, float ct, float st, float cp, float sp,
                                      float *away_out)
 {
-    float ux = T->b1x * ct + T->b2x * st, uy = T->b1y * ct + T->b2y * st,
-          uz = T->b1z * ct + T->b2z * st;
-    float nx = ux * cp + T->b3x * sp, ny = uy * cp + T->b3y * sp, nz = uz * cp + T->b3z * sp;
-    float rc = T->R + T->r * cp, rs = T->r * sp;
-    float px = ux * rc + T->b3x * rs, py = uy * rc + T->b3y * rs, pz = uz * rc + T->b3z * rs;
+    float rc = T->R + T->r * cp, pz = T->r * sp;
+    float px = ct * rc, py = st * rc, nx = ct * cp, ny = st * cp;
     float Lx = T->lx - px, Ly = T->ly - py, Lz = T->lz - pz;
-    float k = (nx * Lx + ny * Ly + nz * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
+    float k = (nx * Lx + ny * Ly + sp * Lz) / sqrtf(Lx * Lx + Ly * Ly + Lz * Lz);
     /* shade the side that faces the eye */
-    float away = nx * (px - T->ex) + ny * (py - T->ey) + nz * (pz - T->ez);
+    float away = nx * (px - T->ex) + ny * (py - T->ey) + sp * (pz - T->ez);
     *away_out = away;
     k = away > 0.0f ? -k : k;
     k = k > 0.0f ? k : 0.0f; /* also turns NaN (light on the point) into 0 */
