@@ -13,6 +13,7 @@ typedef struct edge_ctx {
     const bt_zlook *outside;
     const bt_shade_out *o;
     uint32_t n;          /* rays per side */
+    double off[BT_MAX_AA]; /* (u + 0.5) / n: the sub-squares' centres, divided once */
     int all;             /* aa > 1: every flagged pixel; else torus samples only */
     uint32_t ntori, nprims;
     bt_local_cam lc[BT_MAX_TORI];
@@ -283,7 +284,7 @@ static void stage_rays(const edge_ctx *c, rayq *rq, pend *p)
             for (uint32_t w = 0; w < n; w++) {
                 int corner = (u == 0 || u == n - 1) && (w == 0 || w == n - 1);
                 if (!probe || corner == want)
-                    add_ray(rq, p, x + (u + 0.5) / n, y + (w + 0.5) / n);
+                    add_ray(rq, p, x + c->off[u], y + c->off[w]);
             }
     }
 }
@@ -529,6 +530,8 @@ static void ctx_init(edge_ctx *c, const bt_view *v, const bt_zbuf *zb, bt_rect r
     c->outside = outside;
     c->o = o;
     c->n = bt_scene_aa(&v->s);
+    for (uint32_t u = 0; u < c->n; u++)
+        c->off[u] = (u + 0.5) / c->n;
     c->all = c->n > 1;
     c->ntori = bt_scene_ntori(&v->s);
     c->nprims = v->s.nspheres + v->s.nplanes;
