@@ -85,12 +85,14 @@ typedef struct bt_fr_src {
  * rgb and depth hold a previous frame of the same size whose non-background
  * pixels lie inside *shown (pass the whole frame when that is unknown);
  * pixels of the rows outside both *shown and the sources' rectangles are
- * left alone (background), the rest is painted.  Per band of rows between
- * rectangle edges, and per segment between span edges within it: covered by
- * no source -> background; by one -> shaded straight from that slot's
- * buffer; by several -> min-merged into the scratch (BAND_ROWS rows at a
- * time), shaded, cleared.  Nothing outside the rows is read or written, so
- * processes may shade disjoint rows of one frame side by side.  On return
+ * left alone (background), the rest is painted.  Rows one source alone
+ * wrote in are cut into bands between rectangle edges and segments between
+ * span edges: background where it did not write, else shaded straight from
+ * its buffer.  Rows several wrote in go in pieces of 32 rows, min-merged into
+ * the scratch with their neighbouring rows, shaded in one call, cleared.
+ * Nothing outside the rows is written (the sources are read there, for the
+ * exact pass's neighbours), so processes may shade disjoint rows of one
+ * frame side by side.  On return
  * *shown bounds the non-background pixels this call painted.  Adds the time
  * spent merging (with clearing the scratch) and shading. */
 typedef struct bt_fr_out {
