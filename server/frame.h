@@ -85,11 +85,12 @@ typedef struct bt_fr_src {
  * rgb and depth hold a previous frame of the same size whose non-background
  * pixels lie inside *shown (pass the whole frame when that is unknown);
  * pixels of the rows outside both *shown and the sources' rectangles are
- * left alone (background), the rest is painted.  Rows one source alone
- * wrote in are cut into bands between rectangle edges and segments between
- * span edges: background where it did not write, else shaded straight from
- * its buffer.  Rows several wrote in go in pieces of 32 rows, min-merged into
- * the scratch with their neighbouring rows, shaded in one call, cleared.
+ * left alone (background), the rest is painted.  When one source alone
+ * wrote in the rows, they are cut into bands between rectangle edges and
+ * segments between span edges: background where it did not write, else
+ * shaded straight from its buffer.  When several did, the rows go in pieces
+ * of 32, min-merged into the scratch with their neighbouring rows, shaded in
+ * one call each, cleared.
  * Nothing outside the rows is written (the sources are read there, for the
  * exact pass's neighbours), so processes may shade disjoint rows of one
  * frame side by side.  On return
