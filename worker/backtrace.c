@@ -57,6 +57,9 @@
 #define T_EXTENT 0.98      /* T in (1): margin for rounding in float math */
 
 static double extent_T = T_EXTENT;
+static int dicing = 1;
+
+void bt_backtrace_set_dicing(int on) { dicing = on != 0; }
 
 #define BT_MAX_RATE 256    /* sub-cells along one side of a diced cell */
 #define BT_MAX_LEVEL 12    /* recursive splits of one base cell */
@@ -773,6 +776,8 @@ BT_CLONES static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, do
     k->spent += n;
     cs DT = step_cs(k->stepT, k->haveT, level, 2.0 * ht, mt);
     cs DP = step_cs(k->stepP, k->haveP, level, 2.0 * hp, mp);
+    if (!dicing)
+        return;
     uint64_t t0 = ticks();
     dice(k, ta, TA, dt, DT, mt, pa, PA, dp, DP, mp, tau);
     k->dice_ticks += ticks() - t0;

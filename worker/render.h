@@ -170,6 +170,10 @@ int bt_backtrace_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats 
 /* For tests and studies only: the sub-cell extent bound T of backtrace.c's
  * rule (1), default 0.98.  Above 1 the no-hole guarantee is gone. */
 void bt_backtrace_set_extent(double T);
+/* For benchmarks only: with on = 0, cells are bounded and their rates
+ * chosen but nothing is diced (nothing is drawn), so the sampling stage
+ * times the per-cell work alone.  Default 1. */
+void bt_backtrace_set_dicing(int on);
 void bt_paper_domain(const bt_view *v, uint32_t *nu, uint32_t *nv);
 int bt_paper_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);
 int bt_analytic_tile(const bt_view *v, const bt_tile *t, bt_zbuf *zb, bt_stats *st, char *err);

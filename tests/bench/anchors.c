@@ -108,8 +108,8 @@ void bt_bench_lab(const char *path, int rounds, bt_lab_result *out)
     s.cam.width = 1920;
     s.cam.height = 1080;
     double bt[MAX_ROUNDS], lab[MAX_ROUNDS], ratio[MAX_ROUNDS], bound[MAX_ROUNDS],
-        shade[MAX_ROUNDS];
-    bt_stats st;
+        shade[MAX_ROUNDS], alone[MAX_ROUNDS];
+    bt_stats st, st0;
     double warm;
     if (lab_build(path, dir, out->why, sizeof out->why) != 0 ||
         frames(&rd, &s, 1, &warm, &st, out->why, sizeof out->why) != 0)
@@ -127,6 +127,14 @@ void bt_bench_lab(const char *path, int rounds, bt_lab_result *out)
             snprintf(out->why, sizeof out->why, "the prototype printed no 'D: median' line");
             goto done;
         }
+        /* the per-cell work without the dicing it overlaps with, right after */
+        double b0;
+        bt_backtrace_set_dicing(0);
+        int rc = frames(&rd, &s, LAB_RUNS, &b0, &st0, out->why, sizeof out->why);
+        bt_backtrace_set_dicing(1);
+        if (rc != 0)
+            goto done;
+        alone[r] = st.sample_ms > 0.0 ? st0.sample_ms / st.sample_ms : NAN;
         bt[r] = b;
         lab[r] = l;
         ratio[r] = b / l;
@@ -137,6 +145,7 @@ void bt_bench_lab(const char *path, int rounds, bt_lab_result *out)
     out->lab_ms = bt_median(lab, rounds);
     out->ratio = bt_median(ratio, rounds);
     out->bound_share = bt_median(bound, rounds);
+    out->alone_share = bt_median(alone, rounds);
     out->shade_ns = bt_median(shade, rounds);
     out->rounds = rounds;
     out->ok = 1;

@@ -16,7 +16,10 @@ typedef struct bt_lab_result {
     char flags[96];     /* what both were built with */
     double bt_ms, lab_ms; /* medians over the rounds */
     double ratio;       /* median over the rounds of backtrace / lab, same round */
-    double bound_share; /* backtrace: per-cell work over the sampling stage */
+    double bound_share; /* backtrace: per-cell work over the sampling stage, split by
+                           the time stamp counter inside the stage (bt_stats.bound_ms) */
+    double alone_share; /* the stage with the per-cell work alone (no dicing) over the
+                           whole stage, same round */
     double shade_ns;    /* backtrace: shading ns per covered pixel */
     int rounds;
 } bt_lab_result;

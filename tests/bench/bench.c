@@ -446,8 +446,8 @@ static void anchor_targets(const opts *o, double bt1080_ms)
         printf("  lab prototype (%s, both built '%s'), 1920x1080, %d rounds: backtrace %.3f ms, "
                "prototype %.3f ms\n", o->lab, lab.flags, lab.rounds, lab.bt_ms, lab.lab_ms);
         printf("bench anchor=lab flags=\"%s\" bt_ms=%.3f lab_ms=%.3f ratio=%.3f bound_share=%.3f "
-               "shade_ns=%.2f rounds=%d\n", lab.flags, lab.bt_ms, lab.lab_ms, lab.ratio,
-               lab.bound_share, lab.shade_ns, lab.rounds);
+               "alone_share=%.3f shade_ns=%.2f rounds=%d\n", lab.flags, lab.bt_ms, lab.lab_ms,
+               lab.ratio, lab.bound_share, lab.alone_share, lab.shade_ns, lab.rounds);
     } else {
         printf("  (lab prototype: %s)\n", lab.why);
     }
@@ -455,9 +455,12 @@ static void anchor_targets(const opts *o, double bt1080_ms)
     snprintf(what, sizeof what, "at most %.2fx the lab prototype at 1920x1080 (%s)", want,
              generic ? "generic" : "native");
     target(what, lab.ok, lab.ratio <= want, "%.3fx (median of per-round ratios)", lab.ratio);
+    /* both measures: inside the stage the counter splits work the processor
+     * overlaps, so alone it can read low */
     target("per-cell bound work at most 10% of sampling (1080p)", lab.ok,
-           lab.bound_share <= TARGET_BOUND, "%.1f%%, shading %.2f ns/covered px",
-           100.0 * lab.bound_share, lab.shade_ns);
+           lab.bound_share <= TARGET_BOUND && lab.alone_share <= TARGET_BOUND,
+           "%.1f%% split in the stage, %.1f%% alone; shading %.2f ns/covered px",
+           100.0 * lab.bound_share, 100.0 * lab.alone_share, lab.shade_ns);
     if (pov.ok)
         printf("bench anchor=povray size=1920x1080 trace_ms=%.1f bt_ms=%.3f ratio=%.1f "
                "(earlier rows: backtrace %.3f ms)\n", pov.pov_ms, pov.bt_ms, pov.ratio, bt1080_ms);
