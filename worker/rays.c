@@ -38,6 +38,7 @@
 
 #include <float.h>
 #include <stdint.h>
+#include <string.h>
 
 #ifndef BT_RAYS_FN
 #define BT_RAYS_FN bt_torus_rays
@@ -422,13 +423,19 @@ void BT_RAYS_FN(bt_vec3 o, const double *dx, const double *dy, const double *dz,
             grp *p = &G[g];
             const int i0 = c0 + g * W;
             vd hv;
-            /* a short last vector repeats its first ray */
-            for (int l = 0; l < W; l++) {
-                int i = i0 + l < n ? i0 + l : i0;
-                p->y.dx[l] = dx[i];
-                p->y.dy[l] = dy[i];
-                p->y.dz[l] = dz[i];
-                hv[l] = near[i];
+            if (i0 + W <= n) { /* whole loads: lane by lane, the stores stall the loads */
+                memcpy(&p->y.dx, dx + i0, sizeof p->y.dx);
+                memcpy(&p->y.dy, dy + i0, sizeof p->y.dy);
+                memcpy(&p->y.dz, dz + i0, sizeof p->y.dz);
+                memcpy(&hv, near + i0, sizeof hv);
+            } else { /* a short last vector repeats its first ray */
+                for (int l = 0; l < W; l++) {
+                    int i = i0 + l < n ? i0 + l : i0;
+                    p->y.dx[l] = dx[i];
+                    p->y.dy[l] = dy[i];
+                    p->y.dz[l] = dz[i];
+                    hv[l] = near[i];
+                }
             }
             p->act = ~ray_setup(o, R, r, &p->y, &p->fail) & ~p->fail;
             p->h = sel(hv > 0.0, hv - p->y.ts, splat(-1.0));
