@@ -99,7 +99,7 @@ typedef struct bt_ctx {
      * (filled on first use). */
     double offT[2 * SPLIT_T + 1][2], offP[2 * SPLIT_P + 1][2];
     const struct sub_offs *off0; /* the same offsets in sub_bounds's lanes */
-    double stepT[BT_MAX_RATE + 1][2], stepP[BT_MAX_RATE + 1][2];
+    double stepT[BT_MAX_RATE + 1][3], stepP[BT_MAX_RATE + 1][3]; /* h/m, its cos and sin */
     unsigned char haveT[BT_MAX_RATE + 1], haveP[BT_MAX_RATE + 1];
 } bt_ctx;
 
@@ -666,16 +666,21 @@ BT_CLONES static void sub_bounds(const bt_ctx *k, cs TA, cs PA, const sub_offs *
 }
 
 /* cos, sin of the step h/m: from the tile's table for level-0 cells */
-static inline cs step_cs(double (*tab)[2], unsigned char *have, int level, double h, int m)
+static inline cs step_cs(double (*tab)[3], unsigned char *have, int level, double h, int m,
+                         double *step)
 {
-    if (level > 0)
-        return cs_of(h / m);
+    if (level > 0) {
+        *step = h / m;
+        return cs_of(*step);
+    }
     if (!have[m]) {
-        tab[m][0] = cos(h / m);
-        tab[m][1] = sin(h / m);
+        tab[m][0] = h / m;
+        tab[m][1] = cos(tab[m][0]);
+        tab[m][2] = sin(tab[m][0]);
         have[m] = 1;
     }
-    cs r = {tab[m][0], tab[m][1]};
+    *step = tab[m][0];
+    cs r = {tab[m][1], tab[m][2]};
     return r;
 }
 
@@ -764,7 +769,11 @@ BT_CLONES static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, do
         mt = mt > BT_MAX_RATE ? BT_MAX_RATE : mt;
         mp = mp > BT_MAX_RATE ? BT_MAX_RATE : mp;
     }
-    double dt = 2.0 * ht / mt, dp = 2.0 * hp / mp;
+    /* the steps from the table at level 0: no division on the way from
+     * the rates to the tau test */
+    double dt, dp;
+    cs DT = step_cs(k->stepT, k->haveT, level, 2.0 * ht, mt, &dt);
+    cs DP = step_cs(k->stepP, k->haveP, level, 2.0 * hp, mp, &dp);
     double tau = 0.5 * (k->L_theta * dt + k->L_phi * dp);
     if (f - fvar >= tau)
         return;
@@ -774,8 +783,6 @@ BT_CLONES static void cell(bt_ctx *k, double ta, double ht, cs TA, double pa, do
         return;
     }
     k->spent += n;
-    cs DT = step_cs(k->stepT, k->haveT, level, 2.0 * ht, mt);
-    cs DP = step_cs(k->stepP, k->haveP, level, 2.0 * hp, mp);
     if (!dicing)
         return;
     uint64_t t0 = ticks();
