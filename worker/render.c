@@ -308,9 +308,10 @@ BT_CLONES static uint32_t multi_scan(const uint64_t *rz, int n, multi_chunk *c)
 /* Torus obj (its constants T) over the whole chunk, kept where it is the
  * entry's object: the colour bt_entry_shade gives and, with marks (m not
  * NULL), the marks shade_single gives, the same floats in lanes. */
-BT_CLONES static void multi_torus(const bt_tshade *T, uint32_t obj, const bt_edge_marks *m,
+BT_CLONES static void multi_torus(const bt_tshade *Tp, uint32_t obj, const bt_edge_marks *m,
                         const uint64_t *rz, int n, multi_chunk *c)
 {
+    const bt_tshade Tl = *Tp, *T = &Tl; /* as in single_chunk */
     const float c0f = T->col[0], c1f = T->col[1], c2f = T->col[2], kr = 1.0f / T->r;
     const uint8_t want = (uint8_t)(obj + 1);
     float cpv[MULTI_CH], awv[MULTI_CH];
@@ -494,9 +495,13 @@ enum { SHADE_CH = 64 };
 
 /* The shading of chunk rz[0..n): Lambert factor, depth (+inf when empty),
  * hit, and with marks (mk not NULL) edge.h's marks, 0 when empty. */
-BT_CLONES static void single_chunk(const bt_tshade *T, const bt_edge_marks *m, const uint64_t *rz, int n,
+BT_CLONES static void single_chunk(const bt_tshade *Tp, const bt_edge_marks *m, const uint64_t *rz, int n,
                          float *kf, float *dep, uint8_t *hit, uint8_t *mk)
 {
+    /* a copy no store can alias (uint8_t may alias anything): where this is
+     * not inlined (a clone of a generic build), the loop reloaded *Tp every
+     * pixel */
+    const bt_tshade Tl = *Tp, *T = &Tl;
     const float inv_r = 1.0f / T->r;
     float cpv[SHADE_CH], awv[SHADE_CH], d2v[SHADE_CH];
     for (int q = 0; q < n; q++) {
