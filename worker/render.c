@@ -309,9 +309,9 @@ BT_CLONES static uint32_t multi_scan(const uint64_t *rz, int n, multi_chunk *c)
  * entry's object: the colour bt_entry_shade gives and, with marks (m not
  * NULL), the marks shade_single gives, the same floats in lanes. */
 BT_CLONES static void multi_torus(const bt_tshade *Tp, uint32_t obj, const bt_edge_marks *m,
-                        const uint64_t *rz, int n, multi_chunk *c)
+                                  const uint64_t *restrict rz, int n, multi_chunk *restrict c)
 {
-    const bt_tshade Tl = *Tp, *T = &Tl; /* as in single_chunk */
+    const bt_tshade Tl = *Tp, *T = &Tl; /* restrict and a copy: as in single_chunk */
     const float c0f = T->col[0], c1f = T->col[1], c2f = T->col[2], kr = 1.0f / T->r;
     const uint8_t want = (uint8_t)(obj + 1);
     float cpv[MULTI_CH], awv[MULTI_CH];
@@ -495,12 +495,16 @@ enum { SHADE_CH = 64 };
 
 /* The shading of chunk rz[0..n): Lambert factor, depth (+inf when empty),
  * hit, and with marks (mk not NULL) edge.h's marks, 0 when empty. */
-BT_CLONES static void single_chunk(const bt_tshade *Tp, const bt_edge_marks *m, const uint64_t *rz, int n,
-                         float *kf, float *dep, uint8_t *hit, uint8_t *mk)
+BT_CLONES static void single_chunk(const bt_tshade *Tp, const bt_edge_marks *m,
+                                   const uint64_t *restrict rz, int n, float *restrict kf,
+                                   float *restrict dep, uint8_t *restrict hit,
+                                   uint8_t *restrict mk)
 {
-    /* a copy no store can alias (uint8_t may alias anything): where this is
-     * not inlined (a clone of a generic build), the loop reloaded *Tp every
-     * pixel */
+    /* Where this is not inlined (a generic build's clones), the byte stores
+     * may alias anything as far as GCC knows: the entries, the tables, *Tp.
+     * It then reloaded *Tp every pixel, and left the first loop scalar
+     * ("versioning for alias required": bad data dependence).  So the
+     * outputs are restrict (each is its own array), and T a local copy. */
     const bt_tshade Tl = *Tp, *T = &Tl;
     const float inv_r = 1.0f / T->r;
     float cpv[SHADE_CH], awv[SHADE_CH], d2v[SHADE_CH];
