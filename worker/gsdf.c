@@ -77,9 +77,9 @@ double bt_plane_ray(const bt_plane *pl, bt_vec3 eye, bt_vec3 d)
  * silhouette needs it.  A plane needs neither the normalised ray nor a
  * square root: along D = bt_view_row's vector the hit is at t = num / (n.D)
  * and the entry holds the squared depth, t^2 |D|^2, computed in float (the
- * buffer's own precision; measured 0.83 ns a pixel in double through the
- * normalised ray, against 22 ns a pixel one at a time through the
- * functions). */
+ * buffer's own precision).  Measured on the chain scene at 1080p: 0.29 ns
+ * a pixel for the sphere and the plane each this way, 0.83 ns in double
+ * through the normalised ray, 22 ns one at a time through the functions. */
 #define PRUN 64
 
 /* The pixels whose centre rays may meet sphere sp: bt_torus_screen_rect of

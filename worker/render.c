@@ -305,9 +305,9 @@ BT_CLONES static uint32_t multi_scan(const uint64_t *rz, int n, multi_chunk *c)
     return seen;
 }
 
-/* Torus obj (its constants T) over the whole chunk, kept where it is the
- * entry's object: the colour bt_entry_shade gives and, with marks (m not
- * NULL), the marks shade_single gives, the same floats in lanes. */
+/* Torus obj (its constants *Tp) over the whole chunk, kept where it is
+ * the entry's object: the colour and, with marks (m not NULL), the marks
+ * single_chunk gives, the same floats. */
 BT_CLONES static void multi_torus(const bt_tshade *Tp, uint32_t obj, const bt_edge_marks *m,
                                   const uint64_t *restrict rz, int n, multi_chunk *restrict c)
 {
@@ -328,8 +328,7 @@ BT_CLONES static void multi_torus(const bt_tshade *Tp, uint32_t obj, const bt_ed
     }
     if (!m)
         return;
-    /* a loop of its own: a test inside the one above stopped it vectorising;
-     * T's fields in locals, as in single_chunk */
+    /* a loop of its own: a test inside the one above stopped it vectorising */
     const float R = T->R, r = T->r;
     for (int q = 0; q < n; q++) {
         uint32_t dbits = (uint32_t)(rz[q] >> 32);
@@ -525,12 +524,9 @@ BT_CLONES static void single_chunk(const bt_tshade *Tp, const bt_edge_marks *m,
     }
     if (!mk)
         return;
-    /* T's fields in locals: the stores to mk (uint8_t may alias anything)
-     * made the loop reload them every pixel, and it stopped vectorising */
-    const float R = T->R, r = T->r;
     for (int q = 0; q < n; q++) {
         /* a plain max, not fmaxf: a libm call would stop the loop vectorising */
-        float kt = fabsf(cpv[q]) / fabsf(R + r * cpv[q]);
+        float kt = fabsf(cpv[q]) / fabsf(T->R + T->r * cpv[q]);
         float k = kt > inv_r ? kt : inv_r;
         uint8_t v = bt_edge_mark(m, k, awv[q] * awv[q] / d2v[q], d2v[q]);
         mk[q] = hit[q] ? v : 0;
